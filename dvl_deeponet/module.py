@@ -103,15 +103,20 @@ class VelocityModule(L.LightningModule):
             if rows.any():
                 metrics.update(v_hat[rows], batch["v"][rows])
                 self.log_dict(metrics, batch_size=int(rows.sum()))
-        keep = ("traj", "t", "v", "mask")
-        self.predictions.append({"v_hat": v_hat.detach()} | {k: batch[k] for k in keep})
+        self.predictions.append(self.predict_step(batch, batch_idx, v_hat))
+
+    def predict_step(self, batch, batch_idx, v_hat: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """v_hat with what identifies each epoch: trajectory, t, v and the beam mask."""
+        v_hat = self(batch) if v_hat is None else v_hat
+        return {"v_hat": v_hat.detach()} | {k: batch[k] for k in ("traj", "t", "v", "mask")}
 
     def on_test_start(self) -> None:
         self.predictions = []
 
-    def predictions_frame(self) -> pd.DataFrame:
-        """Test predictions: trajectory, t, v_true xyz, v_pred xyz and the current beam mask."""
-        p = {k: torch.cat([b[k] for b in self.predictions]) for k in self.predictions[0]}
+    def predictions_frame(self, records: list[dict[str, torch.Tensor]] | None = None) -> pd.DataFrame:
+        """Predictions (the test ones by default): trajectory, t, v_true xyz, v_pred xyz and the current beam mask."""
+        records = self.predictions if records is None else records
+        p = {k: torch.cat([b[k] for b in records]) for k in records[0]}
         frame = pd.DataFrame({"trajectory": p["traj"].numpy(), "t": p["t"].numpy()})
         for i, a in enumerate("xyz"):
             frame[f"v_true_{a}"] = p["v"][:, i].numpy()

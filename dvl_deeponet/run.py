@@ -113,8 +113,11 @@ def train_and_test(cfg: DictConfig) -> dict[str, float] | None:
         else:  # model-based: nothing to fit; the validation score is logged for the same comparison
             trainer.validate(module, datamodule=datamodule, verbose=False)
             results = trainer.test(module, datamodule=datamodule, verbose=False)
+        # The kept checkpoint's validation predictions: what a seed ensemble is selected on (report).
+        validation = trainer.predict(module, dataloaders=datamodule.val_dataloader())
         logger.log_metrics({"time/run_s": time.perf_counter() - start})
-        log_test_artifacts(module.predictions_frame(), best.best_model_path or None)
+        log_test_artifacts(module.predictions_frame(), best.best_model_path or None,
+                           module.predictions_frame(validation))
         print_summary(results[0], logger)
     return results[0]
 
