@@ -254,29 +254,50 @@ def beyond_label(row: pd.Series, table: pd.DataFrame) -> str:
     return label(row, table[table["variant"] == row["variant"]], keys)
 
 
-def ensemble_vrmse(members: dict[str, pd.DataFrame]) -> tuple[float, str]:
+def ensemble_vrmse(members: dict[str, pd.DataFrame], split: str = "test") -> tuple[float, str]:
     """VRMSE (metrics.VRMSE) of the members' mean v_pred per (trajectory, t); (nan, why) if they do not align.
 
-    Every member must hold the same test rows: identical (trajectory, t, v_true), each (trajectory, t) once.
+    Every member must hold the same rows: identical (trajectory, t, v_true), each (trajectory, t) once.
     """
     keys = ["trajectory", "t", *TRUE]
     frames = [f.sort_values(["trajectory", "t"]).reset_index(drop=True) for f in members.values()]
     first = frames[0]
     if first.duplicated(["trajectory", "t"]).any():
-        return np.nan, "a (trajectory, t) appears twice in the test predictions"
+        return np.nan, f"a (trajectory, t) appears twice in the {split} predictions"
     for seed, frame in zip(list(members)[1:], frames[1:], strict=True):
         if not frame[keys].equals(first[keys]):
-            return np.nan, (f"seed {seed} has other test rows (trajectory, t, v_true) than seed {list(members)[0]}: "
-                            "not the same test epochs")
+            return np.nan, (f"seed {seed} has other {split} rows (trajectory, t, v_true) than seed "
+                            f"{list(members)[0]}: not the same {split} epochs")
     mean = np.mean([f[PRED].to_numpy(dtype=np.float64) for f in frames], axis=0)
     metric = VRMSE()
     metric.update(torch.tensor(mean), torch.tensor(first[TRUE].to_numpy(dtype=np.float64)))
     return float(metric.compute()), ""
 
 
+def member_predictions(members: pd.DataFrame, split: str, logged: str, name: str, tmp: str,
+                       cfg: DictConfig) -> tuple[dict[int, pd.DataFrame], list[str]]:
+    """Each member's `<split>_predictions.csv` by seed, checked against the metric the run logged."""
+    predictions, notes = {}, []
+    for run_id, seed, value in zip(members["run_id"], members["seed"], members[logged], strict=True):
+        try:
+            local = mlflow.artifacts.download_artifacts(
+                run_id=run_id, artifact_path=f"{split}_predictions.csv", dst_path=f"{tmp}/{run_id}",
+                tracking_uri=cfg.tracking_uri)
+        except (OSError, MlflowException):
+            notes.append(f"{name} seed {seed}: no {split}_predictions.csv, left out of the {split} ensemble.")
+            continue
+        predictions[seed] = pd.read_csv(local)
+        alone, _ = ensemble_vrmse({seed: predictions[seed]}, split)
+        if not np.isclose(alone, value, rtol=1e-5, atol=1e-7):
+            notes.append(f"{name} seed {seed}: its {split} predictions give VRMSE {alone:.6f}, the run logged "
+                         f"{value:.6f}.")
+    return predictions, notes
+
+
 def ensemble_rows(runs: pd.DataFrame, table: pd.DataFrame, cfg: DictConfig) -> tuple[pd.DataFrame, list[str]]:
     """A seed ensemble per learned estimator (variant, split, model, ...) with >= 2 seeds: the mean of the
-    members' test predictions, scored like one run. Returns the rows and notes on what was left out."""
+    members' predictions, scored like one run on test and, where the members logged them, on validation.
+    Returns the rows and notes on what was left out."""
     keys = ["model", "variant", "split", "window"] + [k for k in CONFIG_TAGS if f"tags.{k}" in runs]
     frame = runs.rename(columns=lambda c: c.removeprefix("tags."))
     frame["window"] = frame["window"].astype(int)
@@ -286,32 +307,24 @@ def ensemble_rows(runs: pd.DataFrame, table: pd.DataFrame, cfg: DictConfig) -> t
             if len(members) < 2:
                 continue
             row = pd.Series(dict(zip(keys, group, strict=True)))
-            name = beyond_label(row, table)
-            predictions = {}
-            for run_id, seed, logged in zip(members["run_id"], members["seed"], members["metrics.test/vrmse"],
-                                            strict=True):
-                try:
-                    local = mlflow.artifacts.download_artifacts(
-                        run_id=run_id, artifact_path="test_predictions.csv", dst_path=f"{tmp}/{run_id}",
-                        tracking_uri=cfg.tracking_uri)
-                except (OSError, MlflowException):
-                    notes.append(f"{name} {row['split']} seed {seed}: no test_predictions.csv, left out of the "
-                                 "ensemble.")
-                    continue
-                predictions[seed] = pd.read_csv(local)
-                alone, _ = ensemble_vrmse({seed: predictions[seed]})
-                if not np.isclose(alone, logged, rtol=1e-5, atol=1e-7):
-                    notes.append(f"{name} {row['split']} seed {seed}: its predictions give VRMSE {alone:.6f}, "
-                                 f"the run logged {logged:.6f}.")
-            if len(predictions) < 2:
+            name = f"{beyond_label(row, table)} {row['split']}"
+            scores = {}
+            for split, logged in (("test", "metrics.test/vrmse"), ("val", "val_vrmse")):
+                predictions, missing = member_predictions(members, split, logged, name, tmp, cfg)
+                notes += missing
+                if split == "test":
+                    seeds = sorted(predictions)
+                elif sorted(predictions) != seeds:
+                    continue  # validation predictions of other members than on test: no validation score
+                value, why = ensemble_vrmse(predictions, split) if len(predictions) >= 2 else (np.nan, "")
+                if why:
+                    notes.append(f"{name}: no {split} ensemble, {why}.")
+                scores[split] = value
+            if np.isnan(scores["test"]):
                 continue
-            value, why = ensemble_vrmse(predictions)
-            if why:
-                notes.append(f"{name} {row['split']}: no ensemble, {why}.")
-                continue
-            seeds = ", ".join(sorted(map(str, predictions), key=int))
-            rows.append({**row, "base": name, "kind": "ensemble", "n": len(predictions), "vrmse_mean": value,
-                         "note": f"mean v_pred of seeds {seeds}"})
+            rows.append({**row, "base": beyond_label(row, table), "kind": "ensemble", "n": len(seeds),
+                         "vrmse_mean": scores["test"], "val_vrmse_mean": scores.get("val", np.nan),
+                         "note": f"mean v_pred of seeds {', '.join(map(str, seeds))}"})
     ensembles = pd.DataFrame(rows)
     if len(ensembles):  # one row per scenario and estimator: N as one number or a range over the splits
         size = ensembles.groupby(["variant", "base"])["n"].transform(lambda n: seeds_text(n))
@@ -389,20 +402,20 @@ def beyond_display(table: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
                 cells[f"{split} test VRMSE"] = cells[f"{split} ÷ LS"] = "--"
                 continue
             if row["kind"] == "ensemble":
-                cells[f"{split} test VRMSE"] = f"{row['vrmse_mean']:.3f} (ensemble of {int(row['n'])})"
+                cells[f"{split} test VRMSE"] = f"{ensemble_cell(row, 'vrmse')}"
             else:
                 cells[f"{split} test VRMSE"] = f"{mean_std(row, 'vrmse')} ({int(row['n'])})"
             cells[f"{split} ÷ LS"] = ("undefined (no LS)" if variant == "III" else
                                       "1 (reference)" if row["model"] == "ls" else number(row["ratio_ls"], 2))
         cells[f"Target {target_text(variant) or '--'}"] = verdict(rows, splits, undefined)
         test.append(cells)
-        if (rows["kind"] == "ensemble").any():
-            continue  # no validation predictions are logged: an ensemble has no validation score
         cells = {"Scenario": variant, "Estimator": estimator}
         for split in splits:
             row = rows.loc[split] if split in rows.index else None
-            cells[f"{split} val VRMSE"] = ("undefined" if undefined else "--" if row is None or pd.isna(
-                row["val_vrmse_mean"]) else f"{mean_std(row, 'val_vrmse')} ({int(row['n'])})")
+            cells[f"{split} val VRMSE"] = (
+                "undefined" if undefined else "--" if row is None or pd.isna(row["val_vrmse_mean"]) else
+                ensemble_cell(row, "val_vrmse") if row["kind"] == "ensemble" else
+                f"{mean_std(row, 'val_vrmse')} ({int(row['n'])})")
         cells["Mean over splits"] = number(validation_score(rows, splits), 3)
         validation.append(cells)
     # The target column's name differs per scenario: one column, its cells say the target.
@@ -413,6 +426,10 @@ def beyond_display(table: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
               for c in target_columns if pd.notna(row[c])), "--")
         for _, row in test.iterrows()]
     return test.drop(columns=target_columns), pd.DataFrame(validation)
+
+
+def ensemble_cell(row: pd.Series, key: str) -> str:
+    return f"{row[f'{key}_mean']:.3f} (ensemble of {int(row['n'])})"
 
 
 def verdict(rows: pd.DataFrame, splits: list[str], undefined: bool) -> str:
@@ -447,12 +464,13 @@ def beyond_notes(table: pd.DataFrame) -> list[str]:
         "variant and split. Under variant III least squares is undefined (" + LS_UNDEFINED + "), so there is "
         "no ratio and the absolute VRMSE is what counts.",
         "Ensemble (N): for every learned estimator with >= 2 seeds, the mean of the N members' v_pred per "
-        "(trajectory, t) on identical test rows (same trajectory, t, v_true in every member), scored with the "
-        "same VRMSE (sqrt of the mean squared vector-error norm). One value per split: no std.",
+        "(trajectory, t) on identical rows (same trajectory, t, v_true in every member), scored with the "
+        "same VRMSE (sqrt of the mean squared vector-error norm), on test and on validation (each member's "
+        "kept checkpoint). One value per split: no std.",
         "Validation VRMSE (m/s): val/vrmse at the checkpoint each learned run kept (the minimum over its "
-        "epochs) and the single value of a model-based run (the Kalman filter tunes its process noise on "
-        "these same validation trajectories). Model selection uses only these numbers; ensembles have none "
-        "(no validation predictions are logged).",
+        "epochs), the single value of a model-based run (the Kalman filter tunes its process noise on "
+        "these same validation trajectories) and an ensemble's from its members' validation predictions. "
+        "Model selection uses only these numbers.",
     ]
     if splits != SPLITS:
         notes.append(f"These runs cover {', '.join(splits)}: 'every split' means these, not S1, S2, S3.")
@@ -463,7 +481,7 @@ def beyond_notes(table: pd.DataFrame) -> list[str]:
         meeting = [e for e, rows in scored if verdict(rows, splits, False) == "yes"]
         line = (f"Scenario {variant}, target {target_text(variant)} on every split: "
                 + (f"met by {', '.join(meeting)}." if meeting else "met by no estimator."))
-        candidates = {e: validation_score(rows, splits) for e, rows in scored if (rows["kind"] == "seeds").all()}
+        candidates = {e: validation_score(rows, splits) for e, rows in scored}
         candidates = {e: v for e, v in candidates.items() if pd.notna(v)}
         if candidates:
             best = min(candidates, key=candidates.get)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+from pathlib import Path
 
 import mlflow
 import numpy as np
@@ -11,6 +12,7 @@ import pandas as pd
 import pytest
 from conftest import call_main
 from mlflow.tracking import MlflowClient
+from omegaconf import OmegaConf
 
 # Each study shrunk to a few one-epoch runs with two seeds (model-based ones run for seed 0 only).
 # dvl_only is left out on purpose: a study=all report must skip a study without runs.
@@ -23,6 +25,7 @@ STUDIES = {
     "beyond": ["model=ls,kf,deeponet", "variant=I,III", "split=S1,S2"],
 }
 METRICS = ["vrmse", "vmae", "r2", "vaf"]
+SPLITS = Path(__file__).resolve().parents[1] / "conf" / "split"
 
 
 @pytest.fixture(scope="module")
@@ -192,6 +195,23 @@ def test_beyond_means_ratio_to_ls_and_validation_match_the_runs(store, report_al
             assert np.isnan(row["ratio_ls"]) and row["target_met"] == (row["vrmse_mean"] <= 0.085)
 
 
+def predictions(store, run_id: str, split: str, tmp_path) -> pd.DataFrame:
+    """A run's logged `<split>_predictions.csv`, indexed by (trajectory, t)."""
+    local = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=f"{split}_predictions.csv",
+                                                dst_path=str(tmp_path / split / run_id), tracking_uri=store["uri"])
+    return pd.read_csv(local).set_index(["trajectory", "t"]).sort_index()
+
+
+def vrmse_of_mean(frames: list[pd.DataFrame]) -> float:
+    """sqrt of the mean squared norm of (mean v_pred - v_true), from the frames' columns by hand."""
+    true, pred = [f"v_true_{x}" for x in "xyz"], [f"v_pred_{x}" for x in "xyz"]
+    first = frames[0]
+    assert all(f.index.equals(first.index) and np.array_equal(f[true].to_numpy(), first[true].to_numpy())
+               for f in frames)
+    error = np.mean([f[pred].to_numpy() for f in frames], axis=0) - first[true].to_numpy()
+    return float(np.sqrt(np.mean(np.sum(error**2, axis=1))))
+
+
 def test_beyond_ensemble_is_the_mean_of_its_members_predictions(store, report_all, tmp_path):
     table = beyond_table(report_all)
     ensembles = table[table["kind"] == "ensemble"].set_index(["variant", "split"])
@@ -199,19 +219,23 @@ def test_beyond_ensemble_is_the_mean_of_its_members_predictions(store, report_al
     assert set(ensembles["estimator"]) == {"DVL-DeepONet-I ensemble (2)", "DVL-DeepONet-III ensemble (2)"}
     runs = study_runs(store, "beyond")
     for (variant, split), members in runs[runs["model"] == "deeponet"].groupby(["variant", "split"]):
-        frames = [pd.read_csv(mlflow.artifacts.download_artifacts(
-            run_id=r, artifact_path="test_predictions.csv", dst_path=str(tmp_path / r), tracking_uri=store["uri"]))
-            for r in members["run_id"]]
-        a, b = (f.set_index(["trajectory", "t"]).sort_index() for f in frames)
-        true = [f"v_true_{x}" for x in "xyz"]
-        pred = [f"v_pred_{x}" for x in "xyz"]
-        assert a.index.equals(b.index) and np.array_equal(a[true].to_numpy(), b[true].to_numpy())
-        error = (a[pred].to_numpy() + b[pred].to_numpy()) / 2 - a[true].to_numpy()
-        expected = np.sqrt(np.mean(np.sum(error**2, axis=1)))
         row = ensembles.loc[variant, split]
-        assert row["n"] == 2 and row["vrmse_mean"] == pytest.approx(expected, rel=1e-9)
+        test = [predictions(store, r, "test", tmp_path) for r in members["run_id"]]
+        val = [predictions(store, r, "val", tmp_path) for r in members["run_id"]]
+        assert row["n"] == 2 and row["vrmse_mean"] == pytest.approx(vrmse_of_mean(test), rel=1e-9)
+        assert row["val_vrmse_mean"] == pytest.approx(vrmse_of_mean(val), rel=1e-9)
+        assert set(val[0].index.get_level_values("trajectory")) == set(OmegaConf.load(SPLITS / f"{split}.yaml").val)
     md = (report_all[0] / "beyond" / "table.md").read_text()
     assert "DVL-DeepONet-I ensemble (2)" in md and "(ensemble of 2)" in md
+
+
+def test_validation_predictions_are_the_kept_checkpoints(store, tmp_path):
+    """Each run's val_predictions.csv scores the val/vrmse of the checkpoint it kept (its minimum)."""
+    runs = study_runs(store, "beyond")
+    client = MlflowClient(store["uri"])
+    for run_id in runs["run_id"]:
+        kept = min(m.value for m in client.get_metric_history(run_id, "val/vrmse"))
+        assert vrmse_of_mean([predictions(store, run_id, "val", tmp_path)]) == pytest.approx(kept, rel=1e-5)
 
 
 def test_beyond_ls_is_undefined_under_iii(report_all):
@@ -230,7 +254,7 @@ def test_beyond_ls_is_undefined_under_iii(report_all):
     assert (folder / "fig_beyond.png").stat().st_size > 0
 
 
-def test_beyond_names_the_validation_pick_and_the_targets(store, report_all):
+def test_beyond_names_the_validation_pick_and_the_targets(store, report_all, tmp_path):
     text = (report_all[0] / "beyond" / "table.md").read_text()
     assert "Validation VRMSE per split (model selection uses these only)" in text
     assert "target ≤ 0.55 × LS on every split" in text and "target ≤ 0.085 m/s on every split" in text
@@ -238,9 +262,13 @@ def test_beyond_names_the_validation_pick_and_the_targets(store, report_all):
     runs = study_runs(store, "beyond")
     client = MlflowClient(store["uri"])
     runs["val_min"] = [min(m.value for m in client.get_metric_history(r, "val/vrmse")) for r in runs["run_id"]]
-    names = {"ls": "Classical LS", "kf": "Kalman filter", "deeponet": "DVL-DeepONet-{}"}
+    names = {"ls": "Classical LS", "kf": "Kalman filter", "deeponet": "DVL-DeepONet-{}",
+             "ensemble": "DVL-DeepONet-{} ensemble (2)"}
     for variant, rows in runs.groupby("variant"):
         score = rows.groupby(["model", "split"])["val_min"].mean().groupby("model").mean()
+        members = rows[rows["model"] == "deeponet"].groupby("split")["run_id"]
+        score["ensemble"] = np.mean([vrmse_of_mean([predictions(store, r, "val", tmp_path) for r in ids])
+                                     for _, ids in members])
         best = names[score.idxmin()].format(variant)
         line = next(line for line in text.splitlines() if line.startswith(f"Scenario {variant},"))
         assert f"Chosen on validation: {best} (mean validation VRMSE over the splits {score.min():.3f})" in line
