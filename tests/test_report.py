@@ -17,7 +17,7 @@ from omegaconf import OmegaConf
 # Each study shrunk to a few one-epoch runs with two seeds (model-based ones run for seed 0 only).
 # dvl_only is left out on purpose: a study=all report must skip a study without runs.
 STUDIES = {
-    "noise_resilient": ["model=ls,deeponet"],
+    "noise_resilient": ["model=ls,kf,deeponet"],
     "beam_recovery": ["model=elc,deeponet"],
     "window_ablation": ["data.window=2,4"],
     "cross_validation": ["model=ls,deeponet", "split=S1,S2"],
@@ -94,9 +94,11 @@ def test_every_table_and_figure_is_written(report_all):
 def test_table3_means_and_gain_match_the_runs(store, report_all):
     table = pd.read_csv(report_all[0] / "noise_resilient" / "table.csv").set_index("model")
     runs = study_runs(store, "noise_resilient")
-    assert set(table.index) == {"ls", "deeponet"}  # the command line shrank the sweep's model axis
-    assert table.loc["ls", "n"] == 1 and table.loc["deeponet", "n"] == 2
+    assert set(table.index) == {"ls", "kf", "deeponet"}  # the command line shrank the sweep's model axis
+    assert list(table.index) == ["ls", "kf", "deeponet"]  # the paper's order, the Kalman filter after LS
+    assert table.loc["ls", "n"] == table.loc["kf", "n"] == 1 and table.loc["deeponet", "n"] == 2
     assert table.loc["ls", "vrmse_std"] == 0.0  # one model-based run, shown as it is
+    assert np.isnan(table.loc["kf", "vrmse_paper"])  # not in the paper
     for model, rows in runs.groupby("model"):
         for metric in METRICS:
             assert table.loc[model, f"{metric}_mean"] == pytest.approx(rows[metric].mean(), rel=1e-9)

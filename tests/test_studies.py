@@ -8,12 +8,12 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from mlflow.tracking import MlflowClient
 
 STUDIES = {  # study: (jobs for 3 seeds, variant, models)
-    "noise_resilient": (12, "I", {"ls", "cnn", "beamsnet_v1", "deeponet"}),
-    "dvl_only": (12, "II", {"ls", "cnn", "beamsnet_v2", "deeponet"}),
-    "beam_recovery": (12, "III", {"elc", "elc_last_velocity", "missbeamnet", "deeponet"}),
+    "noise_resilient": (15, "I", {"ls", "kf", "cnn", "beamsnet_v1", "deeponet"}),
+    "dvl_only": (15, "II", {"ls", "kf", "cnn", "beamsnet_v2", "deeponet"}),
+    "beam_recovery": (15, "III", {"elc", "elc_last_velocity", "kf", "missbeamnet", "deeponet"}),
     "window_ablation": (30, "I", {"deeponet"}),
-    "cross_validation": (27, "I", {"ls", "beamsnet_v1", "deeponet"}),
-    "beyond": (135, "I", {"ls", "kf", "deeponet", "deeponet_ls", "deeponet_kf"}),  # I, II, III swept
+    "cross_validation": (36, "I", {"ls", "kf", "beamsnet_v1", "deeponet"}),
+    "beyond": (162, "I", {"ls", "kf", "deeponet", "deeponet_ls", "deeponet_kf", "deeponet_kf_aug"}),  # I-III swept
 }
 
 

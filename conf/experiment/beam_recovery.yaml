@@ -1,6 +1,7 @@
 # @package _global_
 # Paper Table 5, beam measurement recovery: IMU + partial beams (variant III) on split S1.
-# LS is undefined at epochs with fewer than three beams, so it has no row here.
+# LS is undefined at epochs with fewer than three beams, so it has no row here; the Kalman filter (not in
+# the paper) serves any number of beams.
 #   python -m dvl_deeponet.run -m experiment=beam_recovery [seeds=5]
 defaults:
   - override /variant: III
@@ -10,5 +11,5 @@ study: beam_recovery
 hydra:
   sweeper:
     params:
-      model: elc,elc_last_velocity,missbeamnet,deeponet
+      model: elc,elc_last_velocity,kf,missbeamnet,deeponet
       seed: range(0,${seeds})

@@ -1,5 +1,6 @@
 # @package _global_
 # Paper Table 7, three-fold cross-validation of the noise-resilient scenario (variant I) on S1, S2, S3.
+# The Kalman filter (model=kf) is a row the paper does not have.
 #   python -m dvl_deeponet.run -m experiment=cross_validation [seeds=5]
 defaults:
   - override /variant: I
@@ -8,6 +9,6 @@ study: cross_validation
 hydra:
   sweeper:
     params:
-      model: ls,beamsnet_v1,deeponet
+      model: ls,kf,beamsnet_v1,deeponet
       split: S1,S2,S3
       seed: range(0,${seeds})

@@ -1,5 +1,6 @@
 # @package _global_
 # Paper Table 4, DVL-only learning: four noisy beams, no IMU (variant II) on split S1.
+# The Kalman filter (model=kf) is a row the paper does not have.
 #   python -m dvl_deeponet.run -m experiment=dvl_only [seeds=5]
 defaults:
   - override /variant: II
@@ -9,5 +10,5 @@ study: dvl_only
 hydra:
   sweeper:
     params:
-      model: ls,cnn,beamsnet_v2,deeponet
+      model: ls,kf,cnn,beamsnet_v2,deeponet
       seed: range(0,${seeds})

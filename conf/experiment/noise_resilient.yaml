@@ -1,5 +1,6 @@
 # @package _global_
 # Paper Table 3, noise-resilient estimation: IMU + noisy DVL (variant I) on split S1.
+# The Kalman filter (model=kf) is a row the paper does not have.
 #   python -m dvl_deeponet.run -m experiment=noise_resilient [seeds=5]
 defaults:
   - override /variant: I
@@ -9,5 +10,5 @@ study: noise_resilient
 hydra:
   sweeper:
     params:
-      model: ls,cnn,beamsnet_v1,deeponet
+      model: ls,kf,cnn,beamsnet_v1,deeponet
       seed: range(0,${seeds})
