@@ -1,6 +1,7 @@
 """From a trained run to the vehicle: load a run's estimator, predict whole trajectories or one DVL epoch at a time.
 
     trained = TrainedEstimator.from_run("3f2c...", tracking_uri="sqlite:///mlflow.db")
+    ensemble = TrainedEstimator.from_runs(["3f2c...", "9a1b..."])    # a seed ensemble: mean of the runs
     frame = trained.predict_trajectory(load_trajectory(root, 4))      # every epoch of a recorded trajectory
     stream = trained.stream()                                         # on the vehicle, one epoch at a time
     v_hat = stream.step(t, beams, imu)                                # beams (4,) m/s, NaN = missing beam
@@ -16,7 +17,7 @@ stream fed a trajectory epoch by epoch returns the batch predictions.
 from __future__ import annotations
 
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from urllib.parse import urlparse
 
@@ -29,6 +30,7 @@ from .data.akit import IMU_RAW_SAMPLES, Trajectory
 from .data.datamodule import Batch, Normalizer, branch_channels, epoch_inputs
 from .errors import ConfigError
 from .models.base import Estimator
+from .models.ensemble import SeedEnsemble
 from .physics import NoiseModel, beam_matrix, trajectory_rng
 
 CHECKPOINT_PREFIX = "estimator."  # VelocityModule keeps the estimator under this attribute
@@ -73,6 +75,15 @@ def default_config_path(checkpoint: Path) -> Path:
             return path
     raise ConfigError(f"ckpt={checkpoint}: no config found at {' or '.join(map(str, candidates))}; "
                       "pass the run's config.yaml (config=...)")
+
+
+def config_difference(a: DictConfig, b: DictConfig) -> str:
+    """The first config key (dotted) whose values differ, ignoring the seed and the run's name; '' if none."""
+    flat = [pd.json_normalize(OmegaConf.to_container(c), sep=".").iloc[0].to_dict() for c in (a, b)]
+    ignored = {"seed", "logger.run_name"}
+    keys = sorted((set(flat[0]) | set(flat[1])) - ignored)
+    return next((f"{k}={flat[0].get(k)!r} against {flat[1].get(k)!r}" for k in keys
+                 if str(flat[0].get(k)) != str(flat[1].get(k))), "")
 
 
 def check_store(uri: str) -> None:
@@ -146,6 +157,27 @@ class TrainedEstimator:
                 checkpoint = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=best[-1],
                                                                  dst_path=tmp, tracking_uri=uri)
             return cls.from_config(config, checkpoint, run_id=run_id)
+
+    @classmethod
+    def from_runs(cls, run_ids: Sequence[str], tracking_uri: str | None = None) -> TrainedEstimator:
+        """The seed ensemble of several runs (models.ensemble.SeedEnsemble); one run id gives that run alone.
+
+        The runs must be one estimator in one setting: configs equal up to the seed, equal normalizers.
+        """
+        members = [cls.from_run(run_id, tracking_uri) for run_id in run_ids]
+        if len(members) == 1:
+            return members[0]
+        first = members[0]
+        for run_id, member in zip(run_ids[1:], members[1:], strict=True):
+            differs = config_difference(first.config, member.config)
+            if differs or first.normalizer.state_dict() != member.normalizer.state_dict():
+                raise ConfigError(f"run_id={run_id}: cannot join an ensemble with run {run_ids[0]}: "
+                                  f"{differs or 'other normalization statistics'} (members may differ only "
+                                  "in the seed)")
+        estimator = SeedEnsemble([m.estimator for m in members])
+        trained = cls(estimator, first.normalizer, first.config, run_id=",".join(run_ids))
+        trained.name = f"{first.name} + {len(members) - 1} more seeds (ensemble)"
+        return trained
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, config: str | Path | DictConfig | None = None) -> TrainedEstimator:

@@ -1,6 +1,7 @@
 """Predict velocities of recorded trajectories with a trained run; one CSV, metrics against the DVL file.
 
     python -m dvl_deeponet.predict run_id=<id> input=<folder> output=<csv> [tracking_uri=...]
+    python -m dvl_deeponet.predict run_id=<id>,<id>,... input=<folder> output=<csv>   # a seed ensemble
     python -m dvl_deeponet.predict ckpt=<path> [config=<config.yaml>] input=<folder> output=<csv>
     python -m dvl_deeponet.predict run_id=<id> input=<folder> output=<csv> cache_dir=<dir>
 
@@ -62,9 +63,10 @@ def trajectory_ids(folder: Path) -> list[int]:
 
 
 def load_trained(args: dict[str, str]) -> TrainedEstimator:
-    """The estimator named by run_id= (MLflow) or ckpt= (a Lightning checkpoint, config= optional)."""
+    """The estimator named by run_id= (MLflow; several, comma-separated: their seed ensemble) or ckpt= (a
+    Lightning checkpoint, config= optional)."""
     if args.get("run_id"):
-        return TrainedEstimator.from_run(args["run_id"], args.get("tracking_uri") or None)
+        return TrainedEstimator.from_runs(args["run_id"].split(","), args.get("tracking_uri") or None)
     return TrainedEstimator.from_checkpoint(args["ckpt"], args.get("config") or None)
 
 

@@ -47,7 +47,8 @@ NAMES = {
     "deeponet-kf-aug": "DeepONet on KF (residual), fresh noise",
 }
 # Row order of the paper's tables (the Kalman filter, not in the paper, after LS); DVL-DeepONet last.
-ORDER = ["ls", "kf", "cnn", "beamsnet_v1", "beamsnet_v2", "elc-zero_sway", "elc-last_velocity", "missbeamnet", "deeponet"]
+ORDER = ["ls", "kf", "cnn", "beamsnet_v1", "beamsnet_v2", "elc-zero_sway", "elc-last_velocity", "missbeamnet",
+         "deeponet"]
 METRICS = {"vrmse": "VRMSE", "vmae": "VMAE", "r2": "Mean R²", "vaf": "VAF (%)"}
 DIGITS = {"vrmse": 3, "vmae": 3, "r2": 3, "vaf": 1, "rmse_x": 3, "rmse_y": 3, "rmse_z": 3, "val_vrmse": 3}
 

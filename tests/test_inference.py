@@ -145,6 +145,47 @@ def test_from_run_with_a_missing_run_id(store):
         TrainedEstimator.from_run("0123456789abcdef", f"sqlite:///{Path(uri[10:]).parent}/missing.db")
 
 
+@pytest.fixture(scope="module")
+def second_seed(store, akit_root, parse_cache):
+    """The run id of DeepONet-I with seed 1 in the same store: a seed ensemble with runs['I']."""
+    uri, _, tmp = store
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(tmp)
+        assert call_main(["dvl_deeponet.run", f"data.root={akit_root}", f"data.cache_dir={parse_cache}",
+                          f"logger.tracking_uri={uri}", f"hydra.run.dir={tmp}/I-seed1", "trainer.max_epochs=1",
+                          "trainer.enable_progress_bar=false", "variant=I", "seed=1"]) == 0
+    client = MlflowClient(uri)
+    [run] = client.search_runs([e.experiment_id for e in client.search_experiments()],
+                               order_by=["attributes.start_time DESC"], max_results=1)
+    return run.info.run_id
+
+
+def test_seed_ensemble_is_the_mean_of_its_members(store, trained, trajectories, second_seed, akit_root, parse_cache,
+                                                  tmp_path, capsys, monkeypatch):
+    uri, runs, _ = store
+    ensemble = TrainedEstimator.from_runs([runs["I"], second_seed], uri)
+    alone = TrainedEstimator.from_run(second_seed, uri)
+    traj = trajectories[4]
+    members = [trained["I"].predict_trajectory(traj), alone.predict_trajectory(traj)]
+    assert not np.allclose(members[0][V_PRED], members[1][V_PRED])  # two seeds, two estimators
+    frame = ensemble.predict_trajectory(traj)
+    np.testing.assert_allclose(frame[V_PRED], (members[0][V_PRED] + members[1][V_PRED]) / 2, rtol=1e-6, atol=1e-7)
+    stream = ensemble.stream()
+    for k, (t, beams, imu) in enumerate(ensemble.replay(traj)):
+        v_hat = stream.step(t, beams, imu)
+        if k == 30:
+            break
+    np.testing.assert_allclose(v_hat, frame.loc[30, V_PRED].to_numpy(dtype=float), **STREAM_TOL)
+    with pytest.raises(ConfigError, match=f"run_id={runs['III']}: cannot join an ensemble .*differ only in the seed"):
+        TrainedEstimator.from_runs([runs["I"], runs["III"]], uri)
+    monkeypatch.setenv("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
+    output = tmp_path / "ensemble.csv"
+    code = predict.main([f"run_id={runs['I']},{second_seed}", f"tracking_uri={uri}", f"output={output}",
+                         f"input={akit_folder(tmp_path, akit_root, (4,))}", f"cache_dir={parse_cache}"])
+    assert code == 0 and "(ensemble)" in capsys.readouterr().out
+    np.testing.assert_allclose(pd.read_csv(output)[V_PRED], frame[V_PRED], rtol=0, atol=2e-6)
+
+
 def test_from_checkpoint_beside_its_config_and_in_the_hydra_folder(store, trained, trajectories, tmp_path):
     uri, runs, tmp = store
     expected = trained["I"].predict_trajectory(trajectories[5])

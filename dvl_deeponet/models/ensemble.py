@@ -1,0 +1,27 @@
+"""Seed ensemble: several trained members of one estimator, averaged."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+from .base import Estimator
+
+
+class SeedEnsemble(Estimator):
+    """v_hat = (1/N) sum_n v_hat_n: the mean of N members that differ only in their training seed.
+
+    The members share the inputs (normalizer, window, noise model: they come from the training
+    trajectories and the noise seed, not the training seed), so one batch serves them all.
+    """
+
+    def __init__(self, members: Sequence[Estimator]):
+        super().__init__()
+        self.members = nn.ModuleList(members)
+        self.variants = tuple(v for v in members[0].variants if all(v in m.variants for m in members))
+        self.name = f"{members[0].name} ensemble of {len(members)}"
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        return torch.stack([member(batch) for member in self.members]).mean(dim=0)
