@@ -27,11 +27,11 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from .data.akit import IMU_RAW_SAMPLES, Trajectory
-from .data.datamodule import Batch, Normalizer, branch_channels, epoch_inputs
+from .data.datamodule import Batch, Normalizer, branch_channels, epoch_inputs, input_settings
 from .errors import ConfigError
 from .models.base import Estimator
 from .models.ensemble import SeedEnsemble
-from .physics import NoiseModel, beam_matrix, trajectory_rng
+from .physics import beam_matrix, trajectory_rng
 
 CHECKPOINT_PREFIX = "estimator."  # VelocityModule keeps the estimator under this attribute
 
@@ -116,12 +116,10 @@ class TrainedEstimator:
         self.use_imu = bool(data.use_imu)  # what the data module was built with (= variant.use_imu)
         self.partial_beams = bool(data.partial_beams)
         self.H = beam_matrix(data.beam_angle_deg, list(data.azimuths_deg)).numpy()
-        noise = dict(OmegaConf.to_container(data.noise, resolve=True))
-        self.noise_seed = int(noise.pop("seed", 0))
-        noise.pop("resample_train", None)  # training-only: the test inputs never change
-        self.noise = NoiseModel(**noise)
-        outage = data.get("outage")
-        self.outage = dict(every=2, max_missing=2) | (dict(OmegaConf.to_container(outage)) if outage else {})
+        # resample_train is training-only: the inputs of validation, test and inference never change.
+        self.noise, self.noise_seed, _, self.outage = input_settings(
+            OmegaConf.to_container(data.noise, resolve=True),
+            OmegaConf.to_container(data.outage) if data.get("outage") else None)
 
     # --- loading -------------------------------------------------------------------------------------
 

@@ -140,6 +140,14 @@ class TensorBatches:
             yield {k: v[rows] for k, v in samples.items()}
 
 
+def input_settings(noise: dict | None, outage: dict | None) -> tuple[NoiseModel, int, bool, dict]:
+    """data.noise and data.outage -> (noise model, noise seed, resample_train, outage every/max_missing)."""
+    noise = dict(noise or {})
+    seed = int(noise.pop("seed", 0))
+    resample_train = bool(noise.pop("resample_train", False))
+    return NoiseModel(**noise), seed, resample_train, dict(every=2, max_missing=2) | dict(outage or {})
+
+
 class AkitDataModule(L.LightningDataModule):
     """Windowed IMU/DVL tensors of one cross-validation split of A-KIT (paper section 4.1, Table 6)."""
 
@@ -164,11 +172,7 @@ class AkitDataModule(L.LightningDataModule):
         seed: int = 0,
     ):
         super().__init__()
-        noise = dict(noise or {})
-        self.noise_seed = int(noise.pop("seed", 0))
-        self.resample_train = bool(noise.pop("resample_train", False))
-        self.noise = NoiseModel(**noise)
-        self.outage = dict(every=2, max_missing=2) | dict(outage or {})
+        self.noise, self.noise_seed, self.resample_train, self.outage = input_settings(noise, outage)
         self.split = {name: [int(i) for i in split[name]] for name in ("train", "val", "test")}
         self.root = root
         self.window = int(window)
