@@ -45,6 +45,7 @@ NAMES = {
     "elc-zero_sway": "ELC (zero sway)", "elc-last_velocity": "ELC (last velocity)", "missbeamnet": "MissBeamNet",
     "kf": "Kalman filter", "deeponet-ls": "DeepONet on LS (residual)", "deeponet-kf": "DeepONet on KF (residual)",
     "deeponet-kf-aug": "DeepONet on KF (residual), fresh noise",
+    "cnn-kf-aug": "Vanilla-CNN on KF (residual), fresh noise",
 }
 # Row order of the paper's tables (the Kalman filter, not in the paper, after LS); DVL-DeepONet last.
 ORDER = ["ls", "kf", "cnn", "beamsnet_v1", "beamsnet_v2", "elc-zero_sway", "elc-last_velocity", "missbeamnet",
@@ -81,7 +82,7 @@ CV_TEST = {"S1": (4, 5), "S2": (2, 3), "S3": (9, 10)}  # Table 6, the test traje
 CONFIG_TAGS = ["pretrained", "frozen", "clip"]
 # Beyond the paper: row order, scenarios, splits, and the targets per scenario: the test VRMSE
 # against the LS of the same variant and split, or in m/s where LS is undefined (variant III).
-BEYOND_ORDER = ["ls", "kf", "deeponet", "deeponet-ls", "deeponet-kf", "deeponet-kf-aug"]
+BEYOND_ORDER = ["ls", "kf", "deeponet", "deeponet-ls", "deeponet-kf", "deeponet-kf-aug", "cnn-kf-aug"]
 SCENARIOS = ["I", "II", "III"]
 SPLITS = ["S1", "S2", "S3"]
 TARGETS = {"I": ("ratio", 0.55), "II": ("ratio", 0.60), "III": ("vrmse", 0.085)}

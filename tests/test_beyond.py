@@ -36,10 +36,12 @@ def test_kalman_filter_run_is_tuned_on_validation_and_logs_its_choice(run_cli):
 
 
 def test_beyond_study_skips_what_an_estimator_cannot_serve(run_cli, capsys):
-    code, uri = run_cli("-m", "experiment=beyond", "seeds=1", "variant=III", "split=S1", "model=ls,deeponet_kf",
-                        epochs=1)
+    code, uri = run_cli("-m", "experiment=beyond", "seeds=1", "variant=III", "split=S1",
+                        "model=ls,deeponet_kf,cnn_kf_aug", epochs=1)
     assert code == 0
     assert "III-ls-S1-W2-s0: skipped, model=ls cannot serve variant=III" in capsys.readouterr().out
     client = MlflowClient(uri)
-    [run] = client.search_runs([e.experiment_id for e in client.search_experiments()])
-    assert run.info.run_name == "III-deeponet-kf-S1-W10-s0" and run.data.tags["study"] == "beyond"
+    runs = client.search_runs([e.experiment_id for e in client.search_experiments()])
+    # Vanilla-CNN serves III in residual form on the Kalman filter, which takes any number of beams.
+    assert {r.info.run_name for r in runs} == {"III-deeponet-kf-S1-W10-s0", "III-cnn-kf-aug-S1-W10-s0"}
+    assert {r.data.tags["study"] for r in runs} == {"beyond"}

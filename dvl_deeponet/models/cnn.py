@@ -16,10 +16,9 @@ class VanillaCNN(Estimator):
 
     It isolates what the operator structure (the tau trunk and the product) and the LS constraint add;
     the head keeps DeepONet's 128-64-3 SiLU layers so that the two differ only in those.
-    Serves the IMU + DVL (I) and DVL-only (II) scenarios, as in the paper.
+    Serves the IMU + DVL (I) and DVL-only (II) scenarios, as in the paper, unless `variants` says more.
     """
 
-    variants = ("I", "II")
     name = "cnn"
 
     def __init__(
@@ -30,13 +29,15 @@ class VanillaCNN(Estimator):
         kernel_size: int = 3,
         p: int = 128,
         head_hidden: Sequence[int] = (128, 64),
+        variants: Sequence[str] = ("I", "II"),
     ):
         super().__init__()
+        self.variants = tuple(variants)  # the paper's rows; a residual on the Kalman filter serves III too
         self.branch = Branch(in_channels, window, tuple(branch_channels), kernel_size, p)
         self.head = mlp((p, *head_hidden, 3), nn.SiLU, last_activation=False)
 
     def why_not(self, variant: str) -> str:
-        return "the paper compares it in the full-beam scenarios only"
+        return "the paper compares it in the full-beam scenarios only; estimator.variants widens it"
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         return self.head(self.branch(batch["branch"]))
