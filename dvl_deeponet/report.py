@@ -257,7 +257,7 @@ def beyond_label(row: pd.Series, table: pd.DataFrame) -> str:
     return label(row, table[table["variant"] == row["variant"]], keys)
 
 
-def ensemble_vrmse(members: dict[str, pd.DataFrame], split: str = "test") -> tuple[float, str]:
+def ensemble_vrmse(members: dict[str, pd.DataFrame], subset: str = "test") -> tuple[float, str]:
     """VRMSE (metrics.VRMSE) of the members' mean v_pred per (trajectory, t); (nan, why) if they do not align.
 
     Every member must hold the same rows: identical (trajectory, t, v_true), each (trajectory, t) once.
@@ -266,33 +266,33 @@ def ensemble_vrmse(members: dict[str, pd.DataFrame], split: str = "test") -> tup
     frames = [f.sort_values(["trajectory", "t"]).reset_index(drop=True) for f in members.values()]
     first = frames[0]
     if first.duplicated(["trajectory", "t"]).any():
-        return np.nan, f"a (trajectory, t) appears twice in the {split} predictions"
+        return np.nan, f"a (trajectory, t) appears twice in the {subset} predictions"
     for seed, frame in zip(list(members)[1:], frames[1:], strict=True):
         if not frame[keys].equals(first[keys]):
-            return np.nan, (f"seed {seed} has other {split} rows (trajectory, t, v_true) than seed "
-                            f"{list(members)[0]}: not the same {split} epochs")
+            return np.nan, (f"seed {seed} has other {subset} rows (trajectory, t, v_true) than seed "
+                            f"{list(members)[0]}: not the same {subset} epochs")
     mean = np.mean([f[PRED].to_numpy(dtype=np.float64) for f in frames], axis=0)
     metric = VRMSE()
     metric.update(torch.tensor(mean), torch.tensor(first[TRUE].to_numpy(dtype=np.float64)))
     return float(metric.compute()), ""
 
 
-def member_predictions(members: pd.DataFrame, split: str, logged: str, name: str, tmp: str,
+def member_predictions(members: pd.DataFrame, subset: str, logged: str, name: str, tmp: str,
                        cfg: DictConfig) -> tuple[dict[int, pd.DataFrame], list[str]]:
-    """Each member's `<split>_predictions.csv` by seed, checked against the metric the run logged."""
+    """Each member's `<subset>_predictions.csv` (test or val) by seed, checked against the metric the run logged."""
     predictions, notes = {}, []
     for run_id, seed, value in zip(members["run_id"], members["seed"], members[logged], strict=True):
         try:
             local = mlflow.artifacts.download_artifacts(
-                run_id=run_id, artifact_path=f"{split}_predictions.csv", dst_path=f"{tmp}/{run_id}",
+                run_id=run_id, artifact_path=f"{subset}_predictions.csv", dst_path=f"{tmp}/{run_id}",
                 tracking_uri=cfg.tracking_uri)
         except (OSError, MlflowException):
-            notes.append(f"{name} seed {seed}: no {split}_predictions.csv, left out of the {split} ensemble.")
+            notes.append(f"{name} seed {seed}: no {subset}_predictions.csv, left out of the {subset} ensemble.")
             continue
         predictions[seed] = pd.read_csv(local)
-        alone, _ = ensemble_vrmse({seed: predictions[seed]}, split)
+        alone, _ = ensemble_vrmse({seed: predictions[seed]}, subset)
         if not np.isclose(alone, value, rtol=1e-5, atol=1e-7):
-            notes.append(f"{name} seed {seed}: its {split} predictions give VRMSE {alone:.6f}, the run logged "
+            notes.append(f"{name} seed {seed}: its {subset} predictions give VRMSE {alone:.6f}, the run logged "
                          f"{value:.6f}.")
     return predictions, notes
 
@@ -312,17 +312,17 @@ def ensemble_rows(runs: pd.DataFrame, table: pd.DataFrame, cfg: DictConfig) -> t
             row = pd.Series(dict(zip(keys, group, strict=True)))
             name = f"{beyond_label(row, table)} {row['split']}"
             scores = {}
-            for split, logged in (("test", "metrics.test/vrmse"), ("val", "val_vrmse")):
-                predictions, missing = member_predictions(members, split, logged, name, tmp, cfg)
+            for subset, logged in (("test", "metrics.test/vrmse"), ("val", "val_vrmse")):
+                predictions, missing = member_predictions(members, subset, logged, name, tmp, cfg)
                 notes += missing
-                if split == "test":
+                if subset == "test":
                     seeds = sorted(predictions)
                 elif sorted(predictions) != seeds:
                     continue  # validation predictions of other members than on test: no validation score
-                value, why = ensemble_vrmse(predictions, split) if len(predictions) >= 2 else (np.nan, "")
+                value, why = ensemble_vrmse(predictions, subset) if len(predictions) >= 2 else (np.nan, "")
                 if why:
-                    notes.append(f"{name}: no {split} ensemble, {why}.")
-                scores[split] = value
+                    notes.append(f"{name}: no {subset} ensemble, {why}.")
+                scores[subset] = value
             if np.isnan(scores["test"]):
                 continue
             rows.append({**row, "base": beyond_label(row, table), "kind": "ensemble", "n": len(seeds),
@@ -405,7 +405,7 @@ def beyond_display(table: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
                 cells[f"{split} test VRMSE"] = cells[f"{split} ÷ LS"] = "--"
                 continue
             if row["kind"] == "ensemble":
-                cells[f"{split} test VRMSE"] = f"{ensemble_cell(row, 'vrmse')}"
+                cells[f"{split} test VRMSE"] = ensemble_cell(row, "vrmse")
             else:
                 cells[f"{split} test VRMSE"] = f"{mean_std(row, 'vrmse')} ({int(row['n'])})"
             cells[f"{split} ÷ LS"] = ("undefined (no LS)" if variant == "III" else
