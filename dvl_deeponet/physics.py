@@ -27,16 +27,18 @@ def least_squares(y: torch.Tensor, H: torch.Tensor) -> torch.Tensor:
     return y @ torch.linalg.pinv(H).to(y.dtype).T
 
 
+def normal_equations(y: torch.Tensor, mask: torch.Tensor, H: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(H^T M H, H^T M y) per sample of y, mask (B, 4): the available beams' information (eq. 13-14)."""
+    return torch.einsum("bi,ij,ik->bjk", mask, H, H), torch.einsum("bi,ij,bi->bj", mask, H, y)
+
+
 def reduced_least_squares(y: torch.Tensor, mask: torch.Tensor, H: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Reduced LS on the available beams (eq. 13-14): v = (H^T M H)^-1 H^T M y where rank(M H) = 3.
 
     Returns (v, defined); v is NaN where fewer than three beams are available (the problem is
     underdetermined, rank(H_p) < 3), and `defined` marks the epochs with a unique solution.
     """
-    H = H.to(y.dtype)
-    m = mask.to(y.dtype)
-    normal = torch.einsum("bi,ij,ik->bjk", m, H, H)  # H^T M H per sample
-    rhs = torch.einsum("bi,ij,bi->bj", m, H, y)  # H^T M y
+    normal, rhs = normal_equations(y, mask.to(y.dtype), H.to(y.dtype))
     defined = torch.linalg.matrix_rank(normal) == 3
     eye = torch.eye(3, dtype=y.dtype).expand_as(normal)
     safe = torch.where(defined[:, None, None], normal, eye)  # keep the solve finite where undefined

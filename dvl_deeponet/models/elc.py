@@ -7,7 +7,7 @@ from collections.abc import Sequence
 import torch
 
 from ..errors import ConfigError
-from ..physics import beam_matrix
+from ..physics import beam_matrix, least_squares
 from .base import Estimator
 
 ASSUMPTIONS = ("zero_sway", "last_velocity")
@@ -97,7 +97,7 @@ class ELC(Estimator):
 
     def velocity(self, y: torch.Tensor, mask: torch.Tensor, v_prev: torch.Tensor | None) -> torch.Tensor:
         """One epoch (float64): complete the missing beams with virtual ones, then LS (eq. 4)."""
-        v = self._complete(y, mask, v_prev) @ torch.linalg.pinv(self.beam_matrix.double()).T
+        v = least_squares(self._complete(y, mask, v_prev), self.beam_matrix.double())
         if self.clip is not None:
             v = torch.clamp(v, self.clip[0].to(v), self.clip[1].to(v))
         return v

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 import torch
 
 from ..errors import ConfigError
-from ..physics import beam_matrix
+from ..physics import beam_matrix, normal_equations
 from .base import Estimator
 
 
@@ -58,9 +58,9 @@ class KalmanFilter(Estimator):
         P = (self.prior_std**2 * eye).expand(b, 3, 3)
         for k in range(beams.shape[1]):
             prior_info = torch.linalg.inv(P + (q**2 * eye if k else 0 * eye))
-            info = prior_info + torch.einsum("bi,ij,ik->bjk", mask[:, k], H, H) / self.sigma**2
-            rhs = (prior_info @ v[..., None]).squeeze(-1) + torch.einsum("bi,ij,bi->bj", mask[:, k], H,
-                                                                           beams[:, k]) / self.sigma**2
+            normal, observed = normal_equations(beams[:, k], mask[:, k], H)
+            info = prior_info + normal / self.sigma**2
+            rhs = (prior_info @ v[..., None]).squeeze(-1) + observed / self.sigma**2
             P = torch.linalg.inv(info)
             v = (P @ rhs[..., None]).squeeze(-1)
         return v
