@@ -27,7 +27,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from .data.akit import IMU_RAW_SAMPLES, Trajectory
-from .data.datamodule import Batch, Normalizer, branch_channels, epoch_inputs, input_settings
+from .data.datamodule import Batch, Normalizer, epoch_inputs, input_settings, window_inputs
 from .errors import ConfigError
 from .models.base import Estimator
 from .models.ensemble import SeedEnsemble
@@ -233,17 +233,8 @@ class TrainedEstimator:
 
     def batch(self, inputs: dict[str, np.ndarray], rows: slice | None = None) -> Batch:
         """The batch contract for epochs `rows` of one trajectory, windows padded with epoch 0 (as make_samples)."""
-        n = len(inputs["t"])
-        idx = padded_window_indices(n, self.window)[rows or slice(None)]
-        k = idx[:, -1]
-        sample = {
-            "branch": self.normalizer.branch(branch_channels(inputs, self.use_imu))[idx],
-            "tau": self.normalizer.tau(inputs["t"][k])[:, None],
-            "beams": inputs["beams"][idx],
-            "mask": inputs["mask"][idx],
-            "imu_raw": inputs["imu_raw"][k],
-            "y": inputs["beams"][k],
-        }
+        idx = padded_window_indices(len(inputs["t"]), self.window)[rows or slice(None)]
+        sample = window_inputs(inputs, self.normalizer, idx, self.use_imu)
         return {name: torch.as_tensor(value, dtype=torch.float32) for name, value in sample.items()}
 
     @torch.inference_mode()

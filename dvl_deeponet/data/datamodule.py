@@ -78,6 +78,19 @@ class Normalizer:
         return {k: np.asarray(v).tolist() for k, v in vars(self).items()}
 
 
+def window_inputs(x: dict[str, np.ndarray], norm: Normalizer, idx: np.ndarray, use_imu: bool) -> dict[str, np.ndarray]:
+    """The inputs of the batch contract for the windows `idx` (S, W) of one trajectory's epoch inputs x."""
+    k = idx[:, -1]
+    return {
+        "branch": norm.branch(branch_channels(x, use_imu))[idx],
+        "tau": norm.tau(x["t"][k])[:, None],
+        "beams": x["beams"][idx],
+        "mask": x["mask"][idx],
+        "imu_raw": x["imu_raw"][k],
+        "y": x["beams"][k],
+    }
+
+
 def make_samples(
     inputs: dict[int, dict[str, np.ndarray]], norm: Normalizer, window: int, start: int, use_imu: bool
 ) -> Batch:
@@ -86,13 +99,7 @@ def make_samples(
     for traj_id, x in inputs.items():
         idx = window_indices(len(x["t"]), window, start)
         k = idx[:, -1]
-        sample = {
-            "branch": norm.branch(branch_channels(x, use_imu))[idx],
-            "tau": norm.tau(x["t"][k])[:, None],
-            "beams": x["beams"][idx],
-            "mask": x["mask"][idx],
-            "imu_raw": x["imu_raw"][k],
-            "y": x["beams"][k],
+        sample = window_inputs(x, norm, idx, use_imu) | {
             "y_full": x["y_full"][k],
             "v": x["v"][k],
             "t": x["t"][k],
