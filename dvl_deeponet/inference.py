@@ -32,6 +32,7 @@ from .errors import ConfigError
 from .models.base import Estimator
 from .models.ensemble import SeedEnsemble
 from .physics import beam_matrix, trajectory_rng
+from .predictions import prediction_table
 
 CHECKPOINT_PREFIX = "estimator."  # VelocityModule keeps the estimator under this attribute
 
@@ -244,14 +245,7 @@ class TrainedEstimator:
         n = len(inputs["t"])
         v_hat = torch.cat([self.forward(self.batch(inputs, slice(i, i + batch_size)))
                            for i in range(0, n, batch_size)]).numpy()
-        frame = pd.DataFrame({"trajectory": np.full(n, traj.id), "t": inputs["t"]})
-        for i, a in enumerate("xyz"):
-            frame[f"v_true_{a}"] = inputs["v"][:, i]
-        for i, a in enumerate("xyz"):
-            frame[f"v_pred_{a}"] = v_hat[:, i]
-        for i in range(4):
-            frame[f"beam{i + 1}"] = inputs["mask"][:, i].astype(int)
-        return frame
+        return prediction_table(np.full(n, traj.id), inputs["t"], inputs["v"], v_hat, inputs["mask"])
 
     def forward(self, batch: Batch) -> torch.Tensor:
         """v_hat (B, 3) of an inference batch, which holds the inputs of the batch contract but no target."""

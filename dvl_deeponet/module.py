@@ -13,6 +13,7 @@ from .errors import ConfigError
 from .metrics import VRMSE, velocity_metrics
 from .models.base import Estimator
 from .physics import beam_matrix
+from .predictions import prediction_table
 
 
 def physics_loss(v_hat: torch.Tensor, y: torch.Tensor, mask: torch.Tensor, H: torch.Tensor) -> torch.Tensor:
@@ -114,17 +115,10 @@ class VelocityModule(L.LightningModule):
         self.predictions = []
 
     def predictions_frame(self, records: list[dict[str, torch.Tensor]] | None = None) -> pd.DataFrame:
-        """Predictions (the test ones by default): trajectory, t, v_true xyz, v_pred xyz and the current beam mask."""
+        """Predictions (the test ones by default) as the predictions table, with the current beam mask."""
         records = self.predictions if records is None else records
-        p = {k: torch.cat([b[k] for b in records]) for k in records[0]}
-        frame = pd.DataFrame({"trajectory": p["traj"].numpy(), "t": p["t"].numpy()})
-        for i, a in enumerate("xyz"):
-            frame[f"v_true_{a}"] = p["v"][:, i].numpy()
-        for i, a in enumerate("xyz"):
-            frame[f"v_pred_{a}"] = p["v_hat"][:, i].numpy()
-        for i in range(4):
-            frame[f"beam{i + 1}"] = p["mask"][:, -1, i].numpy().astype(int)
-        return frame
+        p = {k: torch.cat([b[k] for b in records]).numpy() for k in records[0]}
+        return prediction_table(p["traj"], p["t"], p["v"], p["v_hat"], p["mask"][:, -1])
 
     def configure_optimizers(self):
         factory = self.optimizer_factory or torch.optim.AdamW

@@ -9,10 +9,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from .predictions import PRED, TRUE  # noqa: E402
+
 
 def vae(frame: pd.DataFrame) -> np.ndarray:
     """VAE_i = ||v_hat(t_i) - v(t_i)||_2 (section 4.2) of each row of a predictions frame."""
-    err = frame[[f"v_pred_{a}" for a in "xyz"]].to_numpy() - frame[[f"v_true_{a}" for a in "xyz"]].to_numpy()
+    err = frame[PRED].to_numpy() - frame[TRUE].to_numpy()
     return np.linalg.norm(err, axis=1)
 
 

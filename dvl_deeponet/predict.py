@@ -27,6 +27,7 @@ from .data.akit import Trajectory, load_trajectory
 from .errors import ConfigError, DataError, UserError
 from .inference import TrainedEstimator
 from .metrics import VMAE, VRMSE
+from .predictions import PRED, TRUE
 
 TRAJECTORY_FOLDER = re.compile(r"Trajectory(\d+)")
 
@@ -77,8 +78,7 @@ def scores(frame: pd.DataFrame, eval_from: int) -> pd.DataFrame:
     for name, part in [*((f"T{i}", p) for i, p in scored.groupby("trajectory")), ("all", scored)]:
         if part.empty:
             continue
-        v_hat = torch.as_tensor(part[[f"v_pred_{a}" for a in "xyz"]].to_numpy())
-        v = torch.as_tensor(part[[f"v_true_{a}" for a in "xyz"]].to_numpy())
+        v_hat, v = torch.as_tensor(part[PRED].to_numpy()), torch.as_tensor(part[TRUE].to_numpy())
         row = {"epochs": len(part)}
         for key, metric in (("vrmse", VRMSE()), ("vmae", VMAE())):
             metric.update(v_hat, v)

@@ -1,0 +1,20 @@
+"""The predictions table: what every run logs (test_/val_predictions.csv) and `predict` writes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+TRUE = [f"v_true_{a}" for a in "xyz"]
+PRED = [f"v_pred_{a}" for a in "xyz"]
+BEAMS = [f"beam{i}" for i in range(1, 5)]
+
+
+def prediction_table(traj: np.ndarray, t: np.ndarray, v: np.ndarray, v_hat: np.ndarray,
+                     mask: np.ndarray) -> pd.DataFrame:
+    """One row per epoch: trajectory, t, v_true xyz, v_pred xyz (m/s) and the current beams' availability (1/0)."""
+    frame = pd.DataFrame({"trajectory": traj, "t": t})
+    for columns, values in ((TRUE, v), (PRED, v_hat), (BEAMS, mask.astype(int))):
+        for i, column in enumerate(columns):
+            frame[column] = values[:, i]
+    return frame
