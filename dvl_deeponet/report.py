@@ -27,6 +27,7 @@ from .data.akit import default_root, load_trajectories
 from .errors import DataError, UserError
 from .metrics import VRMSE
 from .plots import plt, vae  # plots selects the Agg backend
+from .predictions import PRED, TRUE
 from .tracking import git_commit
 
 STUDIES = ("noise_resilient", "dvl_only", "beam_recovery", "window_ablation", "cross_validation", "beyond")
@@ -87,7 +88,6 @@ SCENARIOS = ["I", "II", "III"]
 SPLITS = ["S1", "S2", "S3"]
 TARGETS = {"I": ("ratio", 0.55), "II": ("ratio", 0.60), "III": ("vrmse", 0.085)}
 NEEDS_LS = {"ls": LS_UNDEFINED, "deeponet-ls": f"a residual on LS, which is undefined here: {LS_UNDEFINED}"}
-TRUE, PRED = [f"v_true_{a}" for a in "xyz"], [f"v_pred_{a}" for a in "xyz"]
 
 
 # ---------------------------------------------------------------- runs
@@ -277,19 +277,26 @@ def ensemble_vrmse(members: dict[str, pd.DataFrame], subset: str = "test") -> tu
     return float(metric.compute()), ""
 
 
+def logged_predictions(run_id: str, subset: str, tmp: str, cfg: DictConfig) -> pd.DataFrame | None:
+    """A run's `<subset>_predictions.csv` (test or val) read from MLflow; None if the run has none."""
+    try:
+        local = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=f"{subset}_predictions.csv",
+                                                    dst_path=f"{tmp}/{subset}/{run_id}", tracking_uri=cfg.tracking_uri)
+    except (OSError, MlflowException):
+        return None
+    return pd.read_csv(local)
+
+
 def member_predictions(members: pd.DataFrame, subset: str, logged: str, name: str, tmp: str,
                        cfg: DictConfig) -> tuple[dict[int, pd.DataFrame], list[str]]:
     """Each member's `<subset>_predictions.csv` (test or val) by seed, checked against the metric the run logged."""
     predictions, notes = {}, []
     for run_id, seed, value in zip(members["run_id"], members["seed"], members[logged], strict=True):
-        try:
-            local = mlflow.artifacts.download_artifacts(
-                run_id=run_id, artifact_path=f"{subset}_predictions.csv", dst_path=f"{tmp}/{run_id}",
-                tracking_uri=cfg.tracking_uri)
-        except (OSError, MlflowException):
+        frame = logged_predictions(run_id, subset, tmp, cfg)
+        if frame is None:
             notes.append(f"{name} seed {seed}: no {subset}_predictions.csv, left out of the {subset} ensemble.")
             continue
-        predictions[seed] = pd.read_csv(local)
+        predictions[seed] = frame
         alone, _ = ensemble_vrmse({seed: predictions[seed]}, subset)
         if not np.isclose(alone, value, rtol=1e-5, atol=1e-7):
             notes.append(f"{name} seed {seed}: its {subset} predictions give VRMSE {alone:.6f}, the run logged "
@@ -634,13 +641,10 @@ def vae_figure(runs: pd.DataFrame, cfg: DictConfig, path: Path) -> Path | None:
     frames = []
     with tempfile.TemporaryDirectory() as tmp:
         for run_id, seed in zip(chosen["run_id"], chosen["tags.seed"], strict=True):
-            try:
-                local = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path="test_predictions.csv",
-                                                            dst_path=f"{tmp}/{run_id}", tracking_uri=cfg.tracking_uri)
-            except (OSError, MlflowException):
+            frame = logged_predictions(run_id, "test", tmp, cfg)
+            if frame is None:
                 print(f"note: run {run_id} has no test_predictions.csv; left out of Fig. 4")
                 continue
-            frame = pd.read_csv(local)
             frames.append(frame.assign(vae=vae(frame), seed=seed)[["trajectory", "t", "seed", "vae"]])
     if not frames:
         print("note: no DVL-DeepONet-I predictions to draw Fig. 4 from")
