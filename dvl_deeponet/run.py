@@ -116,8 +116,8 @@ def train_and_test(cfg: DictConfig) -> dict[str, float] | None:
         # The kept checkpoint's validation predictions: what a seed ensemble is selected on (report).
         validation = trainer.predict(module, dataloaders=datamodule.val_dataloader())
         logger.log_metrics({"time/run_s": time.perf_counter() - start})
-        log_test_artifacts(module.predictions_frame(), best.best_model_path or None,
-                           module.predictions_frame(validation))
+        log_test_artifacts(module.predictions_frame(), module.predictions_frame(validation),
+                           best.best_model_path or None)
         print_summary(results[0], logger)
     return results[0]
 

@@ -140,13 +140,11 @@ def open_run(cfg: DictConfig) -> Iterator[RunLogger]:
             logger.flush()  # every metric is in the store before the run is marked FINISHED or FAILED
 
 
-def log_test_artifacts(predictions: pd.DataFrame, best_checkpoint: str | None,
-                       validation: pd.DataFrame | None = None) -> None:
-    """Test (and validation) predictions CSV, a VAE-over-time figure per test trajectory and the best checkpoint."""
+def log_test_artifacts(predictions: pd.DataFrame, validation: pd.DataFrame, best_checkpoint: str | None) -> None:
+    """Test and validation predictions CSV, a VAE-over-time figure per test trajectory and the best checkpoint."""
     with tempfile.TemporaryDirectory() as tmp:
         for name, frame in (("test", predictions), ("val", validation)):
-            if frame is not None:
-                frame.to_csv(Path(tmp) / f"{name}_predictions.csv", index=False)
+            frame.to_csv(Path(tmp) / f"{name}_predictions.csv", index=False)
         mlflow.log_artifacts(tmp)
     for traj, rows in predictions.groupby("trajectory"):
         fig = vae_over_time(rows, f"Test trajectory {traj}: VAE over time ({mlflow.active_run().info.run_name})")
