@@ -38,7 +38,7 @@ except RuntimeError:  # already set by an earlier parallel call in this process
     pass
 
 from dvl_deeponet.data.akit import default_root, load_trajectory  # noqa: E402
-from dvl_deeponet.export import export, onnx_session, run_onnx  # noqa: E402
+from dvl_deeponet.export import as_tensors, export, onnx_session, run_onnx  # noqa: E402
 from dvl_deeponet.inference import TrainedEstimator  # noqa: E402
 
 # The data beside the repository, as the tests read it, unless $DVL_DEEPONET_DATA says otherwise.
@@ -106,7 +106,7 @@ def main() -> None:
         def torchscript_step(t, beams, imu):
             x = stream.push(t, beams, imu)
             with torch.inference_mode():
-                return scripted(*(torch.from_numpy(x[k]) for k in ("beams", "mask", "imu", "t", "imu_raw")))
+                return scripted(*as_tensors(x))
 
         def onnx_step(t, beams, imu):
             return run_onnx(session, stream.push(t, beams, imu))
