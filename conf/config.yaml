@@ -12,6 +12,7 @@ defaults:
 
 seed: 0          # weights and mini-batch order; the noise seed is data.noise.seed
 study: single    # MLflow tag that groups the runs of one study (set by conf/experiment/*)
+search: null     # MLflow tag naming the hyper-parameter search a run is a trial of (set by conf/hparams_search/*)
 seeds: 5         # a study sweeps seed = 0 .. seeds-1
 ckpt_path: null  # resume an interrupted training from its outputs/.../checkpoints/last.ckpt (saved every epoch);
                  # give the same overrides (trainer.max_epochs may grow); checkpoints go on into that folder

@@ -109,17 +109,19 @@ def train_and_test(cfg: DictConfig) -> dict[str, float] | None:
         trainer = instantiate(cfg.trainer, logger=logger, callbacks=[best, last, SeedEachEpoch(cfg.seed)])
         if module.estimator.learnable:
             trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
+            val_best = float(best.best_model_score)
             results = trainer.test(module, datamodule=datamodule, ckpt_path=best.best_model_path, verbose=False)
         else:  # model-based: nothing to fit; the validation score is logged for the same comparison
-            trainer.validate(module, datamodule=datamodule, verbose=False)
+            [validated] = trainer.validate(module, datamodule=datamodule, verbose=False)
+            val_best = validated["val/vrmse"]
             results = trainer.test(module, datamodule=datamodule, verbose=False)
         # The kept checkpoint's validation predictions: what a seed ensemble is selected on (report).
         validation = trainer.predict(module, dataloaders=datamodule.val_dataloader())
-        logger.log_metrics({"time/run_s": time.perf_counter() - start})
+        logger.log_metrics({"time/run_s": time.perf_counter() - start, "val/vrmse_best": val_best})
         log_test_artifacts(module.predictions_frame(), module.predictions_frame(validation),
                            best.best_model_path or None)
         print_summary(results[0], logger)
-    return results[0]
+    return results[0] | {"val/vrmse_best": val_best}
 
 
 class SeedEachEpoch(Callback):
@@ -155,9 +157,10 @@ CONFIG_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="config")
 def main(cfg: DictConfig) -> float | None:
+    """The Hydra task; its value, what a sweeper minimizes, is the kept checkpoint's validation VRMSE, never a test score."""
     try:
         metrics = train_and_test(cfg)
-        return metrics and metrics["test/vrmse"]
+        return metrics and metrics["val/vrmse_best"]
     except UserError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)

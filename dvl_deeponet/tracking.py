@@ -118,6 +118,7 @@ def run_tags(cfg: DictConfig) -> dict[str, str]:
         "window": str(cfg.data.window),
         "seed": str(cfg.seed),
         "study": str(cfg.study),
+        **({"search": str(cfg.search)} if cfg.get("search") else {}),
         "sweep_id": sweep_id(),
         "git_commit": git_commit(),
     }
