@@ -2,9 +2,15 @@
 PYTHON ?= python
 ARGS ?=
 
-.PHONY: help install test lint train ls ui study report reproduce bench
+.PHONY: help install test lint train ls ui study report reproduce bench server
 STUDIES := noise_resilient dvl_only beam_recovery window_ablation cross_validation
 LAUNCHER ?= hydra/launcher=joblib
+# make server: where it listens (e.g. make server PORT=5001, or HOST=0.0.0.0 for runs on other machines) and where
+# it keeps the runs and their artifacts. `:=`, not `?=`: a HOST or PORT set in the environment is not taken.
+HOST := 127.0.0.1
+PORT := 5000
+SERVER_DB := mlflow-server.db
+SERVER_ARTIFACTS := mlartifacts
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*##' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  %-10s %s\n", $$1, $$2}'
@@ -12,7 +18,7 @@ help:  ## list the targets
 install:  ## editable install with the dev tools (pytest, ruff)
 	$(PYTHON) -m pip install -e ".[dev]"
 
-test:  ## the whole test suite (reads ../shared/akit)
+test:  ## the whole test suite (data: env DVL_DEEPONET_DATA, else ../shared/akit, else the download cache)
 	$(PYTHON) -m pytest -q
 
 lint:  ## ruff
@@ -23,6 +29,11 @@ train:  ## one run; pass overrides as ARGS="variant=III split=S2"
 
 ls:  ## least squares on the chosen split/variant (ARGS as for train)
 	$(PYTHON) -m dvl_deeponet.run model=ls $(ARGS)
+
+# The server's job runner (MLflow's GenAI jobs, eight processes) is off: nothing here uses it.
+server:  ## MLflow tracking server (SQLite, served artifacts) on 127.0.0.1:5000; runs: logger.tracking_uri=http://127.0.0.1:5000
+	MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false mlflow server --backend-store-uri sqlite:///$(SERVER_DB) \
+		--serve-artifacts --artifacts-destination ./$(SERVER_ARTIFACTS) --host $(HOST) --port $(PORT)
 
 ui:  ## the MLflow UI on the default local store (http://127.0.0.1:5000)
 	mlflow ui --backend-store-uri sqlite:///mlflow.db

@@ -9,6 +9,8 @@ defaults:
   - trainer: default
   - logger: mlflow
   - experiment: null
+  - hparams_search: null   # a hyper-parameter search (conf/hparams_search/*), run with -m
+  - override hydra/job_logging: dvl   # plain console, run.log in the run folder, no dependency tips
 
 seed: 0          # weights and mini-batch order; the noise seed is data.noise.seed
 study: single    # MLflow tag that groups the runs of one study (set by conf/experiment/*)
@@ -20,8 +22,8 @@ threads: 1       # torch CPU threads: these models are too small to gain from mo
 
 hydra:
   callbacks:
-    prepare_store:
-      _target_: dvl_deeponet.tracking.PrepareStore
+    sweep_run:   # a multirun is one MLflow parent run with its jobs as child runs; a table of them at the end
+      _target_: dvl_deeponet.tracking.SweepRun
   job:
     chdir: false
   run:

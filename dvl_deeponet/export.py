@@ -234,7 +234,7 @@ def signature(trained: TrainedEstimator) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     """CLI: export a run's estimator and log the files as the run's artifacts `exported/`."""
-    from .predict import parse_args
+    from .cli import parse_args
 
     try:
         args = parse_args(sys.argv[1:] if argv is None else argv, required=("run_id",),

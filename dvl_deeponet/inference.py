@@ -32,9 +32,13 @@ from .errors import ConfigError
 from .models.base import Estimator
 from .models.ensemble import SeedEnsemble
 from .physics import beam_matrix, trajectory_rng
-from .predictions import prediction_table
+from .predictions import BEAMS, PRED, prediction_table
 
 CHECKPOINT_PREFIX = "estimator."  # VelocityModule keeps the estimator under this attribute
+# The model-input table (`TrainedEstimator.model_input`): one row per DVL epoch, the beams measured (m/s,
+# NaN = missing; beam1..beam4 as in predictions.py, there the availability) and the epoch's IMU mean u_k.
+IMU_COLUMNS = ["acc_x", "acc_y", "acc_z", "gyro_x", "gyro_y", "gyro_z"]
+RAW_IMU_COLUMN = "imu_raw"  # per epoch the last 100 raw IMU samples (100 x 6), for estimators that read them
 
 
 def padded_window_indices(n: int, window: int) -> np.ndarray:
@@ -246,6 +250,103 @@ class TrainedEstimator:
         v_hat = torch.cat([self.forward(self.batch(inputs, slice(i, i + batch_size)))
                            for i in range(0, n, batch_size)]).numpy()
         return prediction_table(np.full(n, traj.id), inputs["t"], inputs["v"], v_hat, inputs["mask"])
+
+    # --- the model-input table: what the MLflow model (mlflow_model.py) is fed --------------------------
+
+    def model_input(self, traj: Trajectory, raw_imu: bool | None = None) -> pd.DataFrame:
+        """The input table of a recorded trajectory: trajectory, t, beam1..4 (NaN = missing), acc_x..gyro_z.
+
+        Its rows are exactly what `predict_trajectory` feeds the estimator (same noise, outages, IMU means),
+        so `predict_table(model_input(traj))` gives its velocities. With `raw_imu` (None: when the estimator
+        reads them, as BeamsNetV1) it adds the column imu_raw, per epoch the last 100 raw IMU samples (100 x 6).
+        """
+        inputs = self.epoch_inputs(traj)
+        frame = pd.DataFrame({"trajectory": np.full(len(inputs["t"]), traj.id, dtype=np.int64), "t": inputs["t"]})
+        frame[BEAMS] = np.where(inputs["mask"] > 0, inputs["y_full"], np.nan)
+        frame[IMU_COLUMNS] = inputs["imu"]
+        if raw_imu is None:
+            raw_imu = self.reads_raw_imu(self.batch(inputs, slice(0, 1)))
+        if raw_imu:
+            frame[RAW_IMU_COLUMN] = list(inputs["imu_raw"])  # a (100, 6) array per cell: MLflow checks these fastest
+        return frame
+
+    @torch.inference_mode()
+    def reads_raw_imu(self, batch: Batch) -> bool:
+        """Whether the estimator reads batch['imu_raw'] (BeamsNetV1 does): tried on `batch` without it."""
+        try:
+            self.estimator({name: value for name, value in batch.items() if name != RAW_IMU_COLUMN})
+        except KeyError as err:
+            if err.args and err.args[0] == RAW_IMU_COLUMN:
+                return True
+            raise
+        return False
+
+    def predict_table(self, frame: pd.DataFrame, batch_size: int = 4096) -> pd.DataFrame:
+        """v_hat for every row of a model-input table: trajectory, t, v_pred xyz (m/s), in the rows' order.
+
+        Rows are grouped by trajectory and ordered by t within each, and every epoch gets the padded window
+        of `predict_trajectory`, so a table holding whole trajectories gets that method's velocities.
+        """
+        self.check_table(frame)
+        frame = frame.reset_index(drop=True)  # positions, whatever index the caller's table has
+        v_hat = np.empty((len(frame), 3))
+        for _, rows in frame.groupby("trajectory", sort=False):
+            rows = rows.sort_values("t", kind="stable")
+            v_hat[rows.index] = self.predict_inputs(self.table_inputs(rows), batch_size)
+        out = pd.DataFrame({"trajectory": frame["trajectory"].to_numpy(), "t": frame["t"].to_numpy(dtype=np.float64)})
+        out[PRED] = v_hat
+        return out
+
+    def check_table(self, frame: pd.DataFrame) -> None:
+        """Stop on a table predict_table cannot serve: missing columns, non-finite or repeated times."""
+        needed = ["trajectory", "t", *BEAMS, *(IMU_COLUMNS if self.use_imu else [])]
+        if missing := [c for c in needed if c not in frame.columns]:
+            raise ConfigError(f"model input: missing columns {', '.join(missing)} (expected {', '.join(needed)}"
+                              f"{'' if self.use_imu else ', the IMU columns optional'})")
+        t = pd.to_numeric(frame["t"], errors="coerce")
+        if not np.isfinite(t.to_numpy(dtype=np.float64)).all():
+            raise ConfigError("model input: column t holds a missing or non-finite time")
+        if frame.duplicated(["trajectory", "t"]).any():
+            raise ConfigError("model input: a trajectory has two rows with the same t (expected one per DVL epoch)")
+
+    def table_inputs(self, rows: pd.DataFrame) -> dict[str, np.ndarray]:
+        """The epoch inputs (as `epoch_inputs`, without the target) of one trajectory's rows, ordered by t."""
+        measured = rows[BEAMS].to_numpy(dtype=np.float64)
+        available = np.isfinite(measured)
+        has_imu = set(IMU_COLUMNS) <= set(rows)  # optional for a DVL-only variant, whose branch never reads it
+        imu = rows[IMU_COLUMNS].to_numpy(dtype=np.float64) if has_imu else np.zeros((len(rows), 6))
+        inputs = {
+            "t": rows["t"].to_numpy(dtype=np.float64),
+            "beams": np.where(available, measured, 0.0),  # y^p = M y (eq. 12): a missing beam enters as 0
+            "mask": available.astype(np.float64),
+            "imu": imu,
+        }
+        if RAW_IMU_COLUMN in rows:
+            inputs["imu_raw"] = np.array([np.asarray(w, dtype=np.float64).reshape(-1, 6)
+                                          for w in rows[RAW_IMU_COLUMN]])
+        return inputs
+
+    @torch.inference_mode()
+    def predict_inputs(self, inputs: dict[str, np.ndarray], batch_size: int = 4096) -> np.ndarray:
+        """v_hat (N, 3) of one trajectory's epoch inputs, batched as `predict_trajectory`; imu_raw optional."""
+        n = len(inputs["t"])
+        has_raw = "imu_raw" in inputs
+        if not has_raw:  # a placeholder for window_inputs, dropped below: an estimator reading it fails clearly
+            inputs = inputs | {"imu_raw": np.empty((n, 0, 6))}
+        parts = []
+        for i in range(0, n, batch_size):
+            batch = self.batch(inputs, slice(i, i + batch_size))
+            if not has_raw:
+                del batch["imu_raw"]
+            try:
+                parts.append(self.forward(batch))
+            except ConfigError:
+                if not has_raw and self.reads_raw_imu(batch):
+                    raise ConfigError(f"model input: model={self.model} reads the raw IMU window of every epoch: "
+                                      f"give the column {RAW_IMU_COLUMN} (per epoch the last 100 IMU samples, "
+                                      "100 x 6: acc xyz m/s^2, gyro xyz rad/s)") from None
+                raise
+        return torch.cat(parts).numpy()
 
     def forward(self, batch: Batch) -> torch.Tensor:
         """v_hat (B, 3) of an inference batch, which holds the inputs of the batch contract but no target."""

@@ -8,6 +8,7 @@ import lightning as L
 import pandas as pd
 import torch
 from torch import nn
+from torchmetrics import MinMetric
 
 from .errors import ConfigError
 from .metrics import VRMSE, velocity_metrics
@@ -54,6 +55,11 @@ class VelocityModule(L.LightningModule):
         self.register_buffer("beam_matrix", beam_matrix(beam_angle_deg, azimuths_deg).float(), persistent=False)
         self.train_sums: dict[str, torch.Tensor] = {}
         self.val_vrmse = VRMSE()  # model selection needs VRMSE alone; the full set is computed on test
+        # The kept checkpoint's score and epoch (ModelCheckpoint keeps the same minimum); saved in every
+        # checkpoint, so a resumed run goes on from its best so far.
+        self.val_vrmse_best = MinMetric()  # float32, as Lightning keeps a module's metrics: val/vrmse to 1e-7
+        self.val_vrmse_best.persistent(True)
+        self.register_buffer("best_epoch", torch.tensor(0))
         self.test_metrics = velocity_metrics("test/")
         self.per_trajectory = nn.ModuleDict({str(i): velocity_metrics(f"test/T{i}/") for i in test_trajectories})
         self.predictions: list[dict[str, torch.Tensor]] = []
@@ -85,7 +91,9 @@ class VelocityModule(L.LightningModule):
 
     def on_train_epoch_end(self) -> None:
         n = self.train_sums.pop("n")
-        self.log_dict({f"train/{name}": total / n for name, total in self.train_sums.items()})
+        # "step" is the x axis of the logged curves (Lightning takes it as the logger's step): the epoch
+        self.log_dict({f"train/{name}": total / n for name, total in self.train_sums.items()}
+                      | {"step": float(self.current_epoch)})
         self.train_sums = {}
 
     def validation_step(self, batch, batch_idx):
@@ -94,6 +102,17 @@ class VelocityModule(L.LightningModule):
             self.log_dict({f"val/{k}": v for k, v in self.losses(batch, v_hat).items()}, batch_size=bs)
         self.val_vrmse.update(v_hat, batch["v"])
         self.log("val/vrmse", self.val_vrmse, batch_size=bs)
+
+    def on_validation_epoch_end(self) -> None:
+        vrmse = self.val_vrmse.compute()
+        if vrmse < self.val_vrmse_best.min_value:
+            self.best_epoch.fill_(self.current_epoch)
+        self.val_vrmse_best.update(vrmse)
+        self.log_dict({"val/vrmse_best": self.val_vrmse_best.compute(), "val/best_epoch": self.best_epoch.float(),
+                       "step": float(self.current_epoch)})
+
+    def on_test_epoch_end(self) -> None:
+        self.log("step", self.best_epoch.float())  # test scores are the kept epoch's
 
     def test_step(self, batch, batch_idx):
         v_hat = self(batch)

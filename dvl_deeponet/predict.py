@@ -4,6 +4,7 @@
     python -m dvl_deeponet.predict run_id=<id>,<id>,... input=<folder> output=<csv>   # a seed ensemble
     python -m dvl_deeponet.predict ckpt=<path> [config=<config.yaml>] input=<folder> output=<csv>
     python -m dvl_deeponet.predict run_id=<id> input=<folder> output=<csv> cache_dir=<dir>
+    python -m dvl_deeponet.predict run_id=<id> input=<folder> output=<csv> inputs=<json|csv>
 
 `input` holds TrajectoryN folders in the A-KIT layout (DVL, IMU and GT files each). Beams are synthesised
 from the recorded DVL velocity exactly as in the run (noise seeded by (data.noise.seed, N), the run's
@@ -11,6 +12,8 @@ outages), so the CSV for epochs k >= data.eval_from equals the run's test predic
 trajectory. The CSV has the columns of test_predictions.csv and a row for every DVL epoch (the first W-1
 use a window padded with epoch 0). VRMSE and VMAE are printed per trajectory and overall, scored like
 the run on epochs k >= data.eval_from. An error prints one line `error: ...` and exits with status 2.
+`inputs` also writes the epochs as the input of the run's MLflow model (dvl_deeponet/mlflow_model.py):
+`mlflow models predict -m runs:/<id>/model -i <inputs> -t json` (or csv) gives the CSV's velocities.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from pathlib import Path
 import pandas as pd
 import torch
 
+from .cli import parse_args
 from .data.akit import Trajectory, load_trajectory
 from .errors import ConfigError, DataError, UserError
 from .inference import TrainedEstimator
@@ -30,26 +34,6 @@ from .metrics import VMAE, VRMSE
 from .predictions import PRED, TRUE
 
 TRAJECTORY_FOLDER = re.compile(r"Trajectory(\d+)")
-
-
-def parse_args(argv: list[str], required: tuple[str, ...], optional: tuple[str, ...] = (),
-               one_of: tuple[str, ...] = (), usage: str = "") -> dict[str, str] | None:
-    """key=value arguments (Hydra-style, no dashes); None after printing `usage` for -h/--help."""
-    if any(a in ("-h", "--help") for a in argv):
-        print(usage.strip())
-        return None
-    allowed = (*required, *one_of, *optional)
-    args: dict[str, str] = {}
-    for arg in argv:
-        key, sep, value = arg.partition("=")
-        if not sep or key not in allowed:
-            raise ConfigError(f"{arg!r}: expected key=value with key one of {', '.join(allowed)}")
-        args[key] = value
-    if missing := [k for k in required if not args.get(k)]:
-        raise ConfigError(f"missing {', '.join(f'{k}=...' for k in missing)} (see --help)")
-    if one_of and sum(bool(args.get(k)) for k in one_of) != 1:
-        raise ConfigError(f"give exactly one of {' or '.join(f'{k}=...' for k in one_of)} (see --help)")
-    return args
 
 
 def trajectory_ids(folder: Path) -> list[int]:
@@ -92,11 +76,30 @@ def predict(trained: TrainedEstimator, trajectories: list[Trajectory]) -> pd.Dat
     return pd.concat([trained.predict_trajectory(traj) for traj in trajectories], ignore_index=True)
 
 
+def model_inputs(trained: TrainedEstimator, trajectories: list[Trajectory], path: Path) -> pd.DataFrame:
+    """The trajectories' epochs as the MLflow model's input table, checked against the format of `path`."""
+    from .mlflow_model import check_model_input_path  # imports MLflow: only when asked for
+
+    frame = pd.concat([trained.model_input(traj) for traj in trajectories], ignore_index=True)
+    check_model_input_path(frame, path)
+    return frame
+
+
+def write_inputs(frame: pd.DataFrame, path: Path) -> None:
+    """The model input table as MLflow's serving JSON (.json) or CSV."""
+    from .mlflow_model import write_model_input
+
+    try:
+        write_model_input(frame, path)
+    except OSError as err:
+        raise ConfigError(f"inputs={path}: cannot write it ({err.strerror or err})") from None
+
+
 def main(argv: list[str] | None = None) -> int:
     """CLI entry point; returns the exit status (0, or 2 after one `error: ...` line)."""
     try:
         args = parse_args(sys.argv[1:] if argv is None else argv, required=("input", "output"),
-                          one_of=("run_id", "ckpt"), optional=("config", "tracking_uri", "cache_dir"),
+                          one_of=("run_id", "ckpt"), optional=("config", "tracking_uri", "cache_dir", "inputs"),
                           usage=__doc__)
         if args is None:
             return 0
@@ -107,11 +110,15 @@ def main(argv: list[str] | None = None) -> int:
         trained = load_trained(args)
         trajectories = [load_trajectory(input_dir, i, args.get("cache_dir") or None) for i in ids]
         frame = predict(trained, trajectories)
+        inputs = Path(args["inputs"]) if args.get("inputs") else None
+        model_input = model_inputs(trained, trajectories, inputs) if inputs else None  # refused before writing
         try:
             output.parent.mkdir(parents=True, exist_ok=True)
             frame.to_csv(output, index=False)
         except OSError as err:
             raise ConfigError(f"output={output}: cannot write it ({err.strerror or err})") from None
+        if inputs:
+            write_inputs(model_input, inputs)
     except UserError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

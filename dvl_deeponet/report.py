@@ -4,7 +4,7 @@
 
 Tables are written as Markdown, CSV (full-precision numbers) and LaTeX under OUT_DIR/<study>/, figures
 beside them (the trajectory maps under OUT_DIR/figures/); everything is also logged as the artifacts
-of one MLflow run `report-<study>` (tag study=report) in the same store.
+of one MLflow run `report-<study>` (tag study=report) in the experiment `<experiment_name>-reports` of the same store.
 """
 
 from __future__ import annotations
@@ -21,14 +21,16 @@ import pandas as pd
 import torch
 from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
+from mlflow.utils.mlflow_tags import MLFLOW_GIT_COMMIT
 from omegaconf import DictConfig
 
+from .conf import CONFIG_DIR  # pkg://dvl_deeponet.conf: the top-level conf/, packaged
 from .data.akit import default_root, load_trajectories
 from .errors import DataError, UserError
 from .metrics import VRMSE
 from .plots import plt, vae  # plots selects the Agg backend
 from .predictions import PRED, TRUE
-from .tracking import git_commit
+from .tracking import git_commit, prepare_store
 
 STUDIES = ("noise_resilient", "dvl_only", "beam_recovery", "window_ablation", "cross_validation", "beyond")
 TITLES = {
@@ -97,6 +99,8 @@ def find_runs(study: str, cfg: DictConfig) -> pd.DataFrame:
     """The FINISHED runs of `study` (tag study=<study>) in the selected sweep, one row per run."""
     runs = mlflow.search_runs(experiment_names=[cfg.experiment_name], max_results=50000,
                               filter_string=f"tags.study = '{study}' and attributes.status = 'FINISHED'")
+    if "tags.role" in runs:  # a sweep's parent run holds no estimator: its jobs are the rows
+        runs = runs[runs["tags.role"].isna()]
     if runs.empty:
         return runs
     runs["tags.sweep_id"] = runs.get("tags.sweep_id", pd.Series("", index=runs.index)).fillna("")
@@ -243,11 +247,13 @@ def window_note(table: pd.DataFrame) -> str:
 
 
 def validation_minimum(runs: pd.DataFrame, cfg: DictConfig) -> pd.Series:
-    """val/vrmse of each run: its minimum over the logged epochs, i.e. the checkpoint ModelCheckpoint kept and
-    tested (a model-based run logs its one value)."""
+    """val/vrmse_best of each run: the score of the checkpoint ModelCheckpoint kept and tested (a resumed run
+    carries its best from before the resume); runs logged before it existed: the minimum of their val/vrmse."""
+    logged = runs.get("metrics.val/vrmse_best", pd.Series(np.nan, index=runs.index))
     client = MlflowClient(cfg.tracking_uri)
-    values = [min((m.value for m in client.get_metric_history(run_id, "val/vrmse")), default=np.nan)
-              for run_id in runs["run_id"]]
+    values = [best if np.isfinite(best) else
+              min((m.value for m in client.get_metric_history(run_id, "val/vrmse")), default=np.nan)
+              for run_id, best in zip(runs["run_id"], logged.astype(float), strict=True)]
     return pd.Series(values, index=runs.index, dtype=float)
 
 
@@ -764,9 +770,11 @@ def report_study(study: str, runs: pd.DataFrame, cfg: DictConfig) -> tuple[list[
 
 def log_report(study: str, files: list[Path], sweeps: dict[str, str], cfg: DictConfig) -> str:
     """One MLflow run `report-<study>` holding every file written, so the report shows in the UI."""
-    experiment = mlflow.set_experiment(cfg.experiment_name)
-    tags = {"study": "report", "reported_study": study, "sweep": str(cfg.sweep), "git_commit": git_commit()}
-    with mlflow.start_run(experiment_id=experiment.experiment_id, run_name=f"report-{study}", tags=tags) as run:
+    # Its own experiment: reports hold tables, not metrics, and would clutter the training runs' table.
+    experiment_id = prepare_store(cfg.tracking_uri, f"{cfg.experiment_name}-reports")
+    tags = {"study": "report", "reported_study": study, "sweep": str(cfg.sweep), MLFLOW_GIT_COMMIT: git_commit(),
+            "mlflow.note.content": f"Tables and figures of {study} from the runs of experiment {cfg.experiment_name}"}
+    with mlflow.start_run(experiment_id=experiment_id, run_name=f"report-{study}", tags=tags) as run:
         mlflow.log_params({f"sweep_id/{s}": v for s, v in sweeps.items()})
         for path in files:
             parent = path.parent.relative_to(cfg.out_dir).as_posix()
@@ -810,12 +818,8 @@ def report(cfg: DictConfig) -> list[Path]:
     print(f"\nReport of {cfg.study}: {len(files)} files under {Path(cfg.out_dir).resolve()}")
     for path in files:
         print(f"  {path}")
-    print(f"MLflow run {run_id} (report-{cfg.study}, tag study=report) in {cfg.tracking_uri}")
+    print(f"MLflow run {run_id} (report-{cfg.study}, experiment {cfg.experiment_name}-reports) in {cfg.tracking_uri}")
     return files
-
-
-# An absolute path, as in run.py: Hydra resolves a relative one against the caller.
-CONFIG_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="report")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import sys
 import time
 from pathlib import Path
@@ -11,17 +12,25 @@ import lightning as L
 import mlflow
 import pandas as pd
 import torch
+from hydra.core.hydra_config import HydraConfig
 from hydra.errors import InstantiationException
+from hydra.types import RunMode
 from hydra.utils import instantiate
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 from omegaconf import DictConfig, open_dict
 
+from .conf import CONFIG_DIR  # pkg://dvl_deeponet.conf: the top-level conf/, packaged
+from .console import silence_dependency_warnings
 from .errors import ConfigError, UserError, VariantError
+from .mlflow_model import log_estimator_model
 from .models.base import Estimator
 from .models.residual import Residual
 from .module import VelocityModule
 from .physics import epoch_seed
-from .tracking import check_tracking_server, log_test_artifacts, open_run, tracking_uri
+from .tracking import check_tracking_server, log_inputs, log_test_artifacts, open_run, tracking_uri
+
+log = logging.getLogger(__name__)
+silence_dependency_warnings()
 
 
 def instantiate_checked(node, **kwargs):
@@ -38,6 +47,10 @@ def check_run(cfg: DictConfig) -> None:
     """Stop on a bad seed, checkpoint or tracking server before any data is read."""
     if not isinstance(cfg.seed, int) or isinstance(cfg.seed, bool) or not 0 <= cfg.seed < 2**32:
         raise ConfigError(f"seed={cfg.seed}: expected a whole number from 0 to {2**32 - 1}")
+    epochs = cfg.trainer.max_epochs
+    if not isinstance(epochs, int) or isinstance(epochs, bool) or epochs < 0:
+        raise ConfigError(f"trainer.max_epochs={epochs}: expected a whole number of epochs >= 0 "
+                          "(0 scores the estimator as built, e.g. released weights, without training)")
     if cfg.ckpt_path is not None and not Path(cfg.ckpt_path).is_file():
         raise ConfigError(f"ckpt_path={cfg.ckpt_path}: no such checkpoint file")
     check_tracking_server(tracking_uri(cfg))
@@ -56,7 +69,7 @@ def tune_on_validation(cfg: DictConfig, estimator: Estimator, datamodule) -> Non
     key, part = ("physics", estimator.physics) if "physics" in cfg.model else ("estimator", estimator)
     if hasattr(part, "tune"):
         chosen = part.tune(list(datamodule.val_dataloader()))
-        print(f"tuned on validation: {chosen}")
+        log.info("tuned on validation: %s", chosen)
         with open_dict(cfg):
             cfg.model[key].update(chosen)  # the logged config.yaml rebuilds the tuned estimator
 
@@ -90,38 +103,51 @@ def train_and_test(cfg: DictConfig) -> dict[str, float] | None:
     except VariantError as err:
         if cfg.study == "single":
             raise
-        print(f"{cfg.logger.run_name}: skipped, {err}")  # a study sweeping scenarios x estimators
+        log.info("%s: skipped, %s", cfg.logger.run_name, err)  # a study sweeping scenarios x estimators
         return None
     if not module.estimator.learnable and cfg.study != "single" and cfg.seed != 0:
         # A model-based estimator has no training seed and the noise seed is the study's: one run is enough.
-        print(f"{cfg.logger.run_name}: model-based, identical for every seed; its run is seed 0")
+        log.info("%s: model-based, identical for every seed; its run is seed 0", cfg.logger.run_name)
         return None
     start = time.perf_counter()
     with open_run(cfg) as logger:
+        log_inputs(datamodule, cfg)
         # A resumed run writes beside the checkpoint it resumes: Lightning restores the best score so far
         # only when the folder is the same.
-        dirpath = Path(cfg.ckpt_path).parent if cfg.ckpt_path else f"{hydra_output_dir()}/checkpoints"
+        dirpath = Path(cfg.ckpt_path).parent if cfg.ckpt_path else Path(hydra_output_dir()) / "checkpoints"
         best = ModelCheckpoint(monitor="val/vrmse", mode="min", save_top_k=1, filename="best-{epoch}",
                                dirpath=dirpath)
         # last.ckpt of every epoch, to resume from: since Lightning 2.6 `save_last=True` beside a monitor
         # writes it only in epochs that improve the monitored score. After `best`, so it holds the best so far.
         last = ModelCheckpoint(filename="last", dirpath=dirpath)
-        trainer = instantiate(cfg.trainer, logger=logger, callbacks=[best, last, SeedEachEpoch(cfg.seed)])
-        if module.estimator.learnable:
+        trainer = instantiate(cfg.trainer, logger=logger, callbacks=[best, last, SeedEachEpoch(cfg.seed)],
+                              enable_progress_bar=show_progress(cfg))
+        if module.estimator.learnable and cfg.trainer.max_epochs > 0:
             trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
-            val_best = float(best.best_model_score)
-            results = trainer.test(module, datamodule=datamodule, ckpt_path=best.best_model_path, verbose=False)
-        else:  # model-based: nothing to fit; the validation score is logged for the same comparison
-            [validated] = trainer.validate(module, datamodule=datamodule, verbose=False)
-            val_best = validated["val/vrmse"]
+            checkpoint = best.best_model_path
+            results = trainer.test(module, datamodule=datamodule, ckpt_path=checkpoint, verbose=False)
+        else:  # model-based, or max_epochs=0: the estimator as built (e.g. released weights) is what is scored
+            trainer.validate(module, datamodule=datamodule, verbose=False)
             results = trainer.test(module, datamodule=datamodule, verbose=False)
+            checkpoint = None
+            if module.estimator.learnable:  # the weights scored, as a checkpoint a trained run would keep
+                checkpoint = str(dirpath / "best-epoch=0-untrained.ckpt")
+                trainer.save_checkpoint(checkpoint)
         # The kept checkpoint's validation predictions: what a seed ensemble is selected on (report).
         validation = trainer.predict(module, dataloaders=datamodule.val_dataloader())
-        logger.log_metrics({"time/run_s": time.perf_counter() - start, "val/vrmse_best": val_best})
-        log_test_artifacts(module.predictions_frame(), module.predictions_frame(validation),
-                           best.best_model_path or None)
-        print_summary(results[0], logger)
-    return results[0] | {"val/vrmse_best": val_best}
+        scores = results[0] | {"val/vrmse_best": float(module.val_vrmse_best.compute()),
+                               "best_epoch": int(module.best_epoch)}
+        logger.log_metrics({"time/run_s": time.perf_counter() - start})
+        log_test_artifacts(module.predictions_frame(), module.predictions_frame(validation), checkpoint)
+        log_estimator_model(cfg, checkpoint)
+        log_summary(scores, tracking_uri(cfg))
+    return scores
+
+
+def show_progress(cfg: DictConfig) -> bool:
+    """trainer.enable_progress_bar, or by default a (rich) bar only when the output is a terminal."""
+    shown = cfg.trainer.get("enable_progress_bar")
+    return sys.stdout.isatty() if shown is None else bool(shown)
 
 
 class SeedEachEpoch(Callback):
@@ -135,33 +161,33 @@ class SeedEachEpoch(Callback):
 
 
 def hydra_output_dir() -> str:
-    return hydra.core.hydra_config.HydraConfig.get().runtime.output_dir
+    return HydraConfig.get().runtime.output_dir
 
 
-def print_summary(metrics: dict[str, float], logger) -> None:
-    """The test metrics overall and per trajectory, and where the run was logged."""
+def log_summary(scores: dict[str, float], uri: str) -> None:
+    """The test metrics overall and per trajectory, the kept epoch's validation score, where the run was logged."""
     rows = {}
-    for key, value in metrics.items():
-        scope, _, name = key.removeprefix("test/").rpartition("/")
-        rows.setdefault(scope or "all", {})[name] = value
+    for key, value in scores.items():
+        if key.startswith("test/"):
+            scope, _, name = key.removeprefix("test/").rpartition("/")
+            rows.setdefault(scope or "all", {})[name] = value
     table = pd.DataFrame(rows).T[["vrmse", "vmae", "rmse_x", "rmse_y", "rmse_z", "r2", "vaf"]]
-    print("\nTest metrics (m/s; R2 mean over axes; VAF % mean over axes)")
-    print(table.to_string(float_format=lambda x: f"{x:.4f}"))
-    print(f"\nMLflow run {logger.run_id} ({mlflow.active_run().info.run_name}) in {logger._tracking_uri}")
-    print(f"  open the UI with: mlflow ui --backend-store-uri {logger._tracking_uri}")
-
-
-# An absolute path: Hydra resolves a relative one against the caller, which differs under `-m` and in tests.
-CONFIG_DIR = str(Path(__file__).resolve().parents[1] / "conf")
+    run = mlflow.active_run()
+    log.info("\nTest metrics (m/s; R2 mean over axes; VAF %% mean over axes)\n%s\n\nValidation VRMSE of the kept "
+             "epoch %d: %.4f\nMLflow run %s (%s) in %s\n  open the UI with: mlflow ui --backend-store-uri %s",
+             table.to_string(float_format=lambda x: f"{x:.4f}"), scores["best_epoch"], scores["val/vrmse_best"],
+             run.info.run_id, run.info.run_name, uri, uri)
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="config")
 def main(cfg: DictConfig) -> float | None:
-    """The Hydra task; its value, what a sweeper minimizes, is the kept checkpoint's validation VRMSE, never a test score."""
+    """The Hydra task; its value (what a sweeper minimizes) is the kept checkpoint's validation VRMSE, never a test."""
     try:
         metrics = train_and_test(cfg)
         return metrics and metrics["val/vrmse_best"]
     except UserError as err:
+        if HydraConfig.get().mode == RunMode.MULTIRUN:
+            raise  # the launcher reports it as the job's failure (an exit would kill a Ray worker unexplained)
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
 

@@ -1,14 +1,18 @@
-"""MLflow bookkeeping of one run: open it with name and tags, log its config, metrics and artifacts."""
+"""MLflow bookkeeping: a run per training (named, described, tagged, its data and artifacts), a parent per sweep."""
 
 from __future__ import annotations
 
-import subprocess
+import atexit
+import logging
+import os
 import tempfile
 import time
 import urllib.error
 import urllib.request
+import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
+from datetime import datetime
 from pathlib import Path
 
 import mlflow
@@ -17,15 +21,28 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.experimental.callback import Callback
 from hydra.types import RunMode
 from lightning.pytorch.loggers import MLFlowLogger
-from mlflow.entities import Metric
+from mlflow.data.dataset_source_registry import resolve_dataset_source
+from mlflow.data.meta_dataset import MetaDataset
+from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
+from mlflow.utils.git_utils import get_git_commit
+from mlflow.utils.mlflow_tags import MLFLOW_GIT_COMMIT, MLFLOW_PARENT_RUN_ID
 from omegaconf import DictConfig, OmegaConf
 
 from .errors import ConfigError
 from .plots import plt, vae_over_time  # plots selects the Agg backend before pyplot loads
 
-MAX_METRICS_PER_BATCH = 1000  # MLflow's limit for one log_batch call
+log = logging.getLogger(__name__)
+os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")  # a bar per artifact read is noise in a log
 PROBE_TIMEOUT_S = 3.0
+SWEEP_ROLE = "sweep"  # tag role=sweep marks the parent run of a multirun; its jobs are its child runs
+# Overrides that do not change what a run computes, or that its name already says: left out of the name.
+UNNAMED = ("variant", "split", "model", "seed", "data.window", "experiment", "hparams_search", "seeds", "study",
+           "search", "data.root", "data.cache_dir", "data.download", "ckpt_path", "threads", "logger.", "hydra.",
+           "trainer.enable_progress_bar")
+MAX_NAME = 120
+# MLflow 3's UI opens an experiment of this kind on its training runs (else on its GenAI tracing pages).
+KIND = {"mlflow.experimentKind": "custom_model_development"}
 
 
 def tracking_uri(cfg: DictConfig) -> str:
@@ -46,57 +63,12 @@ def check_tracking_server(uri: str, timeout_s: float = PROBE_TIMEOUT_S) -> None:
         raise ConfigError(f"logger.tracking_uri={uri}: no MLflow tracking server answers ({reason})") from None
 
 
-class PrepareStore(Callback):
-    """Hydra callback: create the MLflow store and experiment once, before parallel jobs race to create them.
-
-    SQLite takes concurrent writers (each waits for the lock) but not concurrent schema creation.
-    """
-
-    def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
-        uri = tracking_uri(config)
-        check_tracking_server(uri)
-        client = MlflowClient(uri)
-        if client.get_experiment_by_name(config.logger.experiment_name) is None:
-            client.create_experiment(config.logger.experiment_name)
-
-
-class RunLogger(MLFlowLogger):
-    """Lightning's MLflow logger for a run that `open_run` owns: the run ends when `open_run` closes it.
-
-    Metrics are buffered and written in one batch every `flush_every_s` seconds and when the run
-    closes: a SQLite store pays per transaction, and per-epoch writes cost more than a small epoch.
-    """
-
-    def __init__(self, *args, flush_every_s: float = 10.0, **kwargs):
-        super().__init__(*args, **kwargs)
-        self.flush_every_s = flush_every_s
-        self._buffer: list[Metric] = []
-        self._last_flush = time.monotonic()
-
-    def log_metrics(self, metrics, step: int | None = None) -> None:
-        now_ms = int(time.time() * 1000)
-        self._buffer += [Metric(key, float(value), now_ms, step or 0) for key, value in metrics.items()]
-        if time.monotonic() - self._last_flush > self.flush_every_s:
-            self.flush()
-
-    def flush(self) -> None:
-        for i in range(0, len(self._buffer), MAX_METRICS_PER_BATCH):
-            self.experiment.log_batch(self.run_id, metrics=self._buffer[i : i + MAX_METRICS_PER_BATCH])
-        self._buffer = []
-        self._last_flush = time.monotonic()
-
-    def finalize(self, status: str = "success") -> None:
-        self.flush()  # fit and test each finalize; the run's final status is set once, by open_run
-
-
 def git_commit() -> str:
-    """The commit of the code that ran, or 'unknown' outside a git checkout."""
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
-                             cwd=Path(__file__).parent)
-        return out.stdout.strip() or "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
+    """The commit of the code that ran (MLflow's own lookup), or 'unknown' outside a git checkout."""
+    return get_git_commit(Path(__file__).parent) or "unknown"
+
+
+# ---------------------------------------------------------------- sweeps: one parent run, the jobs as children
 
 
 def sweep_id() -> str:
@@ -104,6 +76,105 @@ def sweep_id() -> str:
     if HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN:
         return str(HydraConfig.get().sweep.dir)
     return ""
+
+
+def sweep_parent(client: MlflowClient, experiment_id: str, sweep: str) -> str | None:
+    """The run id of the parent run of sweep `sweep` (created by SweepRun), if there is one."""
+    if not sweep:
+        return None
+    found = client.search_runs([experiment_id], max_results=1, filter_string=(
+        f"tags.role = '{SWEEP_ROLE}' and tags.sweep_id = '{sweep}'"))
+    return found[0].info.run_id if found else None
+
+
+def job_table(client: MlflowClient, experiment_id: str, parent: str) -> pd.DataFrame:
+    """One row per job of a sweep (its child runs): name, status, validation best, test VRMSE, time."""
+    runs = client.search_runs([experiment_id], max_results=50000,
+                              filter_string=f"tags.`{MLFLOW_PARENT_RUN_ID}` = '{parent}'", order_by=["start_time"])
+    return pd.DataFrame([{"run": r.info.run_name, "status": r.info.status,
+                          "val_vrmse_best": r.data.metrics.get("val/vrmse_best"),
+                          "test_vrmse": r.data.metrics.get("test/vrmse"),
+                          "time_s": r.data.metrics.get("time/run_s")} for r in runs])
+
+
+def prepare_store(uri: str, experiment_name: str) -> str:
+    """Create the store and the experiment (if new) before any run; the experiment's id."""
+    check_tracking_server(uri)
+    client = MlflowClient(uri)
+    experiment = client.get_experiment_by_name(experiment_name)
+    return experiment.experiment_id if experiment else client.create_experiment(experiment_name, tags=KIND)
+
+
+class SweepRun(Callback):
+    """Hydra callback: a multirun is one MLflow parent run (tag role=sweep) whose child runs are its jobs.
+
+    It also creates the store and experiment once, before parallel jobs race to create them (SQLite
+    takes concurrent writers, each waiting for the lock, but not concurrent schema creation), and it
+    ends with one table of the jobs. A multirun that dies leaves its parent FAILED (atexit), not RUNNING.
+    """
+
+    def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
+        self.client = MlflowClient(tracking_uri(config))
+        self.experiment_id = prepare_store(tracking_uri(config), config.logger.experiment_name)
+        what = config.get("search") or config.study
+        sweep = str(config.hydra.sweep.dir)  # what every job reads as its HydraConfig sweep.dir
+        run = self.client.create_run(self.experiment_id, run_name=f"{what}-{datetime.now():%Y%m%d-%H%M%S}", tags={
+            "role": SWEEP_ROLE, "study": str(config.study), "sweep_id": sweep, MLFLOW_GIT_COMMIT: git_commit(),
+            **({"search": str(config.search)} if config.get("search") else {}),
+            "mlflow.note.content": f"Hydra multirun of {what}; its jobs are the child runs (sweep folder {sweep})."})
+        self.parent = run.info.run_id
+        atexit.register(self.end, "FAILED")  # undone by a normal end; a crashed sweep must not look RUNNING
+
+    def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
+        table = job_table(self.client, self.experiment_id, self.parent)
+        if not table.empty:
+            log.info("\nJobs of this multirun (MLflow parent run %s):\n%s", self.parent,
+                     table.to_string(index=False, float_format=lambda x: f"{x:.4f}", na_rep="-"))
+            self.client.log_text(self.parent, table.to_csv(index=False), "jobs.csv")
+            if table["val_vrmse_best"].notna().any():
+                self.client.log_metric(self.parent, "val/vrmse_best", float(table["val_vrmse_best"].min()))
+        failed = table.empty or (table["status"] != "FINISHED").any()
+        self.end("FAILED" if failed else "FINISHED")
+
+    def end(self, status: str) -> None:
+        """Set the parent's final status once."""
+        atexit.unregister(self.end)
+        self.client.set_terminated(self.parent, status)
+
+
+# ---------------------------------------------------------------- one run
+
+
+class RunLogger(MLFlowLogger):
+    """Lightning's MLflow logger, writing asynchronously, for a run that `open_run` owns and ends."""
+
+    def finalize(self, status: str = "success") -> None:
+        mlflow.flush_async_logging()  # fit and test each finalize; the run's final status is set by open_run
+
+
+def run_name(cfg: DictConfig, client: MlflowClient, experiment_id: str) -> str:
+    """logger.run_name, then every override that changes the result (e.g. max_epochs=10); -r2, -r3 on a rerun."""
+    overrides = HydraConfig.get().overrides.task if HydraConfig.initialized() else []
+    said = [o.lstrip("+~").split("=", 1) for o in overrides if "=" in o]
+    unnamed = UNNAMED if "optimizer" in cfg.model else (*UNNAMED, "trainer.")  # model-based: nothing trains
+    base = str(cfg.logger.run_name)
+    extra = [f"{key.rsplit('.', 1)[-1]}={value}" for key, value in said
+             if not any(key == u or (u.endswith(".") and key.startswith(u)) for u in unnamed)
+             and value not in base.split("-")]  # e.g. elc.assumption=last_velocity: the name says it already
+    name = "-".join([base, *extra])[:MAX_NAME]
+    taken = {r.info.run_name for r in client.search_runs(
+        [experiment_id], filter_string=f"attributes.run_name LIKE '{name.replace(chr(39), '_')}%'", max_results=5000)}
+    return next(n for n in (name, *(f"{name}-r{i}" for i in range(2, len(taken) + 3))) if n not in taken)
+
+
+def description(cfg: DictConfig) -> str:
+    """One line: what was trained on what, scored on what (the run's note in the UI)."""
+    split, epochs = cfg.split, cfg.trainer.max_epochs
+    training = f"{epochs} epochs, window {cfg.data.window}, seed {cfg.seed}" if "optimizer" in cfg.model else \
+        "model-based (no training)"
+    return (f"{cfg.model.name} in scenario {cfg.variant.name} on split {split.name}: train T{list(split.train)}, "
+            f"select on validation T{list(split.val)}, test T{list(split.test)}; {training}; "
+            f"noise seed {cfg.data.noise.seed}")
 
 
 def run_tags(cfg: DictConfig) -> dict[str, str]:
@@ -120,7 +191,7 @@ def run_tags(cfg: DictConfig) -> dict[str, str]:
         "study": str(cfg.study),
         **({"search": str(cfg.search)} if cfg.get("search") else {}),
         "sweep_id": sweep_id(),
-        "git_commit": git_commit(),
+        MLFLOW_GIT_COMMIT: git_commit(),
     }
 
 
@@ -129,16 +200,44 @@ def open_run(cfg: DictConfig) -> Iterator[RunLogger]:
     """Start the MLflow run of `cfg` (FINISHED on success, FAILED on any error) and yield its logger."""
     uri = tracking_uri(cfg)
     mlflow.set_tracking_uri(uri)
-    experiment = mlflow.set_experiment(cfg.logger.experiment_name)
-    with mlflow.start_run(experiment_id=experiment.experiment_id, run_name=cfg.logger.run_name,
-                          tags=run_tags(cfg)) as run:
-        logger = RunLogger(experiment_name=cfg.logger.experiment_name, tracking_uri=uri, run_id=run.info.run_id)
+    experiment_id = prepare_store(uri, cfg.logger.experiment_name)
+    client = MlflowClient(uri)
+    with mlflow.start_run(experiment_id=experiment_id, tags=run_tags(cfg), description=description(cfg),
+                          run_name=run_name(cfg, client, experiment_id),
+                          parent_run_id=sweep_parent(client, experiment_id, sweep_id())) as run:
+        logger = RunLogger(experiment_name=cfg.logger.experiment_name, tracking_uri=uri, run_id=run.info.run_id,
+                           synchronous=False)
         logger.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
         mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
         try:
             yield logger
         finally:
-            logger.flush()  # every metric is in the store before the run is marked FINISHED or FAILED
+            mlflow.flush_async_logging()  # every metric is in the store before the run is marked FINISHED or FAILED
+
+
+def log_inputs(datamodule, cfg: DictConfig) -> None:
+    """The data each subset read, as MLflow datasets: A-KIT release, split, trajectories, digest of the files."""
+    with warnings.catch_warnings():  # MLflow registers its local-folder source twice and warns it is ambiguous
+        warnings.simplefilter("ignore", UserWarning)
+        source = resolve_dataset_source(str(Path(datamodule.data_root).resolve()))
+    for subset, context in (("train", "training"), ("val", "validation"), ("test", "test")):
+        ids = datamodule.split[subset]
+        releases = "+".join(sorted({datamodule.trajectories[i].release for i in ids}))
+        dataset = MetaDataset(source, name=f"A-KIT-{releases}-{cfg.split.name}-{subset}",
+                              digest=datamodule.digest(subset)[:16])  # MLflow keeps 36 characters at most
+        log_input(dataset, context, {"trajectories": ",".join(map(str, ids))})
+
+
+def log_input(dataset: MetaDataset, context: str, tags: dict[str, str], attempts: int = 5) -> None:
+    """mlflow.log_input, tried again when a parallel job created the same dataset between MLflow's check and
+    insert (a tracking server answers UNIQUE constraint failed); the next try finds it."""
+    for attempt in range(attempts):
+        try:
+            return mlflow.log_input(dataset, context=context, tags=tags)
+        except MlflowException as err:
+            if "unique constraint" not in str(err).lower() or attempt == attempts - 1:
+                raise
+            time.sleep(0.2 * (attempt + 1))
 
 
 def log_test_artifacts(predictions: pd.DataFrame, validation: pd.DataFrame, best_checkpoint: str | None) -> None:

@@ -25,7 +25,7 @@ from omegaconf import open_dict
 from dvl_deeponet.metrics import VRMSE
 from dvl_deeponet.module import physics_loss, velocity_loss
 from dvl_deeponet.run import CONFIG_DIR, build, train_and_test
-from dvl_deeponet.tracking import PrepareStore
+from dvl_deeponet.tracking import prepare_store
 
 
 def plain_loop(cfg) -> float:
@@ -77,7 +77,8 @@ def main() -> None:
             del cfg["hydra"]
         Path(HydraConfig.get().runtime.output_dir).mkdir(parents=True)
         plain_loop(cfg)  # warm-up: the data cache, torch kernels, imports
-        PrepareStore().on_multirun_start(cfg)  # a store is created once, not per run: not part of a run's cost
+        # a store is created once, not per run: not part of a run's cost
+        prepare_store(cfg.logger.tracking_uri, cfg.logger.experiment_name)
         times = {"plain": [], "framework": []}
         for _ in range(args.repeat):
             start = time.perf_counter()

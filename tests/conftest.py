@@ -1,25 +1,82 @@
-"""Shared fixtures: the real A-KIT data beside the repo, and runs through the real Hydra entry point."""
+"""Shared fixtures: the real A-KIT data, and runs through the real Hydra entry point.
+
+The data is $DVL_DEEPONET_DATA if set, else ../shared/akit beside the repo, else the per-user download
+cache (fetched there when the network allows). Every test that needs it carries the marker `data`; without
+the data those tests fail with one message saying how to get it, and `-m "not data"` runs the rest.
+"""
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
 import mlflow
 import pytest
-from hydra import compose, initialize_config_dir
+from hydra import compose, initialize_config_module
 from hydra.core.global_hydra import GlobalHydra
 
+from dvl_deeponet import conf
+from dvl_deeponet.data.akit import ENV_ROOT, N_TRAJECTORIES, csv_path, default_root
+from dvl_deeponet.errors import DataError
+
 REPO = Path(__file__).resolve().parents[1]
-AKIT = REPO.parent / "shared" / "akit"
-CONF = REPO / "conf"
+SHARED = REPO.parent / "shared" / "akit"
+DOWNLOAD_TIMEOUT = 10.0  # seconds without data per file: offline, the download fails at once anyway
+DATA_MISSING = pytest.StashKey[str]()  # the message of a failed akit_root, for the terminal summary
+HOW = (f"set {ENV_ROOT} to an A-KIT copy, or fetch one with `python -m dvl_deeponet.data.download root=DIR` "
+       f"and set {ENV_ROOT}=DIR, or deselect these tests with -m \"not data\"")
+
+
+def holds_akit(root: Path) -> bool:
+    """Whether root has the three CSV files of every trajectory (a cheap check: no parsing)."""
+    return all(csv_path(root, i, sensor).is_file()
+               for i in range(1, N_TRAJECTORIES + 1) for sensor in ("DVL", "IMU", "GT"))
+
+
+def find_akit(env: str | None, shared: Path, cache: Path) -> Path:
+    """The data folder: env (no fallback when set), else shared, else cache, downloaded into when missing."""
+    if env:
+        if not holds_akit(Path(env)):
+            raise DataError(f"{ENV_ROOT}={env} does not hold the A-KIT data "
+                            "(TrajectoryN/{DVL,IMU,GT}_trajectoryN.csv for N = 1..13); " + HOW)
+        return Path(env)
+    for root in (shared, cache):
+        if holds_akit(root):
+            return root
+    from dvl_deeponet.data.download import download_akit
+
+    try:  # only reached without $DVL_DEEPONET_DATA and ../shared/akit
+        return download_akit(cache, timeout=DOWNLOAD_TIMEOUT, progress=False)
+    except DataError as err:
+        raise DataError(f"no A-KIT data: not in {shared} nor in {cache}, and the download failed "
+                        f"({str(err).partition('; ')[0]}); {HOW}") from None
+
+
+@pytest.hookimpl(tryfirst=True)  # before -m deselects by marker
+def pytest_collection_modifyitems(items) -> None:
+    """Mark every test that needs the data (akit_root in its fixture closure) with `data`."""
+    for item in items:
+        if "akit_root" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.data)
 
 
 @pytest.fixture(scope="session")
-def akit_root() -> Path:
-    if not (AKIT / "Trajectory1").is_dir():
-        pytest.skip(f"the A-KIT data is not at {AKIT}")
-    return AKIT
+def akit_root(request) -> Path:
+    """The A-KIT data folder; a failure (not a skip) with one message when there is none."""
+    try:
+        return find_akit(os.environ.get(ENV_ROOT), SHARED, default_root())
+    except DataError as err:
+        message = str(err)
+    request.config.stash[DATA_MISSING] = message
+    pytest.fail(message, pytrace=False)  # outside the except: no "during handling..." chain in the report
+
+
+def pytest_terminal_summary(terminalreporter, config) -> None:
+    """Say once, at the end, why the data tests failed."""
+    if message := config.stash.get(DATA_MISSING, None):
+        terminalreporter.section("A-KIT data missing", red=True)
+        terminalreporter.line(message)
 
 
 @pytest.fixture(scope="session")
@@ -29,11 +86,11 @@ def parse_cache(tmp_path_factory) -> Path:
 
 @pytest.fixture
 def compose_cfg(akit_root, parse_cache):
-    """hydra.compose of the real config, with the data read from ../shared/akit."""
+    """hydra.compose of the real (packaged) config, with the data read from akit_root."""
 
     def _compose(*overrides: str):
         GlobalHydra.instance().clear()
-        with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        with initialize_config_module(config_module=conf.CONFIG_MODULE, version_base="1.3"):
             return compose("config", overrides=[f"data.root={akit_root}", f"data.cache_dir={parse_cache}",
                                                 *overrides], return_hydra_config=True)
 

@@ -155,3 +155,16 @@ def test_v2_config_sets_window(compose_cfg):
     assert compose_cfg("model=beamsnet_v1").data.window == 2
     cfg = compose_cfg("model=beamsnet_v2", "model.pretrained=/x.pkl")
     assert cfg.model.name == "beamsnet_v2" and cfg.model.estimator.pretrained == "/x.pkl"
+
+
+def test_zero_epochs_scores_the_released_weights(released, run_cli):
+    """trainer.max_epochs=0: the estimator as built (here the authors' BeamsNetV1 weights) is scored and kept."""
+    code, uri = run_cli("model=beamsnet_v1", f"model.pretrained={V1_FILE}", epochs=0)
+    assert code == 0
+    client = MlflowClient(uri)
+    [run] = client.search_runs([e.experiment_id for e in client.search_experiments()])
+    assert run.info.status == "FINISHED" and run.data.metrics["val/best_epoch"] == 0
+    assert 0 < run.data.metrics["val/vrmse_best"] < 1 and 0 < run.data.metrics["test/vrmse"] < 1
+    [ckpt] = client.list_artifacts(run.info.run_id, "checkpoints")
+    assert ckpt.path.endswith("untrained.ckpt")
+

@@ -41,7 +41,9 @@ def test_beyond_study_skips_what_an_estimator_cannot_serve(run_cli, capsys):
     assert code == 0
     assert "III-ls-S1-W2-s0: skipped, model=ls cannot serve variant=III" in capsys.readouterr().out
     client = MlflowClient(uri)
-    runs = client.search_runs([e.experiment_id for e in client.search_experiments()])
+    runs = [r for r in client.search_runs([e.experiment_id for e in client.search_experiments()])
+            if r.data.tags.get("role") != "sweep"]
     # Vanilla-CNN serves III in residual form on the Kalman filter, which takes any number of beams.
-    assert {r.info.run_name for r in runs} == {"III-deeponet-kf-S1-W10-s0", "III-cnn-kf-aug-S1-W10-s0"}
+    assert {r.info.run_name for r in runs} == {"III-deeponet-kf-S1-W10-s0-max_epochs=1",
+                                               "III-cnn-kf-aug-S1-W10-s0-max_epochs=1"}
     assert {r.data.tags["study"] for r in runs} == {"beyond"}

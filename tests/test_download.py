@@ -1,27 +1,26 @@
-"""download_akit against a local HTTP server that mimics raw.githubusercontent.com."""
+"""download_akit and its CLI against a local HTTP server that mimics raw.githubusercontent.com; the data discovery."""
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import http.server
 import shutil
 import socket
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
 
 import pytest
+from conftest import find_akit
 
 from dvl_deeponet.data.download import download_akit, main
 from dvl_deeponet.data.manifest import RELEASES
 from dvl_deeponet.errors import DataError
 
-AKIT = Path(__file__).resolve().parents[1].parent / "shared" / "akit"  # ../shared/akit beside the repo
 FILES = ["DVL_trajectory4.csv", "GT_trajectory4.csv", "IMU_trajectory4.csv"]
-
-pytestmark = pytest.mark.skipif(
-    not (AKIT / "Trajectory4").is_dir(), reason=f"no local A-KIT copy at {AKIT}/Trajectory4"
-)
 
 
 class QuietHandler(http.server.SimpleHTTPRequestHandler):
@@ -29,23 +28,42 @@ class QuietHandler(http.server.SimpleHTTPRequestHandler):
         pass
 
 
-@pytest.fixture
-def served(tmp_path):
-    """(base_url, folder of Trajectory4 on the server) for the original release."""
-    site = tmp_path / "site"
-    folder = site / RELEASES["original"] / "Data" / "Trajectory4"
-    folder.mkdir(parents=True)
-    for name in FILES:
-        shutil.copyfile(AKIT / "Trajectory4" / name, folder / name)  # copyfile: writable, unlike the source
+@contextlib.contextmanager
+def serving(site: Path):
+    """A local HTTP server of the files below site, in a thread; yields its base URL."""
     server = http.server.ThreadingHTTPServer(
         ("127.0.0.1", 0), functools.partial(QuietHandler, directory=str(site))
     )
     thread = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True)
     thread.start()
-    yield f"http://127.0.0.1:{server.server_address[1]}", folder
-    server.shutdown()
-    server.server_close()
-    thread.join()
+    try:
+        yield f"http://127.0.0.1:{server.server_address[1]}"
+    finally:
+        server.shutdown()
+        server.server_close()
+        thread.join()
+
+
+@pytest.fixture
+def served(akit_root, tmp_path):
+    """(base_url, folder of Trajectory4 on the server) for the original release."""
+    site = tmp_path / "site"
+    folder = site / RELEASES["original"] / "Data" / "Trajectory4"
+    folder.mkdir(parents=True)
+    for name in FILES:
+        shutil.copyfile(akit_root / "Trajectory4" / name, folder / name)  # copyfile: writable, unlike the source
+    with serving(site) as base_url:
+        yield base_url, folder
+
+
+@pytest.fixture
+def served_release(akit_root, tmp_path):
+    """base_url of a server holding the whole original release: the local copy, linked, not copied."""
+    site = tmp_path / "site"
+    (site / RELEASES["original"]).mkdir(parents=True)
+    (site / RELEASES["original"] / "Data").symlink_to(akit_root.resolve(), target_is_directory=True)
+    with serving(site) as base_url:
+        yield base_url
 
 
 def closed_port_url() -> str:
@@ -56,13 +74,13 @@ def closed_port_url() -> str:
     return f"http://127.0.0.1:{port}"
 
 
-def test_download_yields_identical_files(served, tmp_path, capsys):
+def test_download_yields_identical_files(served, akit_root, tmp_path, capsys):
     base_url, _ = served
     root = download_akit(tmp_path / "akit", base_url=base_url, trajectories=[4])
     assert root == tmp_path / "akit"
     assert sorted(p.name for p in (root / "Trajectory4").iterdir()) == FILES
     for name in FILES:
-        assert (root / "Trajectory4" / name).read_bytes() == (AKIT / "Trajectory4" / name).read_bytes()
+        assert (root / "Trajectory4" / name).read_bytes() == (akit_root / "Trajectory4" / name).read_bytes()
     lines = capsys.readouterr().err.splitlines()
     assert lines == [
         "[1/3] Trajectory4/DVL_trajectory4.csv  32 kB ok",
@@ -112,8 +130,55 @@ def test_unknown_release(tmp_path):
         download_akit(tmp_path / "akit", release="v2")
 
 
-def test_cli_exits_2_on_error(tmp_path, capsys):
-    with pytest.raises(SystemExit) as exit_info:
-        main(["--root", str(tmp_path / "akit"), "--release", "v2"])
-    assert exit_info.value.code == 2
-    assert capsys.readouterr().err.startswith("error: unknown A-KIT release 'v2'")
+def test_cli_takes_key_value_arguments(served_release, tmp_path, capsys):
+    root = tmp_path / "akit"
+    assert main([f"root={root}", "release=original", f"base_url={served_release}"]) == 0
+    assert sorted(p.name for p in root.iterdir()) == sorted(f"Trajectory{i}" for i in range(1, 14))
+    err = capsys.readouterr().err.splitlines()
+    assert err[0] == "[ 1/39] Trajectory1/DVL_trajectory1.csv  32 kB ok"
+    assert err[-1] == f"A-KIT original release complete in {root}"
+
+
+def test_cli_exits_2_naming_the_release(tmp_path, capsys):
+    assert main([f"root={tmp_path / 'akit'}", "release=v2"]) == 2
+    err = capsys.readouterr().err
+    assert err == "error: release=v2: unknown A-KIT release; expected one of original, corrected\n"
+    assert not (tmp_path / "akit").exists()
+
+
+@pytest.mark.parametrize("arg", ["--root", "root", "url=x"])
+def test_cli_refuses_other_arguments_naming_them(arg, capsys):
+    assert main([arg]) == 2
+    assert capsys.readouterr().err == f"error: {arg!r}: expected key=value with key one of root, release, base_url\n"
+
+
+def test_cli_network_error_is_one_line(tmp_path, capsys):
+    assert main([f"root={tmp_path / 'akit'}", f"base_url={closed_port_url()}"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: could not download http://127.0.0.1:") and err.count("\n") == 1
+
+
+def test_cli_help_prints_the_usage(capsys):
+    assert main(["--help"]) == 0
+    assert "python -m dvl_deeponet.data.download [root=DIR] [release=original|corrected]" in capsys.readouterr().out
+
+
+def test_cli_runs_as_module_and_script(tmp_path):
+    """`python -m` and the installed `dvl-download` script: the same exit status and message."""
+    script = Path(sys.executable).with_name("dvl-download")
+    for cmd in ([sys.executable, "-m", "dvl_deeponet.data.download"], [str(script)]):
+        done = subprocess.run([*cmd, f"root={tmp_path / 'akit'}", "release=v2"], capture_output=True, text=True,
+                              timeout=60)
+        assert (done.returncode, done.stderr.splitlines()) == (2, ["error: release=v2: unknown A-KIT release; "
+                                                                   "expected one of original, corrected"])
+
+
+def test_explicit_data_variable_without_data_is_an_error(tmp_path):
+    """The data discovery of the tests: a set DVL_DEEPONET_DATA is used or refused, never skipped over."""
+    with pytest.raises(DataError, match=rf"DVL_DEEPONET_DATA={tmp_path} does not hold the A-KIT data.*not data"):
+        find_akit(str(tmp_path), shared=tmp_path, cache=tmp_path)
+
+
+def test_data_variable_comes_first(akit_root, tmp_path):
+    assert find_akit(str(akit_root), shared=tmp_path / "none", cache=tmp_path / "none") == akit_root
+    assert find_akit(None, shared=akit_root, cache=tmp_path / "none") == akit_root

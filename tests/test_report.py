@@ -67,10 +67,12 @@ def report_all(store):
 
 
 def study_runs(store, study: str) -> pd.DataFrame:
-    """The study's runs read back with MlflowClient: tags and test metrics, one row per run."""
+    """The study's runs read back with MlflowClient: tags and test metrics, one row per run (the sweep's parent
+    run, tag role=sweep, left out)."""
     client = MlflowClient(store["uri"])
     experiment = client.get_experiment_by_name("dvl-deeponet")
-    runs = client.search_runs([experiment.experiment_id], f"tags.study = '{study}'")
+    runs = [r for r in client.search_runs([experiment.experiment_id], f"tags.study = '{study}'")
+            if r.data.tags.get("role") != "sweep"]
     return pd.DataFrame([{"run_id": run.info.run_id, **run.data.tags,
                           **{k.removeprefix("test/"): v for k, v in run.data.metrics.items()}} for run in runs])
 
@@ -142,7 +144,7 @@ def test_table7_and_fig5_numbers_match_the_runs(store, report_all):
 
 def test_the_report_is_one_mlflow_run_with_its_files(store, report_all):
     client = MlflowClient(store["uri"])
-    experiment = client.get_experiment_by_name("dvl-deeponet")
+    experiment = client.get_experiment_by_name("dvl-deeponet-reports")  # apart from the training runs
     (run,) = client.search_runs([experiment.experiment_id], "tags.study = 'report' and tags.reported_study = 'all'")
     assert run.info.run_name == "report-all"
     run_id = run.info.run_id
@@ -188,7 +190,8 @@ def test_beyond_means_ratio_to_ls_and_validation_match_the_runs(store, report_al
         row = seeds.loc[variant, split, model]
         assert row["n"] == (1 if model in ("ls", "kf") else 2)
         assert row["vrmse_mean"] == pytest.approx(rows["vrmse"].mean(), rel=1e-9)
-        assert row["val_vrmse_mean"] == pytest.approx(rows["val_min"].mean(), rel=1e-9)
+        # val/vrmse_best is the kept checkpoint's val/vrmse as torchmetrics' MinMetric holds it (float32)
+        assert row["val_vrmse_mean"] == pytest.approx(rows["val_min"].mean(), rel=1e-6)
         if variant == "I":
             ls = runs[(runs["variant"] == "I") & (runs["split"] == split) & (runs["model"] == "ls")]["vrmse"]
             assert row["ratio_ls"] == pytest.approx(rows["vrmse"].mean() / ls.mean(), rel=1e-9)

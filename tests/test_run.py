@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import mlflow
 import pandas as pd
+import pytest
 import torch
 from mlflow.tracking import MlflowClient
 
@@ -20,11 +21,12 @@ def test_deeponet_run_logs_everything(run_cli):
     assert code == 0
     client, run = only_run(uri)
     assert run.info.status == "FINISHED"
-    assert run.info.run_name == "III-deeponet-S2-W2-s0"
+    assert run.info.run_name == "III-deeponet-S2-W2-s0-max_epochs=2"  # what differs from the defaults
     tags = run.data.tags
     assert (tags["variant"], tags["model"], tags["split"], tags["window"], tags["seed"]) == ("III", "deeponet", "S2",
                                                                                             "2", "0")
-    assert tags["study"] == "single" and tags["git_commit"]
+    assert tags["study"] == "single" and tags["mlflow.source.git.commit"]
+    assert tags["mlflow.note.content"].startswith("deeponet in scenario III on split S2: train T[")
     params = run.data.params
     assert params["data/window"] == "2" and params["split/test"] == "[2, 3]" and params["model/optimizer/lr"] == "0.001"
     metrics = run.data.metrics
@@ -33,7 +35,18 @@ def test_deeponet_run_logs_everything(run_cli):
         assert key in metrics
     assert 0 < metrics["test/vrmse"] < 2.0
     history = client.get_metric_history(run.info.run_id, "val/vrmse")
-    assert len(history) == 2  # one value per epoch
+    assert [m.step for m in history] == [0, 1]  # the epoch is the step of every curve
+    for key in ("train/loss", "val/vrmse_best", "val/best_epoch"):
+        assert [m.step for m in client.get_metric_history(run.info.run_id, key)] == [0, 1]
+    # The runs table shows the kept checkpoint's score and epoch, not the last epoch's.
+    best_epoch = min(range(2), key=lambda e: history[e].value)
+    assert metrics["val/vrmse_best"] == pytest.approx(history[best_epoch].value)
+    assert metrics["val/best_epoch"] == best_epoch
+    inputs = {d.dataset.name: {t.key: t.value for t in d.tags} for d in run.inputs.dataset_inputs}
+    assert inputs == {"A-KIT-original-S2-train": {"mlflow.data.context": "training",
+                                                  "trajectories": "4,5,6,7,8,9,10,11,12"},
+                      "A-KIT-original-S2-val": {"mlflow.data.context": "validation", "trajectories": "1,13"},
+                      "A-KIT-original-S2-test": {"mlflow.data.context": "test", "trajectories": "2,3"}}
     for key in ("train/loss", "train/loss_vel", "train/loss_ls", "val/loss"):
         assert len(client.get_metric_history(run.info.run_id, key)) == 2
     artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
@@ -68,6 +81,14 @@ def test_vanilla_cnn_run(run_cli):
     code, uri = run_cli("model=cnn", "variant=II", epochs=1)
     assert code == 0
     _, run = only_run(uri)
-    assert run.info.run_name == "II-cnn-S1-W2-s0" and run.info.status == "FINISHED"
+    assert run.info.run_name == "II-cnn-S1-W2-s0-max_epochs=1" and run.info.status == "FINISHED"
     assert run.data.params["model/loss/lambda_ls"] == "0.0"
     assert "test/vrmse" in run.data.metrics
+
+
+def test_negative_epochs_stop_with_one_line(run_cli, capsys):
+    code, _ = run_cli(epochs=-1)
+    assert code == 2
+    assert capsys.readouterr().err.strip() == ("error: trainer.max_epochs=-1: expected a whole number of epochs >= 0 "
+                                               "(0 scores the estimator as built, e.g. released weights, "
+                                               "without training)")

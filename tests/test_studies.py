@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import pandas as pd
 import pytest
 from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
 from hydra.core.override_parser.overrides_parser import OverridesParser
+from mlflow.artifacts import download_artifacts
 from mlflow.tracking import MlflowClient
 
 STUDIES = {  # study: (jobs for 3 seeds, variant, models)
@@ -42,17 +44,28 @@ def test_window_ablation_sweeps_windows(compose_cfg):
 
 
 def runs(uri):
+    """The jobs' runs of a store (a sweep's parent run, tag role=sweep, left out)."""
     client = MlflowClient(uri)
-    return client, client.search_runs([e.experiment_id for e in client.search_experiments()])
+    found = client.search_runs([e.experiment_id for e in client.search_experiments()])
+    return client, [r for r in found if r.data.tags.get("role") != "sweep"]
 
 
-def test_tiny_multirun_lands_in_mlflow(run_cli):
+def test_tiny_multirun_lands_in_mlflow(run_cli, capsys):
     code, uri = run_cli("-m", "experiment=noise_resilient", "seeds=2", "hydra.sweeper.params.model='ls,deeponet'",
                         epochs=1)
     assert code == 0
     client, found = runs(uri)
+    # One parent run per sweep, FINISHED, with the jobs as its children and their table as an artifact.
+    [parent] = client.search_runs([found[0].info.experiment_id], "tags.role = 'sweep'")
+    assert parent.info.status == "FINISHED" and parent.data.tags["study"] == "noise_resilient"
+    assert {r.data.tags["mlflow.parentRunId"] for r in found} == {parent.info.run_id}
+    assert parent.data.metrics["val/vrmse_best"] == min(r.data.metrics["val/vrmse_best"] for r in found)
+    jobs = pd.read_csv(download_artifacts(run_id=parent.info.run_id, artifact_path="jobs.csv", tracking_uri=uri))
+    assert sorted(jobs["run"]) == sorted(r.info.run_name for r in found) and set(jobs["status"]) == {"FINISHED"}
+    assert "Jobs of this multirun" in capsys.readouterr().out
     # LS is model-based: one run for the study; DeepONet one per seed.
-    assert sorted(r.info.run_name for r in found) == ["I-deeponet-S1-W2-s0", "I-deeponet-S1-W2-s1", "I-ls-S1-W2-s0"]
+    assert sorted(r.info.run_name for r in found) == ["I-deeponet-S1-W2-s0-max_epochs=1",
+                                                      "I-deeponet-S1-W2-s1-max_epochs=1", "I-ls-S1-W2-s0"]
     assert {r.data.tags["study"] for r in found} == {"noise_resilient"}
     assert len({r.data.tags["sweep_id"] for r in found}) == 1 and found[0].data.tags["sweep_id"]
     assert all(r.info.status == "FINISHED" and "test/vrmse" in r.data.metrics for r in found)

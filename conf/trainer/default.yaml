@@ -7,4 +7,4 @@ deterministic: true
 num_sanity_val_steps: 0
 enable_model_summary: false
 log_every_n_steps: 10
-enable_progress_bar: true
+enable_progress_bar: null   # null: a (rich) bar only when the output is a terminal

@@ -44,6 +44,8 @@ class Trajectory:
     dvl: np.ndarray  # (N, 4): t, v_x, v_y, v_z (body frame, m/s)
     imu: np.ndarray  # (M, 7): t, f_x, f_y, f_z (m/s^2), w_x, w_y, w_z (rad/s)
     gt: np.ndarray  # (N_gt, 10): t, lon, lat, alt, v_N, v_E, v_D, roll, pitch, yaw
+    digest: str = ""  # sha1 over the git blob ids of its three files: what the data was, byte for byte
+    release: str = "unknown"  # the A-KIT release its GT file comes from (manifest), or unknown
 
     @property
     def t(self) -> np.ndarray:
@@ -110,21 +112,23 @@ def load_trajectory(root: Path, traj: int, cache_dir: Path | None = None) -> Tra
         if not path.is_file():
             raise DataError(f"{path}: file is missing (expected the {sensor} file of trajectory {traj})")
     blobs = {s: file_blob_sha1(p) for s, p in paths.items()}
+    digest = hashlib.sha1("".join(blobs[s] for s in COLUMNS).encode()).hexdigest()
     key = hashlib.sha1((CACHE_VERSION + "".join(blobs[s] for s in COLUMNS)).encode()).hexdigest()
     cache_file = Path(cache_dir or default_cache_dir()) / f"trajectory{traj}-{key}.npz"
+    release = release_of_blob().get(blobs["GT"], "unknown")
     if cache_file.is_file():
         try:
             with np.load(cache_file) as z:
-                return Trajectory(traj, z["dvl"], z["imu"], z["gt"])
+                return Trajectory(traj, z["dvl"], z["imu"], z["gt"], digest, release)
         except (OSError, ValueError, KeyError):
             pass  # an unreadable cache entry is re-parsed and overwritten below
     arrays = {s: read_csv(p, s) for s, p in paths.items()}
-    if release_of_blob().get(blobs["GT"]) == "original":
+    if release == "original":
         # The original release swaps the Longitude/Latitude headers and has the opposite pitch sign.
         arrays["GT"][:, [1, 2]] = arrays["GT"][:, [2, 1]]
         arrays["GT"][:, 8] *= -1.0
     check_coverage(paths["IMU"], arrays["IMU"][:, 0], arrays["DVL"][:, 0])
-    trajectory = Trajectory(traj, arrays["DVL"], arrays["IMU"], arrays["GT"])
+    trajectory = Trajectory(traj, arrays["DVL"], arrays["IMU"], arrays["GT"], digest, release)
     _write_atomic(cache_file, dvl=trajectory.dvl, imu=trajectory.imu, gt=trajectory.gt)
     return trajectory
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
@@ -239,7 +240,8 @@ class AkitDataModule(L.LightningDataModule):
         if self.samples:
             return
         ids = [i for name in ("train", "val", "test") for i in self.split[name]]
-        self.trajectories = load_trajectories(self.resolve_root(), ids, self.cache_dir)
+        self.data_root = self.resolve_root()
+        self.trajectories = load_trajectories(self.data_root, ids, self.cache_dir)
         for i, traj in self.trajectories.items():
             if len(traj.t) <= self.eval_from:
                 raise DataError(f"trajectory {i} has {len(traj.t)} DVL epochs, "
@@ -255,6 +257,10 @@ class AkitDataModule(L.LightningDataModule):
             start = self.window - 1 if name == "train" else self.eval_from
             self.samples[name] = make_samples({i: inputs[i] for i in split_ids}, self.normalizer,
                                               self.window, start, self.use_imu)
+
+    def digest(self, subset: str) -> str:
+        """What one subset (train/val/test) read, byte for byte: sha1 over its trajectories' file digests."""
+        return hashlib.sha1("".join(self.trajectories[i].digest for i in self.split[subset]).encode()).hexdigest()
 
     def epoch_inputs(self, traj_id: int, epoch: int | None = None) -> dict[str, np.ndarray]:
         """Inputs of one trajectory; `epoch` draws fresh training noise (data.noise.resample_train)."""

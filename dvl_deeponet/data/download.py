@@ -1,8 +1,17 @@
-"""Fetch an A-KIT release from GitHub by commit and verify every file against the packaged manifest."""
+"""Fetch an A-KIT release from GitHub by commit and verify every file against the packaged manifest.
+
+    python -m dvl_deeponet.data.download [root=DIR] [release=original|corrected] [base_url=URL]
+    dvl-download root=DIR                                   # the same, as an installed script
+
+root holds TrajectoryN/*.csv afterwards (default: $DVL_DEEPONET_DATA if set, else the per-user cache folder
+that a run reads when data.root is not set). Files already there are kept, so an interrupted download
+resumes; nothing appears in root until every missing file has arrived and matched the manifest. base_url
+is a server holding <commit>/Data/TrajectoryN/ (default: raw.githubusercontent.com). An error prints one
+line `error: ...` and exits with status 2.
+"""
 
 from __future__ import annotations
 
-import argparse
 import http.client
 import os
 import shutil
@@ -13,8 +22,10 @@ import urllib.request
 from collections.abc import Iterable
 from pathlib import Path, PurePosixPath
 
+from dvl_deeponet.cli import parse_args
+from dvl_deeponet.data.akit import default_root
 from dvl_deeponet.data.manifest import RELEASES, Entry, file_blob_sha1, load_manifest
-from dvl_deeponet.errors import DataError
+from dvl_deeponet.errors import ConfigError, DataError, UserError
 
 BASE_URL = "https://raw.githubusercontent.com/ansfl/A-KIT"
 CHUNK = 1 << 16
@@ -111,20 +122,24 @@ def download_akit(
     return root
 
 
-def main(argv: list[str] | None = None) -> None:
-    """Command line: python -m dvl_deeponet.data.download --root DIR [--release R] [--base-url URL]."""
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--root", required=True, help="folder to hold TrajectoryN/*.csv")
-    parser.add_argument("--release", default="original", help=f"one of {', '.join(RELEASES)}")
-    parser.add_argument("--base-url", default=BASE_URL, help="server holding <commit>/Data/TrajectoryN/")
-    args = parser.parse_args(argv)
+def main(argv: list[str] | None = None) -> int:
+    """Command line, key=value like predict and export; returns the exit status (0, or 2 after `error: ...`)."""
     try:
-        root = download_akit(args.root, release=args.release, base_url=args.base_url)
-    except DataError as e:
+        args = parse_args(sys.argv[1:] if argv is None else argv, required=(),
+                          optional=("root", "release", "base_url"), usage=__doc__)
+        if args is None:
+            return 0
+        release = args.get("release") or "original"
+        if release not in RELEASES:  # checked here too, so that the message names the option
+            raise ConfigError(f"release={release}: unknown A-KIT release; expected one of {', '.join(RELEASES)}")
+        root = download_akit(args.get("root") or default_root(), release=release,
+                             base_url=args.get("base_url") or BASE_URL)
+    except UserError as e:
         print(f"error: {e}", file=sys.stderr)
-        raise SystemExit(2) from None
-    print(f"A-KIT {args.release} release complete in {root}", file=sys.stderr)
+        return 2
+    print(f"A-KIT {release} release complete in {root}", file=sys.stderr)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

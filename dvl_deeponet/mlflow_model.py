@@ -1,0 +1,138 @@
+"""A run's estimator as an MLflow model (pyfunc): a table of DVL epochs in, body-frame velocities out.
+
+Every run logs it as `runs:/<id>/model` (`log_estimator_model`, called at the end of run.py's run; an
+MLflow 3 LoggedModel of the run), with the run's resolved config.yaml and its kept checkpoint (weights
+and normalization statistics; none for model-based estimators) as artifacts, so that
+
+    python -m dvl_deeponet.predict run_id=<id> input=<folder> output=pred.csv inputs=input.json
+    mlflow models predict -m runs:/<id>/model -i input.json -t json -o out.json --env-manager local
+    mlflow.pyfunc.load_model("runs:/<id>/model").predict(trained.model_input(traj))
+
+give the same velocities. The input has one row per DVL epoch (`TrainedEstimator.model_input`):
+
+    trajectory        long    rows are grouped by it, ordered by t, and windowed as predict does
+    t                 double  s
+    beam1 .. beam4    double  measured beams, m/s; NaN (JSON NaN, empty CSV cell) = missing beam
+    acc_x .. gyro_z   double  IMU mean over (t_{k-1}, t_k]: m/s^2, rad/s (optional for variant II)
+    imu_raw           array   only for estimators that read it (BeamsNetV1): per epoch the last 100
+                              raw IMU samples, 100 x 6 (acc xyz, gyro xyz); JSON input only, and
+                              MLflow's check of the nested arrays costs about 1 s per 400 epochs
+
+and the output one row per input row, in its order: trajectory, t, v_pred_x, v_pred_y, v_pred_z (m/s).
+The first W-1 epochs of a trajectory get windows padded with its first epoch, as in predict, so only a
+table holding whole trajectories (from their first epoch) reproduces predict row for row.
+
+The model's code is three lines naming `dvl_deeponet.mlflow_model.VelocityModel` (MLflow's "models from
+code", no pickle): it is served by an environment with this package installed (`--env-manager local`
+in the project's virtualenv). Its requirements.txt pins dvl-deeponet, which is not on PyPI, so the
+virtualenv/uv/conda managers need the package's wheel on their index.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+
+import mlflow
+import pandas as pd
+from mlflow.models import ModelSignature
+from mlflow.types import ColSpec, DataType, Schema
+from mlflow.types.schema import Array
+from omegaconf import DictConfig, OmegaConf
+from packaging.version import Version
+
+from .data.akit import default_root, load_trajectory
+from .errors import ConfigError
+from .inference import IMU_COLUMNS, RAW_IMU_COLUMN, TrainedEstimator
+from .predictions import BEAMS, PRED
+
+MODEL_NAME = "model"  # runs:/<id>/model
+# The model's code (MLflow "models from code", no pickle): it names the class of the installed package.
+MODEL_CODE = """import mlflow
+from dvl_deeponet.mlflow_model import VelocityModel
+
+mlflow.models.set_model(VelocityModel())
+"""
+EXAMPLE_EPOCHS = 5  # rows of the logged input example: enough to show the layout, cheap to validate
+# What loading and predicting imports (dvl_deeponet.inference -> run.py -> Lightning, Hydra, tracking):
+# listed, because MLflow's inference of requirements loads the model in a subprocess and costs seconds.
+REQUIREMENTS = ("dvl-deeponet", "mlflow", "torch", "lightning", "hydra-core", "omegaconf", "torchmetrics",
+                "numpy", "pandas", "matplotlib", "platformdirs")
+
+
+class VelocityModel(mlflow.pyfunc.PythonModel):
+    """pyfunc wrapper of `TrainedEstimator.predict_table`, rebuilt from the model's config and checkpoint."""
+
+    def load_context(self, context) -> None:
+        """Rebuild the estimator from the artifacts config (resolved config.yaml) and checkpoint (if learnable)."""
+        self.trained = TrainedEstimator.from_config(context.artifacts["config"], context.artifacts.get("checkpoint"))
+
+    def predict(self, context, model_input: pd.DataFrame, params=None) -> pd.DataFrame:
+        """Velocities (trajectory, t, v_pred xyz) for the DVL epochs of `model_input`, in its row order."""
+        return self.trained.predict_table(pd.DataFrame(model_input))
+
+
+def signature(trained: TrainedEstimator, raw_imu: bool) -> ModelSignature:
+    """The input and output schema of `trained`'s model (IMU means optional when the variant has no IMU)."""
+    inputs = [ColSpec(DataType.long, "trajectory"), ColSpec(DataType.double, "t"),
+              *(ColSpec(DataType.double, b) for b in BEAMS),
+              *(ColSpec(DataType.double, c, required=trained.use_imu) for c in IMU_COLUMNS)]
+    if raw_imu:
+        inputs.append(ColSpec(Array(Array(DataType.double)), RAW_IMU_COLUMN))
+    outputs = [ColSpec(DataType.long, "trajectory"), ColSpec(DataType.double, "t"),
+               *(ColSpec(DataType.double, c) for c in PRED)]
+    return ModelSignature(inputs=Schema(inputs), outputs=Schema(outputs))
+
+
+def pip_requirements() -> list[str]:
+    """REQUIREMENTS pinned to the installed versions, without local labels (torch 2.13.0+cpu: torch==2.13.0)."""
+    pinned = []
+    for name in REQUIREMENTS:
+        try:
+            pinned.append(f"{name}=={Version(version(name)).public}")
+        except PackageNotFoundError:  # e.g. dvl_deeponet run from a source tree that is not installed
+            pass
+    return pinned
+
+
+def input_example(cfg: DictConfig, trained: TrainedEstimator) -> pd.DataFrame:
+    """The first epochs of the run's first test trajectory as model input (the data were read by the run)."""
+    root = Path(cfg.data.root) if cfg.data.get("root") else default_root()
+    traj = load_trajectory(root, int(cfg.split.test[0]), cfg.data.get("cache_dir") or None)
+    return trained.model_input(traj).iloc[:EXAMPLE_EPOCHS]
+
+
+def log_estimator_model(cfg: DictConfig, checkpoint: str | None) -> None:
+    """Log the run's estimator as the MLflow model `model` of the active run (a LoggedModel of MLflow 3)."""
+    trained = TrainedEstimator.from_config(cfg, checkpoint)
+    example = input_example(cfg, trained)
+    with tempfile.TemporaryDirectory() as tmp:
+        config = Path(tmp) / "config.yaml"
+        config.write_text(OmegaConf.to_yaml(cfg, resolve=True))  # with the choices tuned on validation
+        code = Path(tmp) / "velocity_model.py"
+        code.write_text(MODEL_CODE)
+        artifacts = {"config": str(config)} | ({"checkpoint": str(checkpoint)} if checkpoint else {})
+        mlflow.pyfunc.log_model(name=MODEL_NAME, python_model=str(code), artifacts=artifacts,
+                                signature=signature(trained, RAW_IMU_COLUMN in example),
+                                input_example=example, pip_requirements=pip_requirements())
+
+
+def check_model_input_path(frame: pd.DataFrame, path: str | Path) -> None:
+    """Refuse, before anything is written, a CSV path for a table that has no CSV form."""
+    if Path(path).suffix != ".json" and RAW_IMU_COLUMN in frame:
+        raise ConfigError(f"{path}: the column {RAW_IMU_COLUMN} (100 x 6 per epoch) has no CSV form: "
+                          "write .json")
+
+
+def write_model_input(frame: pd.DataFrame, path: str | Path) -> None:
+    """Write a model-input table for `mlflow models predict`: .json as MLflow's serving input, else CSV."""
+    check_model_input_path(frame, path)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix == ".json":
+        from mlflow.models import convert_input_example_to_serving_input
+
+        path.write_text(convert_input_example_to_serving_input(frame))
+    else:
+        frame.to_csv(path, index=False)

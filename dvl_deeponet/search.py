@@ -1,0 +1,175 @@
+"""Hyper-parameter search (conf/hparams_search/*): a resumable Optuna study kept in one JSON file."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import tempfile
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from hydra.core.utils import JobReturn, JobStatus
+from hydra.experimental.callback import Callback
+from optuna.distributions import distribution_to_json, json_to_distribution
+from optuna.samplers import TPESampler
+from optuna.storages import InMemoryStorage
+from optuna.study import StudyDirection
+from optuna.trial import FrozenTrial, TrialState
+
+from .errors import ConfigError
+
+FORMAT = 1  # version of the JSON layout below
+
+
+# optuna 2.10's RDBStorage (sqlite:///...) fails with SQLAlchemy 2 (AssertionError in get_current_version),
+# hence a file of our own. One search process writes it at a time; a second one that wrote in between is
+# detected at the next save rather than silently overwritten.
+class JsonStorage(InMemoryStorage):
+    """Optuna's in-memory storage that loads its studies from a JSON file and saves it whenever a trial finishes."""
+
+    def __init__(self, path: str | os.PathLike):
+        super().__init__()
+        self.path = Path(path).resolve()  # the launching directory's, whatever a job later changes to
+        self._digest: str | None = None  # of the file as this process last read or wrote it
+        self._loading = False
+        if self.path.is_file():
+            self._load()
+
+    def __repr__(self) -> str:  # the sweeper logs "Storage: ..."
+        return f"{type(self).__name__}({self.path})"
+
+    def set_trial_state(self, trial_id: int, state: TrialState) -> bool:
+        changed = super().set_trial_state(trial_id, state)
+        if changed and state.is_finished():
+            self._save()
+        return changed
+
+    def create_new_trial(self, study_id: int, template_trial: FrozenTrial | None = None) -> int:
+        trial_id = super().create_new_trial(study_id, template_trial)
+        if template_trial is not None and template_trial.state.is_finished() and not self._loading:
+            self._save()  # study.add_trial: a finished trial arrives without a state change
+        return trial_id
+
+    def _load(self) -> None:
+        text = self.path.read_text()
+        self._loading = True  # create_new_trial must not save a half-loaded study over the whole file
+        try:
+            data = json.loads(text)
+            for study in data["studies"]:
+                study_id = self.create_new_study(study["name"])
+                self.set_study_directions(study_id, [StudyDirection[d] for d in study["directions"]])
+                for key, value in study["user_attrs"].items():
+                    self.set_study_user_attr(study_id, key, value)
+                for key, value in study["system_attrs"].items():
+                    self.set_study_system_attr(study_id, key, value)
+                for record in study["trials"]:
+                    trial = trial_from_json(record)
+                    self.create_new_trial(study_id, template_trial=trial)
+                    # As set_trial_param records it: a resumed search whose parameter changed its distribution
+                    # then stops (check_distribution_compatibility) instead of mixing two search spaces.
+                    self._studies[study_id].param_distribution.update(trial.distributions)
+        except (ValueError, KeyError, TypeError) as err:
+            raise ConfigError(f"{self.path}: not an Optuna study file of this program ({err!r}); "
+                              "move it away or point hparams_search.storage elsewhere") from None
+        finally:
+            self._loading = False
+        self._digest = hashlib.sha1(text.encode()).hexdigest()
+
+    def _save(self) -> None:
+        """Write every study's finished trials to the file, atomically (a crash never leaves half a file)."""
+        if self.path.is_file() and hashlib.sha1(self.path.read_bytes()).hexdigest() != self._digest:
+            raise RuntimeError(f"{self.path} was written by another search since this one read it: "
+                               "run one search per study file at a time")
+        data = {"format": FORMAT, "studies": [
+            {
+                "name": study.name,
+                "directions": [d.name for d in study.directions],
+                "user_attrs": study.user_attrs,
+                "system_attrs": study.system_attrs,
+                # A running or waiting trial is not saved: no later process can finish it.
+                "trials": [trial_to_json(t) for t in study.trials if t.state.is_finished()],
+            }
+            for study in self._studies.values()
+        ]}
+        text = json.dumps(data, indent=1)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=self.path.name, suffix=".tmp")
+        try:
+            with os.fdopen(fd, "w") as fh:
+                fh.write(text)
+            os.replace(tmp, self.path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        self._digest = hashlib.sha1(text.encode()).hexdigest()
+
+
+def trial_to_json(trial: FrozenTrial) -> dict[str, Any]:
+    """A finished trial as plain JSON values (distributions through optuna's own JSON form)."""
+    return {
+        "number": trial.number,
+        "state": trial.state.name,
+        "values": trial.values,
+        "params": trial.params,
+        "distributions": {k: json.loads(distribution_to_json(d)) for k, d in trial.distributions.items()},
+        "user_attrs": trial.user_attrs,
+        "system_attrs": trial.system_attrs,
+        "intermediate_values": {str(k): v for k, v in trial.intermediate_values.items()},
+        "datetime_start": trial.datetime_start and trial.datetime_start.isoformat(),
+        "datetime_complete": trial.datetime_complete and trial.datetime_complete.isoformat(),
+    }
+
+
+def trial_from_json(record: dict[str, Any]) -> FrozenTrial:
+    """The FrozenTrial of trial_to_json's record (its id and number are the storage's to assign)."""
+    return FrozenTrial(
+        number=record["number"],
+        state=TrialState[record["state"]],
+        value=None,
+        values=record["values"],
+        datetime_start=record["datetime_start"] and datetime.fromisoformat(record["datetime_start"]),
+        datetime_complete=record["datetime_complete"] and datetime.fromisoformat(record["datetime_complete"]),
+        params=record["params"],
+        distributions={k: json_to_distribution(json.dumps(d)) for k, d in record["distributions"].items()},
+        user_attrs=record["user_attrs"],
+        system_attrs=record["system_attrs"],
+        intermediate_values={int(k): v for k, v in record["intermediate_values"].items()},
+        trial_id=-1,
+    )
+
+
+# TPESampler(seed) starts its generators at `seed` in every process: a study resumed within its random
+# start-up trials would repeat the points it already tried.
+class ResumableTPESampler(TPESampler):
+    """TPE whose random draws for trial k come from (seed, k): a resumed study samples as an uninterrupted one."""
+
+    def __init__(self, seed: int | None = None, **kwargs):
+        super().__init__(seed=seed, **kwargs)
+        self.seed = seed
+
+    def infer_relative_search_space(self, study, trial):
+        # Called once per trial, before any of its parameters is sampled. TPESampler has no public way
+        # to seed its generators (reseed_rng takes no seed): its two private ones are replaced.
+        if self.seed is not None:
+            self._rng = np.random.RandomState([self.seed, trial.number])
+            self._random_sampler._rng = np.random.RandomState([self.seed, trial.number])
+        return super().infer_relative_search_space(study, trial)
+
+
+# The Optuna sweeper alone: Optuna refuses a NaN, and the sweeper then crashes the whole search telling FAIL
+# with that same value; an inf (Lightning keeps inf as the best score of an all-NaN training) is a COMPLETE
+# trial. A FAIL trial is never the best one, and TPE models complete trials only.
+class FailNonFinite(Callback):
+    """Hydra callback: a job returning NaN or inf (diverged training) ends FAILED; the sweeper tells Optuna FAIL."""
+
+    def on_job_end(self, config, job_return: JobReturn, **kwargs) -> None:
+        if job_return.status != JobStatus.COMPLETED:
+            return
+        value = job_return.return_value
+        if isinstance(value, (int, float)) and not math.isfinite(value):
+            job_return.status = JobStatus.FAILED
+            job_return.return_value = ValueError(f"objective is {value} (val/vrmse_best): the trial failed")

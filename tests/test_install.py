@@ -1,0 +1,84 @@
+"""A wheel of the project, installed into a fresh virtual environment, trains from a folder outside the repo."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import sysconfig
+import zipfile
+from pathlib import Path
+
+import pytest
+from mlflow.tracking import MlflowClient
+
+REPO = Path(__file__).resolve().parents[1]
+SOURCES = ("pyproject.toml", "README.md", "dvl_deeponet", "conf")  # everything the build reads
+SCRIPTS = ("dvl-run", "dvl-report", "dvl-predict", "dvl-export", "dvl-download")
+
+
+def run(cmd: list, cwd: Path | None = None, timeout: float = 180) -> subprocess.CompletedProcess:
+    """Run cmd without PYTHONPATH (nothing of the repo may leak in); fail with its output unless it exits 0."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    done = subprocess.run([str(c) for c in cmd], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
+    assert done.returncode == 0, f"{cmd} exited {done.returncode}:\n{done.stdout}\n{done.stderr}"
+    return done
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory) -> Path:
+    """The project's wheel, built from a copy of the sources: the build's build/ never lands in the repo."""
+    src = tmp_path_factory.mktemp("src")
+    for name in SOURCES:
+        if (REPO / name).is_dir():
+            shutil.copytree(REPO / name, src / name, ignore=shutil.ignore_patterns("__pycache__"))
+        else:
+            shutil.copy(REPO / name, src / name)
+    out = tmp_path_factory.mktemp("dist")
+    # No build isolation: setuptools comes from this venv, so the build needs no index.
+    run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", out, src])
+    return next(out.glob("dvl_deeponet-*.whl"))
+
+
+@pytest.fixture(scope="module")
+def fresh(wheel, tmp_path_factory) -> Path:
+    """A new venv holding only the wheel; torch & co come from this venv's site-packages through a .pth."""
+    venv = tmp_path_factory.mktemp("fresh")
+    run([sys.executable, "-m", "venv", "--without-pip", venv])
+    python = venv / "bin" / "python"
+    run([sys.executable, "-m", "pip", "--python", python, "install", "--no-deps", "--no-index", "-q", wheel])
+    site = Path(run([python, "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"]).stdout.strip())
+    # A .pth line only extends sys.path: the .pth files found there are not run, so this venv's editable
+    # install of dvl_deeponet (a .pth that installs a finder) stays invisible to the fresh one.
+    (site / "dependencies.pth").write_text(sysconfig.get_path("purelib") + "\n")
+    return venv
+
+
+def test_wheel_holds_every_package_and_config(wheel):
+    names = set(zipfile.ZipFile(wheel).namelist())
+    packages = {p.relative_to(REPO).as_posix() for p in (REPO / "dvl_deeponet").rglob("__init__.py")}
+    assert not packages - names, "add the missing packages to [tool.setuptools] packages in pyproject.toml"
+    configs = {f"dvl_deeponet/conf/{p.relative_to(REPO / 'conf').as_posix()}" for p in (REPO / "conf").rglob("*.yaml")}
+    assert len(configs) > 20 and not configs - names
+    assert {"dvl_deeponet/conf/__init__.py", "dvl_deeponet/data/manifest.tsv"} <= names
+
+
+def test_installed_scripts_point_at_the_mains(fresh, tmp_path):
+    """Every console script calls its module's main (read, not run: importing torch would cost seconds each)."""
+    for script in SCRIPTS:
+        module = "dvl_deeponet.data.download" if script == "dvl-download" else f"dvl_deeponet.{script[4:]}"
+        assert f"from {module} import main" in (fresh / "bin" / script).read_text()
+    assert "dvl-download root=DIR" in run([fresh / "bin" / "dvl-download", "--help"], cwd=tmp_path).stdout
+
+
+def test_fresh_install_trains_outside_the_repo(fresh, akit_root, parse_cache, tmp_path):
+    code = "import dvl_deeponet, dvl_deeponet.conf; print(dvl_deeponet.__file__); print(dvl_deeponet.conf.__file__)"
+    files = run([fresh / "bin" / "python", "-c", code], cwd=tmp_path).stdout.split()
+    assert all(Path(f).resolve().is_relative_to(fresh.resolve()) for f in files), files  # not the repo's copy
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    run([fresh / "bin" / "dvl-run", "trainer.max_epochs=1", f"data.root={akit_root}", f"data.cache_dir={parse_cache}",
+         f"logger.tracking_uri={uri}", "trainer.enable_progress_bar=false"], cwd=tmp_path, timeout=300)
+    client = MlflowClient(uri)
+    runs = [r for e in client.search_experiments() for r in client.search_runs([e.experiment_id])]
+    assert [r.info.status for r in runs] == ["FINISHED"]
