@@ -158,13 +158,21 @@ def run_name(cfg: DictConfig, client: MlflowClient, experiment_id: str) -> str:
     said = [o.lstrip("+~").split("=", 1) for o in overrides if "=" in o]
     unnamed = UNNAMED if "optimizer" in cfg.model else (*UNNAMED, "trainer.")  # model-based: nothing trains
     base = str(cfg.logger.run_name)
-    extra = [f"{key.rsplit('.', 1)[-1]}={value}" for key, value in said
+    extra = [f"{key.rsplit('.', 1)[-1]}={short(value)}" for key, value in said
              if not any(key == u or (u.endswith(".") and key.startswith(u)) for u in unnamed)
              and value not in base.split("-")]  # e.g. elc.assumption=last_velocity: the name says it already
     name = "-".join([base, *extra])[:MAX_NAME]
     taken = {r.info.run_name for r in client.search_runs(
         [experiment_id], filter_string=f"attributes.run_name LIKE '{name.replace(chr(39), '_')}%'", max_results=5000)}
     return next(n for n in (name, *(f"{name}-r{i}" for i in range(2, len(taken) + 3))) if n not in taken)
+
+
+def short(value: str) -> str:
+    """An override's value as a name shows it: real numbers to 3 significant digits (lr=0.00136)."""
+    try:
+        return value if float(value).is_integer() else f"{float(value):.3g}"
+    except ValueError:
+        return value
 
 
 def description(cfg: DictConfig) -> str:

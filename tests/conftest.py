@@ -134,3 +134,19 @@ def run_cli(akit_root, parse_cache, tmp_path, monkeypatch):
         return call_main(argv), uri
 
     return _run
+
+
+def one_epoch_runs(akit_root: Path, parse_cache: Path, tmp: Path, runs: dict[str, list[str]]) -> dict[str, str]:
+    """1-epoch runs of the entry point, one per {name: overrides}, into sqlite:///tmp/mlflow.db: {name: run id}."""
+    uri, ids = f"sqlite:///{tmp}/mlflow.db", {}
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(tmp)  # MLflow's default artifact root is ./mlruns: keep the artifacts out of the repository
+        for name, overrides in runs.items():
+            assert call_main(["dvl_deeponet.run", f"data.root={akit_root}", f"data.cache_dir={parse_cache}",
+                              f"logger.tracking_uri={uri}", f"hydra.run.dir={tmp}/{name}", "trainer.max_epochs=1",
+                              "trainer.enable_progress_bar=false", *overrides]) == 0
+            [run] = mlflow.MlflowClient(uri).search_runs(
+                [e.experiment_id for e in mlflow.MlflowClient(uri).search_experiments()],
+                order_by=["attributes.start_time DESC"], max_results=1)
+            ids[name] = run.info.run_id
+    return ids

@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from conftest import call_main
+from conftest import call_main, one_epoch_runs
 from mlflow.tracking import MlflowClient
 
 from dvl_deeponet import predict
@@ -36,20 +36,7 @@ def store(akit_root, parse_cache, tmp_path_factory):
     """Three 1-epoch runs on S1 (DeepONet-I, DeepONet-III, LS) in one MLflow store: (uri, {name: run id}, dir)."""
     torch.set_num_threads(1)
     tmp = tmp_path_factory.mktemp("inference")
-    uri = f"sqlite:///{tmp}/mlflow.db"
-    runs = {}
-    with pytest.MonkeyPatch.context() as mp:
-        mp.chdir(tmp)  # MLflow's default artifact root is ./mlruns: keep the artifacts out of the repository
-        for name, overrides in RUNS.items():
-            argv = ["dvl_deeponet.run", f"data.root={akit_root}", f"data.cache_dir={parse_cache}",
-                    f"logger.tracking_uri={uri}", f"hydra.run.dir={tmp}/{name}", "trainer.max_epochs=1",
-                    "trainer.enable_progress_bar=false", *overrides]
-            assert call_main(argv) == 0
-            client = MlflowClient(uri)
-            [run] = client.search_runs([e.experiment_id for e in client.search_experiments()],
-                                       order_by=["attributes.start_time DESC"], max_results=1)
-            runs[name] = run.info.run_id
-    return uri, runs, tmp
+    return f"sqlite:///{tmp}/mlflow.db", one_epoch_runs(akit_root, parse_cache, tmp, RUNS), tmp
 
 
 @pytest.fixture(scope="module")

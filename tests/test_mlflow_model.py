@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from conftest import call_main
+from conftest import one_epoch_runs
 from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 from mlflow.types import DataType
@@ -39,19 +39,7 @@ def store(akit_root, parse_cache, tmp_path_factory):
     """The 1-epoch runs of RUNS in one MLflow store: (uri, {name: run id}, folder)."""
     torch.set_num_threads(1)
     tmp = tmp_path_factory.mktemp("mlflow-model")
-    uri = f"sqlite:///{tmp}/mlflow.db"
-    runs = {}
-    with pytest.MonkeyPatch.context() as mp:
-        mp.chdir(tmp)  # MLflow's default artifact root is ./mlruns: keep the artifacts out of the repository
-        mp.setenv("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
-        for name, overrides in RUNS.items():
-            assert call_main(["dvl_deeponet.run", f"data.root={akit_root}", f"data.cache_dir={parse_cache}",
-                              f"logger.tracking_uri={uri}", f"hydra.run.dir={tmp}/{name}", "trainer.max_epochs=1",
-                              "trainer.enable_progress_bar=false", *overrides]) == 0
-            [run] = MlflowClient(uri).search_runs([mlflow.set_experiment("dvl-deeponet").experiment_id],
-                                                  order_by=["attributes.start_time DESC"], max_results=1)
-            runs[name] = run.info.run_id
-    return uri, runs, tmp
+    return f"sqlite:///{tmp}/mlflow.db", one_epoch_runs(akit_root, parse_cache, tmp, RUNS), tmp
 
 
 @pytest.fixture(scope="module")
