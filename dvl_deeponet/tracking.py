@@ -116,7 +116,7 @@ class SweepRun(Callback):
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
         self.client = MlflowClient(tracking_uri(config))
         self.experiment_id = prepare_store(tracking_uri(config), config.logger.experiment_name)
-        what = config.get("search") or config.study
+        what = config.get("search") or (config.study if config.study != "single" else "multirun")
         sweep = str(config.hydra.sweep.dir)  # what every job reads as its HydraConfig sweep.dir
         run = self.client.create_run(self.experiment_id, run_name=f"{what}-{datetime.now():%Y%m%d-%H%M%S}", tags={
             "role": SWEEP_ROLE, "study": str(config.study), "sweep_id": sweep, MLFLOW_GIT_COMMIT: git_commit(),
@@ -149,7 +149,8 @@ class RunLogger(MLFlowLogger):
     """Lightning's MLflow logger, writing asynchronously, for a run that `open_run` owns and ends."""
 
     def finalize(self, status: str = "success") -> None:
-        mlflow.flush_async_logging()  # fit and test each finalize; the run's final status is set by open_run
+        """Nothing: fit, validate, test and predict each finalize, but the run's status is set once, when
+        open_run ends it (MLflow flushes the asynchronous metrics then; each flush waits up to a second)."""
 
 
 def run_name(cfg: DictConfig, client: MlflowClient, experiment_id: str) -> str:
@@ -217,10 +218,7 @@ def open_run(cfg: DictConfig) -> Iterator[RunLogger]:
                            synchronous=False)
         logger.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
         mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
-        try:
-            yield logger
-        finally:
-            mlflow.flush_async_logging()  # every metric is in the store before the run is marked FINISHED or FAILED
+        yield logger  # ending the run (FINISHED, or FAILED on an error) first writes every queued metric
 
 
 def log_inputs(datamodule, cfg: DictConfig) -> None:
