@@ -17,14 +17,15 @@ from pathlib import Path
 
 import lightning as L
 import torch
-from hydra import compose, initialize_config_dir
+from dvl_deeponet.conf import CONFIG_MODULE
+from hydra import compose, initialize_config_module
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import open_dict
 
 from dvl_deeponet.metrics import VRMSE
 from dvl_deeponet.module import physics_loss, velocity_loss
-from dvl_deeponet.run import CONFIG_DIR, build, train_and_test
+from dvl_deeponet.run import build, train_and_test
 from dvl_deeponet.tracking import prepare_store
 
 
@@ -67,7 +68,7 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=1)
     parser.add_argument("overrides", nargs="*")
     args = parser.parse_args()
-    with tempfile.TemporaryDirectory() as tmp, initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+    with tempfile.TemporaryDirectory() as tmp, initialize_config_module(CONFIG_MODULE, version_base="1.3"):
         cfg = compose("config", return_hydra_config=True, overrides=[
             f"trainer.max_epochs={args.epochs}", "trainer.enable_progress_bar=false",
             f"logger.tracking_uri=sqlite:///{tmp}/mlflow.db", f"hydra.run.dir={tmp}/run", *args.overrides])
@@ -87,10 +88,11 @@ def main() -> None:
             start = time.perf_counter()
             framework = train_and_test(cfg)["test/vrmse"]
             times["framework"].append(time.perf_counter() - start)
-    best = {k: min(v) for k, v in times.items()}
-    print(f"\nplain PyTorch loop: {best['plain']:.2f} s (test VRMSE {plain:.4f})")
-    print(f"framework run:      {best['framework']:.2f} s (test VRMSE {framework:.4f})")
-    print(f"ratio framework / plain: {best['framework'] / best['plain']:.2f}")
+    span = {k: f"{min(v):.2f}-{max(v):.2f} s" if len(v) > 1 else f"{v[0]:.2f} s" for k, v in times.items()}
+    ratios = [f / p for f, p in zip(times["framework"], times["plain"], strict=True)]
+    print(f"\nplain PyTorch loop: {span['plain']} (test VRMSE {plain:.4f})")
+    print(f"framework run:      {span['framework']} (test VRMSE {framework:.4f})")
+    print(f"ratio framework / plain, per repeat: {min(ratios):.2f}-{max(ratios):.2f}")
 
 
 if __name__ == "__main__":
