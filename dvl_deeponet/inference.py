@@ -246,10 +246,8 @@ class TrainedEstimator:
     def predict_trajectory(self, traj: Trajectory, batch_size: int = 4096) -> pd.DataFrame:
         """v_hat at every DVL epoch k = 0..N-1 (columns as the run's test_predictions.csv)."""
         inputs = self.epoch_inputs(traj)
-        n = len(inputs["t"])
-        v_hat = torch.cat([self.forward(self.batch(inputs, slice(i, i + batch_size)))
-                           for i in range(0, n, batch_size)]).numpy()
-        return prediction_table(np.full(n, traj.id), inputs["t"], inputs["v"], v_hat, inputs["mask"])
+        v_hat = self.predict_inputs(inputs, batch_size)
+        return prediction_table(np.full(len(v_hat), traj.id), inputs["t"], inputs["v"], v_hat, inputs["mask"])
 
     # --- the model-input table: what the MLflow model (mlflow_model.py) is fed --------------------------
 

@@ -42,7 +42,7 @@ from mlflow.types.schema import Array
 from omegaconf import DictConfig, OmegaConf
 from packaging.version import Version
 
-from .data.akit import default_root, load_trajectory
+from .data.akit import Trajectory
 from .errors import ConfigError
 from .inference import IMU_COLUMNS, RAW_IMU_COLUMN, TrainedEstimator
 from .predictions import BEAMS, PRED
@@ -96,17 +96,11 @@ def pip_requirements() -> list[str]:
     return pinned
 
 
-def input_example(cfg: DictConfig, trained: TrainedEstimator) -> pd.DataFrame:
-    """The first epochs of the run's first test trajectory as model input (the data were read by the run)."""
-    root = Path(cfg.data.root) if cfg.data.get("root") else default_root()
-    traj = load_trajectory(root, int(cfg.split.test[0]), cfg.data.get("cache_dir") or None)
-    return trained.model_input(traj).iloc[:EXAMPLE_EPOCHS]
-
-
-def log_estimator_model(cfg: DictConfig, checkpoint: str | None) -> None:
-    """Log the run's estimator as the MLflow model `model` of the active run (a LoggedModel of MLflow 3)."""
-    trained = TrainedEstimator.from_config(cfg, checkpoint)
-    example = input_example(cfg, trained)
+def log_estimator_model(cfg: DictConfig, checkpoint: str | None, example_trajectory: Trajectory) -> None:
+    """Log the run's estimator as the MLflow model `model` of the active run (a LoggedModel of MLflow 3); its
+    input example is the first epochs of `example_trajectory` (the run passes its first test trajectory)."""
+    trained = TrainedEstimator.from_config(cfg, checkpoint)  # built as the model will load it
+    example = trained.model_input(example_trajectory).iloc[:EXAMPLE_EPOCHS]
     with tempfile.TemporaryDirectory() as tmp:
         config = Path(tmp) / "config.yaml"
         config.write_text(OmegaConf.to_yaml(cfg, resolve=True))  # with the choices tuned on validation

@@ -139,7 +139,7 @@ def train_and_test(cfg: DictConfig) -> dict[str, float] | None:
                                "best_epoch": int(module.best_epoch)}
         logger.log_metrics({"time/run_s": time.perf_counter() - start})
         log_test_artifacts(module.predictions_frame(), module.predictions_frame(validation), checkpoint)
-        log_estimator_model(cfg, checkpoint)
+        log_estimator_model(cfg, checkpoint, datamodule.trajectories[cfg.split.test[0]])
         log_summary(scores, tracking_uri(cfg))
     return scores
 

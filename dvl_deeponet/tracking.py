@@ -99,7 +99,6 @@ def job_table(client: MlflowClient, experiment_id: str, parent: str) -> pd.DataF
 
 def prepare_store(uri: str, experiment_name: str) -> str:
     """Create the store and the experiment (if new) before any run; the experiment's id."""
-    check_tracking_server(uri)
     client = MlflowClient(uri)
     experiment = client.get_experiment_by_name(experiment_name)
     return experiment.experiment_id if experiment else client.create_experiment(experiment_name, tags=KIND)
@@ -114,8 +113,10 @@ class SweepRun(Callback):
     """
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
-        self.client = MlflowClient(tracking_uri(config))
-        self.experiment_id = prepare_store(tracking_uri(config), config.logger.experiment_name)
+        uri = tracking_uri(config)
+        check_tracking_server(uri)  # once for the sweep: a server that does not answer fails before any job
+        self.client = MlflowClient(uri)
+        self.experiment_id = prepare_store(uri, config.logger.experiment_name)
         what = config.get("search") or (config.study if config.study != "single" else "multirun")
         sweep = str(config.hydra.sweep.dir)  # what every job reads as its HydraConfig sweep.dir
         run = self.client.create_run(self.experiment_id, run_name=f"{what}-{datetime.now():%Y%m%d-%H%M%S}", tags={
@@ -206,7 +207,8 @@ def run_tags(cfg: DictConfig) -> dict[str, str]:
 
 @contextmanager
 def open_run(cfg: DictConfig) -> Iterator[RunLogger]:
-    """Start the MLflow run of `cfg` (FINISHED on success, FAILED on any error) and yield its logger."""
+    """Start the MLflow run of `cfg` (FINISHED on success, FAILED on any error) and yield its logger; the
+    tracking server was probed by the caller (run.check_run), before any data was read."""
     uri = tracking_uri(cfg)
     mlflow.set_tracking_uri(uri)
     experiment_id = prepare_store(uri, cfg.logger.experiment_name)

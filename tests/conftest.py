@@ -13,6 +13,7 @@ from pathlib import Path
 
 import mlflow
 import pytest
+import torch
 from hydra import compose, initialize_config_module
 from hydra.core.global_hydra import GlobalHydra
 
@@ -136,8 +137,11 @@ def run_cli(akit_root, parse_cache, tmp_path, monkeypatch):
     return _run
 
 
-def one_epoch_runs(akit_root: Path, parse_cache: Path, tmp: Path, runs: dict[str, list[str]]) -> dict[str, str]:
-    """1-epoch runs of the entry point, one per {name: overrides}, into sqlite:///tmp/mlflow.db: {name: run id}."""
+def one_epoch_store(akit_root: Path, parse_cache: Path, tmp: Path,
+                    runs: dict[str, list[str]]) -> tuple[str, dict[str, str], Path]:
+    """1-epoch runs of the entry point (one torch thread), one per {name: overrides}, into
+    sqlite:///tmp/mlflow.db: (uri, {name: run id}, tmp)."""
+    torch.set_num_threads(1)
     uri, ids = f"sqlite:///{tmp}/mlflow.db", {}
     with pytest.MonkeyPatch.context() as mp:
         mp.chdir(tmp)  # MLflow's default artifact root is ./mlruns: keep the artifacts out of the repository
@@ -149,4 +153,4 @@ def one_epoch_runs(akit_root: Path, parse_cache: Path, tmp: Path, runs: dict[str
                 [e.experiment_id for e in mlflow.MlflowClient(uri).search_experiments()],
                 order_by=["attributes.start_time DESC"], max_results=1)
             ids[name] = run.info.run_id
-    return ids
+    return uri, ids, tmp

@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from conftest import call_main, one_epoch_runs
+from conftest import call_main, one_epoch_store
 from mlflow.tracking import MlflowClient
 
 from dvl_deeponet import predict
@@ -34,9 +34,7 @@ STREAM_TOL = dict(rtol=1e-6, atol=1e-6)
 @pytest.fixture(scope="module")
 def store(akit_root, parse_cache, tmp_path_factory):
     """Three 1-epoch runs on S1 (DeepONet-I, DeepONet-III, LS) in one MLflow store: (uri, {name: run id}, dir)."""
-    torch.set_num_threads(1)
-    tmp = tmp_path_factory.mktemp("inference")
-    return f"sqlite:///{tmp}/mlflow.db", one_epoch_runs(akit_root, parse_cache, tmp, RUNS), tmp
+    return one_epoch_store(akit_root, parse_cache, tmp_path_factory.mktemp("inference"), RUNS)
 
 
 @pytest.fixture(scope="module")

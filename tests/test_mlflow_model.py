@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from conftest import one_epoch_runs
+from conftest import one_epoch_store
 from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 from mlflow.types import DataType
@@ -37,9 +37,7 @@ TOL = dict(rtol=0, atol=1e-6)  # predict's CSV holds float32 values printed to t
 @pytest.fixture(scope="module")
 def store(akit_root, parse_cache, tmp_path_factory):
     """The 1-epoch runs of RUNS in one MLflow store: (uri, {name: run id}, folder)."""
-    torch.set_num_threads(1)
-    tmp = tmp_path_factory.mktemp("mlflow-model")
-    return f"sqlite:///{tmp}/mlflow.db", one_epoch_runs(akit_root, parse_cache, tmp, RUNS), tmp
+    return one_epoch_store(akit_root, parse_cache, tmp_path_factory.mktemp("mlflow-model"), RUNS)
 
 
 @pytest.fixture(scope="module")
@@ -156,13 +154,13 @@ def test_an_estimator_reading_the_raw_imu_takes_it_as_an_array_column(store, com
     checkpoint = tmp_path / "best-epoch=0.ckpt"
     torch.save({"state_dict": weights, "AkitDataModule": {"normalizer": identity_normalizer(10).state_dict()}},
                checkpoint)
+    traj = load_trajectory(akit_root, TRAJECTORY, parse_cache)
     with mlflow.start_run(experiment_id=mlflow.set_experiment("dvl-deeponet").experiment_id) as run:
-        log_estimator_model(cfg, str(checkpoint))
+        log_estimator_model(cfg, str(checkpoint), traj)
     model = mlflow.pyfunc.load_model(f"runs:/{run.info.run_id}/model")
     [raw] = [spec for spec in model.metadata.signature.inputs.inputs if spec.name == "imu_raw"]
     assert raw.type == Array(Array(DataType.double))
     trained = TrainedEstimator.from_config(cfg, checkpoint)
-    traj = load_trajectory(akit_root, TRAJECTORY, parse_cache)
     table = trained.model_input(traj)
     assert np.asarray(table.imu_raw.iloc[0]).shape == (100, 6)
     np.testing.assert_array_equal(model.predict(table)[V_PRED], trained.predict_trajectory(traj)[V_PRED])

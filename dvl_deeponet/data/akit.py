@@ -112,8 +112,9 @@ def load_trajectory(root: Path, traj: int, cache_dir: Path | None = None) -> Tra
         if not path.is_file():
             raise DataError(f"{path}: file is missing (expected the {sensor} file of trajectory {traj})")
     blobs = {s: file_blob_sha1(p) for s, p in paths.items()}
-    digest = hashlib.sha1("".join(blobs[s] for s in COLUMNS).encode()).hexdigest()
-    key = hashlib.sha1((CACHE_VERSION + "".join(blobs[s] for s in COLUMNS)).encode()).hexdigest()
+    blob_ids = "".join(blobs[s] for s in COLUMNS)
+    digest = hashlib.sha1(blob_ids.encode()).hexdigest()
+    key = hashlib.sha1((CACHE_VERSION + blob_ids).encode()).hexdigest()
     cache_file = Path(cache_dir or default_cache_dir()) / f"trajectory{traj}-{key}.npz"
     release = release_of_blob().get(blobs["GT"], "unknown")
     if cache_file.is_file():
