@@ -27,7 +27,7 @@ hydra:
   job:
     chdir: false
   run:
-    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}-${logger.run_name}
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}-${logger.run_name}-pid${pid:}  # ${pid:} (conf/__init__.py): runs of one second differ
   sweep:
-    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}-pid${pid:}  # the launcher's pid, seen by its jobs too (sweep_id)
     subdir: ${hydra:job.num}-${logger.run_name}

@@ -1,4 +1,4 @@
-"""The two kinds of user error: bad input data and bad configuration, each with one clear message."""
+"""The user errors: bad input data, bad configuration, a run whose numbers are not numbers; one clear message each."""
 
 
 class UserError(Exception):
@@ -15,3 +15,7 @@ class ConfigError(UserError):
 
 class VariantError(ConfigError):
     """An estimator was asked for a scenario (variant) it cannot serve; a study skips such a job."""
+
+
+class DivergedError(UserError):
+    """A metric of a run is not finite or not a plausible velocity error: the run fails, it is never a result."""

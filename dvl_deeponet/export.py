@@ -29,6 +29,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from .checks import writable_folder
 from .data.akit import IMU_RAW_SAMPLES
 from .errors import ConfigError, UserError
 from .inference import TrainedEstimator
@@ -157,7 +158,7 @@ def export(trained: TrainedEstimator, folder: str | Path, formats=FORMATS) -> di
     if unknown:
         raise ConfigError(f"formats={sorted(unknown)}: expected some of {', '.join(FORMATS)}")
     folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
+    writable_folder(folder, f"out={folder}", create=True)
     wrapper = ExportedEstimator(trained).eval()
     inputs = example_inputs(trained)
     example = as_tensors(inputs)

@@ -26,6 +26,7 @@ import pandas as pd
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from .checks import check_targets
 from .data.akit import IMU_RAW_SAMPLES, Trajectory
 from .data.datamodule import Batch, Normalizer, epoch_inputs, input_settings, window_inputs
 from .errors import ConfigError
@@ -139,11 +140,14 @@ class TrainedEstimator:
         check_store(uri)
         client = MlflowClient(uri)
         try:
-            client.get_run(run_id)
+            status = client.get_run(run_id).info.status
         except MlflowException as err:
             if err.error_code == "RESOURCE_DOES_NOT_EXIST" or "not found" in str(err).lower():
                 raise ConfigError(f"run_id={run_id}: no such MLflow run in {uri}") from None
             raise ConfigError(f"run_id={run_id}: cannot read it from {uri} ({err.message})") from None
+        if status != "FINISHED":  # a failed, killed or unfinished run holds no estimator that was tested
+            raise ConfigError(f"run_id={run_id}: the run is {status}, not FINISHED: it has no trained estimator "
+                              "to load (see its log, rerun it)")
         with tempfile.TemporaryDirectory() as tmp:
             try:
                 config = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path="config.yaml",
@@ -155,11 +159,12 @@ class TrainedEstimator:
                                  if a.path.endswith(".ckpt"))
             # run.py logs only the best-validation checkpoint; prefer it if a run ever holds more.
             best = [p for p in checkpoints if Path(p).name.startswith("best")] or checkpoints
-            checkpoint = None
+            checkpoint = shown = None
             if best:
                 checkpoint = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=best[-1],
                                                                  dst_path=tmp, tracking_uri=uri)
-            return cls.from_config(config, checkpoint, run_id=run_id)
+                shown = f"runs:/{run_id}/{best[-1]}"
+            return cls.from_config(config, checkpoint, run_id=run_id, shown=shown)
 
     @classmethod
     def from_runs(cls, run_ids: Sequence[str], tracking_uri: str | None = None) -> TrainedEstimator:
@@ -192,15 +197,18 @@ class TrainedEstimator:
 
     @classmethod
     def from_config(cls, config: str | Path | DictConfig, checkpoint: str | Path | None = None,
-                    run_id: str | None = None) -> TrainedEstimator:
-        """Build the estimator of `config`; load weights and normalizer from `checkpoint` (None: model-based)."""
+                    run_id: str | None = None, shown: str | None = None) -> TrainedEstimator:
+        """Build the estimator of `config`; load weights and normalizer from `checkpoint` (None: model-based).
+
+        `shown` names the checkpoint in messages (a run's artifact rather than its downloaded copy)."""
         from .run import build_estimator  # the run's own construction (residual form included)
 
         cfg = resolved(config) if isinstance(config, DictConfig) else load_config(config)
+        check_targets(cfg, f"run_id={run_id}" if run_id else "config")
         node = cfg.model.estimator
         state, overrides = None, {}
         if checkpoint is not None:
-            state = load_checkpoint(Path(checkpoint))
+            state = load_checkpoint(Path(checkpoint), shown=shown)
             if node.get("pretrained") and not node.get("frozen"):
                 overrides["pretrained"] = None  # the checkpoint holds the trained weights: no released file needed
         estimator = build_estimator(cfg, **overrides)
@@ -215,11 +223,12 @@ class TrainedEstimator:
             try:
                 estimator.load_state_dict(weights, strict=True)
             except RuntimeError as err:
-                raise ConfigError(f"ckpt={checkpoint} does not match model={cfg.model.name} of its config: "
-                                  f"{str(err).splitlines()[0]}") from None
+                raise ConfigError(f"ckpt={shown or checkpoint} does not match model={cfg.model.name} of its "
+                                  f"config: {str(err).splitlines()[0]}") from None
             saved = (state.get("AkitDataModule") or {}).get("normalizer")
             if not saved:
-                raise ConfigError(f"ckpt={checkpoint}: holds no normalizer (expected AkitDataModule.normalizer)")
+                raise ConfigError(f"ckpt={shown or checkpoint}: holds no normalizer "
+                                  "(expected AkitDataModule.normalizer)")
             normalizer = Normalizer(**saved)
         return cls(estimator, normalizer, cfg, run_id=run_id)
 
@@ -296,7 +305,7 @@ class TrainedEstimator:
         return out
 
     def check_table(self, frame: pd.DataFrame) -> None:
-        """Stop on a table predict_table cannot serve: missing columns, non-finite or repeated times."""
+        """Stop on a table predict_table cannot serve: missing columns, non-finite values, repeated times."""
         needed = ["trajectory", "t", *BEAMS, *(IMU_COLUMNS if self.use_imu else [])]
         if missing := [c for c in needed if c not in frame.columns]:
             raise ConfigError(f"model input: missing columns {', '.join(missing)} (expected {', '.join(needed)}"
@@ -306,6 +315,18 @@ class TrainedEstimator:
             raise ConfigError("model input: column t holds a missing or non-finite time")
         if frame.duplicated(["trajectory", "t"]).any():
             raise ConfigError("model input: a trajectory has two rows with the same t (expected one per DVL epoch)")
+        for column in [*BEAMS, *(c for c in IMU_COLUMNS if c in frame)]:
+            values = pd.to_numeric(frame[column], errors="coerce").to_numpy(dtype=np.float64)
+            # NaN is a missing beam (the stream's convention); an IMU value must be there, and nothing infinite.
+            bad = np.isinf(values) | (np.isnan(values) & (column not in BEAMS))
+            if bad.any():
+                row = int(np.argmax(bad))
+                raise ConfigError(f"model input: row {row}, column {column}: {frame[column].iloc[row]!r} is not a "
+                                  f"finite number{'' if column in IMU_COLUMNS else ' (NaN marks a missing beam)'}")
+        if RAW_IMU_COLUMN in frame:
+            bad = [i for i, w in enumerate(frame[RAW_IMU_COLUMN]) if not np.isfinite(np.asarray(w, float)).all()]
+            if bad:
+                raise ConfigError(f"model input: row {bad[0]}, column {RAW_IMU_COLUMN}: holds a non-finite sample")
 
     def table_inputs(self, rows: pd.DataFrame) -> dict[str, np.ndarray]:
         """The epoch inputs (as `epoch_inputs`, without the target) of one trajectory's rows, ordered by t."""
@@ -371,15 +392,19 @@ class TrainedEstimator:
         return StreamingEstimator(self)
 
 
-def load_checkpoint(path: Path) -> dict:
-    """A Lightning checkpoint as tensors and plain containers (weights_only: no code runs while loading)."""
+def load_checkpoint(path: Path, option: str = "ckpt", shown: str | None = None) -> dict:
+    """A Lightning checkpoint as tensors and plain containers (weights_only: no code runs while loading).
+
+    `option` names what the user gave (ckpt, ckpt_path) and `shown` where it came from (a run's artifact
+    rather than the temporary file it was downloaded to)."""
+    shown = shown or str(path)
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # missing, truncated or not a checkpoint: one user error
-        raise ConfigError(f"ckpt={path}: cannot read it as a Lightning checkpoint ({type(err).__name__}: "
-                          f"{str(err).splitlines()[0] if str(err) else ''})") from None
+        raise ConfigError(f"{option}={shown}: cannot read it as a Lightning checkpoint ({type(err).__name__}: "
+                          f"{str(err).splitlines()[0] if str(err) else 'truncated or empty'})") from None
     if not isinstance(state, dict) or "state_dict" not in state:
-        raise ConfigError(f"ckpt={path}: not a Lightning checkpoint (no state_dict)")
+        raise ConfigError(f"{option}={shown}: not a Lightning checkpoint (no state_dict)")
     return state
 
 

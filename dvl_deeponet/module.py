@@ -10,7 +10,6 @@ import torch
 from torch import nn
 from torchmetrics import MinMetric
 
-from .errors import ConfigError
 from .metrics import VRMSE, velocity_metrics
 from .models.base import Estimator
 from .physics import beam_matrix
@@ -45,9 +44,6 @@ class VelocityModule(L.LightningModule):
         test_trajectories: Sequence[int] = (),
     ):
         super().__init__()
-        for name, weight in (("lambda_vel", lambda_vel), ("lambda_ls", lambda_ls)):
-            if weight < 0:
-                raise ConfigError(f"model.loss.{name}={weight}: expected a weight >= 0 (eq. 8)")
         self.estimator = estimator
         self.lambda_vel = lambda_vel
         self.lambda_ls = lambda_ls

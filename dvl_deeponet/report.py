@@ -27,6 +27,7 @@ from omegaconf import DictConfig
 from .conf import CONFIG_DIR  # pkg://dvl_deeponet.conf: the top-level conf/, packaged
 from .data.akit import default_root, load_trajectories
 from .errors import DataError, UserError
+from .lifecycle import process_tags
 from .metrics import VRMSE
 from .plots import plt, vae  # plots selects the Agg backend
 from .predictions import PRED, TRUE
@@ -773,6 +774,7 @@ def log_report(study: str, files: list[Path], sweeps: dict[str, str], cfg: DictC
     # Its own experiment: reports hold tables, not metrics, and would clutter the training runs' table.
     experiment_id = prepare_store(cfg.tracking_uri, f"{cfg.experiment_name}-reports")
     tags = {"study": "report", "reported_study": study, "sweep": str(cfg.sweep), MLFLOW_GIT_COMMIT: git_commit(),
+            **process_tags(),
             "mlflow.note.content": f"Tables and figures of {study} from the runs of experiment {cfg.experiment_name}"}
     with mlflow.start_run(experiment_id=experiment_id, run_name=f"report-{study}", tags=tags) as run:
         mlflow.log_params({f"sweep_id/{s}": v for s, v in sweeps.items()})

@@ -19,9 +19,11 @@ from hydra.utils import instantiate
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 from omegaconf import DictConfig, open_dict
 
+from .checks import check_config
 from .conf import CONFIG_DIR  # pkg://dvl_deeponet.conf: the top-level conf/, packaged
 from .console import silence_dependency_warnings
 from .errors import ConfigError, UserError, VariantError
+from .lifecycle import stop_signals
 from .mlflow_model import log_estimator_model
 from .models.base import Estimator
 from .models.residual import Residual
@@ -33,34 +35,32 @@ log = logging.getLogger(__name__)
 silence_dependency_warnings()
 
 
-def instantiate_checked(node, **kwargs):
-    """hydra.utils.instantiate, with a UserError raised by a constructor passed on unwrapped."""
+def instantiate_checked(node, option: str = "config", **kwargs):
+    """hydra.utils.instantiate; a constructor's refusal of its arguments is one ConfigError naming `option`."""
     try:
         return instantiate(node, **kwargs)
     except InstantiationException as err:
-        if isinstance(err.__cause__, UserError):
-            raise err.__cause__ from None
+        cause = err.__cause__
+        if isinstance(cause, UserError):
+            raise cause from None
+        if isinstance(cause, (TypeError, ValueError, RuntimeError)):  # e.g. a negative layer width
+            raise ConfigError(f"{option} ({node.get('_target_')}): cannot be built from its values "
+                              f"({type(cause).__name__}: {str(cause).splitlines()[0] if str(cause) else ''})"
+                              ) from None
         raise
 
 
 def check_run(cfg: DictConfig) -> None:
-    """Stop on a bad seed, checkpoint or tracking server before any data is read."""
-    if not isinstance(cfg.seed, int) or isinstance(cfg.seed, bool) or not 0 <= cfg.seed < 2**32:
-        raise ConfigError(f"seed={cfg.seed}: expected a whole number from 0 to {2**32 - 1}")
-    epochs = cfg.trainer.max_epochs
-    if not isinstance(epochs, int) or isinstance(epochs, bool) or epochs < 0:
-        raise ConfigError(f"trainer.max_epochs={epochs}: expected a whole number of epochs >= 0 "
-                          "(0 scores the estimator as built, e.g. released weights, without training)")
-    if cfg.ckpt_path is not None and not Path(cfg.ckpt_path).is_file():
-        raise ConfigError(f"ckpt_path={cfg.ckpt_path}: no such checkpoint file")
+    """Stop on a bad config value, checkpoint, store or tracking server before any data is read."""
+    check_config(cfg)
     check_tracking_server(tracking_uri(cfg))
 
 
 def build_estimator(cfg: DictConfig, **overrides) -> Estimator:
     """The estimator of `cfg.model`; with `model.physics`, in residual form around that physics estimate."""
-    estimator = instantiate_checked(cfg.model.estimator, **overrides, _convert_="all")
+    estimator = instantiate_checked(cfg.model.estimator, "model.estimator", **overrides, _convert_="all")
     if "physics" in cfg.model:
-        estimator = Residual(estimator, instantiate_checked(cfg.model.physics, _convert_="all"))
+        estimator = Residual(estimator, instantiate_checked(cfg.model.physics, "model.physics", _convert_="all"))
     return estimator
 
 
@@ -76,7 +76,7 @@ def tune_on_validation(cfg: DictConfig, estimator: Estimator, datamodule) -> Non
 
 def build(cfg: DictConfig) -> tuple[L.LightningDataModule, VelocityModule]:
     """Data module and module of a run; every config and data error surfaces here, before MLflow."""
-    datamodule = instantiate_checked(cfg.data, seed=cfg.seed, _convert_="all")  # the seed orders the batches
+    datamodule = instantiate_checked(cfg.data, "data", seed=cfg.seed, _convert_="all")  # the seed orders the batches
     estimator = build_estimator(cfg)
     estimator.check_variant(cfg.variant.name)
     datamodule.setup()
@@ -120,8 +120,8 @@ def train_and_test(cfg: DictConfig) -> dict[str, float] | None:
         # last.ckpt of every epoch, to resume from: since Lightning 2.6 `save_last=True` beside a monitor
         # writes it only in epochs that improve the monitored score. After `best`, so it holds the best so far.
         last = ModelCheckpoint(filename="last", dirpath=dirpath)
-        trainer = instantiate(cfg.trainer, logger=logger, callbacks=[best, last, SeedEachEpoch(cfg.seed)],
-                              enable_progress_bar=show_progress(cfg))
+        trainer = instantiate(cfg.trainer, logger=logger, enable_progress_bar=show_progress(cfg),
+                              callbacks=[best, last, SeedEachEpoch(cfg.seed), *logger.callbacks()])
         if module.estimator.learnable and cfg.trainer.max_epochs > 0:
             trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
             checkpoint = best.best_model_path
@@ -181,9 +181,12 @@ def log_summary(scores: dict[str, float], uri: str) -> None:
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="config")
 def main(cfg: DictConfig) -> float | None:
-    """The Hydra task; its value (what a sweeper minimizes) is the kept checkpoint's validation VRMSE, never a test."""
+    """The Hydra task; its value (what a sweeper minimizes) is the kept checkpoint's validation VRMSE, never a test.
+
+    SIGTERM and SIGINT end it with lifecycle.Stopped: exit status 143 or 130, the MLflow run KILLED."""
     try:
-        metrics = train_and_test(cfg)
+        with stop_signals():
+            metrics = train_and_test(cfg)
         return metrics and metrics["val/vrmse_best"]
     except UserError as err:
         if HydraConfig.get().mode == RunMode.MULTIRUN:

@@ -5,30 +5,37 @@ from __future__ import annotations
 import atexit
 import logging
 import os
+import signal
 import tempfile
 import time
 import urllib.error
 import urllib.request
 import warnings
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from datetime import datetime
 from pathlib import Path
 
 import mlflow
 import pandas as pd
+from filelock import FileLock
 from hydra.core.hydra_config import HydraConfig
 from hydra.experimental.callback import Callback
 from hydra.types import RunMode
+from lightning.pytorch.callbacks import Callback as LightningCallback
 from lightning.pytorch.loggers import MLFlowLogger
 from mlflow.data.dataset_source_registry import resolve_dataset_source
 from mlflow.data.meta_dataset import MetaDataset
 from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
+from mlflow.utils.async_logging.run_operations import RunOperations
 from mlflow.utils.git_utils import get_git_commit
 from mlflow.utils.mlflow_tags import MLFLOW_GIT_COMMIT, MLFLOW_PARENT_RUN_ID
 from omegaconf import DictConfig, OmegaConf
+from sqlalchemy.engine import make_url
 
+from . import lifecycle
+from .checks import check_metrics
 from .errors import ConfigError
 from .plots import plt, vae_over_time  # plots selects the Agg backend before pyplot loads
 
@@ -99,32 +106,47 @@ def job_table(client: MlflowClient, experiment_id: str, parent: str) -> pd.DataF
 
 def prepare_store(uri: str, experiment_name: str) -> str:
     """Create the store and the experiment (if new) before any run; the experiment's id."""
-    client = MlflowClient(uri)
-    experiment = client.get_experiment_by_name(experiment_name)
-    return experiment.experiment_id if experiment else client.create_experiment(experiment_name, tags=KIND)
+    with store_lock(uri):
+        client = MlflowClient(uri)
+        experiment = client.get_experiment_by_name(experiment_name)  # the first use creates a new store
+        return experiment.experiment_id if experiment else client.create_experiment(experiment_name, tags=KIND)
+
+
+def store_lock(uri: str) -> FileLock | nullcontext:
+    """One process at a time creates a SQLite store: MLflow's schema migrations, run by several processes at once
+    on a new file, break it (table _alembic_tmp_... already exists). Once it exists, SQLite serialises writers
+    itself (MLflow waits up to 20 s for its lock). Servers and other databases need no lock here."""
+    database = make_url(uri).database if uri.startswith("sqlite:") else None
+    if not database or database == ":memory:":
+        return nullcontext()
+    Path(database).parent.mkdir(parents=True, exist_ok=True)
+    return FileLock(f"{database}.lock")
 
 
 class SweepRun(Callback):
     """Hydra callback: a multirun is one MLflow parent run (tag role=sweep) whose child runs are its jobs.
 
-    It also creates the store and experiment once, before parallel jobs race to create them (SQLite
-    takes concurrent writers, each waiting for the lock, but not concurrent schema creation), and it
-    ends with one table of the jobs. A multirun that dies leaves its parent FAILED (atexit), not RUNNING.
+    It also creates the store and experiment once, before parallel jobs race to create them, and it
+    ends with one table of the jobs. A multirun that dies leaves its parent FAILED (atexit), not RUNNING;
+    one stopped by SIGTERM or SIGINT leaves it KILLED and exits with 128+signal (lifecycle.Stopped).
     """
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
+        # The launcher's own process: a stop signal ends the sweep at once (joblib then kills its workers).
+        self.handlers = lifecycle.catch_stop_signals()
         uri = tracking_uri(config)
         check_tracking_server(uri)  # once for the sweep: a server that does not answer fails before any job
         self.client = MlflowClient(uri)
         self.experiment_id = prepare_store(uri, config.logger.experiment_name)
+        lifecycle.end_dead_runs(self.client)
         what = config.get("search") or (config.study if config.study != "single" else "multirun")
         sweep = str(config.hydra.sweep.dir)  # what every job reads as its HydraConfig sweep.dir
         run = self.client.create_run(self.experiment_id, run_name=f"{what}-{datetime.now():%Y%m%d-%H%M%S}", tags={
             "role": SWEEP_ROLE, "study": str(config.study), "sweep_id": sweep, MLFLOW_GIT_COMMIT: git_commit(),
-            **({"search": str(config.search)} if config.get("search") else {}),
+            **({"search": str(config.search)} if config.get("search") else {}), **lifecycle.process_tags(),
             "mlflow.note.content": f"Hydra multirun of {what}; its jobs are the child runs (sweep folder {sweep})."})
         self.parent = run.info.run_id
-        atexit.register(self.end, "FAILED")  # undone by a normal end; a crashed sweep must not look RUNNING
+        atexit.register(self.end, None)  # undone by a normal end; a crashed sweep must not look RUNNING
 
     def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
         table = job_table(self.client, self.experiment_id, self.parent)
@@ -137,9 +159,17 @@ class SweepRun(Callback):
         failed = table.empty or (table["status"] != "FINISHED").any()
         self.end("FAILED" if failed else "FINISHED")
 
-    def end(self, status: str) -> None:
-        """Set the parent's final status once."""
+    def end(self, status: str | None) -> None:
+        """Set the parent's final status once; None: the multirun broke off (KILLED after a stop signal, else
+        FAILED), and the runs of the jobs it took down with it (joblib kills its workers) end KILLED too."""
         atexit.unregister(self.end)
+        lifecycle.restore_signals(self.handlers)
+        if status is None:
+            lifecycle.end_dead_runs(self.client)
+            signum = lifecycle.received()
+            if signum:
+                self.client.set_tag(self.parent, lifecycle.KILLED_REASON, signal.Signals(signum).name)
+            status = "KILLED" if signum else "FAILED"
         self.client.set_terminated(self.parent, status)
 
 
@@ -147,11 +177,68 @@ class SweepRun(Callback):
 
 
 class RunLogger(MLFlowLogger):
-    """Lightning's MLflow logger, writing asynchronously, for a run that `open_run` owns and ends."""
+    """Lightning's MLflow logger, writing asynchronously, for a run that `open_run` owns and ends.
+
+    MLflow's asynchronous logging holds nothing back: each batch of metrics goes to a writer thread at once
+    and is in the store some 10-40 ms later (unless MLFLOW_ASYNC_LOGGING_BUFFERING_SECONDS is set). What it
+    does not do is report when: `wait_for_writes` waits for the batches logged so far, at the cost of
+    their write time, where a flush (mlflow.flush_async_logging) waits up to a second more for its thread.
+    """
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs, synchronous=False)
+        self._mlflow_client = PendingWrites(self._tracking_uri)  # Lightning's client, keeping its write handles
+
+    def wait_for_writes(self) -> None:
+        """Return once every metric and parameter logged so far is in the store (raise if a write failed)."""
+        self._mlflow_client.wait()
+
+    def callbacks(self) -> list[LightningCallback]:
+        """What every trainer of the run needs for its record to hold: the metrics of an epoch in the store
+        before the next epoch's checkpoints, and a stop signal taken at the end of a batch."""
+        return [MetricsStored(self), lifecycle.StopAtBatchEnd()]
+
+    def log_metrics(self, metrics, step: int | None = None) -> None:
+        """Every metric of a run passes here: a non-finite or absurd one fails the run (checks.check_metrics)."""
+        check_metrics(metrics, step)
+        super().log_metrics(metrics, step)
 
     def finalize(self, status: str = "success") -> None:
         """Nothing: fit, validate, test and predict each finalize, but the run's status is set once, when
         open_run ends it (MLflow flushes the asynchronous metrics then; each flush waits up to a second)."""
+
+
+class PendingWrites(MlflowClient):
+    """An MlflowClient that keeps the handles of its asynchronous writes, to wait for them."""
+
+    def __init__(self, uri: str):
+        super().__init__(uri)
+        self.pending: list[RunOperations] = []
+
+    def log_batch(self, *args, **kwargs) -> RunOperations | None:
+        operations = super().log_batch(*args, **kwargs)
+        if operations is not None:  # None: a synchronous write, done already
+            self.pending.append(operations)
+        return operations
+
+    def wait(self) -> None:
+        """Wait for the writes queued so far (MLflow raises if one failed)."""
+        pending, self.pending = self.pending, []
+        for operations in pending:
+            operations.wait()
+
+
+class MetricsStored(LightningCallback):
+    """At every validation start, wait for the metrics logged so far: a last.ckpt of epoch k means the store
+    holds every metric of the epochs before k (those of epoch k follow within milliseconds). Free: they were
+    logged an epoch ago (3 ms per 100 epochs here; waiting at validation end for the metrics just logged
+    would cost 10 ms an epoch). A write that failed fails the run rather than leave a gap."""
+
+    def __init__(self, logger: RunLogger):
+        self.logger = logger
+
+    def on_validation_start(self, trainer, pl_module) -> None:
+        self.logger.wait_for_writes()
 
 
 def run_name(cfg: DictConfig, client: MlflowClient, experiment_id: str) -> str:
@@ -202,25 +289,41 @@ def run_tags(cfg: DictConfig) -> dict[str, str]:
         **({"search": str(cfg.search)} if cfg.get("search") else {}),
         "sweep_id": sweep_id(),
         MLFLOW_GIT_COMMIT: git_commit(),
+        **lifecycle.process_tags(),  # a run left RUNNING by a dead process is recognised by them
     }
 
 
 @contextmanager
 def open_run(cfg: DictConfig) -> Iterator[RunLogger]:
-    """Start the MLflow run of `cfg` (FINISHED on success, FAILED on any error) and yield its logger; the
-    tracking server was probed by the caller (run.check_run), before any data was read."""
+    """Start the MLflow run of `cfg` (FINISHED on success, KILLED when a stop signal ends it, FAILED on any other
+    error) and yield its logger; the tracking server was probed by the caller (run.check_run), before any data
+    was read. Runs of this host left RUNNING by a dead process are marked KILLED first."""
     uri = tracking_uri(cfg)
     mlflow.set_tracking_uri(uri)
     experiment_id = prepare_store(uri, cfg.logger.experiment_name)
     client = MlflowClient(uri)
+    lifecycle.end_dead_runs(client)
     with mlflow.start_run(experiment_id=experiment_id, tags=run_tags(cfg), description=description(cfg),
                           run_name=run_name(cfg, client, experiment_id),
                           parent_run_id=sweep_parent(client, experiment_id, sweep_id())) as run:
-        logger = RunLogger(experiment_name=cfg.logger.experiment_name, tracking_uri=uri, run_id=run.info.run_id,
-                           synchronous=False)
-        logger.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
-        mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
-        yield logger  # ending the run (FINISHED, or FAILED on an error) first writes every queued metric
+        try:
+            logger = RunLogger(experiment_name=cfg.logger.experiment_name, tracking_uri=uri, run_id=run.info.run_id)
+            logger.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
+            mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
+            yield logger  # ending the run (FINISHED, KILLED or FAILED) first writes every queued metric
+        except BaseException:
+            if lifecycle.received():
+                end_stopped(client, run.info.run_id)
+            raise
+
+
+def end_stopped(client: MlflowClient, run_id: str) -> None:
+    """End the active run KILLED by the stop signal received, saying how to resume it."""
+    name = signal.Signals(lifecycle.received()).name
+    log.info("Stopped by %s: MLflow run %s ends KILLED; its last whole epoch is in checkpoints/last.ckpt: resume "
+             "with the same overrides and ckpt_path=.../checkpoints/last.ckpt", name, run_id)
+    client.set_tag(run_id, lifecycle.KILLED_REASON, name)
+    mlflow.end_run("KILLED")  # writes the queued metrics first; start_run's exit leaves an ended run alone
 
 
 def log_inputs(datamodule, cfg: DictConfig) -> None:

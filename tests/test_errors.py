@@ -48,4 +48,4 @@ def test_window_too_large(run_cli, capsys):
 
 def test_negative_loss_weight(run_cli, capsys):
     code, uri = run_cli("model.loss.lambda_ls=-0.1")
-    assert_clean_failure(code, uri, capsys, "model.loss.lambda_ls=-0.1: expected a weight >= 0")
+    assert_clean_failure(code, uri, capsys, "model.loss.lambda_ls=-0.1: expected a finite weight >= 0")

@@ -159,9 +159,13 @@ def test_unreachable_tracking_server_fails_fast(run_cli, capsys):
     assert "Traceback" not in err
 
 
-def test_failure_after_the_run_opened_marks_it_failed(run_cli):
-    code, uri = run_cli("model.optimizer.lr=-1", epochs=1)  # AdamW refuses it when fit builds the optimizer
-    assert code != 0
+def test_failure_after_the_run_opened_marks_it_failed(run_cli, monkeypatch):
+    def fail(*args):
+        raise RuntimeError("disk full")  # an error no check can foresee, after training
+
+    monkeypatch.setattr("dvl_deeponet.run.log_test_artifacts", fail)
+    code, uri = run_cli(epochs=1)
+    assert code == 1  # Hydra prints the traceback of an unforeseen error and exits 1
     [run] = runs_in(uri)
     assert run.info.status == "FAILED"
 

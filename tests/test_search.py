@@ -139,14 +139,15 @@ def test_search_resumes_its_study(run_cli, search_cfg, tmp_path):
 def test_diverged_trial_is_a_failure_not_the_best(run_cli, search_cfg, tmp_path):
     storage = f"hparams_search.storage={tmp_path}/study.json"
     assert run_cli(*TINY, storage, "hydra.sweeper.n_trials=1", f"hydra.sweep.dir={tmp_path}/first", epochs=1)[0] == 0
-    # lr=1e12 diverges: the kept validation score is inf (Lightning's stand-in for NaN), not a result.
+    # lr=1e12 diverges: its metrics are NaN, the run fails (checks.check_metrics), the trial is no result.
     code, uri = run_cli(*TINY, storage, "hydra.sweeper.n_trials=1", "model.optimizer.lr=1e12",
                         f"hydra.sweep.dir={tmp_path}/second", epochs=1)
     assert code == 0  # the search goes on past a failed trial
     good, diverged = study_trials(tmp_path / "study.json", search_cfg.search)
     assert (good.state, diverged.state, diverged.values) == (TrialState.COMPLETE, TrialState.FAIL, None)
     runs = trial_runs(uri, search_cfg.search)
-    assert len(runs) == 2 and runs[-1].data.metrics["val/vrmse_best"] > 1e300  # inf (MLflow: the largest float)
+    assert [r.info.status for r in runs] == ["FINISHED", "FAILED"]
+    assert all(math.isfinite(v) for v in runs[-1].data.metrics.values())  # no NaN was logged
     assert results(tmp_path / "second")["best_value"] == good.value
 
 

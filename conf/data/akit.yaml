@@ -23,3 +23,18 @@ cache_dir: null              # parse cache; null: a per-user cache folder
 download: auto               # auto: download only into the default folder; true: also into data.root
 download_base_url: https://raw.githubusercontent.com/ansfl/A-KIT
 release: original            # A-KIT release to download: original | corrected
+checks:                      # every trajectory read (CSV or parse cache) must pass these, else the run stops
+  max_gap_s:                 # longest time between consecutive samples of a file, s (all 13 real trajectories: max)
+    DVL: 1.5                 # 1.0025 s; one missing DVL epoch is a 2 s gap
+    IMU: 0.05                # 0.0100005 s; a few dropped samples barely move the 100-sample means
+    GT: 1.5                  # 1.0025 s
+  ranges:                    # largest plausible |value| per column group, in the column's unit (real data: max)
+    acc: 50.0                # m/s^2, ACC X/Y/Z (11.02: gravity on Z)
+    gyro: 5.0                # rad/s, GYRO X/Y/Z (0.64)
+    dvl_velocity: 10.0       # m/s, DVL X/Y/Z (2.78)
+    gt_velocity: 10.0        # m/s, V North/East/Down (2.76)
+    latitude: 1.5708         # rad, pi/2 (0.574; the original release heads it Longitude)
+    longitude: 3.1416        # rad, pi (0.610)
+    altitude: 1000.0         # m (35.0: the AUV stays within tens of metres of the surface)
+    roll_pitch: 3.1416       # rad, pi (0.458)
+    yaw: 6.2832              # rad, 2 pi: yaw is given in [0, 2 pi) (6.280)

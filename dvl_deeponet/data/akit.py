@@ -3,17 +3,23 @@
 from __future__ import annotations
 
 import hashlib
+import logging
+import math
 import os
 import tempfile
+from collections.abc import Mapping
 from dataclasses import dataclass
+from numbers import Real
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import platformdirs
 
-from ..errors import DataError
+from ..errors import ConfigError, DataError
 from .manifest import file_blob_sha1, release_of_blob
+
+log = logging.getLogger(__name__)
 
 N_TRAJECTORIES = 13
 ENV_ROOT = "DVL_DEEPONET_DATA"
@@ -29,11 +35,33 @@ COLUMNS = {
         "V North [m/s]", "V East [m/s]", "V Down [m/s]", "Roll [rad]", "Pitch [rad]", "Yaw [rad]",
     ],
 }
+# The plausibility group (data.checks.ranges.<group>) of each column, by its meaning in the corrected
+# release; None: the time column, which the order, rate and gap checks cover.
+GROUPS = {
+    "DVL": [None, *["dvl_velocity"] * 3],
+    "IMU": [None, *["acc"] * 3, *["gyro"] * 3],
+    "GT": [None, "longitude", "latitude", "altitude", *["gt_velocity"] * 3, "roll_pitch", "roll_pitch", "yaw"],
+}
+# Defaults of data.checks (conf/data/akit.yaml documents them). Measured on all 13 real trajectories:
+# largest spacing of consecutive samples DVL 1.0025 s, IMU 0.0100005 s, GT 1.0025 s; largest |value|:
+# acc 11.02 m/s^2 (gravity, Z), gyro 0.64 rad/s, DVL 2.78 m/s, GT velocity 2.76 m/s, latitude 0.574 rad,
+# longitude 0.610 rad, altitude 35.0 m, roll/pitch 0.458 rad, yaw 6.280 rad (yaw lies in [0, 2 pi)).
+DEFAULT_CHECKS = {
+    # A missing DVL (or GT) epoch is a 2 s gap: stop on it. A few dropped IMU samples barely move a
+    # 100-sample mean, so the IMU limit allows them and stops on anything longer.
+    "max_gap_s": {"DVL": 1.5, "IMU": 0.05, "GT": 1.5},
+    # Largest plausible |value| (the column's unit): a wide margin over the data, or the angle's own bound.
+    "ranges": {
+        "acc": 50.0, "gyro": 5.0, "dvl_velocity": 10.0, "gt_velocity": 10.0,
+        "latitude": 1.5708, "longitude": 3.1416, "altitude": 1000.0, "roll_pitch": 3.1416, "yaw": 6.2832,
+    },
+}
 # Nominal sample periods and the relative tolerance on the median spacing.
 PERIOD = {"DVL": 1.0, "IMU": 0.01, "GT": 1.0}
 PERIOD_TOLERANCE = 0.1
 IMU_RAW_SAMPLES = 100
-CACHE_VERSION = "1"
+CACHE_VERSION = "2"  # 2: entries hold the arrays as in the files (before the original release's GT fix)
+_UNWRITABLE: set[Path] = set()  # cache folders already warned about, so a run warns once per folder
 
 
 @dataclass(frozen=True)
@@ -73,11 +101,13 @@ class Trajectory:
 
     def _intervals(self) -> tuple[np.ndarray, np.ndarray]:
         """Index range [start, end) of the IMU samples in each interval (t_{k-1}, t_k]."""
-        t = self.t
-        previous = np.concatenate([[t[0] - np.median(np.diff(t))], t[:-1]])
-        start = np.searchsorted(self.imu[:, 0], previous, side="right")
-        end = np.searchsorted(self.imu[:, 0], t, side="right")
-        return start, end
+        return imu_intervals(self.t, self.imu[:, 0])
+
+
+def imu_intervals(dvl_t: np.ndarray, imu_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index range [start, end) of the IMU samples in each DVL interval (t_{k-1}, t_k]; t_{-1} = t_0 - spacing."""
+    previous = np.concatenate([[dvl_t[0] - np.median(np.diff(dvl_t))], dvl_t[:-1]])
+    return np.searchsorted(imu_t, previous, side="right"), np.searchsorted(imu_t, dvl_t, side="right")
 
 
 def default_root() -> Path:
@@ -94,16 +124,48 @@ def csv_path(root: Path, traj: int, sensor: str) -> Path:
     return Path(root) / f"Trajectory{traj}" / f"{sensor}_trajectory{traj}.csv"
 
 
-def load_trajectories(root: Path, ids, cache_dir: Path | None = None) -> dict[int, Trajectory]:
-    """Read (or take from the parse cache) the trajectories `ids` under root."""
+def resolve_checks(checks: Mapping | None = None) -> dict[str, dict[str, float]]:
+    """data.checks over DEFAULT_CHECKS: known keys and positive finite numbers, else a ConfigError naming the option."""
+    checks = {} if checks is None else checks
+    if not isinstance(checks, Mapping):
+        raise ConfigError(f"data.checks={checks!r}: expected a mapping with the keys {', '.join(DEFAULT_CHECKS)}")
+    for block in checks:
+        if block not in DEFAULT_CHECKS:
+            raise ConfigError(f"data.checks.{block}: unknown option, expected one of {', '.join(DEFAULT_CHECKS)}")
+    resolved = {}
+    for block, defaults in DEFAULT_CHECKS.items():
+        given = checks.get(block)
+        given = {} if given is None else given
+        if not isinstance(given, Mapping):
+            raise ConfigError(f"data.checks.{block}={given!r}: expected a mapping with the keys {', '.join(defaults)}")
+        for key, value in given.items():
+            name = f"data.checks.{block}.{key}"
+            if key not in defaults:
+                raise ConfigError(f"{name}: unknown option, expected one of {', '.join(defaults)}")
+            if not isinstance(value, Real) or isinstance(value, bool) or not math.isfinite(value) or value <= 0:
+                raise ConfigError(f"{name}={value!r}: expected a positive finite number")
+        resolved[block] = defaults | {key: float(value) for key, value in given.items()}
+    return resolved
+
+
+def load_trajectories(root: Path, ids, cache_dir: Path | None = None,
+                      checks: Mapping | None = None) -> dict[int, Trajectory]:
+    """Read (or take from the parse cache) the trajectories `ids` under root, checked with data.checks."""
     root = Path(root)
     if not root.is_dir():
         raise DataError(f"data root {root} does not exist (expected the A-KIT layout ROOT/TrajectoryN/*.csv)")
-    return {i: load_trajectory(root, i, cache_dir) for i in ids}
+    checks = resolve_checks(checks)
+    return {i: load_trajectory(root, i, cache_dir, checks) for i in ids}
 
 
-def load_trajectory(root: Path, traj: int, cache_dir: Path | None = None) -> Trajectory:
-    """One trajectory, parsed once: the cache is keyed by the git blob ids of its three files."""
+def load_trajectory(root: Path, traj: int, cache_dir: Path | None = None,
+                    checks: Mapping | None = None) -> Trajectory:
+    """One trajectory, parsed once (the cache is keyed by the git blob ids of its three files), always validated.
+
+    `checks` is data.checks (None: the defaults); cache entry and CSV files pass the same `validate`, so
+    a tightened check stops with the CSV file named even when the trajectory is cached.
+    """
+    checks = resolve_checks(checks)
     folder = Path(root) / f"Trajectory{traj}"
     if not folder.is_dir():
         raise DataError(f"{folder}: trajectory folder is missing (expected {N_TRAJECTORIES} folders Trajectory1..)")
@@ -117,25 +179,26 @@ def load_trajectory(root: Path, traj: int, cache_dir: Path | None = None) -> Tra
     key = hashlib.sha1((CACHE_VERSION + blob_ids).encode()).hexdigest()
     cache_file = Path(cache_dir or default_cache_dir()) / f"trajectory{traj}-{key}.npz"
     release = release_of_blob().get(blobs["GT"], "unknown")
-    if cache_file.is_file():
-        try:
-            with np.load(cache_file) as z:
-                return Trajectory(traj, z["dvl"], z["imu"], z["gt"], digest, release)
-        except (OSError, ValueError, KeyError):
-            pass  # an unreadable cache entry is re-parsed and overwritten below
-    arrays = {s: read_csv(p, s) for s, p in paths.items()}
-    if release == "original":
-        # The original release swaps the Longitude/Latitude headers and has the opposite pitch sign.
-        arrays["GT"][:, [1, 2]] = arrays["GT"][:, [2, 1]]
-        arrays["GT"][:, 8] *= -1.0
-    check_coverage(paths["IMU"], arrays["IMU"][:, 0], arrays["DVL"][:, 0])
-    trajectory = Trajectory(traj, arrays["DVL"], arrays["IMU"], arrays["GT"], digest, release)
-    _write_atomic(cache_file, dvl=trajectory.dvl, imu=trajectory.imu, gt=trajectory.gt)
-    return trajectory
+    arrays = read_cache(cache_file, blob_ids, paths, checks, release)
+    if arrays is None:
+        arrays = {s: read_csv(p, s) for s, p in paths.items()}
+        validate(arrays, paths, checks, release)  # before caching: nothing is cached from a bad file
+        write_cache(cache_file, blob_ids, arrays)
+    return Trajectory(traj, arrays["DVL"], arrays["IMU"], corrected_gt(arrays["GT"], release), digest, release)
+
+
+def corrected_gt(gt: np.ndarray, release: str) -> np.ndarray:
+    """GT in the corrected release's meaning: the original swaps the Longitude/Latitude headers and negates pitch."""
+    if release != "original":
+        return gt
+    gt = gt.copy()
+    gt[:, [1, 2]] = gt[:, [2, 1]]
+    gt[:, 8] *= -1.0
+    return gt
 
 
 def read_csv(path: Path, sensor: str) -> np.ndarray:
-    """Parse one sensor file and validate headers, numbers, time order and rate; (rows, columns) float64."""
+    """Parse one sensor file: the expected header and a number in every cell; (rows, columns) float64."""
     expected = COLUMNS[sensor]
     try:
         frame = pd.read_csv(path, dtype=str, keep_default_na=False, skipinitialspace=True)
@@ -146,15 +209,75 @@ def read_csv(path: Path, sensor: str) -> np.ndarray:
     header = [c.strip() for c in frame.columns]
     if header != expected:
         raise DataError(f"{path}: columns are {header}, expected {expected}")
-    if len(frame) < 2:
-        raise DataError(f"{path}: has {len(frame)} data rows, expected at least 2")
     values = frame.apply(pd.to_numeric, errors="coerce").to_numpy(dtype=np.float64, copy=True)
     bad = ~np.isfinite(values)
-    if bad.any():
+    if bad.any():  # reported here with the cell's text (validate would only see NaN)
         row, col = np.argwhere(bad)[0]
         raise DataError(
             f"{path}: row {row + 2}, column '{expected[col]}': expected a finite number, got {frame.iat[row, col]!r}"
         )
+    return values
+
+
+def read_cache(cache_file: Path, source: str, paths: dict[str, Path], checks: dict,
+               release: str) -> dict[str, np.ndarray] | None:
+    """The arrays of a cache entry that can be read and passes `validate`; None: parse the CSV files (again)."""
+    try:
+        with np.load(cache_file) as entry:
+            arrays = {s: entry[s.lower()] for s in COLUMNS}
+            if str(entry["source"]) != source:  # e.g. an entry copied from another trajectory
+                raise ValueError(f"made from the files {entry['source']}, expected {source}")
+        validate(arrays, paths, checks, release)
+        return arrays
+    except FileNotFoundError:
+        return None
+    # The cache is an optimisation and the CSV files are the truth: whatever is wrong with an entry
+    # (BadZipFile, zlib.error, EOFError, a missing array, a DataError...), it is parsed again.
+    except Exception as err:
+        log.debug("parse cache entry %s is unusable (%s: %s): parsing the CSV files", cache_file,
+                  type(err).__name__, err)
+        return None
+
+
+def write_cache(cache_file: Path, source: str, arrays: dict[str, np.ndarray]) -> None:
+    """Cache validated arrays (with the blob ids they come from); an unwritable folder is skipped with one warning."""
+    try:
+        _write_atomic(cache_file, source=np.array(source), **{s.lower(): values for s, values in arrays.items()})
+    except OSError as err:
+        folder = cache_file.parent
+        if folder not in _UNWRITABLE:
+            _UNWRITABLE.add(folder)
+            log.warning("parse cache %s cannot be written (%s): going on without it (set data.cache_dir to a "
+                        "writable folder to parse the CSV files only once)", folder, err.strerror or err)
+
+
+def validate(arrays: dict[str, np.ndarray], paths: dict[str, Path], checks: dict, release: str) -> None:
+    """Stop on data a run cannot trust; the one check of freshly parsed files and of cache entries alike.
+
+    `arrays` are as in the files (before `corrected_gt`); a DataError names file, row, column and what was
+    expected.
+    """
+    for sensor, values in arrays.items():
+        path = paths[sensor]
+        check_table(path, sensor, values)
+        check_gaps(path, values[:, 0], checks["max_gap_s"][sensor], f"data.checks.max_gap_s.{sensor}")
+        check_ranges(path, sensor, values, release, checks["ranges"])
+    check_coverage(paths, arrays["IMU"][:, 0], arrays["DVL"][:, 0])
+
+
+def check_table(path: Path, sensor: str, values: np.ndarray) -> None:
+    """Shape, dtype, finite cells, strictly increasing time and the nominal rate of one file's array."""
+    columns = COLUMNS[sensor]
+    if values.dtype != np.float64 or values.ndim != 2 or values.shape[1] != len(columns):
+        raise DataError(f"{path}: parsed to a {values.dtype} array of shape {values.shape}, "
+                        f"expected float64 of shape (rows, {len(columns)})")
+    if len(values) < 2:
+        raise DataError(f"{path}: has {len(values)} data rows, expected at least 2")
+    bad = ~np.isfinite(values)
+    if bad.any():
+        row, col = np.argwhere(bad)[0]
+        raise DataError(f"{path}: row {row + 2}, column '{columns[col]}': expected a finite number, "
+                        f"got {values[row, col]}")
     t = values[:, 0]
     dt = np.diff(t)
     if (dt <= 0).any():
@@ -170,16 +293,52 @@ def read_csv(path: Path, sensor: str) -> np.ndarray:
             f"{path}: column 'Time [s]': median sample spacing {period:.4g} s, expected about {nominal} s "
             f"({1 / nominal:g} Hz)"
         )
-    return values
 
 
-def check_coverage(path: Path, imu_t: np.ndarray, dvl_t: np.ndarray) -> None:
-    """The IMU must cover the whole DVL span (one IMU period of slack at either end)."""
+def check_gaps(path: Path, t: np.ndarray, limit: float, option: str) -> None:
+    """No two consecutive samples further apart than `limit` seconds."""
+    dt = np.diff(t)
+    if (dt > limit).any():
+        row = int(np.argmax(dt > limit))
+        raise DataError(
+            f"{path}: row {row + 2}, column 'Time [s]': a gap of {dt[row]:.4g} s without samples from "
+            f"t = {t[row]:.3f} s to {t[row + 1]:.3f} s, expected samples at most {limit:g} s apart "
+            f"(change the limit with {option})"
+        )
+
+
+def check_ranges(path: Path, sensor: str, values: np.ndarray, release: str, ranges: dict[str, float]) -> None:
+    """Every value within its column group's plausible range ±data.checks.ranges.<group>."""
+    groups = list(GROUPS[sensor])
+    if sensor == "GT" and release == "original":  # its Longitude header heads the latitudes, and vice versa
+        groups[1], groups[2] = groups[2], groups[1]
+    limits = np.array([np.inf if g is None else ranges[g] for g in groups])
+    bad = np.abs(values) > limits
+    if bad.any():
+        row, col = np.argwhere(bad)[0]
+        group = groups[col]
+        raise DataError(
+            f"{path}: row {row + 2}, column '{COLUMNS[sensor][col]}': value {values[row, col]:.6g} is implausible, "
+            f"expected a value within ±{limits[col]:g} (change the range with data.checks.ranges.{group})"
+        )
+
+
+def check_coverage(paths: dict[str, Path], imu_t: np.ndarray, dvl_t: np.ndarray) -> None:
+    """The IMU covers the DVL span (one IMU period of slack at either end) and has a sample in every DVL interval."""
     slack = PERIOD["IMU"]
     if imu_t[0] > dvl_t[0] + slack or imu_t[-1] < dvl_t[-1] - slack:
         raise DataError(
-            f"{path}: IMU spans {imu_t[0]:.3f}-{imu_t[-1]:.3f} s, expected it to cover the DVL span "
-            f"{dvl_t[0]:.3f}-{dvl_t[-1]:.3f} s"
+            f"{paths['IMU']}: IMU spans {imu_t[0]:.3f}-{imu_t[-1]:.3f} s, expected it to cover the DVL span "
+            f"{dvl_t[0]:.3f}-{dvl_t[-1]:.3f} s of {paths['DVL']}"
+        )
+    start, end = imu_intervals(dvl_t, imu_t)
+    empty = end == start  # imu_mean would divide 0 by 0 there
+    if empty.any():
+        k = int(np.argmax(empty))
+        lower = dvl_t[k - 1] if k else dvl_t[0] - float(np.median(np.diff(dvl_t)))
+        raise DataError(
+            f"{paths['IMU']}: column 'Time [s]': no IMU sample in ({lower:.3f}, {dvl_t[k]:.3f}] s, the interval "
+            f"of DVL epoch row {k + 2} of {paths['DVL']}; expected at least one IMU sample per DVL interval"
         )
 
 

@@ -3,16 +3,17 @@
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 
 import lightning as L
 import numpy as np
 import torch
 
+from ..checks import finite, whole
 from ..errors import ConfigError, DataError
 from ..physics import NoiseModel, beam_matrix, epoch_seed, outage_mask, trajectory_rng
-from .akit import Trajectory, default_root, load_trajectories
+from .akit import Trajectory, default_root, load_trajectories, resolve_checks
 from .manifest import RELEASES
 
 Batch = dict[str, torch.Tensor]
@@ -112,7 +113,22 @@ def make_samples(
     for name, values in parts.items():
         value = np.concatenate(values)
         out[name] = torch.as_tensor(value, dtype=torch.long if name == "traj" else torch.float32)
+    check_finite(out)
     return out
+
+
+def check_finite(samples: Batch) -> None:
+    """Last line of defence: every tensor the model sees is finite, else a DataError naming trajectory and key."""
+    # akit.validate makes this unreachable for the files; float32 can still overflow, e.g. on data.noise.scale=1e300.
+    for name, value in samples.items():
+        if not value.is_floating_point():
+            continue
+        bad = ~torch.isfinite(value)
+        if bad.any():
+            row = int(bad.nonzero()[0, 0])  # the first sample (row) with a non-finite entry
+            raise DataError(f"trajectory {int(samples['traj'][row])}: input '{name}' of the sample at "
+                            f"t = {float(samples['t'][row]):.3f} s is not finite, expected finite model inputs "
+                            "(check that trajectory's files and the data.noise settings)")
 
 
 class TensorBatches:
@@ -178,24 +194,30 @@ class AkitDataModule(L.LightningDataModule):
         download_base_url: str = "https://raw.githubusercontent.com/ansfl/A-KIT",
         release: str = "original",
         seed: int = 0,
+        checks: dict | None = None,
     ):
         super().__init__()
-        self.noise, self.noise_seed, self.resample_train, self.outage = input_settings(noise, outage)
         self.split = {name: [int(i) for i in split[name]] for name in ("train", "val", "test")}
         self.root = root
-        self.window = int(window)
+        self.window = window
         self.use_imu = use_imu
         self.partial_beams = partial_beams
-        self.eval_from = int(eval_from)
+        self.eval_from = eval_from
         self.batch_size = batch_size
         self.eval_batch_size = eval_batch_size
-        self.H = beam_matrix(beam_angle_deg, azimuths_deg).numpy()
+        self.noise_config = {} if noise is None else noise
+        self.outage_config = {} if outage is None else outage
+        self.beam_angle_deg = beam_angle_deg
+        self.azimuths_deg = azimuths_deg
         self.cache_dir = Path(cache_dir) if cache_dir else None
         self.download = download
         self.download_base_url = download_base_url
         self.release = release
         self.seed = seed
+        self.checks = resolve_checks(checks)  # data.checks: gap limits and plausible ranges of the files
         self.check()
+        self.noise, self.noise_seed, self.resample_train, self.outage = input_settings(noise, outage)
+        self.H = beam_matrix(beam_angle_deg, azimuths_deg).numpy()
         self.trajectories: dict[int, Trajectory] = {}
         self.samples: dict[str, Batch] = {}
         self.normalizer: Normalizer | None = None
@@ -208,6 +230,10 @@ class AkitDataModule(L.LightningDataModule):
                 raise ConfigError(f"data.{name}={value}: expected a whole number of samples >= 1")
         if self.release not in RELEASES:
             raise ConfigError(f"data.release={self.release}: expected one of {', '.join(RELEASES)}")
+        self.check_inputs()
+        whole(self.eval_from, "data.eval_from", 0, what="a whole number of epochs")
+        if not isinstance(self.window, int) or isinstance(self.window, bool):
+            raise ConfigError(f"data.window={self.window}: expected a whole number of epochs")
         if self.window < 1:
             raise ConfigError(f"data.window={self.window}: expected a window of at least 1 epoch")
         if self.window > self.eval_from + 1:
@@ -221,6 +247,44 @@ class AkitDataModule(L.LightningDataModule):
                 raise ConfigError(f"split.{name}={sorted(ids)}: expected trajectory ids from 1 to 13")
         if sets["train"] & (sets["val"] | sets["test"]) or sets["val"] & sets["test"]:
             raise ConfigError(f"split: train/val/test trajectories overlap: {self.split}")
+
+    def check_inputs(self) -> None:
+        """data.noise, data.outage and the beam geometry: values the input synthesis can serve."""
+        noise, outage = self.noise_config, self.outage_config
+        known = {"data.noise": (noise, ("scale", "bias", "sigma", "seed", "resample_train")),
+                 "data.outage": (outage, ("every", "max_missing"))}
+        for option, (node, keys) in known.items():
+            if not isinstance(node, Mapping):
+                raise ConfigError(f"{option}={node!r}: expected a mapping with the keys {', '.join(keys)}")
+            for key in node:
+                if key not in keys:
+                    raise ConfigError(f"{option}.{key}: unknown option, expected one of {', '.join(keys)}")
+        for key in ("scale", "bias"):
+            if key in noise:
+                finite(noise[key], f"data.noise.{key}")
+        if "sigma" in noise:
+            finite(noise["sigma"], "data.noise.sigma", 0.0, what="standard deviation in m/s")
+        if "seed" in noise:
+            whole(noise["seed"], "data.noise.seed", 0)
+        if not isinstance(noise.get("resample_train", False), bool):
+            raise ConfigError(f"data.noise.resample_train={noise['resample_train']!r}: expected true or false")
+        if "every" in outage:
+            whole(outage["every"], "data.outage.every", 1, what="a whole number of epochs")
+        if "max_missing" in outage:
+            whole(outage["max_missing"], "data.outage.max_missing", 1, 3, what="a whole number of beams",
+                  note=" (physics.outage_mask removes 1..max_missing of the 4 beams at an outage epoch, "
+                       "so that at least one beam remains)")
+        angle = finite(self.beam_angle_deg, "data.beam_angle_deg", what="angle in degrees")
+        if not 0 < angle < 90:
+            raise ConfigError(f"data.beam_angle_deg={angle:g}: expected an angle from the vertical in (0, 90) degrees")
+        azimuths = self.azimuths_deg
+        if isinstance(azimuths, str) or not isinstance(azimuths, Sequence) or len(azimuths) != 4:
+            raise ConfigError(f"data.azimuths_deg={azimuths}: expected four azimuths in degrees, one per Janus beam")
+        for i, azimuth in enumerate(azimuths):
+            finite(azimuth, f"data.azimuths_deg[{i}]", what="azimuth in degrees")
+        if np.linalg.matrix_rank(beam_matrix(angle, list(azimuths)).numpy()) < 3:
+            raise ConfigError(f"data.azimuths_deg={list(azimuths)}: the four beams do not span 3-D velocity "
+                              "(expected at least three different azimuths)")
 
     def resolve_root(self) -> Path:
         """The data folder; the default folder is downloaded when missing, an explicit one only on request."""
@@ -241,7 +305,7 @@ class AkitDataModule(L.LightningDataModule):
             return
         ids = [i for name in ("train", "val", "test") for i in self.split[name]]
         self.data_root = self.resolve_root()
-        self.trajectories = load_trajectories(self.data_root, ids, self.cache_dir)
+        self.trajectories = load_trajectories(self.data_root, ids, self.cache_dir, self.checks)
         for i, traj in self.trajectories.items():
             if len(traj.t) <= self.eval_from:
                 raise DataError(f"trajectory {i} has {len(traj.t)} DVL epochs, "

@@ -1,0 +1,163 @@
+"""What a run may start with and end with: config values checked before any data is read, finite metrics after."""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+from urllib.parse import urlparse
+
+import torch
+from omegaconf import DictConfig, ListConfig
+
+from .errors import ConfigError, DivergedError
+
+# Targets a run's config may name: a logged config.yaml is instantiated when a run is loaded (predict,
+# export, the MLflow model), so anyone who can write to a store could otherwise have a reader call any
+# importable callable. Prefixes of this package's estimators and physics parts, and of torch's optimizers.
+ALLOWED_TARGETS = ("dvl_deeponet.models.", "torch.optim.")
+# A velocity error above this is no estimate (an AUV moves at a few m/s): the run fails, it is not a result.
+MAX_VELOCITY_ERROR = 100.0  # m/s
+VELOCITY_METRICS = ("vrmse", "vmae", "rmse_x", "rmse_y", "rmse_z")
+
+
+def whole(value, name: str, minimum: int = 0, maximum: int | None = None, what: str = "a whole number",
+          note: str = "") -> int:
+    """`value` as an int within [minimum, maximum]; else a ConfigError naming the option `name`."""
+    ok = isinstance(value, int) and not isinstance(value, bool) and value >= minimum
+    if not ok or (maximum is not None and value > maximum):
+        bound = f"from {minimum} to {maximum}" if maximum is not None else f">= {minimum}"
+        raise ConfigError(f"{name}={value}: expected {what} {bound}{note}")
+    return value
+
+
+def finite(value, name: str, minimum: float | None = None, what: str = "number") -> float:
+    """`value` as a finite float (>= minimum); else a ConfigError naming the option `name`."""
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if not ok or (minimum is not None and value < minimum):
+        bound = f" >= {minimum:g}" if minimum is not None else ""
+        raise ConfigError(f"{name}={value}: expected a finite {what}{bound}")
+    return float(value)
+
+
+def check_config(cfg: DictConfig) -> None:
+    """Every run-level value a run reads, checked before any data is read (the data module checks data.*)."""
+    whole(cfg.seed, "seed", 0, 2**32 - 1)
+    whole(cfg.threads, "threads", 1, what="a number of CPU threads")
+    whole(cfg.seeds, "seeds", 1, what="a number of seeds")
+    whole(cfg.trainer.max_epochs, "trainer.max_epochs", 0, what="a whole number of epochs",
+          note=" (0 scores the estimator as built, e.g. released weights, without training)")
+    for name, weight in cfg.model.get("loss", {}).items():
+        finite(weight, f"model.loss.{name}", 0.0, what="weight")  # eq. 8
+    if "optimizer" in cfg.model:
+        check_optimizer(cfg.model.optimizer)
+    check_targets(cfg, "config")
+    if cfg.ckpt_path is not None:
+        check_checkpoint(Path(cfg.ckpt_path))
+    check_tracking_uri(cfg.logger.tracking_uri)
+
+
+def check_optimizer(node: DictConfig) -> None:
+    """model.optimizer: finite numbers, and what torch's own argument checks accept (on one dummy parameter)."""
+    for key, value in node.items():
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            finite(value, f"model.optimizer.{key}")
+    from hydra.utils import instantiate
+
+    try:
+        instantiate(node)([torch.nn.Parameter(torch.zeros(1))])
+    except Exception as err:  # torch says which argument, e.g. "Invalid learning rate: -1.0"
+        cause = err.__cause__ or err
+        raise ConfigError(f"model.optimizer ({node.get('_target_')}): {str(cause).splitlines()[0]}") from None
+
+
+def targets(node, path: str = "") -> list[tuple[str, str]]:
+    """Every (dotted key, _target_) in a config tree."""
+    found = []
+    if isinstance(node, (DictConfig, Mapping)):
+        for key, value in node.items():
+            where = f"{path}.{key}" if path else str(key)
+            if key == "_target_":
+                found.append((where, str(value)))
+            else:
+                found += targets(value, where)
+    elif isinstance(node, (ListConfig, list, tuple)):
+        for i, value in enumerate(node):
+            found += targets(value, f"{path}[{i}]")
+    return found
+
+
+def check_targets(cfg: DictConfig, where: str) -> None:
+    """The estimator's config (model.*) names only this package's estimators and physics parts and torch
+    optimizers: loading a run instantiates it."""
+    for key, target in targets(cfg.get("model", {}), "model"):
+        if not target.startswith(ALLOWED_TARGETS):
+            raise ConfigError(f"{where}: {key}={target} is not an estimator, physics part or optimizer of "
+                              f"dvl_deeponet (allowed: {', '.join(p + '*' for p in ALLOWED_TARGETS)}); refusing "
+                              "to instantiate it")
+
+
+def check_checkpoint(path: Path) -> None:
+    """ckpt_path: a Lightning checkpoint a training can resume (weights, optimizer and loop states)."""
+    from .inference import load_checkpoint  # reads tensors and plain containers only (weights_only)
+
+    if not path.is_file():
+        raise ConfigError(f"ckpt_path={path}: no such checkpoint file")
+    state = load_checkpoint(path, option="ckpt_path")
+    missing = [key for key in ("epoch", "optimizer_states", "loops") if key not in state]
+    if missing:
+        raise ConfigError(f"ckpt_path={path}: not a resumable training checkpoint (no {', '.join(missing)}); "
+                          "resume from a run's outputs/.../checkpoints/last.ckpt")
+
+
+def check_tracking_uri(uri: str | None) -> None:
+    """logger.tracking_uri: a SQLite file in an existing, writable folder, or a server (probed by tracking)."""
+    if uri is None:
+        return  # MLflow's default, sqlite:///mlflow.db in the working directory
+    scheme = urlparse(uri).scheme
+    if scheme in ("", "file") or (len(scheme) == 1 and uri[1:3] == ":\\"):  # a path (C:\ on Windows)
+        raise ConfigError(f"logger.tracking_uri={uri}: a path is MLflow's retired file store; give a database "
+                          f"file as sqlite:///{Path(urlparse(uri).path or uri).resolve()} or a server as "
+                          "http://HOST:PORT")
+    if scheme != "sqlite":
+        return
+    path = uri.removeprefix("sqlite:///")
+    if path == ":memory:" or not path:
+        return
+    folder = Path(path).parent
+    if not folder.is_dir():  # SQLAlchemy would create the folders silently: a typo would make a new store
+        raise ConfigError(f"logger.tracking_uri={uri}: the folder {folder} does not exist (create it first)")
+    writable_folder(folder, f"logger.tracking_uri={uri}")
+    try:
+        if Path(path).exists():
+            with open(path, "r+b"):
+                pass
+    except OSError as err:
+        raise ConfigError(f"logger.tracking_uri={uri}: cannot write {path} ({err.strerror})") from None
+
+
+def writable_folder(folder: Path, option: str, create: bool = False) -> None:
+    """Stop unless a file can be written in `folder` (created first if `create`): tried, since permission bits
+    do not tell (root, read-only mounts)."""
+    try:
+        if create:
+            folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as err:
+        raise ConfigError(f"{option}: cannot write in {folder} ({err.strerror or err})") from None
+
+
+def check_metrics(metrics: Mapping[str, float], step: int | None = None) -> None:
+    """A logged metric is finite and a velocity error plausible (< MAX_VELOCITY_ERROR m/s): else the run
+    fails, it never lands FINISHED with such a number."""
+    at = f" at epoch {step}" if step is not None else ""
+    for name, value in metrics.items():
+        value = float(value)
+        if not math.isfinite(value):
+            raise DivergedError(f"{name}={value}{at}: not a finite number (diverged training? try a smaller "
+                                "model.optimizer.lr); the run fails")
+        if name.rsplit("/", 1)[-1] in VELOCITY_METRICS and value > MAX_VELOCITY_ERROR:
+            raise DivergedError(f"{name}={value:.3g} m/s{at}: not a plausible velocity error (> "
+                                f"{MAX_VELOCITY_ERROR:g} m/s); the run fails")
