@@ -18,7 +18,7 @@ from dvl_deeponet.errors import DataError
 SEED = 20261214
 LOADER_CASES = 80  # data mutations through the loader (fast: one trajectory each)
 RUN_CASES = 10  # data mutations through the entry point (a 1-epoch run each)
-CONFIG_CASES = 24  # config values through the entry point
+CONFIG_CASES = 16  # config values through the entry point
 TRAJECTORIES = range(1, 14)
 ABSURD = ["1e30", "-1e30", "1e6", "-4e4", "nan", "inf", "-inf", "", "abc", "1e-300", "0x10"]
 

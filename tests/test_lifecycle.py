@@ -88,19 +88,27 @@ def assert_clean_log(proc: subprocess.Popen) -> None:
         assert trouble not in text, f"{proc.name}: {trouble}\n{text[-3000:]}"
 
 
-# 1. A new SQLite store, taken by several processes at once
+# 1. A new SQLite store, taken by several processes at once, with the same overrides in the same second
 
 
-def test_four_processes_create_one_store_at_once(start, tmp_path):
-    procs = [start(f"run{seed}", f"seed={seed}", "trainer.max_epochs=1") for seed in range(4)]
-    assert [finish(p) for p in procs] == [0, 0, 0, 0]
+def test_processes_started_together_share_a_new_store_and_keep_their_own_folders(start, tmp_path):
+    procs = [start(f"twin{i}", "trainer.max_epochs=1") for i in range(3)]  # a shell loop's `&`, array jobs
+    assert [finish(p) for p in procs] == [0, 0, 0]
     for proc in procs:
         assert_clean_log(proc)
     uri = store(tmp_path)
-    found = runs(uri)
-    assert sorted(r.data.tags["seed"] for r in found) == ["0", "1", "2", "3"]
-    assert {r.info.status for r in found} == {"FINISHED"}
-    assert all(steps(uri, r, "val/vrmse") == [0] and "test/vrmse" in r.data.metrics for r in found)
+    by_pid = {r.data.tags["pid"]: r for r in runs(uri)}
+    assert sorted(by_pid) == sorted(str(p.pid) for p in procs)
+    assert {r.info.status for r in by_pid.values()} == {"FINISHED"}
+    assert all(steps(uri, r, "val/vrmse") == [0] and "test/vrmse" in r.data.metrics for r in by_pid.values())
+    folders = sorted((tmp_path / "outputs").glob("*/*"))
+    assert len(folders) == 3  # not one folder shared: its config of one run, its last.ckpt of another
+    for folder in folders:
+        run = by_pid[folder.name.rsplit("-pid", 1)[1]]  # the folder of the process that ran it
+        assert OmegaConf.load(folder / ".hydra" / "hydra.yaml").hydra.runtime.output_dir == str(folder)
+        assert OmegaConf.load(folder / ".hydra" / "config.yaml").trainer.max_epochs == 1
+        assert (folder / "checkpoints" / "last.ckpt").is_file() and list(folder.glob("checkpoints/best-*.ckpt"))
+        assert f"MLflow run {run.info.run_id} " in (folder / "run.log").read_text()
     client = MlflowClient(uri)  # the store still takes new experiments, runs and metrics
     run = client.create_run(client.create_experiment("after"))
     client.log_metric(run.info.run_id, "x", 1.0)
@@ -211,22 +219,3 @@ def test_stopped_multirun_exits_non_zero_and_ends_its_runs_killed(start, tmp_pat
     sweep = parent.data.tags["sweep_id"]  # relative to the launching folder
     assert sweep.endswith(f"-pid{proc.pid}") and (tmp_path / sweep / "multirun.yaml").is_file()
     assert all(r.data.tags["mlflow.parentRunId"] == parent.info.run_id for r in found if r is not parent)
-
-
-# 4. Runs started in the same second: each its own output folder
-
-
-def test_runs_started_together_get_their_own_folders(start, tmp_path):
-    MlflowClient(store(tmp_path)).search_experiments()  # the store exists: this test is about the folders
-    procs = [start(f"twin{i}", "trainer.max_epochs=1") for i in range(2)]  # the same overrides, at once
-    assert [finish(p) for p in procs] == [0, 0]
-    folders = sorted((tmp_path / "outputs").glob("*/*"))
-    assert len(folders) == 2
-    by_pid = {r.data.tags["pid"]: r for r in runs(store(tmp_path))}
-    for folder in folders:
-        pid = folder.name.rsplit("-pid", 1)[1]
-        run = by_pid[pid]  # the folder of the process that ran it
-        assert OmegaConf.load(folder / ".hydra" / "hydra.yaml").hydra.runtime.output_dir == str(folder)
-        assert OmegaConf.load(folder / ".hydra" / "config.yaml").trainer.max_epochs == 1
-        assert (folder / "checkpoints" / "last.ckpt").is_file() and list(folder.glob("checkpoints/best-*.ckpt"))
-        assert f"MLflow run {run.info.run_id} " in (folder / "run.log").read_text()
