@@ -100,8 +100,6 @@ def check_targets(cfg: DictConfig, where: str) -> None:
 
 def check_checkpoint(path: Path) -> None:
     """ckpt_path: a Lightning checkpoint a training can resume (weights, optimizer and loop states)."""
-    from .inference import load_checkpoint  # reads tensors and plain containers only (weights_only)
-
     if not path.is_file():
         raise ConfigError(f"ckpt_path={path}: no such checkpoint file")
     state = load_checkpoint(path, option="ckpt_path")
@@ -109,6 +107,22 @@ def check_checkpoint(path: Path) -> None:
     if missing:
         raise ConfigError(f"ckpt_path={path}: not a resumable training checkpoint (no {', '.join(missing)}); "
                           "resume from a run's outputs/.../checkpoints/last.ckpt")
+
+
+def load_checkpoint(path: Path, option: str = "ckpt", shown: str | None = None) -> dict:
+    """A Lightning checkpoint as tensors and plain containers (weights_only: no code runs while loading).
+
+    `option` names what the user gave (ckpt, ckpt_path) and `shown` where it came from (a run's artifact
+    rather than the temporary file it was downloaded to)."""
+    shown = shown or str(path)
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # missing, truncated or not a checkpoint: one user error
+        raise ConfigError(f"{option}={shown}: cannot read it as a Lightning checkpoint ({type(err).__name__}: "
+                          f"{str(err).splitlines()[0] if str(err) else 'truncated or empty'})") from None
+    if not isinstance(state, dict) or "state_dict" not in state:
+        raise ConfigError(f"{option}={shown}: not a Lightning checkpoint (no state_dict)")
+    return state
 
 
 def check_tracking_uri(uri: str | None) -> None:

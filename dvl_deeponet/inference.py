@@ -26,7 +26,7 @@ import pandas as pd
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from .checks import check_targets
+from .checks import check_targets, load_checkpoint
 from .data.akit import IMU_RAW_SAMPLES, Trajectory
 from .data.datamodule import Batch, Normalizer, epoch_inputs, input_settings, window_inputs
 from .errors import ConfigError
@@ -390,22 +390,6 @@ class TrainedEstimator:
     def stream(self) -> StreamingEstimator:
         """A fresh epoch-by-epoch estimator (its own window history) sharing this estimator's weights."""
         return StreamingEstimator(self)
-
-
-def load_checkpoint(path: Path, option: str = "ckpt", shown: str | None = None) -> dict:
-    """A Lightning checkpoint as tensors and plain containers (weights_only: no code runs while loading).
-
-    `option` names what the user gave (ckpt, ckpt_path) and `shown` where it came from (a run's artifact
-    rather than the temporary file it was downloaded to)."""
-    shown = shown or str(path)
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # missing, truncated or not a checkpoint: one user error
-        raise ConfigError(f"{option}={shown}: cannot read it as a Lightning checkpoint ({type(err).__name__}: "
-                          f"{str(err).splitlines()[0] if str(err) else 'truncated or empty'})") from None
-    if not isinstance(state, dict) or "state_dict" not in state:
-        raise ConfigError(f"{option}={shown}: not a Lightning checkpoint (no state_dict)")
-    return state
 
 
 def identity_normalizer(dim: int) -> Normalizer:

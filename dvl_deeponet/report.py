@@ -153,8 +153,7 @@ def comparison_table(study: str, runs: pd.DataFrame) -> pd.DataFrame:
              for m, v, s in zip(table["model"], table["variant"], table["split"], strict=True)]
     for i, key in enumerate([*METRICS, "gain"]):
         table[f"{key}_paper"] = [p[i] if p and p[i] is not None else np.nan for p in paper]
-    deeponet = table[table["model"] == "deeponet"]
-    reference = deeponet["vrmse_mean"].iloc[0] if len(deeponet) else np.nan
+    reference = [deeponet_reference(table, row) for _, row in table.iterrows()]
     # Gain of DVL-DeepONet over the row, from the means: (row - deeponet) / row x 100.
     table["gain"] = np.where(table["model"] == "deeponet", np.nan,
                              (table["vrmse_mean"] - reference) / table["vrmse_mean"] * 100)
@@ -165,6 +164,16 @@ def comparison_table(study: str, runs: pd.DataFrame) -> pd.DataFrame:
                      "note": f"undefined: {LS_UNDEFINED}"}
         table = pd.concat([pd.DataFrame([undefined]), table], ignore_index=True)
     return table
+
+
+def deeponet_reference(table: pd.DataFrame, row: pd.Series) -> float:
+    """The VRMSE of the DVL-DeepONet a row's gain is measured against: the same scenario and split, and the
+    same window when DeepONet ran at several (NaN when there is no such DeepONet)."""
+    same = table[(table["model"] == "deeponet") & (table["variant"] == row["variant"])
+                 & (table["split"] == row["split"])]
+    if same["window"].nunique() > 1:
+        same = same[same["window"] == row["window"]]
+    return float(same["vrmse_mean"].iloc[0]) if len(same) == 1 else np.nan
 
 
 def comparison_display(table: pd.DataFrame) -> pd.DataFrame:
@@ -519,7 +528,9 @@ def beyond_notes(table: pd.DataFrame) -> list[str]:
 
 
 def mean_std(row: pd.Series, key: str) -> str:
-    return f"{row[f'{key}_mean']:.{DIGITS[key]}f} ± {row[f'{key}_std']:.{DIGITS[key]}f}"
+    """'mean ± std' over the seeds; the value alone for a single run, which has no spread to show."""
+    mean = f"{row[f'{key}_mean']:.{DIGITS[key]}f}"
+    return mean if row.get("n") == 1 else f"{mean} ± {row[f'{key}_std']:.{DIGITS[key]}f}"
 
 
 def number(value, digits: int) -> str:

@@ -44,7 +44,8 @@ def plain_loop(cfg) -> float:
         for rows in torch.randperm(n).split(bs):
             batch = {k: v[rows] for k, v in train.items()}
             v_hat = net(batch)
-            loss = velocity_loss(v_hat, batch["v"]) + 0.1 * physics_loss(v_hat, batch["y"], batch["mask"][:, -1], H)
+            loss = (module.lambda_vel * velocity_loss(v_hat, batch["v"])  # eq. 8 with the run's own weights
+                    + module.lambda_ls * physics_loss(v_hat, batch["y"], batch["mask"][:, -1], H))
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()

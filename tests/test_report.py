@@ -109,7 +109,11 @@ def test_table3_means_and_gain_match_the_runs(store, report_all):
     assert table.loc["ls", "gain"] == pytest.approx((ls - deeponet) / ls * 100)
     assert np.isnan(table.loc["deeponet", "gain"])
     assert table.loc["ls", "vrmse_paper"] == 0.129 and table.loc["ls", "gain_paper"] == 18
-    assert "| -- |" in (report_all[0] / "noise_resilient" / "table.md").read_text()
+    markdown = (report_all[0] / "noise_resilient" / "table.md").read_text()
+    assert "| -- |" in markdown
+    ls_row = next(line for line in markdown.splitlines() if line.startswith("| Classical LS"))
+    deeponet_row = next(line for line in markdown.splitlines() if line.startswith("| DVL-DeepONet"))
+    assert "±" not in ls_row and "±" in deeponet_row  # one run has no spread; two seeds have
 
 
 def test_table5_ls_is_undefined_and_elc_has_the_paper_row(report_all):
@@ -290,3 +294,16 @@ def test_an_ensemble_needs_identical_test_rows():
     assert why == "" and value == pytest.approx(np.sqrt(3 * 0.5**2 / 3))
     value, why = ensemble_vrmse({0: frame, 1: other.assign(t=[19.0, 21.0, 19.0])})
     assert np.isnan(value) and "not the same test epochs" in why
+
+
+def test_gain_is_against_the_deeponet_of_the_same_split_and_window():
+    from dvl_deeponet.report import comparison_table
+
+    rows = [("ls", "S1", 2, 0.124), ("deeponet", "S1", 2, 0.100), ("ls", "S2", 2, 0.127), ("deeponet", "S2", 2, 0.070),
+            ("deeponet", "S2", 6, 0.060), ("cnn", "S2", 6, 0.080)]
+    runs = pd.DataFrame([{"tags.model": m, "tags.variant": "I", "tags.split": s, "tags.window": str(w),
+                          **{f"metrics.test/{k}": v for k in METRICS}} for m, s, w, v in rows])
+    table = comparison_table("noise_resilient", runs).set_index(["model", "split", "window"])
+    assert table.loc[("ls", "S1", 2), "gain"] == pytest.approx((0.124 - 0.100) / 0.124 * 100)
+    assert table.loc[("ls", "S2", 2), "gain"] == pytest.approx((0.127 - 0.070) / 0.127 * 100)  # not S1's DeepONet
+    assert table.loc[("cnn", "S2", 6), "gain"] == pytest.approx((0.080 - 0.060) / 0.080 * 100)  # its own window
