@@ -26,6 +26,7 @@ import pandas as pd
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from .build import build_estimator  # the run's own construction (residual form included)
 from .checks import check_targets, load_checkpoint
 from .data.akit import IMU_RAW_SAMPLES, Trajectory
 from .data.datamodule import Batch, Normalizer, epoch_inputs, input_settings, window_inputs
@@ -201,8 +202,6 @@ class TrainedEstimator:
         """Build the estimator of `config`; load weights and normalizer from `checkpoint` (None: model-based).
 
         `shown` names the checkpoint in messages (a run's artifact rather than its downloaded copy)."""
-        from .run import build_estimator  # the run's own construction (residual form included)
-
         cfg = resolved(config) if isinstance(config, DictConfig) else load_config(config)
         check_targets(cfg, f"run_id={run_id}" if run_id else "config")
         node = cfg.model.estimator

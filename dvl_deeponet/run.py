@@ -13,20 +13,19 @@ import mlflow
 import pandas as pd
 import torch
 from hydra.core.hydra_config import HydraConfig
-from hydra.errors import InstantiationException
 from hydra.types import RunMode
 from hydra.utils import instantiate
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 from omegaconf import DictConfig, open_dict
 
+from .build import build_estimator, instantiate_checked
 from .checks import check_config
 from .conf import CONFIG_DIR  # pkg://dvl_deeponet.conf: the top-level conf/, packaged
 from .console import silence_dependency_warnings
-from .errors import ConfigError, UserError, VariantError
+from .errors import UserError, VariantError
 from .lifecycle import stop_signals
 from .mlflow_model import log_estimator_model
 from .models.base import Estimator
-from .models.residual import Residual
 from .module import VelocityModule
 from .physics import epoch_seed
 from .tracking import check_tracking_server, log_inputs, log_test_artifacts, open_run, tracking_uri
@@ -35,33 +34,10 @@ log = logging.getLogger(__name__)
 silence_dependency_warnings()
 
 
-def instantiate_checked(node, option: str = "config", **kwargs):
-    """hydra.utils.instantiate; a constructor's refusal of its arguments is one ConfigError naming `option`."""
-    try:
-        return instantiate(node, **kwargs)
-    except InstantiationException as err:
-        cause = err.__cause__
-        if isinstance(cause, UserError):
-            raise cause from None
-        if isinstance(cause, (TypeError, ValueError, RuntimeError)):  # e.g. a negative layer width
-            raise ConfigError(f"{option} ({node.get('_target_')}): cannot be built from its values "
-                              f"({type(cause).__name__}: {str(cause).splitlines()[0] if str(cause) else ''})"
-                              ) from None
-        raise
-
-
 def check_run(cfg: DictConfig) -> None:
     """Stop on a bad config value, checkpoint, store or tracking server before any data is read."""
     check_config(cfg)
     check_tracking_server(tracking_uri(cfg))
-
-
-def build_estimator(cfg: DictConfig, **overrides) -> Estimator:
-    """The estimator of `cfg.model`; with `model.physics`, in residual form around that physics estimate."""
-    estimator = instantiate_checked(cfg.model.estimator, "model.estimator", **overrides, _convert_="all")
-    if "physics" in cfg.model:
-        estimator = Residual(estimator, instantiate_checked(cfg.model.physics, "model.physics", _convert_="all"))
-    return estimator
 
 
 def tune_on_validation(cfg: DictConfig, estimator: Estimator, datamodule) -> None:
