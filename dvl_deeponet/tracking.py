@@ -35,7 +35,7 @@ from omegaconf import DictConfig, OmegaConf
 from sqlalchemy.engine import make_url
 
 from . import lifecycle
-from .checks import check_metrics
+from .checks import check_metrics, check_tracking_uri
 from .errors import ConfigError
 from .plots import plt, vae_over_time  # plots selects the Agg backend before pyplot loads
 
@@ -119,8 +119,7 @@ def store_lock(uri: str) -> FileLock | nullcontext:
     database = make_url(uri).database if uri.startswith("sqlite:") else None
     if not database or database == ":memory:":
         return nullcontext()
-    Path(database).parent.mkdir(parents=True, exist_ok=True)
-    return FileLock(f"{database}.lock")
+    return FileLock(f"{database}.lock")  # its folder exists: checks.check_tracking_uri, before any store is used
 
 
 class SweepRun(Callback):
@@ -135,6 +134,7 @@ class SweepRun(Callback):
         # The launcher's own process: a stop signal ends the sweep at once (joblib then kills its workers).
         self.handlers = lifecycle.catch_stop_signals()
         uri = tracking_uri(config)
+        check_tracking_uri(config.logger.tracking_uri)  # as every job does: no store folder created silently
         check_tracking_server(uri)  # once for the sweep: a server that does not answer fails before any job
         self.client = MlflowClient(uri)
         self.experiment_id = prepare_store(uri, config.logger.experiment_name)

@@ -44,10 +44,12 @@ def test_bad_config_value_stops_before_any_data_is_read(run_cli, tmp_path, capsy
     assert_clean_failure(code, uri, capsys, message)
 
 
-def test_sqlite_store_under_a_missing_folder_is_not_created(run_cli, tmp_path, capsys):
-    code, _ = run_cli(f"logger.tracking_uri=sqlite:///{tmp_path}/typo/mlflow.db")
+@pytest.mark.parametrize("multirun", [False, True], ids=["run", "multirun"])
+def test_sqlite_store_under_a_missing_folder_is_not_created(run_cli, tmp_path, capsys, multirun):
+    code, _ = run_cli(*(["-m", "seed=0,1"] if multirun else []), f"logger.tracking_uri=sqlite:///{tmp_path}/typo/mlflow.db")
     err = capsys.readouterr().err
-    assert code == 2 and f"the folder {tmp_path}/typo does not exist (create it first)" in err
+    assert code != 0 and f"the folder {tmp_path}/typo does not exist (create it first)" in err
+    assert code == 2 or multirun  # a multirun's callback error is Hydra's to report (exit 1)
     assert not (tmp_path / "typo").exists()
 
 

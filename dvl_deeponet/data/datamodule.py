@@ -225,9 +225,7 @@ class AkitDataModule(L.LightningDataModule):
     def check(self) -> None:
         """Stop on a configuration that cannot be served, before any data is read."""
         for name in ("batch_size", "eval_batch_size"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ConfigError(f"data.{name}={value}: expected a whole number of samples >= 1")
+            whole(getattr(self, name), f"data.{name}", 1, what="a whole number of samples")
         if self.release not in RELEASES:
             raise ConfigError(f"data.release={self.release}: expected one of {', '.join(RELEASES)}")
         self.check_inputs()
