@@ -31,7 +31,7 @@ ls:  ## least squares on the chosen split/variant (ARGS as for train)
 	$(PYTHON) -m dvl_deeponet.run model=ls $(ARGS)
 
 # The server's job runner (MLflow's GenAI jobs, eight processes) is off: nothing here uses it.
-server:  ## MLflow tracking server (SQLite, served artifacts) on 127.0.0.1:5000; runs: logger.tracking_uri=http://127.0.0.1:5000
+server:  ## MLflow tracking server (SQLite, served artifacts) on 127.0.0.1:5000; runs: logger.mlflow.tracking_uri=http://127.0.0.1:5000
 	MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false mlflow server --backend-store-uri sqlite:///$(SERVER_DB) \
 		--serve-artifacts --artifacts-destination ./$(SERVER_ARTIFACTS) --host $(HOST) --port $(PORT)
 

@@ -11,3 +11,4 @@ CONFIG_DIR = f"pkg://{CONFIG_MODULE}"  # pkg://: found wherever the package is i
 # Cached like Hydra's ${now:}: the jobs of a multirun (joblib, Ray, submitit workers) get the launcher's
 # value, since Hydra copies the resolver cache of the launcher's config into theirs (load_sweep_config).
 OmegaConf.register_new_resolver("pid", os.getpid, use_cache=True, replace=True)
+

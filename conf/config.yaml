@@ -6,8 +6,10 @@ defaults:
   - variant: I
   - split: S1
   - model: deeponet
+  - module: velocity       # the LightningModule: loss weights, optimizer, beam geometry (conf/module/)
   - trainer: default
-  - logger: mlflow
+  - callbacks: default     # best and last checkpoints, seeding; e.g. callbacks=early_stopping
+  - logger: mlflow         # the MLflow run; more loggers beside it: logger=[mlflow,csv]
   - experiment: null
   - hparams_search: null   # a hyper-parameter search (conf/hparams_search/*), run with -m
   - override hydra/job_logging: dvl   # plain console, run.log in the run folder, no dependency tips
@@ -27,7 +29,7 @@ hydra:
   job:
     chdir: false
   run:
-    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}-${logger.run_name}-pid${pid:}  # ${pid:} (conf/__init__.py): runs of one second differ
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}-${oc.select:logger.mlflow.run_name,run}-pid${pid:}  # ${pid:} (conf/__init__.py): runs of one second differ
   sweep:
     dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}-pid${pid:}  # the launcher's pid, seen by its jobs too (sweep_id)
-    subdir: ${hydra:job.num}-${logger.run_name}
+    subdir: ${hydra:job.num}-${oc.select:logger.mlflow.run_name,run}

@@ -1,11 +1,13 @@
-# The report: MLflow runs of the paper's studies -> its tables (3, 4, 5, 7) and figures (3-6).
+# The report: MLflow runs of the paper's studies -> its tables (4, 5, 6, 8) and figures (3-6), each row
+# flagged where its runs depart from the paper's setup (dvl_deeponet/report/paper_setup.yaml).
 #   python -m dvl_deeponet.report study=noise_resilient      # or study=all
 defaults:
   - _self_
   - override hydra/job_logging: disabled     # a report writes its tables, not a log file
   - override hydra/hydra_logging: disabled
 
-study: all        # noise_resilient | dvl_only | beam_recovery | window_ablation | cross_validation | beyond | all
+study: all        # one study of dvl_deeponet/report/studies/ (noise_resilient, dvl_only, beam_recovery,
+                  # window_ablation, cross_validation, beyond, ...), or all: every one with runs
 tracking_uri: ${oc.env:MLFLOW_TRACKING_URI,null}   # null: MLflow's default store (sqlite:///mlflow.db here)
 experiment_name: dvl-deeponet
 out_dir: reports  # tables and figures go to OUT_DIR/<study>/ and OUT_DIR/figures/

@@ -1,14 +1,28 @@
-"""Estimators from a config: what a run trains and what loading a trained run rebuilds, made the same way."""
+"""A run's parts from its config: data module, estimator, module, callbacks and loggers, made one way for
+training (run), loading a trained run (inference) and the benchmarks."""
 
 from __future__ import annotations
 
+import logging
+from pathlib import Path
+from typing import TYPE_CHECKING
+
 from hydra.errors import InstantiationException
 from hydra.utils import instantiate
-from omegaconf import DictConfig
+from omegaconf import DictConfig, open_dict
 
 from .errors import ConfigError, UserError
 from .models.base import Estimator
 from .models.residual import Residual
+
+if TYPE_CHECKING:  # Lightning takes seconds to import: loading a trained run (predict, export) needs none of it
+    import lightning as L
+    from lightning.pytorch.callbacks import Callback
+    from lightning.pytorch.loggers import Logger
+
+    from .module import VelocityModule
+
+log = logging.getLogger(__name__)
 
 
 def instantiate_checked(node, option: str = "config", **kwargs):
@@ -32,3 +46,53 @@ def build_estimator(cfg: DictConfig, **overrides) -> Estimator:
     if "physics" in cfg.model:
         estimator = Residual(estimator, instantiate_checked(cfg.model.physics, "model.physics", _convert_="all"))
     return estimator
+
+
+def tune_on_validation(cfg: DictConfig, estimator: Estimator, datamodule) -> None:
+    """Model-based parts choose their few settings on the validation trajectories; `cfg` records the choice."""
+    key, part = ("physics", estimator.physics) if "physics" in cfg.model else ("estimator", estimator)
+    if hasattr(part, "tune"):
+        chosen = part.tune(list(datamodule.val_dataloader()))
+        log.info("tuned on validation: %s", chosen)
+        with open_dict(cfg):
+            cfg.model[key].update(chosen)  # the logged config.yaml rebuilds the tuned estimator
+
+
+def build(cfg: DictConfig) -> tuple[L.LightningDataModule, VelocityModule]:
+    """Data module (set up) and module of a run; every config and data error surfaces here, before MLflow."""
+    datamodule = instantiate_checked(cfg.data, "data", seed=cfg.seed, _convert_="all")  # the seed orders the batches
+    estimator = build_estimator(cfg)
+    estimator.check_variant(cfg.variant.name)
+    datamodule.setup()
+    tune_on_validation(cfg, estimator, datamodule)
+    module = instantiate_checked(cfg.module, "module", estimator=estimator, _convert_="all")  # conf/module/
+    return datamodule, module
+
+
+def checkpoint_dir(cfg: DictConfig) -> Path:
+    """Where a run's checkpoints go: outputs/.../checkpoints, or beside the checkpoint it resumes (Lightning
+    restores the best score so far only when the folder is the same)."""
+    if cfg.ckpt_path:
+        return Path(cfg.ckpt_path).parent
+    from hydra.core.hydra_config import HydraConfig  # only a running job has an output folder
+
+    return Path(HydraConfig.get().runtime.output_dir) / "checkpoints"
+
+
+def build_callbacks(cfg: DictConfig) -> dict[str, Callback]:
+    """conf/callbacks/ by name, in config order (callbacks.best is the checkpoint a run keeps and tests); a
+    `dirpath: null` is the run's checkpoint_dir, which the config leaves out: it is not what a run computes."""
+    folder = None
+    callbacks = {}
+    for name, node in cfg.callbacks.items():
+        where = {}
+        if "dirpath" in node and node.dirpath is None:
+            folder = folder or str(checkpoint_dir(cfg))
+            where = {"dirpath": folder}
+        callbacks[name] = instantiate_checked(node, f"callbacks.{name}", **where)
+    return callbacks
+
+
+def build_loggers(cfg: DictConfig) -> list[Logger]:
+    """The Lightning loggers of conf/logger/ beside the MLflow run (logger.mlflow, opened by tracking.open_run)."""
+    return [instantiate_checked(node, f"logger.{name}") for name, node in cfg.logger.items() if name != "mlflow"]

@@ -49,13 +49,28 @@ def check_config(cfg: DictConfig) -> None:
     whole(cfg.trainer.max_epochs, "trainer.max_epochs", 0, what="a whole number of epochs",
           note=" (0 scores the estimator as built, e.g. released weights, without training)")
     for name, weight in cfg.model.get("loss", {}).items():
-        finite(weight, f"model.loss.{name}", 0.0, what="weight")  # eq. 8
+        finite(weight, f"model.loss.{name}", 0.0, what="weight")  # eq. 34
     if "optimizer" in cfg.model:
         check_optimizer(cfg.model.optimizer)
     check_targets(cfg, "config")
     if cfg.ckpt_path is not None:
         check_checkpoint(Path(cfg.ckpt_path))
-    check_tracking_uri(cfg.logger.tracking_uri)
+    check_parts(cfg)
+    check_tracking_uri(cfg.logger.mlflow.tracking_uri)
+
+
+def check_parts(cfg: DictConfig) -> None:
+    """The config groups a run is built from: its MLflow record, the checkpoint it keeps, a _target_ each."""
+    for group in ("logger", "callbacks"):
+        for name, node in cfg.get(group, {}).items():
+            if not isinstance(node, DictConfig) or "_target_" not in node:
+                raise ConfigError(f"{group}.{name}: expected a config with a _target_ (see conf/{group}/)")
+    if "mlflow" not in cfg.get("logger", {}):
+        raise ConfigError("logger: the MLflow logger (logger.mlflow) is every run's record; keep it and add "
+                          "others beside it, e.g. logger=[mlflow,csv]")
+    if "best" not in cfg.get("callbacks", {}):
+        raise ConfigError("callbacks: callbacks.best (the checkpoint of the lowest val/vrmse) is the one a run "
+                          "keeps and tests; keep it and add others beside it, e.g. callbacks=early_stopping")
 
 
 def check_optimizer(node: DictConfig) -> None:
@@ -126,12 +141,12 @@ def load_checkpoint(path: Path, option: str = "ckpt", shown: str | None = None) 
 
 
 def check_tracking_uri(uri: str | None) -> None:
-    """logger.tracking_uri: a SQLite file in an existing, writable folder, or a server (probed by tracking)."""
+    """logger.mlflow.tracking_uri: a SQLite file in an existing, writable folder, or a server (probed by tracking)."""
     if uri is None:
         return  # MLflow's default, sqlite:///mlflow.db in the working directory
     scheme = urlparse(uri).scheme
     if scheme in ("", "file") or (len(scheme) == 1 and uri[1:3] == ":\\"):  # a path (C:\ on Windows)
-        raise ConfigError(f"logger.tracking_uri={uri}: a path is MLflow's retired file store; give a database "
+        raise ConfigError(f"logger.mlflow.tracking_uri={uri}: a path is MLflow's retired file store; give a database "
                           f"file as sqlite:///{Path(urlparse(uri).path or uri).resolve()} or a server as "
                           "http://HOST:PORT")
     if scheme != "sqlite":
@@ -141,14 +156,14 @@ def check_tracking_uri(uri: str | None) -> None:
         return
     folder = Path(path).parent
     if not folder.is_dir():  # SQLAlchemy would create the folders silently: a typo would make a new store
-        raise ConfigError(f"logger.tracking_uri={uri}: the folder {folder} does not exist (create it first)")
-    writable_folder(folder, f"logger.tracking_uri={uri}")
+        raise ConfigError(f"logger.mlflow.tracking_uri={uri}: the folder {folder} does not exist (create it first)")
+    writable_folder(folder, f"logger.mlflow.tracking_uri={uri}")
     try:
         if Path(path).exists():
             with open(path, "r+b"):
                 pass
     except OSError as err:
-        raise ConfigError(f"logger.tracking_uri={uri}: cannot write {path} ({err.strerror})") from None
+        raise ConfigError(f"logger.mlflow.tracking_uri={uri}: cannot write {path} ({err.strerror})") from None
 
 
 def writable_folder(folder: Path, option: str, create: bool = False) -> None:

@@ -45,7 +45,7 @@ class ExportError(ConfigError):
 
 
 class ExportedEstimator(nn.Module):
-    """Raw sensor window -> v_hat (1, 3): masking y^p = M y (eq. 12), the run's normalization, the estimator."""
+    """Raw sensor window -> v_hat (1, 3): masking y^p = M y (eq. 7), the run's normalization, the estimator."""
 
     def __init__(self, trained: TrainedEstimator):
         """Wrap trained.estimator with its normalizer as buffers (saved in the exported file)."""

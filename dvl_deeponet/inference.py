@@ -6,7 +6,7 @@
     stream = trained.stream()                                         # on the vehicle, one epoch at a time
     v_hat = stream.step(t, beams, imu)                                # beams (4,) m/s, NaN = missing beam
 
-Both paths build the batch contract of DESIGN.md exactly as `AkitDataModule` does: the same beam matrix,
+Both paths build the batch contract of docs/design.md exactly as `AkitDataModule` does: the same beam matrix,
 the same noise model seeded by (data.noise.seed, trajectory id), the same outage masks, the statistics
 saved with the checkpoint, so for epochs k >= data.eval_from `predict_trajectory` reproduces the run's
 `test_predictions.csv`. Epochs before the first full window (k < W - 1), which the run never scores,
@@ -16,6 +16,7 @@ stream fed a trajectory epoch by epoch returns the batch predictions.
 
 from __future__ import annotations
 
+import re
 import tempfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -24,7 +25,7 @@ from urllib.parse import urlparse
 import numpy as np
 import pandas as pd
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict
 
 from .build import build_estimator  # the run's own construction (residual form included)
 from .checks import check_targets, load_checkpoint
@@ -63,7 +64,12 @@ def load_config(path: str | Path) -> DictConfig:
 
 
 def resolved(cfg: DictConfig, where: str = "config") -> DictConfig:
-    """A copy with every interpolation resolved, so that sub-nodes (model.estimator) stand alone."""
+    """A copy with every interpolation resolved, so that sub-nodes (model.estimator) stand alone; without the
+    loggers beside MLflow, which say where the training process wrote (e.g. ${hydra:runtime.output_dir})."""
+    cfg = cfg.copy()
+    with open_dict(cfg):
+        for name in [n for n in cfg.get("logger", {}) if n != "mlflow"]:
+            del cfg.logger[name]
     try:
         return OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))
     except Exception as err:  # e.g. ${oc.env:...} of a variable this machine does not have
@@ -87,8 +93,9 @@ def default_config_path(checkpoint: Path) -> Path:
 def config_difference(a: DictConfig, b: DictConfig) -> str:
     """The first config key (dotted) whose values differ, ignoring the seed and the run's name; '' if none."""
     flat = [pd.json_normalize(OmegaConf.to_container(c), sep=".").iloc[0].to_dict() for c in (a, b)]
-    ignored = {"seed", "logger.run_name"}
-    keys = sorted((set(flat[0]) | set(flat[1])) - ignored)
+    ignored = {"seed", "logger.mlflow.run_name", "logger.run_name"}  # logger.run_name: runs logged before issue 12
+    keys = sorted(k for k in set(flat[0]) | set(flat[1])
+                  if k not in ignored and not re.fullmatch(r"callbacks\.\w+\.seed", k))  # seed_each_epoch: ${seed}
     return next((f"{k}={flat[0].get(k)!r} against {flat[1].get(k)!r}" for k in keys
                  if str(flat[0].get(k)) != str(flat[1].get(k))), "")
 
@@ -115,7 +122,9 @@ class TrainedEstimator:
         self.normalizer = normalizer
         self.config = config
         self.run_id = run_id
-        self.name = str(config.get("logger", {}).get("run_name", config.model.name))
+        # logger.run_name: runs logged before the loggers became a config group
+        self.name = str(OmegaConf.select(config, "logger.mlflow.run_name")
+                        or OmegaConf.select(config, "logger.run_name") or config.model.name)
         self.model = str(config.model.name)
         self.variant = str(config.variant.name)
         self.window = int(data.window)
@@ -235,7 +244,7 @@ class TrainedEstimator:
 
     @property
     def branch_dim(self) -> int:
-        """D of the branch rows B_k (eq. 9): 10 with the IMU, 4 for DVL only."""
+        """D of the branch rows B_k (eq. 15): 10 with the IMU, 4 for DVL only."""
         return 10 if self.use_imu else 4
 
     def epoch_inputs(self, traj: Trajectory) -> dict[str, np.ndarray]:
@@ -335,7 +344,7 @@ class TrainedEstimator:
         imu = rows[IMU_COLUMNS].to_numpy(dtype=np.float64) if has_imu else np.zeros((len(rows), 6))
         inputs = {
             "t": rows["t"].to_numpy(dtype=np.float64),
-            "beams": np.where(available, measured, 0.0),  # y^p = M y (eq. 12): a missing beam enters as 0
+            "beams": np.where(available, measured, 0.0),  # y^p = M y (eq. 7): a missing beam enters as 0
             "mask": available.astype(np.float64),
             "imu": imu,
         }
@@ -400,7 +409,7 @@ class StreamingEstimator:
     """One DVL epoch at a time, as on the vehicle: keeps the last W epochs and the last 100 raw IMU samples.
 
     `step(t, beams, imu)` takes the epoch's time (s), its four beams (m/s, NaN = missing: mask 0 and
-    value 0, the y^p = M y of eq. 12) and the raw IMU samples (n, 6) since the previous epoch (acc xyz
+    value 0, the y^p = M y of eq. 7) and the raw IMU samples (n, 6) since the previous epoch (acc xyz
     m/s^2, gyro xyz rad/s), whose mean is u_k. Until W epochs have been seen the window is padded by
     repeating the first epoch, and until 100 IMU samples have been seen the raw IMU window by repeating
     the first sample, as `predict_trajectory` (and the data module's imu_raw) do.

@@ -21,8 +21,11 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+import torch
 from lightning.pytorch.callbacks import Callback
 from mlflow.tracking import MlflowClient
+
+from .physics import epoch_seed
 
 log = logging.getLogger(__name__)
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
@@ -111,6 +114,16 @@ class StopAtBatchEnd(Callback):
 
 
 # ---------------------------------------------------------------- runs whose process died
+
+
+class SeedEachEpoch(Callback):
+    """Reseed the global RNG from (seed, epoch): dropout of a resumed epoch draws what it drew uninterrupted."""
+
+    def __init__(self, seed: int):
+        self.seed = seed
+
+    def on_train_epoch_start(self, trainer, pl_module) -> None:
+        torch.manual_seed(epoch_seed(self.seed, trainer.current_epoch))
 
 
 def process_start(pid: int) -> str | None:

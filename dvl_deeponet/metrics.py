@@ -29,7 +29,7 @@ class _VectorError(Metric):
 
 
 class VRMSE(_VectorError):
-    """VRMSE = sqrt(mean_i VAE_i^2) (section 4.2)."""
+    """VRMSE = sqrt(mean_i VAE_i^2) (eq. 47)."""
 
     def _reduce(self, vae):
         return (vae**2).sum()
@@ -39,7 +39,7 @@ class VRMSE(_VectorError):
 
 
 class VMAE(_VectorError):
-    """VMAE = mean_i VAE_i (section 4.2)."""
+    """VMAE = mean_i VAE_i (eq. 46)."""
 
     def _reduce(self, vae):
         return vae.sum()
@@ -49,7 +49,7 @@ class VMAE(_VectorError):
 
 
 class AxisRMSE(VRMSE):
-    """RMSE of one velocity component (the per-axis VRMSE_x/y/z of Table 7)."""
+    """RMSE of one velocity component (the per-axis VRMSE_x/y/z of Table 8)."""
 
     def __init__(self, axis: int, **kwargs):
         super().__init__(**kwargs)
@@ -60,7 +60,7 @@ class AxisRMSE(VRMSE):
 
 
 def velocity_metrics(prefix: str = "") -> MetricCollection:
-    """VRMSE, VMAE, per-axis RMSE, mean R^2 over the axes and VAF (%) averaged over the axes."""
+    """VRMSE, VMAE, per-axis RMSE, mean R^2 over the axes and VAF (%) averaged over the axes (eqs. 45-49)."""
     metrics = {
         "vrmse": VRMSE(),
         "vmae": VMAE(),

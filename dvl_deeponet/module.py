@@ -17,20 +17,20 @@ from .predictions import prediction_table
 
 
 def physics_loss(v_hat: torch.Tensor, y: torch.Tensor, mask: torch.Tensor, H: torch.Tensor) -> torch.Tensor:
-    """L_LS = mean_k sum_i m_ik ((H v_hat_k)_i - y_ik)^2 (eq. 14; eq. 7 when every beam is available)."""
+    """L_LS = mean_k sum_i m_ik ((H v_hat_k)_i - y_ik)^2 (eq. 41; eq. 33 when every beam is available)."""
     return (mask * (v_hat @ H.T - y) ** 2).sum(dim=1).mean()
 
 
 def velocity_loss(v_hat: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """L_vel = mean_k ||v_hat_k - v_k||^2 (eq. 6 / eq. 13)."""
+    """L_vel = mean_k ||v_hat_k - v_k||^2 (eq. 30; eq. 40 under partial beams)."""
     return ((v_hat - v) ** 2).sum(dim=1).mean()
 
 
 class VelocityModule(L.LightningModule):
-    """Loss lambda_vel L_vel + lambda_LS L_LS (eq. 8 / eq. 15), metrics and predictions for any estimator.
+    """Loss lambda_vel L_vel + lambda_LS L_LS (eq. 34; eq. 42), metrics and predictions for any estimator.
 
     An estimator may define its own `loss(batch) -> dict` (terms and a "loss" key), e.g. one that
-    is trained on beams rather than velocities; otherwise eq. 8 applies.
+    is trained on beams rather than velocities; otherwise eq. 34 applies.
     """
 
     def __init__(

@@ -28,12 +28,12 @@ def least_squares(y: torch.Tensor, H: torch.Tensor) -> torch.Tensor:
 
 
 def normal_equations(y: torch.Tensor, mask: torch.Tensor, H: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """(H^T M H, H^T M y) per sample of y, mask (B, 4): the available beams' information (eq. 13-14)."""
+    """(H^T M H, H^T M y) per sample of y, mask (B, 4): the available beams' information (eq. 4 on y^p = M y, eq. 7)."""
     return torch.einsum("bi,ij,ik->bjk", mask, H, H), torch.einsum("bi,ij,bi->bj", mask, H, y)
 
 
 def reduced_least_squares(y: torch.Tensor, mask: torch.Tensor, H: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Reduced LS on the available beams (eq. 13-14): v = (H^T M H)^-1 H^T M y where rank(M H) = 3.
+    """Reduced LS on the available beams (eq. 4 on y^p = M y, eq. 7): v = (H^T M H)^-1 H^T M y where rank(M H) = 3.
 
     Returns (v, defined); v is NaN where fewer than three beams are available (the problem is
     underdetermined, rank(H_p) < 3), and `defined` marks the epochs with a unique solution.
@@ -48,7 +48,7 @@ def reduced_least_squares(y: torch.Tensor, mask: torch.Tensor, H: torch.Tensor) 
 
 @dataclass(frozen=True)
 class NoiseModel:
-    """Beam error model of section 4.1: y~ = (1 + s) H v + b 1_4 + sigma eps, eps ~ N(0, I_4)."""
+    """Beam error model of section 4.1 (eq. 44): y~ = (1 + s) H v + b 1_4 + sigma eps, eps ~ N(0, I_4)."""
 
     scale: float = 0.007
     bias: float = 0.001
@@ -61,7 +61,7 @@ class NoiseModel:
 
 
 def outage_mask(n_epochs: int, rng: np.random.Generator, every: int = 2, max_missing: int = 2) -> np.ndarray:
-    """Beam availability m_k (eq. 10): at every `every`-th epoch, 1..max_missing random beams are removed."""
+    """Beam availability m_k (eq. 5): at every `every`-th epoch, 1..max_missing random beams are removed."""
     mask = np.ones((n_epochs, 4), dtype=bool)
     for k in range(every - 1, n_epochs, every):
         n_missing = rng.integers(1, max_missing + 1)

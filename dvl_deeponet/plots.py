@@ -13,7 +13,7 @@ from .predictions import PRED, TRUE  # noqa: E402
 
 
 def vae(frame: pd.DataFrame) -> np.ndarray:
-    """VAE_i = ||v_hat(t_i) - v(t_i)||_2 (section 4.2) of each row of a predictions frame."""
+    """VAE_i = ||v_hat(t_i) - v(t_i)||_2 (eq. 45) of each row of a predictions frame."""
     err = frame[PRED].to_numpy() - frame[TRUE].to_numpy()
     return np.linalg.norm(err, axis=1)
 

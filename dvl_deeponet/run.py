@@ -5,7 +5,6 @@ from __future__ import annotations
 import logging
 import sys
 import time
-from pathlib import Path
 
 import hydra
 import lightning as L
@@ -15,19 +14,15 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from hydra.utils import instantiate
-from lightning.pytorch.callbacks import Callback, ModelCheckpoint
-from omegaconf import DictConfig, open_dict
+from omegaconf import DictConfig
 
-from .build import build_estimator, instantiate_checked
+from .build import build, build_callbacks, build_loggers, checkpoint_dir
 from .checks import check_config
 from .conf import CONFIG_DIR  # pkg://dvl_deeponet.conf: the top-level conf/, packaged
 from .console import silence_dependency_warnings
 from .errors import UserError, VariantError
 from .lifecycle import stop_signals
 from .mlflow_model import log_estimator_model
-from .models.base import Estimator
-from .module import VelocityModule
-from .physics import epoch_seed
 from .tracking import check_tracking_server, log_inputs, log_test_artifacts, open_run, tracking_uri
 
 log = logging.getLogger(__name__)
@@ -40,35 +35,6 @@ def check_run(cfg: DictConfig) -> None:
     check_tracking_server(tracking_uri(cfg))
 
 
-def tune_on_validation(cfg: DictConfig, estimator: Estimator, datamodule) -> None:
-    """Model-based parts choose their few settings on the validation trajectories; `cfg` records the choice."""
-    key, part = ("physics", estimator.physics) if "physics" in cfg.model else ("estimator", estimator)
-    if hasattr(part, "tune"):
-        chosen = part.tune(list(datamodule.val_dataloader()))
-        log.info("tuned on validation: %s", chosen)
-        with open_dict(cfg):
-            cfg.model[key].update(chosen)  # the logged config.yaml rebuilds the tuned estimator
-
-
-def build(cfg: DictConfig) -> tuple[L.LightningDataModule, VelocityModule]:
-    """Data module and module of a run; every config and data error surfaces here, before MLflow."""
-    datamodule = instantiate_checked(cfg.data, "data", seed=cfg.seed, _convert_="all")  # the seed orders the batches
-    estimator = build_estimator(cfg)
-    estimator.check_variant(cfg.variant.name)
-    datamodule.setup()
-    tune_on_validation(cfg, estimator, datamodule)
-    optimizer = instantiate(cfg.model.optimizer) if "optimizer" in cfg.model else None
-    module = VelocityModule(
-        estimator,
-        **cfg.model.get("loss", {}),
-        optimizer=optimizer,
-        beam_angle_deg=cfg.data.beam_angle_deg,
-        azimuths_deg=list(cfg.data.azimuths_deg),
-        test_trajectories=list(cfg.split.test),
-    )
-    return datamodule, module
-
-
 def train_and_test(cfg: DictConfig) -> dict[str, float] | None:
     """Fit on the training trajectories, keep the best validation epoch, test it once; log it all."""
     check_run(cfg)
@@ -79,35 +45,28 @@ def train_and_test(cfg: DictConfig) -> dict[str, float] | None:
     except VariantError as err:
         if cfg.study == "single":
             raise
-        log.info("%s: skipped, %s", cfg.logger.run_name, err)  # a study sweeping scenarios x estimators
+        log.info("%s: skipped, %s", cfg.logger.mlflow.run_name, err)  # a study sweeping scenarios x estimators
         return None
     if not module.estimator.learnable and cfg.study != "single" and cfg.seed != 0:
         # A model-based estimator has no training seed and the noise seed is the study's: one run is enough.
-        log.info("%s: model-based, identical for every seed; its run is seed 0", cfg.logger.run_name)
+        log.info("%s: model-based, identical for every seed; its run is seed 0", cfg.logger.mlflow.run_name)
         return None
     start = time.perf_counter()
     with open_run(cfg) as logger:
         log_inputs(datamodule, cfg)
-        # A resumed run writes beside the checkpoint it resumes: Lightning restores the best score so far
-        # only when the folder is the same.
-        dirpath = Path(cfg.ckpt_path).parent if cfg.ckpt_path else Path(hydra_output_dir()) / "checkpoints"
-        best = ModelCheckpoint(monitor="val/vrmse", mode="min", save_top_k=1, filename="best-{epoch}",
-                               dirpath=dirpath)
-        # last.ckpt of every epoch, to resume from: since Lightning 2.6 `save_last=True` beside a monitor
-        # writes it only in epochs that improve the monitored score. After `best`, so it holds the best so far.
-        last = ModelCheckpoint(filename="last", dirpath=dirpath)
-        trainer = instantiate(cfg.trainer, logger=logger, enable_progress_bar=show_progress(cfg),
-                              callbacks=[best, last, SeedEachEpoch(cfg.seed), *logger.callbacks()])
+        callbacks = build_callbacks(cfg)
+        trainer = instantiate(cfg.trainer, logger=[logger, *build_loggers(cfg)], callbacks=[
+            *callbacks.values(), *logger.callbacks()], enable_progress_bar=show_progress(cfg))
         if module.estimator.learnable and cfg.trainer.max_epochs > 0:
             trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
-            checkpoint = best.best_model_path
+            checkpoint = callbacks["best"].best_model_path
             results = trainer.test(module, datamodule=datamodule, ckpt_path=checkpoint, verbose=False)
         else:  # model-based, or max_epochs=0: the estimator as built (e.g. released weights) is what is scored
             trainer.validate(module, datamodule=datamodule, verbose=False)
             results = trainer.test(module, datamodule=datamodule, verbose=False)
             checkpoint = None
             if module.estimator.learnable:  # the weights scored, as a checkpoint a trained run would keep
-                checkpoint = str(dirpath / "best-epoch=0-untrained.ckpt")
+                checkpoint = str(checkpoint_dir(cfg) / "best-epoch=0-untrained.ckpt")
                 trainer.save_checkpoint(checkpoint)
         # The kept checkpoint's validation predictions: what a seed ensemble is selected on (report).
         validation = trainer.predict(module, dataloaders=datamodule.val_dataloader())
@@ -124,20 +83,6 @@ def show_progress(cfg: DictConfig) -> bool:
     """trainer.enable_progress_bar, or by default a (rich) bar only when the output is a terminal."""
     shown = cfg.trainer.get("enable_progress_bar")
     return sys.stdout.isatty() if shown is None else bool(shown)
-
-
-class SeedEachEpoch(Callback):
-    """Reseed the global RNG from (seed, epoch): dropout of a resumed epoch draws what it drew uninterrupted."""
-
-    def __init__(self, seed: int):
-        self.seed = seed
-
-    def on_train_epoch_start(self, trainer, pl_module) -> None:
-        torch.manual_seed(epoch_seed(self.seed, trainer.current_epoch))
-
-
-def hydra_output_dir() -> str:
-    return HydraConfig.get().runtime.output_dir
 
 
 def log_summary(scores: dict[str, float], uri: str) -> None:

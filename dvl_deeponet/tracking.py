@@ -22,6 +22,7 @@ from filelock import FileLock
 from hydra.core.hydra_config import HydraConfig
 from hydra.experimental.callback import Callback
 from hydra.types import RunMode
+from hydra.utils import instantiate
 from lightning.pytorch.callbacks import Callback as LightningCallback
 from lightning.pytorch.loggers import MLFlowLogger
 from mlflow.data.dataset_source_registry import resolve_dataset_source
@@ -45,16 +46,16 @@ PROBE_TIMEOUT_S = 3.0
 SWEEP_ROLE = "sweep"  # tag role=sweep marks the parent run of a multirun; its jobs are its child runs
 # Overrides that do not change what a run computes, or that its name already says: left out of the name.
 UNNAMED = ("variant", "split", "model", "seed", "data.window", "experiment", "hparams_search", "seeds", "study",
-           "search", "data.root", "data.cache_dir", "data.download", "ckpt_path", "threads", "logger.", "hydra.",
-           "trainer.enable_progress_bar")
+           "search", "data.root", "data.cache_dir", "data.download", "ckpt_path", "threads", "logger", "logger.",
+           "hydra.", "trainer.enable_progress_bar")
 MAX_NAME = 120
 # MLflow 3's UI opens an experiment of this kind on its training runs (else on its GenAI tracing pages).
 KIND = {"mlflow.experimentKind": "custom_model_development"}
 
 
 def tracking_uri(cfg: DictConfig) -> str:
-    """The store a run logs to: logger.tracking_uri, else MLflow's default."""
-    return cfg.logger.tracking_uri or mlflow.get_tracking_uri()
+    """The store a run logs to: logger.mlflow.tracking_uri, else MLflow's default."""
+    return cfg.logger.mlflow.tracking_uri or mlflow.get_tracking_uri()
 
 
 def check_tracking_server(uri: str, timeout_s: float = PROBE_TIMEOUT_S) -> None:
@@ -67,7 +68,7 @@ def check_tracking_server(uri: str, timeout_s: float = PROBE_TIMEOUT_S) -> None:
         pass  # a server answered (e.g. 401 before authentication): MLflow takes it from here
     except (urllib.error.URLError, OSError, ValueError) as err:
         reason = getattr(err, "reason", err)
-        raise ConfigError(f"logger.tracking_uri={uri}: no MLflow tracking server answers ({reason})") from None
+        raise ConfigError(f"logger.mlflow.tracking_uri={uri}: no MLflow tracking server answers ({reason})") from None
 
 
 def git_commit() -> str:
@@ -134,10 +135,10 @@ class SweepRun(Callback):
         # The launcher's own process: a stop signal ends the sweep at once (joblib then kills its workers).
         self.handlers = lifecycle.catch_stop_signals()
         uri = tracking_uri(config)
-        check_tracking_uri(config.logger.tracking_uri)  # as every job does: no store folder created silently
+        check_tracking_uri(config.logger.mlflow.tracking_uri)  # as every job does: no store folder created silently
         check_tracking_server(uri)  # once for the sweep: a server that does not answer fails before any job
         self.client = MlflowClient(uri)
-        self.experiment_id = prepare_store(uri, config.logger.experiment_name)
+        self.experiment_id = prepare_store(uri, config.logger.mlflow.experiment_name)
         lifecycle.end_dead_runs(self.client)
         what = config.get("search") or (config.study if config.study != "single" else "multirun")
         sweep = str(config.hydra.sweep.dir)  # what every job reads as its HydraConfig sweep.dir
@@ -185,9 +186,9 @@ class RunLogger(MLFlowLogger):
     their write time, where a flush (mlflow.flush_async_logging) waits up to a second more for its thread.
     """
 
-    def __init__(self, **kwargs):
-        super().__init__(**kwargs, synchronous=False)
-        self._mlflow_client = PendingWrites(self._tracking_uri)  # Lightning's client, keeping its write handles
+    def __init__(self, tracking_uri: str, **kwargs):
+        super().__init__(tracking_uri=tracking_uri, **kwargs, synchronous=False)
+        self._mlflow_client = PendingWrites(tracking_uri)  # Lightning's client, keeping its write handles
 
     def wait_for_writes(self) -> None:
         """Return once every metric and parameter logged so far is in the store (raise if a write failed)."""
@@ -242,11 +243,11 @@ class MetricsStored(LightningCallback):
 
 
 def run_name(cfg: DictConfig, client: MlflowClient, experiment_id: str) -> str:
-    """logger.run_name, then every override that changes the result (e.g. max_epochs=10); -r2, -r3 on a rerun."""
+    """logger.mlflow.run_name, then every override that changes the result (e.g. max_epochs=10); -r2, -r3 on a rerun."""
     overrides = HydraConfig.get().overrides.task if HydraConfig.initialized() else []
     said = [o.lstrip("+~").split("=", 1) for o in overrides if "=" in o]
     unnamed = UNNAMED if "optimizer" in cfg.model else (*UNNAMED, "trainer.")  # model-based: nothing trains
-    base = str(cfg.logger.run_name)
+    base = str(cfg.logger.mlflow.run_name)
     extra = [f"{key.rsplit('.', 1)[-1]}={short(value)}" for key, value in said
              if not any(key == u or (u.endswith(".") and key.startswith(u)) for u in unnamed)
              and value not in base.split("-")]  # e.g. elc.assumption=last_velocity: the name says it already
@@ -300,14 +301,15 @@ def open_run(cfg: DictConfig) -> Iterator[RunLogger]:
     was read. Runs of this host left RUNNING by a dead process are marked KILLED first."""
     uri = tracking_uri(cfg)
     mlflow.set_tracking_uri(uri)
-    experiment_id = prepare_store(uri, cfg.logger.experiment_name)
+    experiment_id = prepare_store(uri, cfg.logger.mlflow.experiment_name)
     client = MlflowClient(uri)
     lifecycle.end_dead_runs(client)
     with mlflow.start_run(experiment_id=experiment_id, tags=run_tags(cfg), description=description(cfg),
                           run_name=run_name(cfg, client, experiment_id),
                           parent_run_id=sweep_parent(client, experiment_id, sweep_id())) as run:
         try:
-            logger = RunLogger(experiment_name=cfg.logger.experiment_name, tracking_uri=uri, run_id=run.info.run_id)
+            logger = instantiate(cfg.logger.mlflow, tracking_uri=uri, run_id=run.info.run_id,  # conf/logger/mlflow
+                                 run_name=run.info.run_name)
             logger.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
             mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
             yield logger  # ending the run (FINISHED, KILLED or FAILED) first writes every queued metric

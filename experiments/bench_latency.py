@@ -53,7 +53,7 @@ def train_short_run(tmp: Path, epochs: int, overrides: list[str]) -> tuple[str, 
     if not os.environ.get("DVL_DEEPONET_DATA") and SHARED_AKIT.is_dir():
         overrides = [f"data.root={SHARED_AKIT}", *overrides]
     subprocess.run([sys.executable, "-m", "dvl_deeponet.run", f"trainer.max_epochs={epochs}",
-                    "trainer.enable_progress_bar=false", f"logger.tracking_uri={uri}",
+                    "trainer.enable_progress_bar=false", f"logger.mlflow.tracking_uri={uri}",
                     f"hydra.run.dir={tmp}/run", *overrides], check=True, stdout=subprocess.DEVNULL)
     client = MlflowClient(uri)
     [run] = client.search_runs([e.experiment_id for e in client.search_experiments()])

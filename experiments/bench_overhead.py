@@ -23,14 +23,15 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import open_dict
 
+from dvl_deeponet.build import build
 from dvl_deeponet.metrics import VRMSE
 from dvl_deeponet.module import physics_loss, velocity_loss
-from dvl_deeponet.run import build, train_and_test
+from dvl_deeponet.run import train_and_test
 from dvl_deeponet.tracking import prepare_store
 
 
 def plain_loop(cfg) -> float:
-    """The same training as the framework's, hand-written: AdamW, eq. 8 loss, best validation epoch, test."""
+    """The same training as the framework's, hand-written: AdamW, eq. 34 loss, best validation epoch, test."""
     torch.set_num_threads(cfg.threads)
     L.seed_everything(cfg.seed, verbose=False)
     datamodule, module = build(cfg)
@@ -44,7 +45,7 @@ def plain_loop(cfg) -> float:
         for rows in torch.randperm(n).split(bs):
             batch = {k: v[rows] for k, v in train.items()}
             v_hat = net(batch)
-            loss = (module.lambda_vel * velocity_loss(v_hat, batch["v"])  # eq. 8 with the run's own weights
+            loss = (module.lambda_vel * velocity_loss(v_hat, batch["v"])  # eq. 34 with the run's own weights
                     + module.lambda_ls * physics_loss(v_hat, batch["y"], batch["mask"][:, -1], H))
             optimizer.zero_grad()
             loss.backward()
@@ -72,7 +73,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp, initialize_config_module(CONFIG_MODULE, version_base="1.3"):
         cfg = compose("config", return_hydra_config=True, overrides=[
             f"trainer.max_epochs={args.epochs}", "trainer.enable_progress_bar=false",
-            f"logger.tracking_uri=sqlite:///{tmp}/mlflow.db", f"hydra.run.dir={tmp}/run", *args.overrides])
+            f"logger.mlflow.tracking_uri=sqlite:///{tmp}/mlflow.db", f"hydra.run.dir={tmp}/run", *args.overrides])
         with open_dict(cfg):  # what @hydra.main sets up for a run: its output folder, and a job config
             cfg.hydra.runtime.output_dir = cfg.hydra.run.dir
             HydraConfig.instance().set_config(cfg)
@@ -80,7 +81,7 @@ def main() -> None:
         Path(HydraConfig.get().runtime.output_dir).mkdir(parents=True)
         plain_loop(cfg)  # warm-up: the data cache, torch kernels, imports
         # a store is created once, not per run: not part of a run's cost
-        prepare_store(cfg.logger.tracking_uri, cfg.logger.experiment_name)
+        prepare_store(cfg.logger.mlflow.tracking_uri, cfg.logger.mlflow.experiment_name)
         times = {"plain": [], "framework": []}
         for _ in range(args.repeat):
             start = time.perf_counter()

@@ -14,6 +14,7 @@ from pathlib import Path
 import mlflow
 import pytest
 import torch
+from helpers import runs_in
 from hydra import compose, initialize_config_module
 from hydra.core.global_hydra import GlobalHydra
 
@@ -129,7 +130,7 @@ def run_cli(akit_root, parse_cache, tmp_path, monkeypatch):
         flags = [o for o in overrides if o.startswith("-")]  # e.g. -m: argparse wants flags before overrides
         overrides = [o for o in overrides if not o.startswith("-")]
         argv = ["dvl_deeponet.run", *flags, f"data.root={akit_root}", f"data.cache_dir={parse_cache}",
-                f"logger.tracking_uri={uri}", f"hydra.run.dir={tmp_path}/outputs",
+                f"logger.mlflow.tracking_uri={uri}", f"hydra.run.dir={tmp_path}/outputs",
                 f"hydra.sweep.dir={tmp_path}/multirun", f"trainer.max_epochs={epochs}",
                 "trainer.enable_progress_bar=false", *overrides]
         return call_main(argv), uri
@@ -147,10 +148,8 @@ def one_epoch_store(akit_root: Path, parse_cache: Path, tmp: Path,
         mp.chdir(tmp)  # MLflow's default artifact root is ./mlruns: keep the artifacts out of the repository
         for name, overrides in runs.items():
             assert call_main(["dvl_deeponet.run", f"data.root={akit_root}", f"data.cache_dir={parse_cache}",
-                              f"logger.tracking_uri={uri}", f"hydra.run.dir={tmp}/{name}", "trainer.max_epochs=1",
+                              f"logger.mlflow.tracking_uri={uri}", f"hydra.run.dir={tmp}/{name}",
+                              "trainer.max_epochs=1",
                               "trainer.enable_progress_bar=false", *overrides]) == 0
-            [run] = mlflow.MlflowClient(uri).search_runs(
-                [e.experiment_id for e in mlflow.MlflowClient(uri).search_experiments()],
-                order_by=["attributes.start_time DESC"], max_results=1)
-            ids[name] = run.info.run_id
+            ids[name] = runs_in(uri)[-1].info.run_id  # the newest run: this one
     return uri, ids, tmp

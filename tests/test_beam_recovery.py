@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 import torch
+from helpers import only_run, runs_in
 from hydra.utils import instantiate
-from mlflow.tracking import MlflowClient
 
 from dvl_deeponet.errors import ConfigError
 from dvl_deeponet.models.elc import ELC, zero_sway_velocity
@@ -196,7 +196,7 @@ def test_missbeamnet_does_not_read_the_unmasked_beams_in_forward():
 def test_elc_assumption_composes_into_the_estimator(compose_cfg):
     cfg = compose_cfg("model=elc", "elc.assumption=last_velocity", "variant=III")
     assert cfg.model.estimator.assumption == "last_velocity" and cfg.model.name == "elc-last_velocity"
-    assert cfg.logger.run_name == "III-elc-last_velocity-S1-W2-s0"
+    assert cfg.logger.mlflow.run_name == "III-elc-last_velocity-S1-W2-s0"
     estimator = instantiate(cfg.model.estimator, _convert_="all")
     assert isinstance(estimator, ELC) and estimator.assumption == "last_velocity" and estimator.clip is None
     assert compose_cfg("model=elc", "variant=III").model.estimator.assumption == "zero_sway"
@@ -220,8 +220,7 @@ def test_unserved_variant_exits_2_before_mlflow(run_cli, capsys, model, variant)
     err = capsys.readouterr().err
     assert f"model={model} cannot serve variant={variant}" in err and "variant III" in err and "model=ls" in err
     store = Path(uri.removeprefix("sqlite:///"))
-    assert not store.exists() or not MlflowClient(uri).search_runs(
-        [e.experiment_id for e in MlflowClient(uri).search_experiments()])
+    assert not store.exists() or not runs_in(uri)
 
 
 @pytest.mark.parametrize("overrides, name", [
@@ -232,8 +231,7 @@ def test_unserved_variant_exits_2_before_mlflow(run_cli, capsys, model, variant)
 def test_run_through_the_entry_point(run_cli, overrides, name):
     code, uri = run_cli(*overrides, epochs=1)
     assert code == 0
-    client = MlflowClient(uri)
-    [run] = client.search_runs([e.experiment_id for e in client.search_experiments()])
+    run = only_run(uri)
     assert run.info.status == "FINISHED" and run.info.run_name == name
     assert 0 < run.data.metrics["test/vrmse"] < 2.0
     if "model=missbeamnet" in overrides:

@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 import torch
 import torch.nn.functional as F
+from helpers import only_run, runs_in
 from mlflow.tracking import MlflowClient
 
 from dvl_deeponet.errors import ConfigError
@@ -114,11 +115,6 @@ def test_mismatched_weights(released, tmp_path):
         BeamsNetV1(pretrained=str(tmp_path / "missing.pkl"))
 
 
-def runs(uri: str):
-    client = MlflowClient(uri)
-    return client.search_runs([e.experiment_id for e in client.search_experiments()])
-
-
 @pytest.mark.parametrize(("model", "variant", "message"), [
     ("beamsnet_v2", "I", "model=beamsnet_v2 cannot serve variant=I: it serves variant II"),
     ("beamsnet_v1", "III", "model=beamsnet_v1 cannot serve variant=III: it serves variant I"),
@@ -127,14 +123,14 @@ def test_unserved_variant(run_cli, capsys, model, variant, message):
     code, uri = run_cli(f"model={model}", f"variant={variant}")
     assert code == 2
     assert message in capsys.readouterr().err
-    assert runs(uri) == []
+    assert runs_in(uri) == []
 
 
 @pytest.mark.parametrize(("model", "variant", "window"), [("beamsnet_v1", "I", "2"), ("beamsnet_v2", "II", "4")])
 def test_run_through_entry_point(run_cli, model, variant, window):
     code, uri = run_cli(f"model={model}", f"variant={variant}", epochs=1)
     assert code == 0
-    [run] = runs(uri)
+    run = only_run(uri)
     assert run.info.status == "FINISHED"
     assert (run.data.tags["model"], run.data.tags["variant"], run.data.tags["window"]) == (model, variant, window)
     assert run.data.params["model/loss/lambda_ls"] == "0.0"
@@ -144,7 +140,7 @@ def test_run_through_entry_point(run_cli, model, variant, window):
 def test_released_weights_scored_without_training(run_cli, released):
     code, uri = run_cli("model=beamsnet_v2", "variant=II", f"model.pretrained={V2_FILE}", "model.frozen=true")
     assert code == 0
-    [run] = runs(uri)
+    run = only_run(uri)
     assert run.info.status == "FINISHED" and "test/vrmse" in run.data.metrics
     assert "train/loss" not in run.data.metrics  # nothing was fitted
 
@@ -161,8 +157,7 @@ def test_zero_epochs_scores_the_released_weights(released, run_cli):
     """trainer.max_epochs=0: the estimator as built (here the authors' BeamsNetV1 weights) is scored and kept."""
     code, uri = run_cli("model=beamsnet_v1", f"model.pretrained={V1_FILE}", epochs=0)
     assert code == 0
-    client = MlflowClient(uri)
-    [run] = client.search_runs([e.experiment_id for e in client.search_experiments()])
+    client, run = MlflowClient(uri), only_run(uri)
     assert run.info.status == "FINISHED" and run.data.metrics["val/best_epoch"] == 0
     assert 0 < run.data.metrics["val/vrmse_best"] < 1 and 0 < run.data.metrics["test/vrmse"] < 1
     [ckpt] = client.list_artifacts(run.info.run_id, "checkpoints")

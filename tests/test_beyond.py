@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import torch
 import yaml
+from helpers import only_run, runs_in
 from mlflow.artifacts import download_artifacts
-from mlflow.tracking import MlflowClient
 from test_models import fake_batch  # tests/ is on sys.path (pytest rootdir-less test modules)
 
 from dvl_deeponet.models.deeponet import DeepONet
@@ -25,8 +25,7 @@ def test_residual_adds_a_learned_correction_to_the_physics_estimate():
 def test_kalman_filter_run_is_tuned_on_validation_and_logs_its_choice(run_cli):
     code, uri = run_cli("model=kf", "variant=III")
     assert code == 0
-    client = MlflowClient(uri)
-    [run] = client.search_runs([e.experiment_id for e in client.search_experiments()])
+    run = only_run(uri)
     assert run.info.run_name == "III-kf-S1-W20-s0" and run.info.status == "FINISHED"
     config = yaml.safe_load(open(download_artifacts(run_id=run.info.run_id, artifact_path="config.yaml",
                                                     tracking_uri=uri)))
@@ -40,9 +39,7 @@ def test_beyond_study_skips_what_an_estimator_cannot_serve(run_cli, capsys):
                         "model=ls,deeponet_kf,cnn_kf_aug", epochs=1)
     assert code == 0
     assert "III-ls-S1-W2-s0: skipped, model=ls cannot serve variant=III" in capsys.readouterr().out
-    client = MlflowClient(uri)
-    runs = [r for r in client.search_runs([e.experiment_id for e in client.search_experiments()])
-            if r.data.tags.get("role") != "sweep"]
+    runs = runs_in(uri, jobs_only=True)
     # Vanilla-CNN serves III in residual form on the Kalman filter, which takes any number of beams.
     assert {r.info.run_name for r in runs} == {"III-deeponet-kf-S1-W10-s0-max_epochs=1",
                                                "III-cnn-kf-aug-S1-W10-s0-max_epochs=1"}

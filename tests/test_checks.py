@@ -12,8 +12,8 @@ import pytest
 import torch
 import yaml
 from conftest import one_epoch_store
+from helpers import assert_clean_failure, only_run
 from mlflow.tracking import MlflowClient
-from test_errors import assert_clean_failure
 
 from dvl_deeponet.checks import check_metrics
 from dvl_deeponet.errors import ConfigError, DivergedError
@@ -33,10 +33,12 @@ from dvl_deeponet.predict import main as predict_main
     ("+model.optimizer.weight_decay=-0.5", "model.optimizer (torch.optim.AdamW): Invalid weight_decay value: -0.5"),
     ("model.loss.lambda_vel=nan", "model.loss.lambda_vel=nan: expected a finite weight >= 0"),
     ("model.loss.lambda_ls=-1", "model.loss.lambda_ls=-1: expected a finite weight >= 0"),
-    ("logger.tracking_uri=/nonexistent/dir/x.db", "logger.tracking_uri=/nonexistent/dir/x.db: a path is MLflow's "
-                                                  "retired file store; give a database file as sqlite:///"),
-    ("logger.tracking_uri=file:///tmp/store", "logger.tracking_uri=file:///tmp/store: a path is MLflow's retired"),
-    ("logger.tracking_uri=sqlite:////proc/x.db", "logger.tracking_uri=sqlite:////proc/x.db: cannot write in /proc"),
+    ("logger.mlflow.tracking_uri=/nonexistent/dir/x.db", "logger.mlflow.tracking_uri=/nonexistent/dir/x.db: a path "
+                                                         "is MLflow's retired file store; give a database file as sqlite:///"),
+    ("logger.mlflow.tracking_uri=file:///tmp/store",
+     "logger.mlflow.tracking_uri=file:///tmp/store: a path is MLflow's retired"),
+    ("logger.mlflow.tracking_uri=sqlite:////proc/x.db",
+     "logger.mlflow.tracking_uri=sqlite:////proc/x.db: cannot write in /proc"),
 ])
 def test_bad_config_value_stops_before_any_data_is_read(run_cli, tmp_path, capsys, override, message):
     # data.root does not exist: had the data been read first, its error would be the one shown.
@@ -46,7 +48,7 @@ def test_bad_config_value_stops_before_any_data_is_read(run_cli, tmp_path, capsy
 
 @pytest.mark.parametrize("multirun", [False, True], ids=["run", "multirun"])
 def test_sqlite_store_under_a_missing_folder_is_not_created(run_cli, tmp_path, capsys, multirun):
-    code, _ = run_cli(*(["-m", "seed=0,1"] if multirun else []), f"logger.tracking_uri=sqlite:///{tmp_path}/typo/mlflow.db")
+    code, _ = run_cli(*(["-m", "seed=0,1"] if multirun else []), f"logger.mlflow.tracking_uri=sqlite:///{tmp_path}/typo/mlflow.db")
     err = capsys.readouterr().err
     assert code != 0 and f"the folder {tmp_path}/typo does not exist (create it first)" in err
     assert code == 2 or multirun  # a multirun's callback error is Hydra's to report (exit 1)
@@ -88,8 +90,7 @@ def test_diverged_training_fails_loudly_never_finished(run_cli, capsys):
     code, uri = run_cli("model.optimizer.lr=1e12", epochs=2)
     err = capsys.readouterr().err
     assert code == 2 and "not a finite number (diverged training? try a smaller model.optimizer.lr)" in err
-    client = MlflowClient(uri)
-    [run] = client.search_runs([e.experiment_id for e in client.search_experiments()])
+    run = only_run(uri)
     assert run.info.status == "FAILED"
     assert all(math.isfinite(v) for v in run.data.metrics.values())
 

@@ -433,7 +433,7 @@ def test_datamodule_stops_on_an_imu_gap_and_passes_checks_through(akit_root, par
 
 
 def test_checks_from_the_command_line(compose_cfg):
-    from dvl_deeponet.run import instantiate_checked
+    from dvl_deeponet.build import instantiate_checked
 
     cfg = compose_cfg()
     assert OmegaConf.to_container(cfg.data.checks) == DEFAULT_CHECKS  # conf/data/akit.yaml documents the defaults

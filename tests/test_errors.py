@@ -4,20 +4,7 @@ from __future__ import annotations
 
 import shutil
 
-from mlflow.tracking import MlflowClient
-
-
-def runs_in(uri: str):
-    client = MlflowClient(uri)
-    return client.search_runs([e.experiment_id for e in client.search_experiments()])
-
-
-def assert_clean_failure(code, uri, capsys, message: str):
-    err = capsys.readouterr().err
-    assert code == 2
-    assert f"error: {message}" in err
-    assert "Traceback" not in err
-    assert runs_in(uri) == []
+from helpers import assert_clean_failure
 
 
 def test_bad_data_file_stops_before_mlflow(run_cli, akit_root, tmp_path, capsys):

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import call_main
-from mlflow.tracking import MlflowClient
+from helpers import runs_in
 
 from dvl_deeponet.data.akit import COLUMNS, DEFAULT_CHECKS, GROUPS, csv_path, load_trajectory
 from dvl_deeponet.errors import DataError
@@ -115,19 +115,14 @@ def store(tmp_path_factory) -> str:
 
 def run(store: str, akit_root: Path, parse_cache: Path, tmp: Path, capsys, *overrides: str):
     """A 1-epoch run of the entry point in `tmp` into `store`: (exit code, stderr, the runs it added)."""
-    client = MlflowClient(store)
-    before = {r.info.run_id for r in all_runs(client)}
+    before = {r.info.run_id for r in runs_in(store)}
     capsys.readouterr()  # only the run's own output: (a new store's first use logs, maybe via a stale handler)
     with pytest.MonkeyPatch.context() as mp:
         mp.chdir(tmp)
         code = call_main(["dvl_deeponet.run", f"data.root={akit_root}", f"data.cache_dir={parse_cache}",
-                          f"logger.tracking_uri={store}", f"hydra.run.dir={tmp}/outputs", "trainer.max_epochs=1",
+                          f"logger.mlflow.tracking_uri={store}", f"hydra.run.dir={tmp}/outputs", "trainer.max_epochs=1",
                           "trainer.enable_progress_bar=false", *overrides])
-    return code, capsys.readouterr().err, [r for r in all_runs(client) if r.info.run_id not in before]
-
-
-def all_runs(client: MlflowClient) -> list:
-    return client.search_runs([e.experiment_id for e in client.search_experiments()])
+    return code, capsys.readouterr().err, [r for r in runs_in(store) if r.info.run_id not in before]
 
 
 def outcome(code: int, err: str, runs: list) -> str:

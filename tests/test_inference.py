@@ -13,6 +13,7 @@ import pandas as pd
 import pytest
 import torch
 from conftest import call_main, one_epoch_store
+from helpers import runs_in
 from mlflow.tracking import MlflowClient
 
 from dvl_deeponet import predict
@@ -137,12 +138,9 @@ def second_seed(store, akit_root, parse_cache):
     with pytest.MonkeyPatch.context() as mp:
         mp.chdir(tmp)
         assert call_main(["dvl_deeponet.run", f"data.root={akit_root}", f"data.cache_dir={parse_cache}",
-                          f"logger.tracking_uri={uri}", f"hydra.run.dir={tmp}/I-seed1", "trainer.max_epochs=1",
+                          f"logger.mlflow.tracking_uri={uri}", f"hydra.run.dir={tmp}/I-seed1", "trainer.max_epochs=1",
                           "trainer.enable_progress_bar=false", "variant=I", "seed=1"]) == 0
-    client = MlflowClient(uri)
-    [run] = client.search_runs([e.experiment_id for e in client.search_experiments()],
-                               order_by=["attributes.start_time DESC"], max_results=1)
-    return run.info.run_id
+    return runs_in(uri)[-1].info.run_id  # the newest run
 
 
 def test_seed_ensemble_is_the_mean_of_its_members(store, trained, trajectories, second_seed, akit_root, parse_cache,

@@ -11,7 +11,7 @@ import zipfile
 from pathlib import Path
 
 import pytest
-from mlflow.tracking import MlflowClient
+from helpers import runs_in
 
 REPO = Path(__file__).resolve().parents[1]
 SOURCES = ("pyproject.toml", "README.md", "dvl_deeponet", "conf")  # everything the build reads
@@ -78,7 +78,5 @@ def test_fresh_install_trains_outside_the_repo(fresh, akit_root, parse_cache, tm
     assert all(Path(f).resolve().is_relative_to(fresh.resolve()) for f in files), files  # not the repo's copy
     uri = f"sqlite:///{tmp_path}/mlflow.db"
     run([fresh / "bin" / "dvl-run", "trainer.max_epochs=1", f"data.root={akit_root}", f"data.cache_dir={parse_cache}",
-         f"logger.tracking_uri={uri}", "trainer.enable_progress_bar=false"], cwd=tmp_path, timeout=300)
-    client = MlflowClient(uri)
-    runs = [r for e in client.search_experiments() for r in client.search_runs([e.experiment_id])]
-    assert [r.info.status for r in runs] == ["FINISHED"]
+         f"logger.mlflow.tracking_uri={uri}", "trainer.enable_progress_bar=false"], cwd=tmp_path, timeout=300)
+    assert [r.info.status for r in runs_in(uri)] == ["FINISHED"]

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from helpers import only_run, runs_in
 from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
 
@@ -30,7 +31,8 @@ def start(akit_root, parse_cache, tmp_path):
 
     def _start(name: str, *overrides: str) -> subprocess.Popen:
         command = [sys.executable, "-m", "dvl_deeponet.run", *[o for o in overrides if o.startswith("-")],
-                   f"data.root={akit_root}", f"data.cache_dir={parse_cache}", f"logger.tracking_uri={store(tmp_path)}",
+                   f"data.root={akit_root}", f"data.cache_dir={parse_cache}",
+                   f"logger.mlflow.tracking_uri={store(tmp_path)}",
                    "trainer.enable_progress_bar=false", *[o for o in overrides if not o.startswith("-")]]
         with open(tmp_path / f"{name}.log", "w") as log:
             proc = subprocess.Popen(command, cwd=tmp_path, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
@@ -72,12 +74,6 @@ def saved_epoch(checkpoint: Path) -> int:
     return torch.load(checkpoint, weights_only=False)["epoch"] if checkpoint.is_file() else -1
 
 
-def runs(uri: str) -> list:
-    """The runs of the store, oldest first."""
-    client = MlflowClient(uri)
-    return client.search_runs([e.experiment_id for e in client.search_experiments()], order_by=["start_time ASC"])
-
-
 def steps(uri: str, run, key: str) -> list[int]:
     return sorted(m.step for m in MlflowClient(uri).get_metric_history(run.info.run_id, key))
 
@@ -97,7 +93,7 @@ def test_processes_started_together_share_a_new_store_and_keep_their_own_folders
     for proc in procs:
         assert_clean_log(proc)
     uri = store(tmp_path)
-    by_pid = {r.data.tags["pid"]: r for r in runs(uri)}
+    by_pid = {r.data.tags["pid"]: r for r in runs_in(uri)}
     assert sorted(by_pid) == sorted(str(p.pid) for p in procs)
     assert {r.info.status for r in by_pid.values()} == {"FINISHED"}
     assert all(steps(uri, r, "val/vrmse") == [0] and "test/vrmse" in r.data.metrics for r in by_pid.values())
@@ -128,7 +124,7 @@ def test_killed_run_keeps_its_metrics_and_the_next_run_marks_it(start, tmp_path)
     proc.send_signal(signal.SIGKILL)
     assert finish(proc) == 128 + signal.SIGKILL
     uri = store(tmp_path)
-    [dead] = runs(uri)
+    dead = only_run(uri)
     assert dead.info.status == "RUNNING"  # nothing could end it
     assert {"host", "pid", "pid_start"} <= dead.data.tags.keys() and dead.data.tags["pid"] == str(proc.pid)
     epoch = saved_epoch(last)
@@ -140,7 +136,7 @@ def test_killed_run_keeps_its_metrics_and_the_next_run_marks_it(start, tmp_path)
     assert killed_at_ms - newest < 3000, "more than the last few seconds of metrics were lost"
 
     assert finish(start("next", "model=ls", f"hydra.run.dir={tmp_path}/next")) == 0
-    dead_now, following = runs(uri)
+    dead_now, following = runs_in(uri)
     assert dead_now.info.status == "KILLED" and following.info.status == "FINISHED"
     assert f"its process {proc.pid} on " in dead_now.data.tags["killed_reason"]
 
@@ -156,7 +152,7 @@ def test_stop_signal_ends_the_run_killed_and_it_resumes(start, tmp_path, signum)
     proc.send_signal(signum)
     assert finish(proc) == 128 + signum
     uri = store(tmp_path)
-    [stopped] = runs(uri)
+    stopped = only_run(uri)
     assert stopped.info.status == "KILLED"
     assert stopped.data.tags["killed_reason"] == signal.Signals(signum).name
     epoch = saved_epoch(last)  # the last whole epoch: Lightning stops at the end of a batch, saves no part epoch
@@ -167,7 +163,7 @@ def test_stop_signal_ends_the_run_killed_and_it_resumes(start, tmp_path, signum)
 
     resumed = start("resumed", f"ckpt_path={last}", f"trainer.max_epochs={epoch + 3}", f"hydra.run.dir={tmp_path}/res")
     assert finish(resumed) == 0
-    _, again = runs(uri)
+    _, again = runs_in(uri)
     assert again.info.status == "FINISHED" and again.data.tags["resumed_from"] == str(last)
     assert steps(uri, again, "val/vrmse") == [epoch + 1, epoch + 2]
     assert saved_epoch(last) == epoch + 2
@@ -182,7 +178,7 @@ def test_stop_signal_outside_training_ends_the_run_killed(start, tmp_path):
         time.sleep(0.02)
     proc.send_signal(signal.SIGTERM)
     assert finish(proc) == 128 + signal.SIGTERM
-    [run] = runs(store(tmp_path))
+    run = only_run(store(tmp_path))
     assert run.info.status == "KILLED" and run.data.tags["killed_reason"] == "SIGTERM"
 
 
@@ -211,7 +207,7 @@ def test_stopped_multirun_exits_non_zero_and_ends_its_runs_killed(start, tmp_pat
         time.sleep(0.1)
     os.killpg(proc.pid, signal.SIGTERM)
     assert finish(proc) == 128 + signal.SIGTERM
-    found = runs(store(tmp_path))
+    found = runs_in(store(tmp_path))
     [parent] = [r for r in found if r.data.tags.get("role") == "sweep"]
     assert parent.info.status == "KILLED"
     assert {r.info.status for r in found} == {"KILLED"}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import re
 from pathlib import Path
 
 import mlflow
@@ -11,6 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from conftest import call_main
+from helpers import runs_in
 from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
 
@@ -25,7 +27,8 @@ STUDIES = {
     "beyond": ["model=ls,kf,deeponet", "variant=I,III", "split=S1,S2"],
 }
 METRICS = ["vrmse", "vmae", "r2", "vaf"]
-SPLITS = Path(__file__).resolve().parents[1] / "conf" / "split"
+REPO = Path(__file__).resolve().parents[1]
+SPLITS = REPO / "conf" / "split"
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +41,7 @@ def store(akit_root, tmp_path_factory):
         mp.chdir(tmp)  # MLflow puts the artifacts of a new experiment under ./mlruns
         for study, overrides in STUDIES.items():
             code = call_main(["dvl_deeponet.run", "-m", f"experiment={study}", "seeds=2", "trainer.max_epochs=1",
-                              "trainer.enable_progress_bar=false", f"logger.tracking_uri={uri}",
+                              "trainer.enable_progress_bar=false", f"logger.mlflow.tracking_uri={uri}",
                               f"hydra.sweep.dir={tmp}/multirun/{study}", f"data.root={akit_root}",
                               f"data.cache_dir={tmp}/cache", *overrides])
             assert code == 0, study
@@ -86,7 +89,7 @@ def test_every_table_and_figure_is_written(report_all):
                    "beyond/fig_beyond.png", "figures/fig3_trajectories.png", "figures/fig6_test_trajectories.png"]:
         assert (out_dir / figure).stat().st_size > 0, figure
     summary = (out_dir / "README.md").read_text()
-    assert all(title in summary for title in ["Table 3.", "Table 5.", "Table 7.", "Fig. 5.", "Beyond the paper"])
+    assert all(title in summary for title in ["Table 4.", "Table 6.", "Table 8.", "Fig. 5.", "Beyond the paper"])
     assert "(beyond/fig_beyond.png)" in summary  # the README links the figure from one folder up
     assert not (out_dir / "dvl_only").exists() and "no runs of dvl_only" in stdout
     assert str(out_dir.resolve()) in stdout  # it says where the files went
@@ -284,7 +287,7 @@ def test_beyond_names_the_validation_pick_and_the_targets(store, report_all, tmp
 
 
 def test_an_ensemble_needs_identical_test_rows():
-    from dvl_deeponet.report import ensemble_vrmse
+    from dvl_deeponet.report.ensemble import ensemble_vrmse
 
     frame = pd.DataFrame({"trajectory": [4, 4, 5], "t": [19.0, 20.0, 19.0],
                           **{f"v_true_{a}": [1.0, 2.0, 3.0] for a in "xyz"},
@@ -297,13 +300,196 @@ def test_an_ensemble_needs_identical_test_rows():
 
 
 def test_gain_is_against_the_deeponet_of_the_same_split_and_window():
-    from dvl_deeponet.report import comparison_table
+    from dvl_deeponet.report.studies.comparison import comparison_table
 
     rows = [("ls", "S1", 2, 0.124), ("deeponet", "S1", 2, 0.100), ("ls", "S2", 2, 0.127), ("deeponet", "S2", 2, 0.070),
             ("deeponet", "S2", 6, 0.060), ("cnn", "S2", 6, 0.080)]
     runs = pd.DataFrame([{"tags.model": m, "tags.variant": "I", "tags.split": s, "tags.window": str(w),
                           **{f"metrics.test/{k}": v for k in METRICS}} for m, s, w, v in rows])
-    table = comparison_table("noise_resilient", runs).set_index(["model", "split", "window"])
+    table = comparison_table(runs, "Table 4").set_index(["model", "split", "window"])
     assert table.loc[("ls", "S1", 2), "gain"] == pytest.approx((0.124 - 0.100) / 0.124 * 100)
     assert table.loc[("ls", "S2", 2), "gain"] == pytest.approx((0.127 - 0.070) / 0.127 * 100)  # not S1's DeepONet
     assert table.loc[("cnn", "S2", 6), "gain"] == pytest.approx((0.080 - 0.060) / 0.080 * 100)  # its own window
+
+
+# ---------------------------------------------------------------- the paper's numbers and setup, as data
+
+PAPER_TEX = REPO.parent / "shared" / "paper" / "dvl-deeponet.tex"
+# The compiled paper's table numbers (as the report titles them) -> the tables' LaTeX labels.
+LABELS = {"Table 4": "tab:ls_deeponet_1", "Table 5": "tab:noise_comparison", "Table 6": "tab:partial_beam_comparison",
+          "Table 8": "tab:cross_validation_results"}
+ROWS = {"Classical LS": "ls", "Vanilla-CNN": "cnn", "BeamsNetV1": "beamsnet_v1", "BeamsNetV2": "beamsnet_v2",
+        "ELC": "elc", "MissBeamNet": "missbeamnet", "DVL-DeepONet-I": "deeponet", "DVL-DeepONet-II": "deeponet",
+        "DVL-DeepONet-III": "deeponet"}
+COLUMNS = {"comparison": ["vrmse", "vmae", "r2", "vaf", "gain"],
+           "Table 8": ["rmse_x", "rmse_y", "rmse_z", "improvement"]}
+
+
+@pytest.fixture(scope="module")
+def tex() -> str:
+    if not PAPER_TEX.is_file():
+        pytest.skip(f"no paper LaTeX at {PAPER_TEX}")
+    return PAPER_TEX.read_text()
+
+
+def latex_rows(tex: str, label: str) -> list[list[str]]:
+    """The body rows of the LaTeX table with `label` as cells: comments, \\textbf and rules dropped."""
+    body = tex[tex.index(rf"\label{{{label}}}"):]
+    body = body[body.index(r"\midrule") + len(r"\midrule"):body.index(r"\bottomrule")]
+    body = "\n".join(line for line in body.splitlines() if not line.strip().startswith("%"))
+    body = re.sub(r"\\textbf\{([^}]*)\}", r"\1", body).replace(r"\midrule", "")
+    return [[cell.strip() for cell in row.split("&")] for row in body.split(r"\\") if row.strip()]
+
+
+def latex_values(tex: str) -> dict[tuple[str, str, str, str], float]:
+    """{(table, split, row, metric): value} of Tables 4-6 and 8 as the LaTeX prints them ('--', 'N/A': none)."""
+    values = {}
+    for table, label in LABELS.items():
+        split = "S1"
+        for cells in latex_rows(tex, label):
+            if table == "Table 8":
+                if "Avg." in cells[0]:
+                    values[table, "average", "deeponet", "improvement"] = float(cells[-1])
+                    continue
+                split = re.search(r"\{(S\d)\}", cells[0]).group(1) if cells[0] else split
+                cells = cells[1:]
+            for metric, text in zip(COLUMNS.get(table, COLUMNS["comparison"]), cells[1:], strict=True):
+                if text not in ("--", "N/A"):
+                    values[table, split, ROWS[cells[0]], metric] = float(text)
+    return values
+
+
+def test_the_paper_data_is_the_papers_latex(tex):
+    from dvl_deeponet.report.paper import published
+
+    data = published()
+    assert not data.duplicated(["table", "variant", "split", "row", "window", "metric"]).any()
+    stored = {(r.table, r.split, r.row, r.metric): r.value for r in data.itertuples() if r.table in LABELS}
+    latex = latex_values(tex)
+    assert len(latex) == 86 and latex[("Table 4", "S1", "ls", "vrmse")] == 0.129
+    # Only BeamsNet's average improvement comes from the text, not from Table 8.
+    assert stored.pop(("Table 8", "average", "beamsnet_v1", "improvement")) == 5
+    assert "BeamsNet provides only marginal gains of 5\\% on average" in tex
+    assert stored == latex
+    # Fig. 5 is read off the text: best W = 10 at 0.078, 17 % below W = 2 (DVL-DeepONet-I's 0.105 of Table 4).
+    fig5 = data[data["table"] == "Fig. 5"].set_index(["window", "metric"])["value"]
+    best = re.search(r"best performance is achieved at \$W=(\d+)\$, yielding a VRMSE of ([\d.]+)", tex)
+    assert fig5[int(best.group(1)), "vrmse"] == float(best.group(2))
+    assert fig5[int(best.group(1)), "improvement_vs_w2"] == float(re.search(r"reduced by approximately (\d+)\\%",
+                                                                            tex).group(1))
+    assert fig5[2, "vrmse"] == latex[("Table 4", "S1", "deeponet", "vrmse")]
+    # The variant each table reports is the one of its DVL-DeepONet row.
+    for table, label in LABELS.items():
+        names = [cells[1] if table == "Table 8" else cells[0] for cells in latex_rows(tex, label)]
+        variants = {name.removeprefix("DVL-DeepONet-") for name in names if name.startswith("DVL-DeepONet-")}
+        assert variants == set(data.loc[data["table"] == table, "variant"]), table
+
+
+def test_the_paper_setup_is_the_papers(tex):
+    from dvl_deeponet.report.paper import setup
+
+    settings = {name: s["paper"] for name, s in setup()["settings"].items()}
+    table2 = {cells[0]: cells[1] for cells in latex_rows(tex, "tab:all_configs")}
+    assert float(table2["Temporal Window ($W$)"]) == settings["window"]
+    assert float(table2["Epochs"]) == settings["epochs"]
+    noise = re.search(r"s_\{DVL\}=([\d.]+)\\%.*b_\{DVL\}=([\d.]+).*\\sigma_\{DVL\}=([\d.]+)", tex)
+    assert [float(noise.group(1)) / 100, float(noise.group(2)), float(noise.group(3))] == pytest.approx(
+        [settings["noise_scale"], settings["noise_bias"], settings["noise_sigma"]])
+    assert "one or two DVL beam measurements were randomly removed" in tex and "every second DVL epoch" in tex
+    assert settings["outage_max_missing"] == 2 and settings["outage_every"] == 2
+
+
+# ---------------------------------------------------------------- departures from the paper's setup
+
+
+def test_every_learned_row_says_its_epochs_and_seeds(report_all):
+    out_dir, stdout = report_all
+    for study in STUDIES:
+        table = pd.read_csv(out_dir / study / "table.csv")
+        rows = table[table["n"].fillna(0) > 0]
+        learned = rows["model"] == "deeponet"  # the fixture's only learned estimator
+        assert learned.any(), study
+        for setup in rows.loc[learned, "setup"]:
+            assert setup == "1 epoch (paper 100); 2 seeds (protocol 5)", study  # W = 4 of Fig. 5 is its variable
+        assert (rows.loc[~learned, "setup"] == "paper").all(), study  # model-based: no training, one run
+        text = (out_dir / study / "table.md").read_text()
+        warning = text.split("\n\n")[1]  # right under the title, above the table
+        assert warning.startswith("**Not the paper's setup:** 1 epoch (paper 100); 2 seeds (protocol 5)"), study
+        assert "| Setup |" in text and "Setup" in (out_dir / study / "table.tex").read_text()
+        assert f"warning: {study}: runs not in the paper's setup: 1 epoch (paper 100); 2 seeds" in stdout
+
+
+def runs_frame(**columns) -> pd.DataFrame:
+    """Five runs of one estimator as aggregate() hands them to departures.describe: the paper's setup, 5 seeds."""
+    paper = {"model": "deeponet", "variant": "I", "seed": [0, 1, 2, 3, 4], "metrics.train/loss": 0.1,
+             "params.trainer/max_epochs": "100", "params.data/window": "2", "params.data/noise/scale": "0.007",
+             "params.data/noise/bias": "0.001", "params.data/noise/sigma": "0.042",
+             "params.data/outage/every": "2", "params.data/outage/max_missing": "2"}
+    return pd.DataFrame({**paper, **columns}, index=range(5))
+
+
+@pytest.mark.parametrize(("columns", "varies", "setup"), [
+    ({}, (), "paper"),
+    ({"params.trainer/max_epochs": ["3", "3", "3", "10", "10"], "seed": [0, 1, 0, 1, 0]}, (),
+     "3, 10 epochs (paper 100); 2 seeds (protocol 5)"),
+    ({"params.data/window": "6"}, (), "W = 6 (paper 2)"),
+    ({"params.data/window": "6"}, ("window",), "paper"),  # the swept variable of a study
+    ({"params.data/window": "4", "model": "beamsnet_v2"}, (), "paper"),  # the authors' window of a baseline
+    ({"params.data/noise/sigma": "0.1", "params.data/outage/every": "3"}, (), "noise sigma = 0.1 (paper 0.042)"),
+    ({"params.data/outage/every": "3", "variant": "III"}, (), "outage every = 3 (paper 2)"),
+    ({"params.callbacks/early_stopping/_target_": "lightning.pytorch.callbacks.EarlyStopping"}, (), "early stopping"),
+    ({"metrics.train/loss": np.nan, "model": "ls", "seed": 0, "params.trainer/max_epochs": "1"}, (), "paper"),
+])
+def test_departures_from_the_paper_setup(columns, varies, setup):
+    from dvl_deeponet.report.departures import describe
+
+    assert describe(runs_frame(**columns), varies) == setup
+
+
+# ---------------------------------------------------------------- the registry of studies
+
+EXPERIMENTS = REPO / "conf" / "experiment"
+EXTRA_STUDY = '''
+"""A study from one module: the test VRMSE of each estimator."""
+
+import pandas as pd
+
+from dvl_deeponet.report.aggregate import aggregate, mean_std
+from dvl_deeponet.report.study import Study, Tables
+
+
+def build(runs, cfg):
+    numbers = aggregate(runs, ["vrmse"])
+    cells = pd.DataFrame({"Estimator": numbers["estimator"], "VRMSE": [mean_std(r, "vrmse") for _, r in
+                          numbers.iterrows()], "Setup": numbers["setup"]})
+    return Tables(numbers, cells, ["One module, no other file touched."])
+
+
+EXTRA = Study("extra", "Extra. A study the registry finds", build)
+'''
+
+
+def test_every_study_has_its_experiment_and_every_experiment_its_study():
+    from dvl_deeponet.report.study import registry
+
+    studies = {OmegaConf.load(path).get("study"): path.stem for path in EXPERIMENTS.glob("*.yaml")}
+    assert set(registry()) == {name for name in studies if name} and all(name == studies[name] for name in registry())
+    assert list(registry())[:3] == ["noise_resilient", "dvl_only", "beam_recovery"]  # the paper's order
+
+
+def test_a_study_module_dropped_into_the_registry_is_reported(store, tmp_path, monkeypatch):
+    from dvl_deeponet.report import studies
+
+    (tmp_path / "extra.py").write_text(EXTRA_STUDY)
+    monkeypatch.setattr(studies, "__path__", [*studies.__path__, str(tmp_path)])
+    with pytest.MonkeyPatch.context() as mp:  # one LS run tagged study=extra: no training
+        mp.chdir(store["tmp"])
+        assert call_main(["dvl_deeponet.run", "model=ls", "study=extra", f"logger.mlflow.tracking_uri={store['uri']}",
+                          f"hydra.run.dir={tmp_path}/run", f"data.root={store['akit']}",
+                          f"data.cache_dir={store['tmp']}/cache", "trainer.enable_progress_bar=false"]) == 0
+    code, stdout, _ = run_report(store, "study=extra", f"out_dir={tmp_path}/reports")
+    assert code == 0 and "warning:" not in stdout  # LS in the paper's setup
+    [run] = runs_in(store["uri"], "tags.study = 'extra'")
+    table = pd.read_csv(tmp_path / "reports" / "extra" / "table.csv")
+    assert table.loc[0, "vrmse_mean"] == run.data.metrics["test/vrmse"] and table.loc[0, "setup"] == "paper"
+    assert "## Extra. A study the registry finds" in (tmp_path / "reports" / "extra" / "table.md").read_text()

@@ -12,18 +12,12 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
+from helpers import assert_clean_failure, only_run, runs_in
 from mlflow.tracking import MlflowClient
 
 from dvl_deeponet.data.akit import load_trajectory
 from dvl_deeponet.data.datamodule import TensorBatches
 from dvl_deeponet.errors import DataError
-
-
-def runs_in(uri: str):
-    """Every run of the store, oldest first."""
-    client = MlflowClient(uri)
-    return client.search_runs([e.experiment_id for e in client.search_experiments()],
-                              order_by=["attribute.start_time ASC"])
 
 
 def scores(run) -> dict[str, float]:
@@ -100,14 +94,6 @@ def test_resumed_training_ends_where_the_uninterrupted_one_does(run_cli, tmp_pat
 # 3. Bad configurations
 
 
-def assert_clean_failure(code, uri, capsys, message: str):
-    err = capsys.readouterr().err
-    assert code == 2
-    assert f"error: {message}" in err
-    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
-    assert runs_in(uri) == []
-
-
 @pytest.mark.parametrize(("override", "message"), [
     ("seed=abc", "seed=abc: expected a whole number"),
     ("seed=1.5", "seed=1.5: expected a whole number"),
@@ -151,11 +137,11 @@ def closed_port() -> int:
 def test_unreachable_tracking_server_fails_fast(run_cli, capsys):
     server = f"http://127.0.0.1:{closed_port()}"
     start = time.monotonic()
-    code, _ = run_cli(f"logger.tracking_uri={server}")
+    code, _ = run_cli(f"logger.mlflow.tracking_uri={server}")
     assert time.monotonic() - start < 10
     err = capsys.readouterr().err
     assert code == 2
-    assert f"error: logger.tracking_uri={server}: no MLflow tracking server answers (" in err
+    assert f"error: logger.mlflow.tracking_uri={server}: no MLflow tracking server answers (" in err
     assert "Traceback" not in err
 
 
@@ -166,8 +152,7 @@ def test_failure_after_the_run_opened_marks_it_failed(run_cli, monkeypatch):
     monkeypatch.setattr("dvl_deeponet.run.log_test_artifacts", fail)
     code, uri = run_cli(epochs=1)
     assert code == 1  # Hydra prints the traceback of an unforeseen error and exits 1
-    [run] = runs_in(uri)
-    assert run.info.status == "FAILED"
+    assert only_run(uri).info.status == "FAILED"
 
 
 # 5. Leakage

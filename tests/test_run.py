@@ -6,20 +6,14 @@ import mlflow
 import pandas as pd
 import pytest
 import torch
+from helpers import only_run
 from mlflow.tracking import MlflowClient
-
-
-def only_run(uri: str):
-    client = MlflowClient(uri)
-    runs = client.search_runs([e.experiment_id for e in client.search_experiments()])
-    assert len(runs) == 1
-    return client, runs[0]
 
 
 def test_deeponet_run_logs_everything(run_cli):
     code, uri = run_cli("variant=III", "split=S2")
     assert code == 0
-    client, run = only_run(uri)
+    client, run = MlflowClient(uri), only_run(uri)
     assert run.info.status == "FINISHED"
     assert run.info.run_name == "III-deeponet-S2-W2-s0-max_epochs=2"  # what differs from the defaults
     tags = run.data.tags
@@ -72,7 +66,7 @@ def test_deeponet_run_logs_everything(run_cli):
 def test_least_squares_on_s1(run_cli):
     code, uri = run_cli("model=ls")
     assert code == 0
-    _, run = only_run(uri)
+    run = only_run(uri)
     assert run.data.tags["model"] == "ls"
     assert 0.11 < run.data.metrics["test/vrmse"] < 0.14
 
@@ -80,7 +74,7 @@ def test_least_squares_on_s1(run_cli):
 def test_vanilla_cnn_run(run_cli):
     code, uri = run_cli("model=cnn", "variant=II", epochs=1)
     assert code == 0
-    _, run = only_run(uri)
+    run = only_run(uri)
     assert run.info.run_name == "II-cnn-S1-W2-s0-max_epochs=1" and run.info.status == "FINISHED"
     assert run.data.params["model/loss/lambda_ls"] == "0.0"
     assert "test/vrmse" in run.data.metrics

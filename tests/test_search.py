@@ -8,8 +8,8 @@ import numpy as np
 import optuna
 import pandas as pd
 import pytest
+from helpers import runs_in
 from hydra.core.utils import JobReturn, JobStatus
-from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
 from optuna.distributions import CategoricalDistribution, LogUniformDistribution, UniformDistribution
 from optuna.trial import TrialState
@@ -35,14 +35,6 @@ def study_trials(path, name) -> list[optuna.trial.FrozenTrial]:
     return optuna.load_study(study_name=name, storage=JsonStorage(path)).trials
 
 
-def trial_runs(uri: str, search: str) -> list:
-    """The MLflow runs of the trials of `search` (not a sweep's parent run), oldest first."""
-    client = MlflowClient(uri)
-    runs = client.search_runs([e.experiment_id for e in client.search_experiments()],
-                              filter_string=f"tags.search = '{search}'", order_by=["attributes.start_time ASC"])
-    return [r for r in runs if r.data.tags.get("role") != "sweep"]
-
-
 def results(sweep_dir) -> dict:
     return OmegaConf.to_container(OmegaConf.load(sweep_dir / "optimization_results.yaml"))
 
@@ -53,7 +45,7 @@ def test_search_logs_every_trial_and_the_best(run_cli, search_cfg, tmp_path):
     # The default study file: multirun/optuna/<search>.json in the launching directory (run_cli's tmp_path).
     trials = study_trials(tmp_path / "multirun" / "optuna" / f"{search_cfg.search}.json", search_cfg.search)
     assert [t.state for t in trials] == [TrialState.COMPLETE] * 3
-    runs = trial_runs(uri, search_cfg.search)
+    runs = runs_in(uri, f"tags.search = '{search_cfg.search}'", jobs_only=True)
     assert len(runs) == 3 and {r.info.status for r in runs} == {"FINISHED"}
     assert len({r.info.run_name for r in runs}) == 3
     # What the sweeper got is each run's val/vrmse_best, in trial order; never a test score.
@@ -98,11 +90,12 @@ def test_search_cannot_see_the_test_set(run_cli, search_cfg, akit_root, parse_ca
     for name, root in (("real", akit_root), ("altered", altered)):
         # Own study file, MLflow store and sweep folder; one parse cache: it is keyed by the files' contents.
         code, _ = run_cli(*TINY, *tpe, f"data.root={root}", f"hparams_search.storage={tmp_path}/{name}.json",
-                          f"logger.tracking_uri=sqlite:///{tmp_path}/{name}.db",
+                          f"logger.mlflow.tracking_uri=sqlite:///{tmp_path}/{name}.db",
                           f"hydra.sweep.dir={tmp_path}/multirun-{name}", epochs=1)
         assert code == 0
         found[name] = (study_trials(tmp_path / f"{name}.json", search_cfg.search),
-                       trial_runs(f"sqlite:///{tmp_path}/{name}.db", search_cfg.search),
+                       runs_in(f"sqlite:///{tmp_path}/{name}.db", f"tags.search = '{search_cfg.search}'",
+                               jobs_only=True),
                        results(tmp_path / f"multirun-{name}"))
     for i in test_ids:  # the altered files were read, not the cached real ones
         real, changed = load_trajectory(akit_root, i, parse_cache), load_trajectory(altered, i, parse_cache)
@@ -131,7 +124,7 @@ def test_search_resumes_its_study(run_cli, search_cfg, tmp_path):
     assert [t.number for t in trials] == [0, 1, 2] and {t.state for t in trials} == {TrialState.COMPLETE}
     # A resumed study does not repeat the points already tried (plain TPESampler(seed) would: see below).
     assert len({t.params["model.optimizer.lr"] for t in trials}) == 3
-    assert len(trial_runs(uri, search_cfg.search)) == 3
+    assert len(runs_in(uri, f"tags.search = '{search_cfg.search}'", jobs_only=True)) == 3
     best = min(trials, key=lambda t: t.value)
     assert results(tmp_path / "second") == {"name": "optuna", "best_params": best.params, "best_value": best.value}
 
@@ -145,7 +138,7 @@ def test_diverged_trial_is_a_failure_not_the_best(run_cli, search_cfg, tmp_path)
     assert code == 0  # the search goes on past a failed trial
     good, diverged = study_trials(tmp_path / "study.json", search_cfg.search)
     assert (good.state, diverged.state, diverged.values) == (TrialState.COMPLETE, TrialState.FAIL, None)
-    runs = trial_runs(uri, search_cfg.search)
+    runs = runs_in(uri, f"tags.search = '{search_cfg.search}'", jobs_only=True)
     assert [r.info.status for r in runs] == ["FINISHED", "FAILED"]
     assert all(math.isfinite(v) for v in runs[-1].data.metrics.values())  # no NaN was logged
     assert results(tmp_path / "second")["best_value"] == good.value

@@ -98,7 +98,7 @@ def tail(path: Path, lines: int = 60) -> str:
 def ray_multirun(tmp_path: Path, akit_root: Path, parse_cache: Path, uri: str, *overrides: str):
     """`python -m dvl_deeponet.run -m hydra/launcher=ray ...` (1 epoch) into the server; (exit code, output)."""
     command = [sys.executable, "-m", "dvl_deeponet.run", "-m", "hydra/launcher=ray",
-               f"data.root={akit_root}", f"data.cache_dir={parse_cache}", f"logger.tracking_uri={uri}",
+               f"data.root={akit_root}", f"data.cache_dir={parse_cache}", f"logger.mlflow.tracking_uri={uri}",
                f"hydra.sweep.dir={tmp_path}/multirun", "trainer.max_epochs=1", "trainer.enable_progress_bar=false",
                *overrides]
     env = {k: v for k, v in os.environ.items() if k not in ("MLFLOW_TRACKING_URI", "RAY_ADDRESS")}
@@ -171,7 +171,8 @@ def test_ray_multirun_logs_every_job_into_the_server(tracking_server, tmp_path, 
 
 def test_failing_job_fails_the_ray_multirun_once(tracking_server, tmp_path, akit_root, parse_cache):
     uri, _ = tracking_server
-    code, output = ray_multirun(tmp_path, akit_root, parse_cache, uri, "seed=-1", "logger.experiment_name=failing")
+    code, output = ray_multirun(tmp_path, akit_root, parse_cache, uri, "seed=-1",
+                                "logger.mlflow.experiment_name=failing")
     assert code != 0, output[-6000:]
     assert "seed=-1: expected a whole number" in output, output[-6000:]  # the job's error reaches the console
     assert "retries remaining" not in output, output[-6000:]  # max_retries: 0, the job is not started again

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pandas as pd
 import pytest
+from helpers import runs_in
 from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from mlflow.artifacts import download_artifacts
@@ -43,18 +44,11 @@ def test_window_ablation_sweeps_windows(compose_cfg):
     assert windows == {f"data.window={w}" for w in range(2, 21, 2)}
 
 
-def runs(uri):
-    """The jobs' runs of a store (a sweep's parent run, tag role=sweep, left out)."""
-    client = MlflowClient(uri)
-    found = client.search_runs([e.experiment_id for e in client.search_experiments()])
-    return client, [r for r in found if r.data.tags.get("role") != "sweep"]
-
-
 def test_tiny_multirun_lands_in_mlflow(run_cli, capsys):
     code, uri = run_cli("-m", "experiment=noise_resilient", "seeds=2", "hydra.sweeper.params.model='ls,deeponet'",
                         epochs=1)
     assert code == 0
-    client, found = runs(uri)
+    client, found = MlflowClient(uri), runs_in(uri, jobs_only=True)
     # One parent run per sweep, FINISHED, with the jobs as its children and their table as an artifact.
     [parent] = client.search_runs([found[0].info.experiment_id], "tags.role = 'sweep'")
     assert parent.info.status == "FINISHED" and parent.data.tags["study"] == "noise_resilient"
@@ -77,7 +71,7 @@ def test_parallel_runs_into_one_store_lose_nothing(run_cli, launcher, n):
     code, uri = run_cli("-m", f"hydra/launcher={launcher}", *extra, f"seed={','.join(map(str, range(n)))}",
                         epochs=1)
     assert code == 0
-    client, found = runs(uri)
+    client, found = MlflowClient(uri), runs_in(uri, jobs_only=True)
     assert sorted(r.data.tags["seed"] for r in found) == [str(i) for i in range(n)]
     for run in found:
         assert run.info.status == "FINISHED"

@@ -1,5 +1,5 @@
 # @package _global_
-# Paper Table 5, beam measurement recovery: IMU + partial beams (variant III) on split S1.
+# Paper Table 6, beam measurement recovery: IMU + partial beams (variant III) on split S1.
 # LS is undefined at epochs with fewer than three beams, so it has no row here; the Kalman filter (not in
 # the paper) serves any number of beams.
 #   python -m dvl_deeponet.run -m experiment=beam_recovery [seeds=5]

@@ -1,5 +1,5 @@
 # @package _global_
-# Paper Table 7, three-fold cross-validation of the noise-resilient scenario (variant I) on S1, S2, S3.
+# Paper Table 8, three-fold cross-validation of the noise-resilient scenario (variant I) on S1, S2, S3.
 # The Kalman filter (model=kf) is a row the paper does not have.
 #   python -m dvl_deeponet.run -m experiment=cross_validation [seeds=5]
 defaults:

@@ -1,5 +1,5 @@
 # @package _global_
-# Paper Table 4, DVL-only learning: four noisy beams, no IMU (variant II) on split S1.
+# Paper Table 5, DVL-only learning: four noisy beams, no IMU (variant II) on split S1.
 # The Kalman filter (model=kf) is a row the paper does not have.
 #   python -m dvl_deeponet.run -m experiment=dvl_only [seeds=5]
 defaults:

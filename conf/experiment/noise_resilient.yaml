@@ -1,5 +1,5 @@
 # @package _global_
-# Paper Table 3, noise-resilient estimation: IMU + noisy DVL (variant I) on split S1.
+# Paper Table 4, noise-resilient estimation: IMU + noisy DVL (variant I) on split S1.
 # The Kalman filter (model=kf) is a row the paper does not have.
 #   python -m dvl_deeponet.run -m experiment=noise_resilient [seeds=5]
 defaults:

@@ -1,6 +1,6 @@
-# BeamsNetV1 (Cohen & Klein 2022), the inertial + DVL baseline of Table 3: raw IMU window + current beams.
+# BeamsNetV1 (Cohen & Klein 2022), the inertial + DVL baseline of Table 4: raw IMU window + current beams.
 name: beamsnet_v1
-pretrained: null              # path to the authors' released weights (/work/shared/beamsnet/BeamsNetV1.pkl)
+pretrained: null              # path to the authors' released weights (e.g. ../shared/beamsnet/BeamsNetV1.pkl)
 frozen: false                 # true (with pretrained): score the released weights as they are, no training
 tags:
   pretrained: ${model.pretrained}

@@ -1,10 +1,10 @@
 # @package _global_
-# BeamsNetV2 (Cohen & Klein 2022), the DVL-only baseline of Table 4: 3 previous epochs' beams + current beams.
+# BeamsNetV2 (Cohen & Klein 2022), the DVL-only baseline of Table 5: 3 previous epochs' beams + current beams.
 # Global package: it also sets data.window=4 (3 past epochs + the current one); `data.window=` on the
 # command line still overrides it.
 model:
   name: beamsnet_v2
-  pretrained: null            # path to the authors' released weights (/work/shared/beamsnet/BeamsNetV2.pkl)
+  pretrained: null            # path to the authors' released weights (e.g. ../shared/beamsnet/BeamsNetV2.pkl)
   frozen: false               # true (with pretrained): score the released weights as they are, no training
   tags:
     pretrained: ${model.pretrained}

@@ -1,4 +1,4 @@
-# Vanilla-CNN (Tables 3-4): DeepONet's branch CNN and head on the same window, no trunk, no physics loss.
+# Vanilla-CNN (Tables 4-5): DeepONet's branch CNN and head on the same window, no trunk, no physics loss.
 name: cnn
 estimator:
   _target_: dvl_deeponet.models.cnn.VanillaCNN

@@ -10,7 +10,7 @@ estimator:
   trunk_hidden: [64, 128]     # trunk 1-64-128-128 (tanh), the last layer is z_t in R^p
   head_hidden: [128, 64]      # head 128-64-3 (SiLU)
 loss:
-  lambda_vel: 1.0             # eq. 8
+  lambda_vel: 1.0             # eq. 34
   lambda_ls: 0.1
 optimizer:
   _target_: torch.optim.AdamW

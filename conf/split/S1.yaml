@@ -1,4 +1,4 @@
-# Paper Table 6, split 1 (the primary split of Tables 3-5).
+# Paper Table 7, split 1 (the primary split of Tables 4-6).
 name: S1
 train: [1, 6, 7, 8, 9, 10, 11, 12, 13]
 val: [2, 3]

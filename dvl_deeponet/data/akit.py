@@ -84,7 +84,7 @@ class Trajectory:
         return self.dvl[:, 1:4]
 
     def imu_mean(self) -> np.ndarray:
-        """u_k: mean IMU sample over the DVL interval (t_{k-1}, t_k] (section 3.1), (N, 6)."""
+        """u_k: mean IMU sample over the DVL interval (t_{k-1}, t_k] (eq. 12), (N, 6)."""
         start, end = self._intervals()
         csum = np.concatenate([np.zeros((1, 6)), np.cumsum(self.imu[:, 1:], axis=0)])
         return (csum[end] - csum[start]) / (end - start)[:, None]

@@ -28,7 +28,7 @@ def epoch_inputs(
     outage_every: int = 2,
     outage_max_missing: int = 2,
 ) -> dict[str, np.ndarray]:
-    """Per-epoch sensor inputs of one trajectory: measured beams y^p = M y~ (eq. 12), mask, IMU, target."""
+    """Per-epoch sensor inputs of one trajectory: measured beams y^p = M y~ (eq. 8), mask, IMU, target."""
     v = traj.velocity
     y_full = noise(v @ H.T, rng)  # noise first, masks second: variants I/II/III share the same noise draw
     n = len(v)
@@ -45,7 +45,7 @@ def epoch_inputs(
 
 
 def branch_channels(inputs: dict[str, np.ndarray], use_imu: bool) -> np.ndarray:
-    """Branch input rows B_k = [y_k || u_k] (eq. 9), or y_k alone for the DVL-only variant."""
+    """Branch input rows B_k = [y_k || u_k] (eq. 15), or y_k alone for the DVL-only variant."""
     return np.concatenate([inputs["beams"], inputs["imu"]], axis=1) if use_imu else inputs["beams"]
 
 
@@ -73,7 +73,7 @@ class Normalizer:
         return (rows - self.branch_mean) / self.branch_std
 
     def tau(self, t: np.ndarray) -> np.ndarray:
-        """Normalized temporal coordinate tau_k = (t_k - mu_t) / sigma_t."""
+        """Normalized temporal coordinate tau_k = (t_k - mu_t) / sigma_t (eq. 18)."""
         return (t - self.tau_mean) / self.tau_std
 
     def state_dict(self) -> dict:
@@ -96,7 +96,7 @@ def window_inputs(x: dict[str, np.ndarray], norm: Normalizer, idx: np.ndarray, u
 def make_samples(
     inputs: dict[int, dict[str, np.ndarray]], norm: Normalizer, window: int, start: int, use_imu: bool
 ) -> Batch:
-    """Stack the windows of several trajectories into the tensors of the batch contract (DESIGN.md)."""
+    """Stack the windows of several trajectories into the tensors of the batch contract (docs/design.md)."""
     parts: dict[str, list[np.ndarray]] = {}
     for traj_id, x in inputs.items():
         idx = window_indices(len(x["t"]), window, start)
@@ -173,7 +173,7 @@ def input_settings(noise: dict | None, outage: dict | None) -> tuple[NoiseModel,
 
 
 class AkitDataModule(L.LightningDataModule):
-    """Windowed IMU/DVL tensors of one cross-validation split of A-KIT (paper section 4.1, Table 6)."""
+    """Windowed IMU/DVL tensors of one cross-validation split of A-KIT (paper section 4.1, Table 7)."""
 
     def __init__(
         self,

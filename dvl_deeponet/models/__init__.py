@@ -1,1 +1,1 @@
-"""Estimators: every one maps a batch (DESIGN.md batch contract) to velocity v_hat (B, 3)."""
+"""Estimators: every one maps a batch (the batch contract of docs/design.md) to velocity v_hat (B, 3)."""

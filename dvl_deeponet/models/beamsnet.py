@@ -1,7 +1,7 @@
 """BeamsNet baselines (Cohen & Klein, Eng. Appl. Artif. Intell. 114 (2022) 105216): V1 (IMU + DVL), V2 (DVL only).
 
-The layers follow the authors' released code (github.com/ansfl/BeamsNet, folder code/, commit 56c1962, see
-/work/shared/beamsnet/PROVENANCE.md), so their released state_dicts load with `pretrained=<file>`.
+The layers follow the authors' released code (github.com/ansfl/BeamsNet, folder code/, commit 56c1962; their
+PROVENANCE.md ships beside the weights), so their released state_dicts load with `pretrained=<file>`.
 """
 
 from __future__ import annotations
@@ -105,7 +105,7 @@ class BeamsNetV1(BeamsNet):
       outages of variant III the masked beams (zeros) would enter the last layer as measurements, and
       variant II has no IMU.
 
-    Released weights (`pretrained=<file>`, e.g. /work/shared/beamsnet/BeamsNetV1.pkl), key mapping
+    Released weights (`pretrained=<file>`, the authors' BeamsNetV1.pkl), key mapping
     released -> this module: `conv_layer.0.*` -> `imu_conv.*`, `ConvToFc.{0,2,4,6}.*` -> `imu_fc.{0,2,4,6}.*`,
     `FC_output.0.*` -> `output.*`; loaded strictly (all 12 tensors used, shapes checked).
     """
@@ -149,10 +149,10 @@ class BeamsNetV2(BeamsNet):
       window must be >= 4 (conf/model/beamsnet_v2.yaml sets data.window=4); a shorter one is a ConfigError.
     - Inputs are raw, un-normalized beams in m/s, as in BeamsNet (the released weights expect them; no
       statistics may be fitted inside the model). Initialisation as in the released code (kaiming_uniform_).
-    - Why variant II only: it is the paper's DVL-only baseline (Table 4); with the IMU (variant I) the
+    - Why variant II only: it is the paper's DVL-only baseline (Table 5); with the IMU (variant I) the
       baseline is model=beamsnet_v1, and under variant III's outages masked beams would enter as zeros.
 
-    Released weights (`pretrained=<file>`, e.g. /work/shared/beamsnet/BeamsNetV2.pkl), key mapping
+    Released weights (`pretrained=<file>`, the authors' BeamsNetV2.pkl), key mapping
     released -> this module: `conv_layer.0.*` -> `beam_conv.*`, `FC_ConvToFc.{0,2}.*` -> `beam_fc.{0,2}.*`,
     `FC_output.0.*` -> `output.*`; loaded strictly (all 8 tensors used, shapes checked).
     """

@@ -1,4 +1,4 @@
-"""Vanilla-CNN baseline (Tables 3-4): DVL-DeepONet's branch CNN and head, without the trunk."""
+"""Vanilla-CNN baseline (Tables 4-5): DVL-DeepONet's branch CNN and head, without the trunk."""
 
 from __future__ import annotations
 

@@ -39,7 +39,7 @@ class Branch(nn.Module):
 
 
 class DeepONet(Estimator):
-    """v_hat = H_theta_h(B_theta_b(B_k) * T_theta_t(tau_k)) (section 3.1), variants I, II and III.
+    """v_hat = H_theta_h(B_theta_b(B_k) * T_theta_t(tau_k)) (eq. 27), variants I, II and III.
 
     Trunk: MLP 1-64-128-128 with tanh (z_t in R^p, p = 128). Head (Table 2 "128-64-3"): p -> 128 -> 64
     with SiLU, then a linear layer to the three velocity components.

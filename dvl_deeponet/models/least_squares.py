@@ -23,7 +23,8 @@ class LeastSquares(Estimator):
         self.register_buffer("beam_matrix", beam_matrix(beam_angle_deg, azimuths_deg).float())
 
     def why_not(self, variant: str) -> str:
-        return "LS is undefined at epochs with fewer than three beams (eq. 13-14); use model=elc or model=kf"
+        return ("LS is undefined at epochs with fewer than three beams (rank(H_k^p) < 3, eq. 10); use model=elc "
+                "or model=kf")
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         v, _ = reduced_least_squares(batch["y"].double(), batch["mask"][:, -1], self.beam_matrix.double())

@@ -6,7 +6,7 @@
 #   ... hydra/launcher=ray hydra.launcher.ray.init.address=auto               # a cluster this machine is part of
 #   ... hydra/launcher=ray hydra.launcher.ray.init.address=ray://HEAD:10001   # Ray Client, from outside it
 # The nodes then need this package installed and the data under data.root. Point the runs at a tracking server
-# they all reach (`make server HOST=0.0.0.0`, then logger.tracking_uri=http://THIS_HOST:5000), not a SQLite file,
+# they all reach (`make server HOST=0.0.0.0`, then logger.mlflow.tracking_uri=http://THIS_HOST:5000), not a SQLite file,
 # and give hydra.sweep.dir an absolute path on a shared file system.
 #
 # Each job's output comes through prefixed with `(_run_job pid=...)`; RAY_DEDUP_LOGS=0 in the environment keeps

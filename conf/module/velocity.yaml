@@ -1,0 +1,10 @@
+# The LightningModule that trains, selects and tests every estimator (dvl_deeponet.module.VelocityModule):
+# loss lambda_vel L_vel + lambda_LS L_LS (eq. 34) with the model's weights and optimizer,
+# the beam matrix of the data's DVL geometry (eq. 1), test metrics per test trajectory of the split.
+_target_: dvl_deeponet.module.VelocityModule
+lambda_vel: ${oc.select:model.loss.lambda_vel,1.0}
+lambda_ls: ${oc.select:model.loss.lambda_ls,0.1}
+optimizer: ${oc.select:model.optimizer,null}   # null: a model-based estimator, nothing to optimize
+beam_angle_deg: ${data.beam_angle_deg}
+azimuths_deg: ${data.azimuths_deg}
+test_trajectories: ${split.test}

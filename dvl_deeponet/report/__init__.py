@@ -1,0 +1,14 @@
+"""Report: the MLflow runs of a study -> the paper's tables (4, 5, 6, 8) and figures (3-6), and `beyond`.
+
+    python -m dvl_deeponet.report study=noise_resilient      # or study=beyond, study=all, sweep=all, out_dir=...
+
+Tables are written as Markdown, CSV (full-precision numbers) and LaTeX under OUT_DIR/<study>/, figures
+beside them (the trajectory maps under OUT_DIR/figures/); everything is also logged as the artifacts
+of one MLflow run `report-<study>` (tag study=report) in the experiment `<experiment_name>-reports` of the same store.
+A study is one module of report/studies/ defining a Study (study.py); the paper's numbers are paper.csv,
+its setup paper_setup.yaml: a table flags the rows whose runs depart from it.
+"""
+
+from .command import main, report
+
+__all__ = ["main", "report"]

@@ -1,0 +1,76 @@
+"""Runs -> one row per estimator: mean, std and n of its metrics over seeds, its name, its Setup; text cells."""
+
+from __future__ import annotations
+
+import pandas as pd
+
+from .departures import describe
+
+NAMES = {
+    "ls": "Classical LS", "cnn": "Vanilla-CNN", "beamsnet_v1": "BeamsNetV1", "beamsnet_v2": "BeamsNetV2",
+    "elc-zero_sway": "ELC (zero sway)", "elc-last_velocity": "ELC (last velocity)", "missbeamnet": "MissBeamNet",
+    "kf": "Kalman filter", "deeponet-ls": "DeepONet on LS (residual)", "deeponet-kf": "DeepONet on KF (residual)",
+    "deeponet-kf-aug": "DeepONet on KF (residual), fresh noise",
+    "cnn-kf-aug": "Vanilla-CNN on KF (residual), fresh noise",
+}
+# Row order of the paper's tables (the Kalman filter, not in the paper, after LS); DVL-DeepONet last.
+ORDER = ["ls", "kf", "cnn", "beamsnet_v1", "beamsnet_v2", "elc-zero_sway", "elc-last_velocity", "missbeamnet",
+         "deeponet"]
+DIGITS = {"vrmse": 3, "vmae": 3, "r2": 3, "vaf": 1, "rmse_x": 3, "rmse_y": 3, "rmse_z": 3, "val_vrmse": 3}
+# Tags that make two runs of one model different estimators (besides model, variant, split, window).
+CONFIG_TAGS = ["pretrained", "frozen", "clip"]
+LS_UNDEFINED = ("fewer than three beams at outage epochs: rank(H_p) < 3, so the reduced LS of eq. 9-10 "
+                "has no unique solution")
+MEAN_STD_NOTE = ("Mean ± std over seeds (std 0 when n = 1: the model-based estimators have one run); "
+                 "'paper' columns: the published value, '--' where it has none.")
+
+
+def estimators(runs: pd.DataFrame) -> tuple[pd.DataFrame, list[str]]:
+    """The runs with plain column names (tags and test metrics unprefixed) and the keys of one estimator."""
+    keys = ["model", "variant", "split", "window"] + [k for k in CONFIG_TAGS if f"tags.{k}" in runs]
+    frame = runs.rename(columns=lambda c: c.removeprefix("tags.").removeprefix("metrics.test/"))
+    frame["window"] = frame["window"].astype(int)
+    return frame, keys
+
+
+def aggregate(runs: pd.DataFrame, metrics: list[str], named: bool = True, varies: tuple[str, ...] = ()) -> pd.DataFrame:
+    """Mean, std (over seeds, ddof 1; 0 for a single run), n and Setup of each metric per estimator.
+
+    named: the estimator's name says the window when one model ran at several (off where W is a column);
+    varies: the settings the study sweeps, which are no departure from the paper's setup there.
+    """
+    frame, keys = estimators(runs)
+    grouped = frame.groupby(keys, dropna=False)
+    table = grouped[metrics].mean().add_suffix("_mean").join(grouped[metrics].std().fillna(0.0).add_suffix("_std"))
+    table["n"] = grouped.size()
+    table["setup"] = [describe(group, varies) for _, group in grouped]  # groups come in the table's order
+    table = table.reset_index()
+    told_apart = [k for k in keys[1:] if k != "split" and (named or k != "window")]
+    table["estimator"] = [label(row, table, told_apart) for _, row in table.iterrows()]
+    rank = {m: i for i, m in enumerate(ORDER)}
+    table["_order"] = table["model"].map(lambda m: rank.get(m, len(ORDER) - 1.5))  # unknown ones before DeepONet
+    return table.sort_values(["split", "_order", "window"]).drop(columns="_order").reset_index(drop=True)
+
+
+def label(row: pd.Series, table: pd.DataFrame, keys: list[str]) -> str:
+    """The paper's name of an estimator, plus the keys that tell apart two rows of the same model."""
+    name = f"DVL-DeepONet-{row['variant']}" if row["model"] == "deeponet" else NAMES.get(row["model"], row["model"])
+    same = table[table["model"] == row["model"]]
+    differing = [k for k in keys if same[k].nunique(dropna=False) > 1]
+    return name + "".join(f" {k}={row[k]}" for k in differing)
+
+
+def mean_std(row: pd.Series, key: str) -> str:
+    """'mean ± std' over the seeds; the value alone for a single run, which has no spread to show."""
+    mean = f"{row[f'{key}_mean']:.{DIGITS[key]}f}"
+    return mean if row.get("n") == 1 else f"{mean} ± {row[f'{key}_std']:.{DIGITS[key]}f}"
+
+
+def number(value, digits: int) -> str:
+    """A value rounded to digits, '--' where there is none."""
+    return "--" if value is None or pd.isna(value) else f"{value:.{digits}f}"
+
+
+def seeds_text(n: pd.Series) -> str:
+    """How many seeds: one number, or the range over the rows."""
+    return str(n.min()) if n.min() == n.max() else f"{n.min()}-{n.max()}"

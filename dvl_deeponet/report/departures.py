@@ -1,0 +1,78 @@
+"""Where runs depart from the paper's setup (paper_setup.yaml): every table's Setup column and its warning."""
+
+from __future__ import annotations
+
+import pandas as pd
+
+from .paper import setup
+from .runs import trained
+
+PAPER = "paper"  # the Setup cell of a row whose runs used the paper's setup
+
+
+def describe(runs: pd.DataFrame, varies: tuple[str, ...] = ()) -> str:
+    """The Setup cell of one estimator's runs: 'paper', or e.g. '3 epochs (paper 100); 2 seeds (protocol 5)'."""
+    spec = setup()
+    learned = bool(trained(runs).any())
+    present = {"models": set(runs.get("model", ())), "variants": set(runs.get("variant", ()))}
+    flags = []
+    for name, setting in spec["settings"].items():
+        if (name in varies or (setting.get("learned") and not learned)
+                or any(key in setting and not present[key] & set(setting[key]) for key in present)):
+            continue
+        column = f"params.{setting['param']}"
+        if column not in runs:  # logged before the setting existed: nothing to compare
+            continue
+        # Runs logged params as text: compare numbers, show them as logged.
+        values = sorted({v for v in runs[column].dropna() if as_number(v) != setting["paper"]}, key=as_number)
+        if values:
+            shown = ", ".join(values)
+            value = count(shown, setting["unit"]) if "unit" in setting else f"{setting['name']} = {shown}"
+            flags.append(f"{value} (paper {setting['paper']})")
+    if learned:
+        seeds = runs["seed"].nunique() if "seed" in runs else len(runs)
+        if seeds < spec["seeds"]:
+            flags.append(f"{count(str(seeds), 'seed')} (protocol {spec['seeds']})")
+        stopping = f"params.{spec['early_stopping']}"
+        if stopping in runs and runs[stopping].notna().any():
+            flags.append("early stopping")
+    return "; ".join(flags) or PAPER
+
+
+def as_number(text: str) -> float:
+    """A logged param as a number (infinite for one that is none, e.g. 'None')."""
+    try:
+        return float(text)
+    except ValueError:
+        return float("inf")
+
+
+def count(values: str, unit: str) -> str:
+    """'1 epoch', '3 epochs', '1, 3 epochs'."""
+    return f"{values} {unit}" if values == "1" else f"{values} {unit}s"
+
+
+def departures(setups: pd.Series) -> list[str]:
+    """Every departure among a table's Setup cells, once each, in the rows' order."""
+    return list(dict.fromkeys(f for cell in setups.dropna() if cell and cell != PAPER for f in cell.split("; ")))
+
+
+def warning(flags: list[str]) -> str:
+    """The line above a table whose rows depart from the paper's setup."""
+    return (f"**Not the paper's setup:** {'; '.join(flags)} (Setup column): these runs do not repeat the "
+            "paper's experiment, so their numbers do not test the paper's.")
+
+
+def note() -> str:
+    """What the Setup column says, from paper_setup.yaml."""
+    spec = setup()
+    settings = [f"{s.get('name') or s['unit'] + 's'} {s['paper']}"
+                + "".join(f" (only {', '.join(s[k])})" for k in ("models", "variants") if k in s)
+                for s in spec["settings"].values()]
+    return (f"Setup: '{PAPER}' where the runs follow the paper's setup ({', '.join(settings)}) and this framework's "
+            f"protocol of {spec['seeds']} seeds per learned estimator, not stopped early; else how they depart.")
+
+
+def cell(setup_text) -> str:
+    """A Setup text cell: '--' for a row without runs."""
+    return setup_text if isinstance(setup_text, str) and setup_text else "--"

@@ -1,0 +1,91 @@
+"""Seed ensembles: the mean of the members' logged predictions, scored with the same VRMSE as one run."""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Callable
+
+import numpy as np
+import pandas as pd
+import torch
+from omegaconf import DictConfig
+
+from ..metrics import VRMSE
+from ..predictions import PRED, TRUE
+from .aggregate import estimators, seeds_text
+from .departures import describe
+from .runs import logged_predictions
+
+
+def ensemble_vrmse(members: dict[str, pd.DataFrame], subset: str = "test") -> tuple[float, str]:
+    """VRMSE of the members' mean v_pred per (trajectory, t); (nan, why) unless every member holds the same rows."""
+    keys = ["trajectory", "t", *TRUE]
+    frames = [f.sort_values(["trajectory", "t"]).reset_index(drop=True) for f in members.values()]
+    first = frames[0]
+    if first.duplicated(["trajectory", "t"]).any():
+        return np.nan, f"a (trajectory, t) appears twice in the {subset} predictions"
+    for seed, frame in zip(list(members)[1:], frames[1:], strict=True):
+        if not frame[keys].equals(first[keys]):
+            return np.nan, (f"seed {seed} has other {subset} rows (trajectory, t, v_true) than seed "
+                            f"{list(members)[0]}: not the same {subset} epochs")
+    mean = np.mean([f[PRED].to_numpy(dtype=np.float64) for f in frames], axis=0)
+    metric = VRMSE()
+    metric.update(torch.tensor(mean), torch.tensor(first[TRUE].to_numpy(dtype=np.float64)))
+    return float(metric.compute()), ""
+
+
+def member_predictions(members: pd.DataFrame, subset: str, logged: str, name: str, tmp: str,
+                       cfg: DictConfig) -> tuple[dict[int, pd.DataFrame], list[str]]:
+    """Each member's `<subset>_predictions.csv` (test or val) by seed, checked against the metric the run logged."""
+    predictions, notes = {}, []
+    for run_id, seed, value in zip(members["run_id"], members["seed"], members[logged], strict=True):
+        frame = logged_predictions(run_id, subset, tmp, cfg)
+        if frame is None:
+            notes.append(f"{name} seed {seed}: no {subset}_predictions.csv, left out of the {subset} ensemble.")
+            continue
+        predictions[seed] = frame
+        alone, _ = ensemble_vrmse({seed: predictions[seed]}, subset)
+        if not np.isclose(alone, value, rtol=1e-5, atol=1e-7):
+            notes.append(f"{name} seed {seed}: its {subset} predictions give VRMSE {alone:.6f}, the run logged "
+                         f"{value:.6f}.")
+    return predictions, notes
+
+
+def ensemble_rows(runs: pd.DataFrame, name_of: Callable[[pd.Series], str], cfg: DictConfig,
+                  varies: tuple[str, ...] = ()) -> tuple[pd.DataFrame, list[str]]:
+    """A seed ensemble per estimator with >= 2 seeds, scored on test and, where its members logged them, validation.
+
+    name_of: an estimator's name from its keys; returns the rows and notes on what was left out.
+    """
+    frame, keys = estimators(runs)
+    rows, notes = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for group, members in frame.groupby(keys, dropna=False, sort=False):
+            if len(members) < 2:
+                continue
+            row = pd.Series(dict(zip(keys, group, strict=True)))
+            name = f"{name_of(row)} {row['split']}"
+            scores = {}
+            for subset, logged in (("test", "vrmse"), ("val", "val_vrmse")):
+                predictions, missing = member_predictions(members, subset, logged, name, tmp, cfg)
+                notes += missing
+                if subset == "test":
+                    seeds = sorted(predictions)
+                elif sorted(predictions) != seeds:
+                    continue  # validation predictions of other members than on test: no validation score
+                value, why = ensemble_vrmse(predictions, subset) if len(predictions) >= 2 else (np.nan, "")
+                if why:
+                    notes.append(f"{name}: no {subset} ensemble, {why}.")
+                scores[subset] = value
+            if np.isnan(scores["test"]):
+                continue
+            rows.append({**row, "base": name_of(row), "kind": "ensemble", "n": len(seeds),
+                         "vrmse_mean": scores["test"], "val_vrmse_mean": scores.get("val", np.nan),
+                         "setup": describe(members, varies),
+                         "note": f"mean v_pred of seeds {', '.join(map(str, seeds))}"})
+    ensembles = pd.DataFrame(rows)
+    if len(ensembles):  # one row per scenario and estimator: N as one number or a range over the splits
+        size = ensembles.groupby(["variant", "base"])["n"].transform(lambda n: seeds_text(n))
+        ensembles["estimator"] = ensembles["base"] + " ensemble (" + size + ")"
+        ensembles = ensembles.drop(columns="base")
+    return ensembles, notes

@@ -1,0 +1,55 @@
+"""Reading a study's runs from MLflow: the runs of its sweep, their kept validation score, their predictions."""
+
+from __future__ import annotations
+
+import mlflow
+import numpy as np
+import pandas as pd
+from mlflow.exceptions import MlflowException
+from mlflow.tracking import MlflowClient
+from omegaconf import DictConfig
+
+
+def find_runs(study: str, cfg: DictConfig) -> pd.DataFrame:
+    """The FINISHED runs of `study` (tag study=<study>) in the selected sweep, one row per run."""
+    runs = mlflow.search_runs(experiment_names=[cfg.experiment_name], max_results=50000,
+                              filter_string=f"tags.study = '{study}' and attributes.status = 'FINISHED'")
+    if "tags.role" in runs:  # a sweep's parent run holds no estimator: its jobs are the rows
+        runs = runs[runs["tags.role"].isna()]
+    if runs.empty:
+        return runs
+    runs["tags.sweep_id"] = runs.get("tags.sweep_id", pd.Series("", index=runs.index)).fillna("")
+    if cfg.sweep == "latest":
+        # Newest sweep by its last run; single runs (no sweep) count only when there is no sweep at all.
+        swept = runs[runs["tags.sweep_id"] != ""] if (runs["tags.sweep_id"] != "").any() else runs
+        newest = swept.groupby("tags.sweep_id")["start_time"].max().idxmax()
+        return runs[runs["tags.sweep_id"] == newest]
+    if cfg.sweep == "all":
+        return runs
+    return runs[runs["tags.sweep_id"] == str(cfg.sweep)]
+
+
+def trained(runs: pd.DataFrame) -> pd.Series:
+    """Whether each run trained (it logged a training loss): a model-based estimator has nothing to train."""
+    return runs["metrics.train/loss"].notna() if "metrics.train/loss" in runs else pd.Series(False, runs.index)
+
+
+def validation_minimum(runs: pd.DataFrame, cfg: DictConfig) -> pd.Series:
+    """val/vrmse_best of each run (the kept checkpoint's score); for runs logged before it, their least val/vrmse."""
+    logged = runs.get("metrics.val/vrmse_best", pd.Series(np.nan, index=runs.index))
+    client = MlflowClient(cfg.tracking_uri)
+    # A resumed run carries its best from before the resume in val/vrmse_best, not in its val/vrmse history.
+    values = [best if np.isfinite(best) else
+              min((m.value for m in client.get_metric_history(run_id, "val/vrmse")), default=np.nan)
+              for run_id, best in zip(runs["run_id"], logged.astype(float), strict=True)]
+    return pd.Series(values, index=runs.index, dtype=float)
+
+
+def logged_predictions(run_id: str, subset: str, tmp: str, cfg: DictConfig) -> pd.DataFrame | None:
+    """A run's `<subset>_predictions.csv` (test or val) read from MLflow; None if the run has none."""
+    try:
+        local = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=f"{subset}_predictions.csv",
+                                                    dst_path=f"{tmp}/{subset}/{run_id}", tracking_uri=cfg.tracking_uri)
+    except (OSError, MlflowException):
+        return None
+    return pd.read_csv(local)

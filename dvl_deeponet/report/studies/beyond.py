@@ -1,0 +1,257 @@
+"""Beyond the paper: every estimator per scenario and split against least squares, seed ensembles, the targets."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+from omegaconf import DictConfig
+
+from ...plots import plt
+from ..aggregate import CONFIG_TAGS, LS_UNDEFINED, NAMES, aggregate, label, mean_std, number
+from ..departures import PAPER, cell, departures
+from ..ensemble import ensemble_rows
+from ..runs import trained, validation_minimum
+from ..study import Study, Tables
+
+ORDER = ["ls", "kf", "deeponet", "deeponet-ls", "deeponet-kf", "deeponet-kf-aug", "cnn-kf-aug"]
+SCENARIOS = ["I", "II", "III"]
+SPLITS = ["S1", "S2", "S3"]
+# The issue's targets per scenario: the test VRMSE against the LS of the same variant and split, or in m/s
+# where LS is undefined (variant III).
+TARGETS = {"I": ("ratio", 0.55), "II": ("ratio", 0.60), "III": ("vrmse", 0.085)}
+NEEDS_LS = {"ls": LS_UNDEFINED, "deeponet-ls": f"a residual on LS, which is undefined here: {LS_UNDEFINED}"}
+
+
+def beyond_label(row: pd.Series, table: pd.DataFrame) -> str:
+    """label() told apart within the row's scenario only: the variant is a column of its own here."""
+    keys = [k for k in ["window", *CONFIG_TAGS] if k in table]
+    return label(row, table[table["variant"] == row["variant"]], keys)
+
+
+def beyond_table(runs: pd.DataFrame, cfg: DictConfig) -> tuple[pd.DataFrame, list[str]]:
+    """Per scenario, estimator and split: test and validation VRMSE over seeds, seed ensembles, the ratio to the LS
+    of the same variant and split, and whether the issue's target is met. Returns the rows and notes."""
+    runs = runs.assign(val_vrmse=validation_minimum(runs, cfg))
+    table = aggregate(runs, ["vrmse", "val_vrmse"])
+    table["estimator"] = [beyond_label(row, table) for _, row in table.iterrows()]
+    table["kind"] = "seeds"
+    ensembles, notes = ensemble_rows(runs[trained(runs)], lambda row: beyond_label(row, table), cfg)
+    undefined = [{"model": model, "variant": "III", "split": split, "estimator": NAMES[model], "kind": "seeds",
+                  "n": 0, "note": f"undefined: {why}"}
+                 for split in sorted(set(table.loc[table["variant"] == "III", "split"]))
+                 for model, why in NEEDS_LS.items()
+                 if (model == "ls" or (table["model"] == model).any())
+                 and not ((table["model"] == model) & (table["variant"] == "III") & (table["split"] == split)).any()]
+    table = pd.concat([table, ensembles, pd.DataFrame(undefined)], ignore_index=True)
+    table["note"] = table["note"].fillna("") if "note" in table else ""
+    ls = table[(table["model"] == "ls") & (table["kind"] == "seeds")].dropna(subset=["vrmse_mean"])
+    ls = ls.set_index(["variant", "split"])["vrmse_mean"]
+    reference = pd.Series([ls.get((v, s), np.nan) for v, s in zip(table["variant"], table["split"], strict=True)])
+    table["ratio_ls"] = np.where(table["variant"] == "III", np.nan, table["vrmse_mean"] / reference)
+    kind = table["variant"].map(lambda v: TARGETS.get(v, (None, np.nan))[0])
+    threshold = table["variant"].map(lambda v: TARGETS.get(v, (None, np.nan))[1])
+    value = table["ratio_ls"].where(kind == "ratio", table["vrmse_mean"])
+    table["target"] = [target_text(v, ascii=True) for v in table["variant"]]
+    table["target_met"] = pd.Series(value <= threshold, dtype="boolean").mask(value.isna() | threshold.isna())
+    rank = {m: i for i, m in enumerate(ORDER)}
+    order = pd.DataFrame({"v": table["variant"].map(lambda v: SCENARIOS.index(v) if v in SCENARIOS else 9),
+                          "m": table["model"].map(lambda m: rank.get(m, len(ORDER))),
+                          "k": table["kind"] == "ensemble", "e": table["estimator"], "s": table["split"]})
+    table = table.loc[order.sort_values(["v", "m", "e", "k", "s"], kind="stable").index].reset_index(drop=True)
+    return table, notes
+
+
+def target_text(variant: str, ascii: bool = False) -> str:
+    """The issue's target of a scenario, e.g. '≤ 0.55 × LS' (ascii: '<= 0.55 x LS'), '' where it sets none."""
+    if variant not in TARGETS:
+        return ""
+    kind, value = TARGETS[variant]
+    text = f"≤ {value:.2f} × LS" if kind == "ratio" else f"≤ {value:.3f} m/s"
+    return text.replace("≤", "<=").replace("×", "x") if ascii else text
+
+
+def beyond_splits(table: pd.DataFrame) -> list[str]:
+    """The splits of the table: S1-S3 first, any other after."""
+    present = set(table["split"])
+    return [s for s in SPLITS if s in present] + sorted(present - set(SPLITS))
+
+
+def beyond_rows(table: pd.DataFrame):
+    """(variant, estimator, its rows indexed by split, undefined) in the table's order."""
+    for (variant, estimator), rows in table.groupby(["variant", "estimator"], sort=False):
+        yield variant, estimator, rows.set_index("split"), rows["note"].str.startswith("undefined").all()
+
+
+def beyond_display(table: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The test table (VRMSE and ratio to LS per split, target) and the validation table, as text cells."""
+    splits = beyond_splits(table)
+    test, validation = [], []
+    for variant, estimator, rows, undefined in beyond_rows(table):
+        cells = {"Scenario": variant, "Estimator": estimator}
+        for split in splits:
+            row = rows.loc[split] if split in rows.index else None
+            if undefined:
+                cells[f"{split} test VRMSE"] = cells[f"{split} ÷ LS"] = "undefined"
+                continue
+            if row is None:
+                cells[f"{split} test VRMSE"] = cells[f"{split} ÷ LS"] = "--"
+                continue
+            if row["kind"] == "ensemble":
+                cells[f"{split} test VRMSE"] = ensemble_cell(row, "vrmse")
+            else:
+                cells[f"{split} test VRMSE"] = f"{mean_std(row, 'vrmse')} ({int(row['n'])})"
+            cells[f"{split} ÷ LS"] = ("undefined (no LS)" if variant == "III" else
+                                      "1 (reference)" if row["model"] == "ls" else number(row["ratio_ls"], 2))
+        cells[f"Target {target_text(variant) or '--'}"] = verdict(rows, splits, undefined)
+        cells["Setup"] = setup_over_splits(rows)
+        test.append(cells)
+        cells = {"Scenario": variant, "Estimator": estimator}
+        for split in splits:
+            row = rows.loc[split] if split in rows.index else None
+            cells[f"{split} val VRMSE"] = (
+                "undefined" if undefined else "--" if row is None or pd.isna(row["val_vrmse_mean"]) else
+                ensemble_cell(row, "val_vrmse") if row["kind"] == "ensemble" else
+                f"{mean_std(row, 'val_vrmse')} ({int(row['n'])})")
+        cells["Mean over splits"] = number(validation_score(rows, splits), 3)
+        validation.append(cells)
+    # The target column's name differs per scenario: one column, its cells say the target.
+    test = pd.DataFrame(test)
+    target_columns = [c for c in test if c.startswith("Target ")]
+    test["Target met on every split"] = [
+        next((row[c] if row[c] in ("undefined", "--") else f"{row[c]} ({c.removeprefix('Target ')})"
+              for c in target_columns if pd.notna(row[c])), "--")
+        for _, row in test.iterrows()]
+    test["Setup"] = test.pop("Setup")  # last, as in every table
+    return test.drop(columns=target_columns), pd.DataFrame(validation)
+
+
+def setup_over_splits(rows: pd.DataFrame) -> str:
+    """One estimator's Setup over its splits: every departure of any split, 'paper' if none, '--' without runs."""
+    cells = rows["setup"].dropna() if "setup" in rows else pd.Series(dtype=object)
+    cells = cells[cells != ""]
+    return ("; ".join(departures(cells)) or PAPER) if len(cells) else cell(None)
+
+
+def ensemble_cell(row: pd.Series, key: str) -> str:
+    """An ensemble's VRMSE: one value, no spread."""
+    return f"{row[f'{key}_mean']:.3f} (ensemble of {int(row['n'])})"
+
+
+def verdict(rows: pd.DataFrame, splits: list[str], undefined: bool) -> str:
+    """'yes', 'no: S2, S3' (the splits that miss it) or 'undefined' for one estimator of one scenario."""
+    if undefined:
+        return "undefined"
+    met = {s: rows.loc[s, "target_met"] for s in splits if s in rows.index}
+    met = {s: None if pd.isna(m) else bool(m) for s, m in met.items()}
+    if not any(m is not None for m in met.values()):
+        return "--"
+    missing = [s for s in splits if met.get(s) is None]
+    failed = [s for s in splits if met.get(s) is False]
+    if not missing and not failed:
+        return "yes"
+    return "no: " + ", ".join([*failed, *(f"{s} not scored" for s in missing)])
+
+
+def validation_score(rows: pd.DataFrame, splits: list[str]) -> float:
+    """Mean over the splits of the mean validation VRMSE; nan unless every split has one."""
+    if "val_vrmse_mean" not in rows or not set(splits) <= set(rows.index):
+        return np.nan
+    values = rows.loc[splits, "val_vrmse_mean"]
+    return np.nan if values.isna().any() else float(values.mean())
+
+
+def beyond_notes(table: pd.DataFrame) -> list[str]:
+    """Definitions, then per scenario who meets the issue's target and which estimator validation picks."""
+    splits = beyond_splits(table)
+    notes = [
+        "Test VRMSE (m/s): mean ± std over seeds (n runs; std 0 when n = 1: LS and the Kalman filter are "
+        "model-based and run once, seed 0). ÷ LS = mean test VRMSE / test VRMSE of least squares of the same "
+        "variant and split. Under variant III least squares is undefined (" + LS_UNDEFINED + "), so there is "
+        "no ratio and the absolute VRMSE is what counts.",
+        "Ensemble (N): for every learned estimator with >= 2 seeds, the mean of the N members' v_pred per "
+        "(trajectory, t) on identical rows (same trajectory, t, v_true in every member), scored with the "
+        "same VRMSE (sqrt of the mean squared vector-error norm), on test and on validation (each member's "
+        "kept checkpoint). One value per split: no std.",
+        "Validation VRMSE (m/s): val/vrmse at the checkpoint each learned run kept (the minimum over its "
+        "epochs), the single value of a model-based run (the Kalman filter tunes its process noise on "
+        "these same validation trajectories) and an ensemble's from its members' validation predictions. "
+        "Model selection uses only these numbers.",
+    ]
+    if splits != SPLITS:
+        notes.append(f"These runs cover {', '.join(splits)}: 'every split' means these, not S1, S2, S3.")
+    for variant in [v for v in SCENARIOS if v in set(table["variant"])]:
+        scored = [(estimator, rows) for v, estimator, rows, undefined in beyond_rows(table)
+                  if v == variant and not undefined]
+        meeting = [e for e, rows in scored if verdict(rows, splits, False) == "yes"]
+        line = (f"Scenario {variant}, target {target_text(variant)} on every split: "
+                + (f"met by {', '.join(meeting)}." if meeting else "met by no estimator."))
+        candidates = {e: validation_score(rows, splits) for e, rows in scored}
+        candidates = {e: v for e, v in candidates.items() if pd.notna(v)}
+        if candidates:
+            best = min(candidates, key=candidates.get)
+            rows = dict(scored)[best]
+            tests = "; ".join(
+                f"{s} {rows.loc[s, 'vrmse_mean']:.3f}"
+                + ("" if variant == "III" or pd.isna(rows.loc[s, "ratio_ls"]) else
+                   f" ({rows.loc[s, 'ratio_ls']:.2f} × LS)") for s in splits)
+            line += (f" Chosen on validation: {best} (mean validation VRMSE over the splits "
+                     f"{candidates[best]:.3f}); its test VRMSE: {tests}; target met on every split: "
+                     f"{verdict(rows, splits, False)}.")
+        notes.append(line)
+    notes.append("Reading the rows that meet a target off the test columns checks the issue's targets; it is "
+                 "not model selection: picking the best row after seeing the test numbers fits the test set. "
+                 "The estimator 'chosen on validation' is the honest pick, made from validation numbers alone.")
+    return notes
+
+
+def beyond_figure(table: pd.DataFrame) -> plt.Figure:
+    """Test VRMSE per split and estimator (ensembles hollow), one panel per scenario, LS and the issue's target."""
+    splits = beyond_splits(table)
+    variants = [v for v in SCENARIOS if v in set(table["variant"])]
+    x = np.arange(len(splits))
+    fig, axes = plt.subplots(1, len(variants), figsize=(5.4 * len(variants), 5.2), layout="constrained",
+                             squeeze=False)
+    colours = {m: f"C{i}" for i, m in enumerate(dict.fromkeys([*ORDER, *table["model"]]))}
+    for ax, variant in zip(axes[0], variants, strict=True):
+        shown = [(e, rows) for v, e, rows, undefined in beyond_rows(table)
+                 if v == variant and not undefined and not (rows["model"] == "ls").all()]
+        width = 0.8 / max(len(shown), 1)
+        for i, (estimator, rows) in enumerate(shown):
+            rows = rows.reindex(splits)
+            ensemble = (rows["kind"] == "ensemble").any()
+            model = rows["model"].dropna().iloc[0]
+            ax.errorbar(x - 0.4 + width * (i + 0.5), rows["vrmse_mean"],
+                        yerr=None if ensemble else rows["vrmse_std"], fmt="D" if ensemble else "o",
+                        mfc="none" if ensemble else colours[model], color=colours[model], capsize=3, ms=6,
+                        label=estimator)
+        ls = table[(table["variant"] == variant) & (table["model"] == "ls") & (table["kind"] == "seeds")]
+        ls = ls.dropna(subset=["vrmse_mean"]).set_index("split")["vrmse_mean"].reindex(splits)
+        kind, threshold = TARGETS.get(variant, (None, np.nan))
+        if ls.notna().any():
+            ax.hlines(ls, x - 0.45, x + 0.45, colors="k", linestyles="--", label=f"{NAMES['ls']} (reference)")
+        if kind == "ratio" and ls.notna().any():
+            ax.hlines(ls * threshold, x - 0.45, x + 0.45, colors="C3", linestyles=":",
+                      label=f"target {target_text(variant)}")
+        elif kind == "vrmse":
+            ax.axhline(threshold, color="C3", ls=":", label=f"target {target_text(variant)}")
+        if variant == "III" or ls.isna().all():
+            ax.text(0.02, 0.98, "LS undefined (rank(H_p) < 3 at outages)" if variant == "III" else "no LS runs",
+                    transform=ax.transAxes, va="top", fontsize="small")
+        ax.set(xticks=x, xticklabels=splits, xlabel="split", ylabel="test VRMSE [m/s]", title=f"Scenario {variant}")
+        ax.set_ylim(bottom=0)
+        ax.grid(alpha=0.3, axis="y")
+        ax.legend(fontsize="x-small", loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2)
+    fig.suptitle("Beyond the paper: test VRMSE per split (mean ± std over seeds; hollow: seed ensemble)")
+    return fig
+
+
+def build(runs: pd.DataFrame, cfg: DictConfig) -> Tables:
+    """The test and validation tables, the notes on targets and the validation pick, and the figure."""
+    numbers, problems = beyond_table(runs, cfg)
+    cells, validation = beyond_display(numbers)
+    return Tables(numbers, cells, [*beyond_notes(numbers), *problems], {"fig_beyond.png": beyond_figure(numbers)},
+                  [("Validation VRMSE per split (model selection uses these only)", validation)])
+
+
+BEYOND = Study("beyond", "Beyond the paper: test VRMSE of every estimator per scenario and split, against least "
+               "squares", build, order=100)

@@ -1,0 +1,28 @@
+"""Helpers the tests share: the runs of a store, and what a clean failure of the entry point looks like."""
+
+from __future__ import annotations
+
+from mlflow.tracking import MlflowClient
+
+
+def runs_in(uri: str, filter_string: str = "", jobs_only: bool = False) -> list:
+    """Every run of every experiment of the store, oldest first; jobs_only: without sweeps' parent runs."""
+    client = MlflowClient(uri)
+    found = client.search_runs([e.experiment_id for e in client.search_experiments()], filter_string=filter_string,
+                               order_by=["attributes.start_time ASC"], max_results=50000)
+    return [r for r in found if not jobs_only or r.data.tags.get("role") != "sweep"]
+
+
+def only_run(uri: str):
+    """The one run of the store (fails if there are none or several)."""
+    [run] = runs_in(uri)
+    return run
+
+
+def assert_clean_failure(code: int, uri: str, capsys, message: str) -> None:
+    """Exit 2 with one `error: <message>` line on stderr, no traceback, and no MLflow run left behind."""
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert f"error: {message}" in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert runs_in(uri) == []
