@@ -2,7 +2,7 @@
 PYTHON ?= python
 ARGS ?=
 
-.PHONY: help install test lint train ls ui study report reproduce bench server
+.PHONY: help install test lint train ls ui study report reproduce loto bench server
 STUDIES := noise_resilient dvl_only beam_recovery window_ablation cross_validation
 LAUNCHER ?= hydra/launcher=joblib
 # make server: where it listens (e.g. make server PORT=5001, or HOST=0.0.0.0 for runs on other machines) and where
@@ -47,6 +47,11 @@ report:  ## the paper's tables and figures from the MLflow runs (ARGS="study=noi
 reproduce:  ## every study of the paper (5 seeds), then the report
 	@for s in $(STUDIES); do $(PYTHON) -m dvl_deeponet.run -m experiment=$$s $(LAUNCHER) $(ARGS) || exit 1; done
 	$(PYTHON) -m dvl_deeponet.report study=all
+
+# Not in reproduce's STUDIES: 13 folds x 5 estimators x 5 seeds, 221 runs, about an hour on 2 cores (experiments/README.md).
+loto:  ## leave-one-trajectory-out (13 folds, variant I; ARGS="variant=I,II,III"), then its report
+	$(PYTHON) -m dvl_deeponet.run -m experiment=loto $(LAUNCHER) $(ARGS)
+	$(PYTHON) -m dvl_deeponet.report study=loto
 
 bench:  ## framework overhead against a plain PyTorch loop
 	$(PYTHON) experiments/bench_overhead.py

@@ -58,12 +58,22 @@ def tune_on_validation(cfg: DictConfig, estimator: Estimator, datamodule) -> Non
             cfg.model[key].update(chosen)  # the logged config.yaml rebuilds the tuned estimator
 
 
+def record_alignment(cfg: DictConfig, datamodule) -> None:
+    """The IMU alignment the data module fitted on the training trajectories, into `cfg` (the logged config.yaml
+    then rebuilds the same inputs)."""
+    fitted = getattr(datamodule, "attitude", None)
+    if fitted is not None and fitted.rotation is not None and "attitude" in cfg.data:
+        with open_dict(cfg):
+            cfg.data.attitude.rotation, cfg.data.attitude.bias = fitted.rotation, fitted.bias
+
+
 def build(cfg: DictConfig) -> tuple[L.LightningDataModule, VelocityModule]:
     """Data module (set up) and module of a run; every config and data error surfaces here, before MLflow."""
     datamodule = instantiate_checked(cfg.data, "data", seed=cfg.seed, _convert_="all")  # the seed orders the batches
     estimator = build_estimator(cfg)
     estimator.check_variant(cfg.variant.name)
     datamodule.setup()
+    record_alignment(cfg, datamodule)
     tune_on_validation(cfg, estimator, datamodule)
     module = instantiate_checked(cfg.module, "module", estimator=estimator, _convert_="all")  # conf/module/
     return datamodule, module

@@ -154,6 +154,7 @@ def run_onnx(session, inputs: dict[str, np.ndarray]) -> np.ndarray:
 
 def export(trained: TrainedEstimator, folder: str | Path, formats=FORMATS) -> dict[str, Path]:
     """Write TorchScript and/or ONNX of `trained` and signature.json into folder; each is checked against eager."""
+    trained.check_recorded_imu("export")
     unknown = set(formats) - set(FORMATS)
     if unknown:
         raise ConfigError(f"formats={sorted(unknown)}: expected some of {', '.join(FORMATS)}")

@@ -30,7 +30,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from .build import build_estimator  # the run's own construction (residual form included)
 from .checks import check_targets, load_checkpoint
 from .data.akit import IMU_RAW_SAMPLES, Trajectory
-from .data.datamodule import Batch, Normalizer, epoch_inputs, input_settings, window_inputs
+from .data.datamodule import Batch, Normalizer, attitude_setting, epoch_inputs, input_settings, window_inputs
 from .errors import ConfigError
 from .models.base import Estimator
 from .models.ensemble import SeedEnsemble
@@ -133,6 +133,7 @@ class TrainedEstimator:
         self.partial_beams = bool(data.partial_beams)
         self.H = beam_matrix(data.beam_angle_deg, list(data.azimuths_deg)).numpy()
         # resample_train is training-only: the inputs of validation, test and inference never change.
+        self.attitude = attitude_setting(OmegaConf.to_container(data.attitude) if data.get("attitude") else None)
         self.noise, self.noise_seed, _, self.outage = input_settings(
             OmegaConf.to_container(data.noise, resolve=True),
             OmegaConf.to_container(data.outage) if data.get("outage") else None)
@@ -251,7 +252,7 @@ class TrainedEstimator:
         """Sensor inputs of every epoch (beams, mask, IMU mean, raw IMU), seeded by (noise seed, traj.id)."""
         rng = trajectory_rng(self.noise_seed, traj.id)
         return epoch_inputs(traj, self.H, self.noise, rng, self.partial_beams,
-                            self.outage["every"], self.outage["max_missing"])
+                            self.outage["every"], self.outage["max_missing"], self.attitude)
 
     def batch(self, inputs: dict[str, np.ndarray], rows: slice | None = None) -> Batch:
         """The batch contract for epochs `rows` of one trajectory, windows padded with epoch 0 (as make_samples)."""
@@ -268,6 +269,13 @@ class TrainedEstimator:
 
     # --- the model-input table: what the MLflow model (mlflow_model.py) is fed --------------------------
 
+    def check_recorded_imu(self, what: str) -> None:
+        """Stop where the IMU arrives as recorded (tables, streams, exports) but the run compensated it."""
+        if self.attitude.source != "none":
+            raise ConfigError(f"{what}: this run's IMU inputs are gravity-compensated (data.attitude.source="
+                              f"{self.attitude.source}), which needs the vehicle's attitude beside the IMU; {what} "
+                              "takes the IMU as recorded and cannot serve it yet: predict on A-KIT trajectory files")
+
     def model_input(self, traj: Trajectory, raw_imu: bool | None = None) -> pd.DataFrame:
         """The input table of a recorded trajectory: trajectory, t, beam1..4 (NaN = missing), acc_x..gyro_z.
 
@@ -275,6 +283,7 @@ class TrainedEstimator:
         so `predict_table(model_input(traj))` gives its velocities. With `raw_imu` (None: when the estimator
         reads them, as BeamsNetV1) it adds the column imu_raw, per epoch the last 100 raw IMU samples (100 x 6).
         """
+        self.check_recorded_imu("a model-input table")
         inputs = self.epoch_inputs(traj)
         frame = pd.DataFrame({"trajectory": np.full(len(inputs["t"]), traj.id, dtype=np.int64), "t": inputs["t"]})
         frame[BEAMS] = np.where(inputs["mask"] > 0, inputs["y_full"], np.nan)
@@ -314,6 +323,7 @@ class TrainedEstimator:
 
     def check_table(self, frame: pd.DataFrame) -> None:
         """Stop on a table predict_table cannot serve: missing columns, non-finite values, repeated times."""
+        self.check_recorded_imu("a model-input table")
         needed = ["trajectory", "t", *BEAMS, *(IMU_COLUMNS if self.use_imu else [])]
         if missing := [c for c in needed if c not in frame.columns]:
             raise ConfigError(f"model input: missing columns {', '.join(missing)} (expected {', '.join(needed)}"
@@ -397,6 +407,7 @@ class TrainedEstimator:
 
     def stream(self) -> StreamingEstimator:
         """A fresh epoch-by-epoch estimator (its own window history) sharing this estimator's weights."""
+        self.check_recorded_imu("streaming")
         return StreamingEstimator(self)
 
 

@@ -100,6 +100,10 @@ def log_estimator_model(cfg: DictConfig, checkpoint: str | None, example_traject
     """Log the run's estimator as the MLflow model `model` of the active run (a LoggedModel of MLflow 3); its
     input example is the first epochs of `example_trajectory` (the run passes its first test trajectory)."""
     trained = TrainedEstimator.from_config(cfg, checkpoint)  # built as the model will load it
+    if trained.attitude.source != "none":  # its input table carries the IMU as recorded, not the attitude
+        mlflow.set_tag("mlflow_model", f"not logged: data.attitude.source={trained.attitude.source} needs the "
+                       "attitude as a model input; predict from the run on trajectory files")
+        return
     example = trained.model_input(example_trajectory).iloc[:EXAMPLE_EPOCHS]
     with tempfile.TemporaryDirectory() as tmp:
         config = Path(tmp) / "config.yaml"

@@ -20,6 +20,8 @@ from .build import build, build_callbacks, build_loggers, checkpoint_dir
 from .checks import check_config
 from .conf import CONFIG_DIR  # pkg://dvl_deeponet.conf: the top-level conf/, packaged
 from .console import silence_dependency_warnings
+from .drift import COLUMNS as DRIFT_COLUMNS
+from .drift import drift_metrics, drift_table
 from .errors import UserError, VariantError
 from .lifecycle import stop_signals
 from .mlflow_model import log_estimator_model
@@ -70,10 +72,14 @@ def train_and_test(cfg: DictConfig) -> dict[str, float] | None:
                 trainer.save_checkpoint(checkpoint)
         # The kept checkpoint's validation predictions: what a seed ensemble is selected on (report).
         validation = trainer.predict(module, dataloaders=datamodule.val_dataloader())
-        scores = results[0] | {"val/vrmse_best": float(module.val_vrmse_best.compute()),
-                               "best_epoch": int(module.best_epoch)}
+        predictions = module.predictions_frame()
+        # The dead-reckoning drift of the test velocity errors, in metres (drift.py; checked like every metric).
+        drift = drift_metrics(drift_table(predictions, {i: t.gt for i, t in datamodule.trajectories.items()}))
+        logger.log_metrics(drift)
+        scores = results[0] | drift | {"val/vrmse_best": float(module.val_vrmse_best.compute()),
+                                       "best_epoch": int(module.best_epoch)}
         logger.log_metrics({"time/run_s": time.perf_counter() - start})
-        log_test_artifacts(module.predictions_frame(), module.predictions_frame(validation), checkpoint)
+        log_test_artifacts(predictions, module.predictions_frame(validation), checkpoint)
         log_estimator_model(cfg, checkpoint, datamodule.trajectories[cfg.split.test[0]])
         log_summary(scores, tracking_uri(cfg))
     return scores
@@ -92,11 +98,16 @@ def log_summary(scores: dict[str, float], uri: str) -> None:
         if key.startswith("test/"):
             scope, _, name = key.removeprefix("test/").rpartition("/")
             rows.setdefault(scope or "all", {})[name] = value
-    table = pd.DataFrame(rows).T[["vrmse", "vmae", "rmse_x", "rmse_y", "rmse_z", "r2", "vaf"]]
+    # Overall there is no one distance (drift_pct is sum of finals / sum of distances): '-' in that cell.
+    table = pd.DataFrame(rows).T.reindex(columns=["vrmse", "vmae", "rmse_x", "rmse_y", "rmse_z", "r2", "vaf",
+                                                  *DRIFT_COLUMNS])
     run = mlflow.active_run()
-    log.info("\nTest metrics (m/s; R2 mean over axes; VAF %% mean over axes)\n%s\n\nValidation VRMSE of the kept "
-             "epoch %d: %.4f\nMLflow run %s (%s) in %s\n  open the UI with: mlflow ui --backend-store-uri %s",
-             table.to_string(float_format=lambda x: f"{x:.4f}"), scores["best_epoch"], scores["val/vrmse_best"],
+    log.info("\nTest metrics (m/s; R2 mean over axes; VAF %% mean over axes; drift: dead-reckoning, horizontal, m; "
+             "distance travelled m; drift_pct: final drift %% of distance; all: mean final, largest max)\n%s\n\n"
+             "Validation VRMSE of the kept epoch %d: %.4f\nMLflow run %s (%s) in %s\n  open the UI with: mlflow ui "
+             "--backend-store-uri %s",
+             table.to_string(float_format=lambda x: f"{x:.4f}", na_rep="-"), scores["best_epoch"],
+             scores["val/vrmse_best"],
              run.info.run_id, run.info.run_name, uri, uri)
 
 

@@ -47,7 +47,8 @@ SWEEP_ROLE = "sweep"  # tag role=sweep marks the parent run of a multirun; its j
 # Overrides that do not change what a run computes, or that its name already says: left out of the name.
 UNNAMED = ("variant", "split", "model", "seed", "data.window", "experiment", "hparams_search", "seeds", "study",
            "search", "data.root", "data.cache_dir", "data.download", "ckpt_path", "threads", "logger", "logger.",
-           "hydra.", "trainer.enable_progress_bar")
+           "hydra.", "trainer.enable_progress_bar", "split.fold")  # split.fold: the split's name says it (L9)
+SHOWN = {"data.attitude.source": "attitude"}  # a name shows an override by its last key, or by this
 MAX_NAME = 120
 # MLflow 3's UI opens an experiment of this kind on its training runs (else on its GenAI tracing pages).
 KIND = {"mlflow.experimentKind": "custom_model_development"}
@@ -248,7 +249,7 @@ def run_name(cfg: DictConfig, client: MlflowClient, experiment_id: str) -> str:
     said = [o.lstrip("+~").split("=", 1) for o in overrides if "=" in o]
     unnamed = UNNAMED if "optimizer" in cfg.model else (*UNNAMED, "trainer.")  # model-based: nothing trains
     base = str(cfg.logger.mlflow.run_name)
-    extra = [f"{key.rsplit('.', 1)[-1]}={short(value)}" for key, value in said
+    extra = [f"{SHOWN.get(key, key.rsplit('.', 1)[-1])}={short(value)}" for key, value in said
              if not any(key == u or (u.endswith(".") and key.startswith(u)) for u in unnamed)
              and value not in base.split("-")]  # e.g. elc.assumption=last_velocity: the name says it already
     name = "-".join([base, *extra])[:MAX_NAME]
@@ -280,6 +281,9 @@ def run_tags(cfg: DictConfig) -> dict[str, str]:
     extra = {k: str(v) for k, v in cfg.model.get("tags", {}).items() if v is not None}
     if cfg.get("ckpt_path"):
         extra["resumed_from"] = str(Path(cfg.ckpt_path).resolve())
+    attitude = OmegaConf.select(cfg, "data.attitude.source", default="none")
+    if attitude != "none":  # gravity-compensated inputs: a scenario of its own, never one of the paper's rows
+        extra["attitude"] = str(attitude)
     return extra | {
         "variant": cfg.variant.name,
         "model": cfg.model.name,

@@ -312,6 +312,33 @@ def test_gain_is_against_the_deeponet_of_the_same_split_and_window():
     assert table.loc[("cnn", "S2", 6), "gain"] == pytest.approx((0.080 - 0.060) / 0.080 * 100)  # its own window
 
 
+def test_every_table_has_the_drift_beside_vrmse_and_the_tracks_are_drawn(store, report_all):
+    folder = report_all[0]
+    table = pd.read_csv(folder / "noise_resilient" / "table.csv").set_index("model")
+    for model, rows in study_runs(store, "noise_resilient").groupby("model"):
+        assert table.loc[model, "drift_pct_mean"] == pytest.approx(rows["drift_pct"].mean(), rel=1e-9)
+    for study, column in [("noise_resilient", "| VRMSE paper | Drift (% of distance) |"),
+                          ("beam_recovery", "| VRMSE paper | Drift (% of distance) |"),
+                          ("window_ablation", "| VRMSE paper | Drift (% of distance) |"),
+                          ("cross_validation", "| VRMSE_z paper | Drift (% of distance) |"),
+                          ("beyond", "| S1 ÷ LS | S1 drift % |")]:
+        assert column in (folder / study / "table.md").read_text(), study
+        assert "drift_pct_mean" in pd.read_csv(folder / study / "table.csv"), study
+    for figure in ["noise_resilient/fig_tracks.png", "beam_recovery/fig_tracks.png", "cross_validation/fig_tracks.png",
+                   "beyond/fig_tracks_I.png", "beyond/fig_tracks_III.png"]:
+        assert (folder / figure).stat().st_size > 0, figure
+
+
+def test_runs_logged_before_the_drift_show_dashes():
+    from dvl_deeponet.report.studies.comparison import comparison_display, comparison_table
+
+    runs = pd.DataFrame([{"tags.model": m, "tags.variant": "I", "tags.split": "S1", "tags.window": "2",
+                          **{f"metrics.test/{k}": 0.1 for k in METRICS}} for m in ("ls", "deeponet")])
+    assert list(comparison_display(comparison_table(runs, "Table 4"))["Drift (% of distance)"]) == ["--", "--"]
+    runs["metrics.test/drift_pct"] = [0.31, np.nan]  # one run with the metric, one without
+    assert list(comparison_display(comparison_table(runs, "Table 4"))["Drift (% of distance)"]) == ["0.31", "--"]
+
+
 # ---------------------------------------------------------------- the paper's numbers and setup, as data
 
 PAPER_TEX = REPO.parent / "shared" / "paper" / "dvl-deeponet.tex"

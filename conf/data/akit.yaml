@@ -17,6 +17,13 @@ noise:
 outage:                      # variant III only: beams removed at every `every`-th epoch
   every: 2
   max_missing: 2             # 1..max_missing beams chosen at random
+attitude:                    # gravity-compensated IMU inputs (f_b + g_b); none: the IMU as recorded, as in the paper
+  source: none               # none | ins (the navigation attitude: A-KIT GT roll, pitch) | ahrs (IMU only, causal)
+  ahrs_time_constant_s: 10.0 # complementary filter: the gyro over shorter spans, the accelerometer tilt over longer
+  align: true                # fit the IMU-to-body alignment (rotation, biases) on the training trajectories only
+  transport: false           # also remove omega x v of the previous epoch's LS estimate from the IMU means u_k
+  rotation: null             # the fitted alignment, recorded in the run's config (loading the run reuses it)
+  bias: null
 beam_angle_deg: 20.0         # Janus DVL, eq. 1
 azimuths_deg: [45.0, 135.0, 225.0, 315.0]
 cache_dir: null              # parse cache; null: a per-user cache folder

@@ -13,10 +13,12 @@ import torch
 from ..checks import finite, whole
 from ..errors import ConfigError, DataError
 from ..physics import NoiseModel, beam_matrix, epoch_seed, outage_mask, trajectory_rng
-from .akit import Trajectory, default_root, load_trajectories, resolve_checks
+from .akit import N_TRAJECTORIES, Trajectory, default_root, load_trajectories, resolve_checks
+from .attitude import Attitude
 from .manifest import RELEASES
 
 Batch = dict[str, torch.Tensor]
+NO_ATTITUDE = Attitude()  # the IMU as recorded
 
 
 def epoch_inputs(
@@ -27,8 +29,11 @@ def epoch_inputs(
     partial_beams: bool,
     outage_every: int = 2,
     outage_max_missing: int = 2,
+    attitude: Attitude = NO_ATTITUDE,
 ) -> dict[str, np.ndarray]:
-    """Per-epoch sensor inputs of one trajectory: measured beams y^p = M y~ (eq. 8), mask, IMU, target."""
+    """Per-epoch sensor inputs of one trajectory: measured beams y^p = M y~ (eq. 8), mask, IMU, target; the IMU
+    gravity-compensated when data.attitude says so (the paper's inputs by default)."""
+    traj = attitude.compensate(traj)
     v = traj.velocity
     y_full = noise(v @ H.T, rng)  # noise first, masks second: variants I/II/III share the same noise draw
     n = len(v)
@@ -39,7 +44,7 @@ def epoch_inputs(
         "y_full": y_full,
         "beams": y_full * mask,
         "mask": mask.astype(np.float64),
-        "imu": traj.imu_mean(),
+        "imu": attitude.without_transport(traj.imu_mean(), y_full * mask, mask, H),
         "imu_raw": traj.imu_raw(),
     }
 
@@ -164,6 +169,16 @@ class TensorBatches:
             yield {k: v[rows] for k, v in samples.items()}
 
 
+def attitude_setting(node: Mapping | None) -> Attitude:
+    """data.attitude as an Attitude; unknown keys are one ConfigError naming them."""
+    node = dict(node or {})
+    known = ("source", "ahrs_time_constant_s", "align", "transport", "rotation", "bias")
+    unknown = [key for key in node if key not in known]
+    if unknown:
+        raise ConfigError(f"data.attitude.{unknown[0]}: unknown option, expected one of {', '.join(known)}")
+    return Attitude(**node)
+
+
 def input_settings(noise: dict | None, outage: dict | None) -> tuple[NoiseModel, int, bool, dict]:
     """data.noise and data.outage -> (noise model, noise seed, resample_train, outage every/max_missing)."""
     noise = dict(noise or {})
@@ -195,9 +210,11 @@ class AkitDataModule(L.LightningDataModule):
         release: str = "original",
         seed: int = 0,
         checks: dict | None = None,
+        attitude: dict | None = None,
     ):
         super().__init__()
         self.split = {name: [int(i) for i in split[name]] for name in ("train", "val", "test")}
+        self.fold = split.get("fold")  # a LOTO split (conf/split/loto.yaml) derives its lists from it
         self.root = root
         self.window = window
         self.use_imu = use_imu
@@ -215,6 +232,7 @@ class AkitDataModule(L.LightningDataModule):
         self.release = release
         self.seed = seed
         self.checks = resolve_checks(checks)  # data.checks: gap limits and plausible ranges of the files
+        self.attitude = attitude_setting(attitude)
         self.check()
         self.noise, self.noise_seed, self.resample_train, self.outage = input_settings(noise, outage)
         self.H = beam_matrix(beam_angle_deg, azimuths_deg).numpy()
@@ -239,9 +257,11 @@ class AkitDataModule(L.LightningDataModule):
                 f"data.window={self.window} is larger than data.eval_from + 1 = {self.eval_from + 1}: "
                 "every estimator is scored from epoch eval_from on, so the window must fit before it"
             )
+        if self.fold is not None:  # before the lists: a bad fold leaves them empty
+            whole(self.fold, "split.fold", 1, N_TRAJECTORIES, what="a fold (the test trajectory)")
         sets = {name: set(ids) for name, ids in self.split.items()}
         for name, ids in sets.items():
-            if not ids or not ids <= set(range(1, 14)):
+            if not ids or not ids <= set(range(1, N_TRAJECTORIES + 1)):
                 raise ConfigError(f"split.{name}={sorted(ids)}: expected trajectory ids from 1 to 13")
         if sets["train"] & (sets["val"] | sets["test"]) or sets["val"] & sets["test"]:
             raise ConfigError(f"split: train/val/test trajectories overlap: {self.split}")
@@ -308,6 +328,8 @@ class AkitDataModule(L.LightningDataModule):
             if len(traj.t) <= self.eval_from:
                 raise DataError(f"trajectory {i} has {len(traj.t)} DVL epochs, "
                                 f"expected more than data.eval_from={self.eval_from}")
+        if self.attitude.fits:  # the IMU alignment, from the training trajectories only
+            self.attitude = self.attitude.fitted([self.trajectories[i] for i in self.split["train"]])
         inputs = {i: self.epoch_inputs(i) for i in ids}
         train = [inputs[i] for i in self.split["train"]]
         # Statistics from the training trajectories only: validation and test never shape the inputs.
@@ -328,7 +350,7 @@ class AkitDataModule(L.LightningDataModule):
         """Inputs of one trajectory; `epoch` draws fresh training noise (data.noise.resample_train)."""
         rng = trajectory_rng(self.noise_seed, traj_id, *([] if epoch is None else [epoch]))
         return epoch_inputs(self.trajectories[traj_id], self.H, self.noise, rng, self.partial_beams,
-                            self.outage["every"], self.outage["max_missing"])
+                            self.outage["every"], self.outage["max_missing"], self.attitude)
 
     def train_samples(self, epoch: int) -> Batch:
         if not self.resample_train or epoch == 0:

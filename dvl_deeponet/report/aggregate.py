@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pandas as pd
 
 from .departures import describe
@@ -16,11 +17,19 @@ NAMES = {
 # Row order of the paper's tables (the Kalman filter, not in the paper, after LS); DVL-DeepONet last.
 ORDER = ["ls", "kf", "cnn", "beamsnet_v1", "beamsnet_v2", "elc-zero_sway", "elc-last_velocity", "missbeamnet",
          "deeponet"]
-DIGITS = {"vrmse": 3, "vmae": 3, "r2": 3, "vaf": 1, "rmse_x": 3, "rmse_y": 3, "rmse_z": 3, "val_vrmse": 3}
+DIGITS = {"vrmse": 3, "vmae": 3, "r2": 3, "vaf": 1, "rmse_x": 3, "rmse_y": 3, "rmse_z": 3, "val_vrmse": 3,
+          "drift_pct": 2}
+# The run metric test/drift_pct (drift.py) and its column beside VRMSE in every table.
+DRIFT = "drift_pct"
+DRIFT_COLUMN = "Drift (% of distance)"
+DRIFT_NOTE = ("Drift (% of distance): the horizontal dead-reckoning drift that the velocity error integrates to, "
+              "|∫ R (v̂ − v) dt| with R the GT attitude, at the end of the scored epochs of each test trajectory, "
+              "summed over the test trajectories and divided by the distance they travelled (GT horizontal speed "
+              "integrated), × 100; mean ± std over seeds. '--': runs logged before the metric existed.")
 # Tags that make two runs of one model different estimators (besides model, variant, split, window).
-CONFIG_TAGS = ["pretrained", "frozen", "clip"]
-LS_UNDEFINED = ("fewer than three beams at outage epochs: rank(H_p) < 3, so the reduced LS of eq. 9-10 "
-                "has no unique solution")
+CONFIG_TAGS = ["pretrained", "frozen", "clip", "attitude"]  # attitude: gravity-compensated IMU, never a paper row
+LS_UNDEFINED = ("fewer than three beams at outage epochs: rank(H_p) < 3 (eq. 10), so LS (eq. 4) on the "
+                "available beams has no unique solution")
 MEAN_STD_NOTE = ("Mean ± std over seeds (std 0 when n = 1: the model-based estimators have one run); "
                  "'paper' columns: the published value, '--' where it has none.")
 
@@ -40,6 +49,8 @@ def aggregate(runs: pd.DataFrame, metrics: list[str], named: bool = True, varies
     varies: the settings the study sweeps, which are no departure from the paper's setup there.
     """
     frame, keys = estimators(runs)
+    # A metric added later (e.g. drift_pct) is missing from older runs: empty there, '--' in the tables.
+    frame = frame.assign(**{m: np.nan for m in metrics if m not in frame})
     grouped = frame.groupby(keys, dropna=False)
     table = grouped[metrics].mean().add_suffix("_mean").join(grouped[metrics].std().fillna(0.0).add_suffix("_std"))
     table["n"] = grouped.size()
@@ -61,7 +72,9 @@ def label(row: pd.Series, table: pd.DataFrame, keys: list[str]) -> str:
 
 
 def mean_std(row: pd.Series, key: str) -> str:
-    """'mean ± std' over the seeds; the value alone for a single run, which has no spread to show."""
+    """'mean ± std' over the seeds; the value alone for a single run, which has no spread to show; '--' for none."""
+    if pd.isna(row.get(f"{key}_mean")):
+        return "--"
     mean = f"{row[f'{key}_mean']:.{DIGITS[key]}f}"
     return mean if row.get("n") == 1 else f"{mean} ± {row[f'{key}_std']:.{DIGITS[key]}f}"
 

@@ -22,7 +22,7 @@ def split_test_ids() -> dict[str, list[int]]:
     folder = resources.files(CONFIG_MODULE) / "split"
     splits = [OmegaConf.create(f.read_text()) for f in sorted(folder.iterdir(), key=lambda f: f.name)
               if f.name.endswith(".yaml")]
-    return {split.name: list(split.test) for split in splits}
+    return {split.name: list(split.test) for split in splits if "fold" not in split}  # LOTO tests every one
 
 
 def trajectory_maps(cfg: DictConfig, folder: Path) -> list[Path]:

@@ -7,11 +7,12 @@ import pandas as pd
 from omegaconf import DictConfig
 
 from ...plots import plt
-from ..aggregate import CONFIG_TAGS, LS_UNDEFINED, NAMES, aggregate, label, mean_std, number
+from ..aggregate import CONFIG_TAGS, DRIFT, DRIFT_NOTE, LS_UNDEFINED, NAMES, aggregate, label, mean_std, number
 from ..departures import PAPER, cell, departures
 from ..ensemble import ensemble_rows
 from ..runs import trained, validation_minimum
 from ..study import Study, Tables
+from ..tracks import tracks_figure
 
 ORDER = ["ls", "kf", "deeponet", "deeponet-ls", "deeponet-kf", "deeponet-kf-aug", "cnn-kf-aug"]
 SCENARIOS = ["I", "II", "III"]
@@ -32,7 +33,7 @@ def beyond_table(runs: pd.DataFrame, cfg: DictConfig) -> tuple[pd.DataFrame, lis
     """Per scenario, estimator and split: test and validation VRMSE over seeds, seed ensembles, the ratio to the LS
     of the same variant and split, and whether the issue's target is met. Returns the rows and notes."""
     runs = runs.assign(val_vrmse=validation_minimum(runs, cfg))
-    table = aggregate(runs, ["vrmse", "val_vrmse"])
+    table = aggregate(runs, ["vrmse", "val_vrmse", DRIFT])
     table["estimator"] = [beyond_label(row, table) for _, row in table.iterrows()]
     table["kind"] = "seeds"
     ensembles, notes = ensemble_rows(runs[trained(runs)], lambda row: beyond_label(row, table), cfg)
@@ -91,10 +92,10 @@ def beyond_display(table: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
         for split in splits:
             row = rows.loc[split] if split in rows.index else None
             if undefined:
-                cells[f"{split} test VRMSE"] = cells[f"{split} ÷ LS"] = "undefined"
+                cells[f"{split} test VRMSE"] = cells[f"{split} ÷ LS"] = cells[f"{split} drift %"] = "undefined"
                 continue
             if row is None:
-                cells[f"{split} test VRMSE"] = cells[f"{split} ÷ LS"] = "--"
+                cells[f"{split} test VRMSE"] = cells[f"{split} ÷ LS"] = cells[f"{split} drift %"] = "--"
                 continue
             if row["kind"] == "ensemble":
                 cells[f"{split} test VRMSE"] = ensemble_cell(row, "vrmse")
@@ -102,6 +103,7 @@ def beyond_display(table: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
                 cells[f"{split} test VRMSE"] = f"{mean_std(row, 'vrmse')} ({int(row['n'])})"
             cells[f"{split} ÷ LS"] = ("undefined (no LS)" if variant == "III" else
                                       "1 (reference)" if row["model"] == "ls" else number(row["ratio_ls"], 2))
+            cells[f"{split} drift %"] = "--" if row["kind"] == "ensemble" else mean_std(row, DRIFT)
         cells[f"Target {target_text(variant) or '--'}"] = verdict(rows, splits, undefined)
         cells["Setup"] = setup_over_splits(rows)
         test.append(cells)
@@ -172,6 +174,7 @@ def beyond_notes(table: pd.DataFrame) -> list[str]:
         "(trajectory, t) on identical rows (same trajectory, t, v_true in every member), scored with the "
         "same VRMSE (sqrt of the mean squared vector-error norm), on test and on validation (each member's "
         "kept checkpoint). One value per split: no std.",
+        DRIFT_NOTE + " Drift % per split: of that split's test trajectories; not computed for ensembles (--).",
         "Validation VRMSE (m/s): val/vrmse at the checkpoint each learned run kept (the minimum over its "
         "epochs), the single value of a model-based run (the Kalman filter tunes its process noise on "
         "these same validation trajectories) and an ensemble's from its members' validation predictions. "
@@ -246,10 +249,14 @@ def beyond_figure(table: pd.DataFrame) -> plt.Figure:
 
 
 def build(runs: pd.DataFrame, cfg: DictConfig) -> Tables:
-    """The test and validation tables, the notes on targets and the validation pick, and the figure."""
+    """The test and validation tables, the notes on targets and the validation pick, the figures."""
     numbers, problems = beyond_table(runs, cfg)
     cells, validation = beyond_display(numbers)
-    return Tables(numbers, cells, [*beyond_notes(numbers), *problems], {"fig_beyond.png": beyond_figure(numbers)},
+    figures = {"fig_beyond.png": beyond_figure(numbers)}
+    for variant in [v for v in SCENARIOS if v in set(runs["tags.variant"])]:
+        figures[f"fig_tracks_{variant}.png"] = tracks_figure(runs[runs["tags.variant"] == variant], cfg,
+                                                             f"Scenario {variant}: dead-reckoned test tracks")
+    return Tables(numbers, cells, [*beyond_notes(numbers), *problems], figures,
                   [("Validation VRMSE per split (model selection uses these only)", validation)])
 
 

@@ -9,11 +9,23 @@ import pandas as pd
 from omegaconf import DictConfig
 
 from ...plots import plt, vae
-from ..aggregate import DIGITS, LS_UNDEFINED, MEAN_STD_NOTE, NAMES, aggregate, mean_std, number
+from ..aggregate import (
+    DIGITS,
+    DRIFT,
+    DRIFT_COLUMN,
+    DRIFT_NOTE,
+    LS_UNDEFINED,
+    MEAN_STD_NOTE,
+    NAMES,
+    aggregate,
+    mean_std,
+    number,
+)
 from ..departures import cell
 from ..paper import attach, setting
 from ..runs import logged_predictions
 from ..study import Study, Tables
+from ..tracks import tracks_figure
 
 METRICS = {"vrmse": "VRMSE", "vmae": "VMAE", "r2": "Mean R²", "vaf": "VAF (%)"}
 # The paper has one ELC row and does not say which assumption it made: both assumptions are set beside it.
@@ -22,7 +34,7 @@ PAPER_ROWS = {"elc-zero_sway": "elc", "elc-last_velocity": "elc"}
 
 def comparison_table(runs: pd.DataFrame, paper_table: str) -> pd.DataFrame:
     """One of Tables 4-6: metrics mean ± std over seeds, the paper's values, and DVL-DeepONet's VRMSE gain."""
-    table = attach(aggregate(runs, list(METRICS)), paper_table, [*METRICS, "gain"], PAPER_ROWS)
+    table = attach(aggregate(runs, [*METRICS, DRIFT]), paper_table, [*METRICS, "gain"], PAPER_ROWS)
     reference = [deeponet_reference(table, row) for _, row in table.iterrows()]
     # Gain of DVL-DeepONet over the row, from the means: (row - deeponet) / row x 100.
     table["gain"] = np.where(table["model"] == "deeponet", np.nan,
@@ -55,6 +67,8 @@ def comparison_display(table: pd.DataFrame) -> pd.DataFrame:
         for key, name in METRICS.items():
             cells[name] = "undefined" if undefined else mean_std(row, key)
             cells[f"{name} paper"] = number(row.get(f"{key}_paper"), 0 if key == "vaf" else DIGITS[key])
+            if key == "vrmse":  # not in the paper: no paper column
+                cells[DRIFT_COLUMN] = "undefined" if undefined else mean_std(row, DRIFT)
         cells["VRMSE Gain (%)"] = "undefined" if undefined else number(row["gain"], 1)
         cells["Gain paper"] = number(row.get("gain_paper"), 0)
         cells["Setup"] = cell(row.get("setup"))
@@ -98,9 +112,10 @@ def comparison(name: str, paper_table: str, title: str, order: int, fig4: bool =
     """The study of one of Tables 4-6 (fig4: with the VAE figure of Table 4's scenario)."""
     def build(runs: pd.DataFrame, cfg: DictConfig) -> Tables:
         numbers = comparison_table(runs, paper_table)
-        notes = [MEAN_STD_NOTE, "VRMSE Gain (%) = (row − DVL-DeepONet) / row × 100, from the VRMSE means."]
+        notes = [MEAN_STD_NOTE, "VRMSE Gain (%) = (row − DVL-DeepONet) / row × 100, from the VRMSE means.", DRIFT_NOTE]
         notes += [f"{r.estimator}: {r.note}." for r in numbers.itertuples() if r.note]
         figures = {"fig4_vae_T4_T5.png": vae_figure(runs, cfg)} if fig4 else {}
+        figures["fig_tracks.png"] = tracks_figure(runs, cfg, f"{paper_table}: dead-reckoned test tracks")
         return Tables(numbers, comparison_display(numbers), notes, figures)
 
     return Study(name, f"{paper_table}. {title}", build, order)

@@ -7,7 +7,7 @@ import pandas as pd
 from omegaconf import DictConfig
 
 from ...plots import plt
-from ..aggregate import MEAN_STD_NOTE, aggregate, mean_std, number, seeds_text
+from ..aggregate import DRIFT, DRIFT_COLUMN, DRIFT_NOTE, MEAN_STD_NOTE, aggregate, mean_std, number, seeds_text
 from ..departures import cell
 from ..paper import attach, entries
 from ..study import Study, Tables
@@ -17,7 +17,7 @@ PAPER = "Fig. 5"
 
 def window_table(runs: pd.DataFrame) -> pd.DataFrame:
     """Fig. 5 as a table: VRMSE mean ± std per window W and its change against W = 2."""
-    table = aggregate(runs, ["vrmse"], named=False, varies=("window",))  # W is the swept variable here
+    table = aggregate(runs, ["vrmse", DRIFT], named=False, varies=("window",))  # W is the swept variable here
     table = table.sort_values("window").reset_index(drop=True)
     base = table.loc[table["window"] == 2, "vrmse_mean"]
     base = base.iloc[0] if len(base) else np.nan
@@ -31,6 +31,7 @@ def window_display(table: pd.DataFrame) -> pd.DataFrame:
         "Estimator": table["estimator"], "W": table["window"].astype(str), "n": table["n"].astype(str),
         "VRMSE": [mean_std(row, "vrmse") for _, row in table.iterrows()],
         "VRMSE paper": [number(v, 3) for v in table["vrmse_paper"]],
+        DRIFT_COLUMN: [mean_std(row, DRIFT) for _, row in table.iterrows()],
         "vs W=2 (%)": [number(v, 1) for v in table["improvement_vs_w2"]],
         "Setup": [cell(v) for v in table["setup"]],
     })
@@ -66,7 +67,7 @@ def build(runs: pd.DataFrame, cfg: DictConfig) -> Tables:
     """Fig. 5's table, notes and figure."""
     numbers = window_table(runs)
     notes = [MEAN_STD_NOTE, window_note(numbers),
-             "vs W=2 (%) = (VRMSE(W=2) − VRMSE(W)) / VRMSE(W=2) × 100, from the means."]
+             "vs W=2 (%) = (VRMSE(W=2) − VRMSE(W)) / VRMSE(W=2) × 100, from the means.", DRIFT_NOTE]
     return Tables(numbers, window_display(numbers), notes, {"fig5_window.png": window_figure(numbers)})
 
 

@@ -1,0 +1,102 @@
+"""Dead-reckoning drift: the horizontal position error that a velocity error integrates to, in metres.
+
+The velocities of a predictions table are in the body (DVL) frame; the GT roll, pitch and yaw at the DVL
+times rotate them into the navigation frame (NED). From the first scored epoch k0 (data.eval_from) on,
+
+    d_k = sum_{j=k0+1..k} R_j (v̂_j - v_j) (t_j - t_{j-1}),    s_k = sum_{j=k0+1..k} |v_GT,NE,j| (t_j - t_{j-1}),
+
+the horizontal drift d (north, east) and the distance travelled s; a DVL velocity holds over the interval
+(t_{j-1}, t_j] it ends, as the IMU mean of eq. 12 does.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from .predictions import PRED, TRUE
+
+# Columns of data.akit.Trajectory.gt: t, lon, lat, alt, v_N, v_E, v_D, roll, pitch, yaw.
+GT_T, GT_VELOCITY, GT_ATTITUDE = 0, slice(4, 7), slice(7, 10)
+COLUMNS = ["drift_final_m", "drift_max_m", "distance_m", "drift_pct"]
+
+
+def body_to_ned(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """R = R_z(yaw) R_y(pitch) R_x(roll), the body-to-NED rotation of the ZYX Euler angles, (N, 3, 3)."""
+    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
+    return np.stack([
+        np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], axis=-1),
+        np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], axis=-1),
+        np.stack([-sp, cp * sr, cp * cr], axis=-1),
+    ], axis=-2)
+
+
+def gt_at(gt: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The GT body-to-NED rotation (N, 3, 3) and NED velocity (N, 3) interpolated at the times t."""
+    angles = gt[:, GT_ATTITUDE].copy()
+    angles[:, 2] = np.unwrap(angles[:, 2])  # yaw lies in [0, 2 pi): interpolate across the wrap, not through it
+    roll, pitch, yaw = (np.interp(t, gt[:, GT_T], angles[:, i]) for i in range(3))
+    velocity = np.stack([np.interp(t, gt[:, GT_T], gt[:, c]) for c in range(4, 7)], axis=1)
+    return body_to_ned(roll, pitch, yaw), velocity
+
+
+def integrate(t: np.ndarray, rate: np.ndarray) -> np.ndarray:
+    """sum_{j=1..k} rate_j (t_j - t_{j-1}) for every k, 0 at t_0: each sample holds over the interval it ends."""
+    steps = rate[1:] * np.diff(t).reshape(-1, *[1] * (rate.ndim - 1))
+    return np.concatenate([np.zeros_like(rate[:1]), np.cumsum(steps, axis=0)])
+
+
+@dataclass(frozen=True)
+class Drift:
+    """One trajectory's horizontal drift d_k (north, east; m) and distance travelled s_k (m) at its epochs t."""
+
+    t: np.ndarray
+    drift: np.ndarray  # (N, 2)
+    distance: np.ndarray  # (N,)
+    gt_track: np.ndarray  # (N, 2): the GT velocity dead-reckoned from the first epoch, north and east (m)
+
+    @property
+    def horizontal(self) -> np.ndarray:
+        """|d_k| (m)."""
+        return np.linalg.norm(self.drift, axis=1)
+
+    def summary(self) -> dict[str, float]:
+        """Final and largest |d_k| (m), distance travelled (m) and the final drift in % of it."""
+        final, distance = float(self.horizontal[-1]), float(self.distance[-1])
+        return {"drift_final_m": final, "drift_max_m": float(self.horizontal.max()), "distance_m": distance,
+                "drift_pct": 100.0 * final / distance if distance > 0 else np.nan}
+
+
+def trajectory_drift(t: np.ndarray, v: np.ndarray, v_hat: np.ndarray, gt: np.ndarray) -> Drift:
+    """The drift of estimate v_hat against target v (N, 3; body frame, m/s) at the DVL times t, from gt's attitude."""
+    rotation, velocity = gt_at(gt, t)
+    error = np.einsum("kij,kj->ki", rotation, v_hat - v)  # NED
+    return Drift(t, integrate(t, error[:, :2]), integrate(t, np.linalg.norm(velocity[:, :2], axis=1)),
+                 integrate(t, velocity[:, :2]))
+
+
+def drifts(predictions: pd.DataFrame, gts: Mapping[int, np.ndarray]) -> dict[int, Drift]:
+    """The Drift of every trajectory of a predictions table (its scored epochs), from {trajectory: GT array}."""
+    found = {}
+    for traj, rows in predictions.sort_values(["trajectory", "t"]).groupby("trajectory"):
+        found[int(traj)] = trajectory_drift(rows["t"].to_numpy(np.float64), rows[TRUE].to_numpy(np.float64),
+                                            rows[PRED].to_numpy(np.float64), gts[int(traj)])
+    return found
+
+
+def drift_table(predictions: pd.DataFrame, gts: Mapping[int, np.ndarray]) -> pd.DataFrame:
+    """Per trajectory (index): final and largest horizontal drift (m), distance (m), final drift % of distance."""
+    return pd.DataFrame({traj: d.summary() for traj, d in drifts(predictions, gts).items()}).T[COLUMNS]
+
+
+def drift_metrics(table: pd.DataFrame, prefix: str = "test") -> dict[str, float]:
+    """Overall (mean final, largest at any epoch, sum of finals / sum of distances x 100) and per-trajectory metrics."""
+    overall = {"drift_final_m": table["drift_final_m"].mean(), "drift_max_m": table["drift_max_m"].max(),
+               "drift_pct": 100.0 * table["drift_final_m"].sum() / table["distance_m"].sum()}
+    metrics = {f"{prefix}/{name}": float(value) for name, value in overall.items()}
+    for traj, row in table.iterrows():
+        metrics |= {f"{prefix}/T{traj}/{name}": float(row[name]) for name in COLUMNS}
+    return metrics

@@ -1,0 +1,200 @@
+"""Leave-one-trajectory-out: each estimator's test VRMSE on every held-out trajectory, its mean and worst, how
+often it is worse than the Kalman filter and than LS, and the estimator validation picks."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+from omegaconf import DictConfig
+
+from ...conf import LOTO_TRAJECTORIES
+from ...plots import plt
+from ..aggregate import DRIFT, DRIFT_COLUMN, LS_UNDEFINED, NAMES, aggregate, mean_std, number, seeds_text
+from ..runs import validation_minimum
+from ..study import Study, Tables
+from .beyond import ORDER, SCENARIOS, beyond_label, setup_over_splits
+
+TRAJECTORIES = list(range(1, LOTO_TRAJECTORIES + 1))
+REFERENCES = {"kf": "worse_kf", "ls": "worse_ls"}  # the reference estimators and the flag each one sets
+
+
+def held_out(runs: pd.DataFrame) -> dict[str, int]:
+    """Each fold's test trajectory: split name -> the one id of its params split/test (other splits left out)."""
+    tests = runs.groupby("tags.split")["params.split/test"].first().map(json.loads)
+    return {split: ids[0] for split, ids in tests.items() if len(ids) == 1}
+
+
+def fold_rows(runs: pd.DataFrame, cfg: DictConfig) -> pd.DataFrame:
+    """Per scenario, estimator and fold: test and validation VRMSE over seeds, the fold's KF and LS, worse or not."""
+    trajectory = held_out(runs)
+    runs = runs[runs["tags.split"].isin(list(trajectory))]
+    runs = runs.assign(val_vrmse=validation_minimum(runs, cfg))
+    table = aggregate(runs, ["vrmse", "val_vrmse", DRIFT])  # runs logged before drift existed: NaN
+    table["estimator"] = [beyond_label(row, table) for _, row in table.iterrows()]
+    table["trajectory"] = table["split"].map(trajectory)
+    table["kind"] = "fold"
+    for model, flag in REFERENCES.items():
+        reference = table[table["model"] == model].set_index(["variant", "trajectory"])["vrmse_mean"]
+        table[f"{model}_vrmse"] = [reference.get(key, np.nan)
+                                   for key in zip(table["variant"], table["trajectory"], strict=True)]
+        worse = pd.Series(table["vrmse_mean"] > table[f"{model}_vrmse"], dtype="boolean")
+        table[flag] = worse.mask(table[f"{model}_vrmse"].isna() | (table["model"] == model))
+    rank = {m: i for i, m in enumerate(ORDER)}
+    order = pd.DataFrame({"v": table["variant"].map(lambda v: SCENARIOS.index(v) if v in SCENARIOS else 9),
+                          "m": table["model"].map(lambda m: rank.get(m, len(ORDER))), "e": table["estimator"],
+                          "t": table["trajectory"]})
+    return table.loc[order.sort_values(["v", "m", "e", "t"], kind="stable").index].reset_index(drop=True)
+
+
+def summary(variant: str, estimator: str, rows: pd.DataFrame, folds: list[str]) -> dict:
+    """One estimator of one scenario over its folds: LOTO mean, worst trajectory, counts, validation score."""
+    worst = rows.loc[rows["vrmse_mean"].idxmax()]
+    every_fold = set(folds) <= set(rows["split"])  # a validation score needs every fold the scenario ran
+    return {
+        "variant": variant, "estimator": estimator, "model": rows["model"].iloc[0], "window": rows["window"].iloc[0],
+        "split": "mean", "kind": "mean", "n": int(rows["n"].min()), "seeds": seeds_text(rows["n"]), "folds": len(rows),
+        "vrmse_mean": rows["vrmse_mean"].mean(), "worst_trajectory": int(worst["trajectory"]),
+        "worst_vrmse": worst["vrmse_mean"],
+        **{f"{flag}_count": rows[flag].sum() for flag in REFERENCES.values()},
+        **{f"{flag}_of": rows[flag].notna().sum() for flag in REFERENCES.values()},
+        "val_vrmse_mean": rows["val_vrmse_mean"].mean() if every_fold else np.nan,
+        f"{DRIFT}_mean": rows[f"{DRIFT}_mean"].mean(),
+        "setup": setup_over_splits(rows),
+    }
+
+
+def loto_table(runs: pd.DataFrame, cfg: DictConfig) -> pd.DataFrame:
+    """The fold rows, then one 'mean' row per scenario and estimator with its ratio to LS and the validation pick."""
+    table = fold_rows(runs, cfg)
+    means = []
+    for variant, of_variant in table.groupby("variant", sort=False):
+        folds = sorted(set(of_variant["split"]))
+        means += [summary(variant, estimator, rows, folds)
+                  for estimator, rows in of_variant.groupby("estimator", sort=False)]
+        if variant == "III":  # LS never runs there: say why instead of leaving it out
+            means.append({"variant": variant, "estimator": NAMES["ls"], "model": "ls", "split": "mean",
+                          "kind": "mean", "n": 0, "note": f"undefined: {LS_UNDEFINED}"})
+    means = pd.DataFrame(means)
+    ls = means[means["model"] == "ls"].set_index("variant")["vrmse_mean"]
+    means["ratio_ls"] = means["vrmse_mean"] / means["variant"].map(ls)  # NaN under III: no LS there
+    scores = means.groupby("variant")["val_vrmse_mean"]
+    means["picked"] = means["val_vrmse_mean"].notna() & (means["val_vrmse_mean"] == scores.transform("min"))
+    table = pd.concat([table, means], ignore_index=True)
+    return table.astype({c: "Int64" for c in ("trajectory", "worst_trajectory") if c in table})
+
+
+def estimators_of(table: pd.DataFrame):
+    """(variant, estimator, its fold rows by trajectory, its mean row) in the table's order."""
+    means = table[table["kind"] == "mean"].set_index(["variant", "estimator"])
+    folds = table[table["kind"] == "fold"]
+    for (variant, estimator), mean in means.iterrows():
+        rows = folds[(folds["variant"] == variant) & (folds["estimator"] == estimator)]
+        yield variant, estimator, rows.set_index("trajectory"), mean
+
+
+def count(mean: pd.Series, flag: str, variant: str, model: str) -> str:
+    """'2 / 13': trajectories worse than the reference of `flag`; '--' for the reference itself."""
+    if flag == "worse_ls" and variant == "III":
+        return "undefined (no LS)"
+    if mean["model"] == model or not mean.get(f"{flag}_of"):
+        return "--"
+    return f"{int(mean[f'{flag}_count'])} / {int(mean[f'{flag}_of'])}"
+
+
+def loto_display(table: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The test table (VRMSE per held-out trajectory, mean, ratio to LS, worst, counts) and the validation table."""
+    test, validation = [], []
+    for variant, estimator, rows, mean in estimators_of(table):
+        undefined = str(mean.get("note", "")).startswith("undefined")
+        cells = {"Scenario": variant, "Estimator": estimator}
+        for i in TRAJECTORIES:
+            cells[f"T{i}"] = ("undefined" if undefined else mean_std(rows.loc[i], "vrmse") if i in rows.index
+                              else "--")
+        if undefined:
+            test.append(cells | dict.fromkeys(["LOTO mean", "÷ LS", "Worst", "Worse than KF", "Worse than LS"],
+                                              "undefined") | {DRIFT_COLUMN: "undefined"}
+                        | {"Setup": "--"})
+            continue
+        cells["LOTO mean"] = number(mean["vrmse_mean"], 3)
+        cells["÷ LS"] = ("undefined (no LS)" if variant == "III" else "1 (reference)" if mean["model"] == "ls"
+                         else number(mean["ratio_ls"], 2))
+        cells["Worst"] = f"T{int(mean['worst_trajectory'])} ({mean['worst_vrmse']:.3f})"
+        cells["Worse than KF"] = count(mean, "worse_kf", variant, "kf")
+        cells["Worse than LS"] = count(mean, "worse_ls", variant, "ls")
+        cells[DRIFT_COLUMN] = number(mean[f"{DRIFT}_mean"], 2)
+        cells["Setup"] = mean["setup"]
+        test.append(cells)
+        cells = {"Scenario": variant, "Estimator": estimator}
+        for i in TRAJECTORIES:
+            cells[f"L{i}"] = mean_std(rows.loc[i], "val_vrmse") if i in rows.index else "--"  # conf/split/loto.yaml
+        cells["Mean over folds"] = number(mean["val_vrmse_mean"], 3)
+        validation.append(cells)
+    return pd.DataFrame(test), pd.DataFrame(validation)
+
+
+def loto_notes(table: pd.DataFrame) -> list[str]:
+    """Definitions, then per scenario the estimator validation picks and how it fares on the held-out trajectories."""
+    folds = table[table["kind"] == "fold"]
+    notes = [
+        "Leave-one-trajectory-out: fold Li tests on trajectory i, selects (checkpoint epoch, the Kalman filter's "
+        "process noise) on the two trajectories before it, cyclically, and trains on the other ten "
+        "(conf/split/loto.yaml). Ti: the test VRMSE (m/s) of fold Li, mean ± std over seeds (the value alone for "
+        "one run: LS and the Kalman filter are model-based and run once, seed 0).",
+        "LOTO mean: the mean over the held-out trajectories of those means; ÷ LS: its ratio to the LOTO mean of "
+        "least squares of the same scenario (undefined under variant III: " + LS_UNDEFINED + "). Worst: the "
+        "trajectory with the highest VRMSE. Worse than KF / LS: on how many trajectories the mean VRMSE is above "
+        "that of the Kalman filter / LS of the same scenario and fold.",
+    ]
+    notes.append(f"{DRIFT_COLUMN}: test/drift_pct (the horizontal dead-reckoning drift as % of the distance "
+                 "travelled), mean over the folds; '--' for runs logged before it existed.")
+    covered = folds.drop_duplicates("trajectory").sort_values("trajectory")
+    if list(covered["trajectory"]) != TRAJECTORIES:
+        notes.append(f"These runs cover the folds {', '.join(covered['split'])}: means and counts are "
+                     "over these, not all 13 trajectories.")
+    for variant, estimator, _, mean in estimators_of(table):
+        if not mean.get("picked", False):
+            continue
+        ratio = "" if variant == "III" or mean["model"] == "ls" else f" ({mean['ratio_ls']:.2f} × LS)"
+        worse = [f"than {name} on {count(mean, flag, variant, model)}" for model, flag, name in
+                 [("kf", "worse_kf", "the Kalman filter"), ("ls", "worse_ls", "LS")]
+                 if mean["model"] != model and not (model == "ls" and variant == "III")]
+        notes.append(
+            f"Scenario {variant}, chosen on validation: {estimator} (mean validation VRMSE over the folds "
+            f"{mean['val_vrmse_mean']:.3f}); its LOTO test mean {mean['vrmse_mean']:.3f}{ratio}; worse "
+            f"{' and '.join(worse)} trajectories; worst T{int(mean['worst_trajectory'])} ({mean['worst_vrmse']:.3f}).")
+    notes.append("Validation VRMSE: val/vrmse at the checkpoint each run kept (a model-based run's single value). "
+                 "The pick is the estimator with the lowest mean of these over the folds; no test score enters it.")
+    return notes
+
+
+def loto_figure(table: pd.DataFrame) -> plt.Figure:
+    """Test VRMSE per held-out trajectory and estimator (mean ± std over seeds), one panel per scenario."""
+    folds = table[(table["kind"] == "fold")]
+    variants = [v for v in SCENARIOS if v in set(folds["variant"])]
+    fig, axes = plt.subplots(len(variants), 1, figsize=(10, 3.6 * len(variants)), layout="constrained",
+                             squeeze=False)
+    for ax, variant in zip(axes[:, 0], variants, strict=True):
+        shown = list(folds[folds["variant"] == variant].groupby("estimator", sort=False))
+        for i, (estimator, rows) in enumerate(shown):
+            ax.errorbar(rows["trajectory"] + 0.6 * (i / max(len(shown) - 1, 1) - 0.5), rows["vrmse_mean"],
+                        yerr=rows["vrmse_std"], fmt="o", ms=4, capsize=2, label=estimator)
+        ax.set(xticks=TRAJECTORIES, xticklabels=[f"T{i}" for i in TRAJECTORIES], ylabel="test VRMSE [m/s]",
+               title=f"Scenario {variant}")
+        ax.set_ylim(bottom=0)
+        ax.grid(alpha=0.3, axis="y")
+        ax.legend(fontsize="x-small", ncol=3)
+    fig.suptitle("Leave-one-trajectory-out: test VRMSE of each held-out trajectory")
+    return fig
+
+
+def build(runs: pd.DataFrame, cfg: DictConfig) -> Tables:
+    """The per-trajectory test table, the validation table, the notes with the picks, and the figure."""
+    numbers = loto_table(runs, cfg)
+    cells, validation = loto_display(numbers)
+    return Tables(numbers, cells, loto_notes(numbers), {"fig_loto.png": loto_figure(numbers)},
+                  [("Validation VRMSE per fold (the pick uses these only)", validation)])
+
+
+LOTO = Study("loto", "Leave-one-trajectory-out: test VRMSE of every held-out trajectory", build, order=110)

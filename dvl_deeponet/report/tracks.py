@@ -1,0 +1,122 @@
+"""Dead-reckoned test tracks: GT, least squares, the Kalman filter and the learned estimator validation picks."""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from omegaconf import DictConfig
+
+from ..data.akit import default_root, load_trajectories
+from ..drift import drifts
+from ..errors import DataError
+from ..plots import plt
+from .aggregate import NAMES, estimators, label
+from .runs import logged_predictions, trained, validation_minimum
+
+REFERENCES = ("ls", "kf")  # drawn beside the learned pick wherever the study ran them
+COLOURS = {NAMES["ls"]: "C0", NAMES["kf"]: "C1"}  # the same in every figure; other estimators C2, C3, ...
+
+
+def best_per_split(runs: pd.DataFrame, cfg: DictConfig) -> pd.DataFrame:
+    """Per split, the run of the lowest validation VRMSE (of one estimator: its seed chosen on validation)."""
+    ranked = runs.assign(_val=validation_minimum(runs, cfg)).sort_values("_val", na_position="last")
+    return ranked.groupby("tags.split", sort=True).head(1).drop(columns="_val")
+
+
+def validation_pick(runs: pd.DataFrame, cfg: DictConfig) -> tuple[str, pd.DataFrame] | None:
+    """The learned estimator of the lowest validation VRMSE (mean over seeds, then over splits, every split scored)
+    and its runs; None without one. Test scores take no part."""
+    learned = runs[trained(runs)]
+    if learned.empty:
+        return None
+    frame, keys = estimators(learned.assign(val=validation_minimum(learned, cfg)))
+    others = [k for k in keys if k != "split"]
+    splits = set(frame["split"])
+    scores = {}
+    for key, group in frame.groupby(others, dropna=False, sort=False):
+        per_split = group.groupby("split")["val"].mean()
+        if set(per_split.index) == splits and per_split.notna().all():
+            scores[key] = (float(per_split.mean()), group.index)
+    if not scores:
+        return None
+    _, index = min(scores.values(), key=lambda score: score[0])
+    name = label(frame.loc[index[0]], frame, [k for k in others if k != "variant"])
+    return name, learned.loc[index]
+
+
+def track_runs(runs: pd.DataFrame, cfg: DictConfig) -> dict[str, pd.DataFrame]:
+    """{name: one run per split} of least squares and the Kalman filter (where run) and the learned validation pick."""
+    chosen = {NAMES[m]: best_per_split(runs[runs["tags.model"] == m], cfg) for m in REFERENCES
+              if (runs["tags.model"] == m).any()}
+    pick = validation_pick(runs, cfg)
+    if pick is not None:
+        chosen[f"{pick[0]} (validation pick)"] = best_per_split(pick[1], cfg)
+    return chosen
+
+
+def predictions_of(chosen: Mapping[str, pd.DataFrame], cfg: DictConfig) -> dict[str, pd.DataFrame]:
+    """Each estimator's logged test predictions over its runs (one per split); runs without them left out."""
+    frames = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, picked in chosen.items():
+            parts = [logged_predictions(run_id, "test", tmp, cfg) for run_id in picked["run_id"]]
+            parts = [part for part in parts if part is not None]
+            if parts:
+                frames[name] = pd.concat(parts, ignore_index=True)
+    return frames
+
+
+def report_gts(cfg: DictConfig, ids: list[int]) -> dict[int, np.ndarray] | None:
+    """The GT arrays of trajectories ids from the report's data (data_root, cache_dir); None, with a note, without."""
+    root = Path(cfg.data_root) if cfg.data_root else default_root()
+    try:
+        return {i: t.gt for i, t in load_trajectories(root, ids, cfg.cache_dir).items()}
+    except DataError as err:  # the tracks are optional: a report of runs needs no data
+        print(f"note: dead-reckoned tracks skipped: {err}")
+        return None
+
+
+def drift_tracks_figure(predictions: Mapping[str, pd.DataFrame], gts: Mapping[int, np.ndarray], title: str,
+                        ids: list[int] | None = None) -> plt.Figure:
+    """Per test trajectory (ids: these only): east vs north (m) of GT and of each estimator (GT + its drift), and
+    |drift| over time."""
+    tracks = {name: drifts(frame, gts) for name, frame in predictions.items()}
+    ids = ids or sorted({i for found in tracks.values() for i in found})
+    fig, axes = plt.subplots(2, len(ids), figsize=(max(3.6 * len(ids), 9.0), 7.6), layout="constrained",
+                             squeeze=False, height_ratios=[3, 2])
+    for (top, bottom), i in zip(axes.T, ids, strict=True):
+        reference = next(found[i] for found in tracks.values() if i in found)
+        top.plot(reference.gt_track[:, 1], reference.gt_track[:, 0], color="k", lw=2.0, alpha=0.5, label="GT")
+        others = iter(f"C{n}" for n in range(2, 10))
+        for name, found in tracks.items():
+            colour = COLOURS.get(name) or next(others)
+            if i in found:
+                track = found[i].gt_track + found[i].drift
+                top.plot(track[:, 1], track[:, 0], color=colour, lw=0.9, label=name)
+                bottom.plot(found[i].t, found[i].horizontal, color=colour, lw=1.0, label=name)
+        top.plot(0.0, 0.0, "o", color="k", ms=4)  # the start
+        top.set_aspect("equal", adjustable="datalim")
+        top.set(title=f"Test trajectory T{i}", xlabel="east [m]", ylabel="north [m]")
+        bottom.set(xlabel="time [s]", ylabel="horizontal drift [m]")
+        for ax in (top, bottom):
+            ax.grid(alpha=0.3)
+    axes[1][0].legend(loc="upper left", fontsize="x-small")
+    axes[0][0].legend(loc="best", fontsize="x-small")
+    fig.suptitle(f"{title}\nGT: its velocity dead-reckoned from the first scored epoch; an estimator: GT plus its "
+                 "drift ∫ R (v̂ − v) dt", fontsize="medium")
+    return fig
+
+
+def tracks_figure(runs: pd.DataFrame, cfg: DictConfig, title: str) -> plt.Figure | None:
+    """The tracks figure of a study's runs (one scenario): LS, KF, the learned validation pick; None without data."""
+    predictions = predictions_of(track_runs(runs, cfg), cfg)
+    if not predictions:
+        print(f"note: {title}: no test predictions to draw the tracks from")
+        return None
+    ids = sorted({int(i) for frame in predictions.values() for i in frame["trajectory"].unique()})
+    gts = report_gts(cfg, ids)
+    return None if gts is None else drift_tracks_figure(predictions, gts, title)
