@@ -30,7 +30,8 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from .build import build_estimator  # the run's own construction (residual form included)
 from .checks import check_targets, load_checkpoint
 from .data.akit import IMU_RAW_SAMPLES, Trajectory
-from .data.datamodule import Batch, Normalizer, attitude_setting, epoch_inputs, input_settings, window_inputs
+from .data.attitude import Attitude
+from .data.datamodule import Batch, Normalizer, epoch_inputs, input_settings, window_inputs
 from .errors import ConfigError
 from .models.base import Estimator
 from .models.ensemble import SeedEnsemble
@@ -133,7 +134,7 @@ class TrainedEstimator:
         self.partial_beams = bool(data.partial_beams)
         self.H = beam_matrix(data.beam_angle_deg, list(data.azimuths_deg)).numpy()
         # resample_train is training-only: the inputs of validation, test and inference never change.
-        self.attitude = attitude_setting(OmegaConf.to_container(data.attitude) if data.get("attitude") else None)
+        self.attitude = Attitude(**(OmegaConf.to_container(data.attitude) if data.get("attitude") else {}))
         self.noise, self.noise_seed, _, self.outage = input_settings(
             OmegaConf.to_container(data.noise, resolve=True),
             OmegaConf.to_container(data.outage) if data.get("outage") else None)

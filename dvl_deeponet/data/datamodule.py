@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import fields
 from pathlib import Path
 
 import lightning as L
@@ -169,16 +170,6 @@ class TensorBatches:
             yield {k: v[rows] for k, v in samples.items()}
 
 
-def attitude_setting(node: Mapping | None) -> Attitude:
-    """data.attitude as an Attitude; unknown keys are one ConfigError naming them."""
-    node = dict(node or {})
-    known = ("source", "ahrs_time_constant_s", "align", "transport", "rotation", "bias")
-    unknown = [key for key in node if key not in known]
-    if unknown:
-        raise ConfigError(f"data.attitude.{unknown[0]}: unknown option, expected one of {', '.join(known)}")
-    return Attitude(**node)
-
-
 def input_settings(noise: dict | None, outage: dict | None) -> tuple[NoiseModel, int, bool, dict]:
     """data.noise and data.outage -> (noise model, noise seed, resample_train, outage every/max_missing)."""
     noise = dict(noise or {})
@@ -232,8 +223,9 @@ class AkitDataModule(L.LightningDataModule):
         self.release = release
         self.seed = seed
         self.checks = resolve_checks(checks)  # data.checks: gap limits and plausible ranges of the files
-        self.attitude = attitude_setting(attitude)
+        self.attitude_config = {} if attitude is None else attitude
         self.check()
+        self.attitude = Attitude(**self.attitude_config)  # data.attitude: gravity-compensated IMU inputs
         self.noise, self.noise_seed, self.resample_train, self.outage = input_settings(noise, outage)
         self.H = beam_matrix(beam_angle_deg, azimuths_deg).numpy()
         self.trajectories: dict[int, Trajectory] = {}
@@ -267,10 +259,12 @@ class AkitDataModule(L.LightningDataModule):
             raise ConfigError(f"split: train/val/test trajectories overlap: {self.split}")
 
     def check_inputs(self) -> None:
-        """data.noise, data.outage and the beam geometry: values the input synthesis can serve."""
+        """data.noise, data.outage, data.attitude's keys and the beam geometry: values the input synthesis can serve
+        (Attitude checks its own values)."""
         noise, outage = self.noise_config, self.outage_config
         known = {"data.noise": (noise, ("scale", "bias", "sigma", "seed", "resample_train")),
-                 "data.outage": (outage, ("every", "max_missing"))}
+                 "data.outage": (outage, ("every", "max_missing")),
+                 "data.attitude": (self.attitude_config, [f.name for f in fields(Attitude)])}
         for option, (node, keys) in known.items():
             if not isinstance(node, Mapping):
                 raise ConfigError(f"{option}={node!r}: expected a mapping with the keys {', '.join(keys)}")

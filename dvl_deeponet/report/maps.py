@@ -9,7 +9,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from ..conf import CONFIG_MODULE
-from ..data.akit import default_root, load_trajectories
+from ..data.akit import Trajectory, default_root, load_trajectories
 from ..errors import DataError
 from ..plots import plt
 from .writers import save
@@ -25,14 +25,23 @@ def split_test_ids() -> dict[str, list[int]]:
     return {split.name: list(split.test) for split in splits if "fold" not in split}  # LOTO tests every one
 
 
-def trajectory_maps(cfg: DictConfig, folder: Path) -> list[Path]:
-    """Figs. 3 and 6: top views (east vs north, m) of all 13 trajectories and of the six test ones of S1-S3."""
+def report_trajectories(cfg: DictConfig, ids, what: str) -> dict[int, Trajectory] | None:
+    """Trajectories ids from the report's data (data_root, cache_dir); None, with a note that `what` is skipped,
+    without them: the figures that need the data are optional, a report of runs needs none."""
     root = Path(cfg.data_root) if cfg.data_root else default_root()
     try:
-        tracks = {i: local_plane(t.gt) for i, t in load_trajectories(root, range(1, 14), cfg.cache_dir).items()}
-    except DataError as err:  # the maps are optional: a report of runs needs no data
-        print(f"note: trajectory maps (Figs. 3, 6) skipped: {err}")
+        return load_trajectories(root, ids, cfg.cache_dir)
+    except DataError as err:
+        print(f"note: {what} skipped: {err}")
+        return None
+
+
+def trajectory_maps(cfg: DictConfig, folder: Path) -> list[Path]:
+    """Figs. 3 and 6: top views (east vs north, m) of all 13 trajectories and of the six test ones of S1-S3."""
+    found = report_trajectories(cfg, range(1, 14), "trajectory maps (Figs. 3, 6)")
+    if found is None:
         return []
+    tracks = {i: local_plane(t.gt) for i, t in found.items()}
     tests = split_test_ids()
     split_of = {i: s for s, ids in tests.items() for i in ids}
     test_ids = [i for ids in tests.values() for i in ids]

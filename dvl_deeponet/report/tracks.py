@@ -4,17 +4,15 @@ from __future__ import annotations
 
 import tempfile
 from collections.abc import Mapping
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 from omegaconf import DictConfig
 
-from ..data.akit import default_root, load_trajectories
 from ..drift import drifts
-from ..errors import DataError
 from ..plots import plt
 from .aggregate import NAMES, estimators, label
+from .maps import report_trajectories
 from .runs import logged_predictions, trained, validation_minimum
 
 REFERENCES = ("ls", "kf")  # drawn beside the learned pick wherever the study ran them
@@ -72,12 +70,8 @@ def predictions_of(chosen: Mapping[str, pd.DataFrame], cfg: DictConfig) -> dict[
 
 def report_gts(cfg: DictConfig, ids: list[int]) -> dict[int, np.ndarray] | None:
     """The GT arrays of trajectories ids from the report's data (data_root, cache_dir); None, with a note, without."""
-    root = Path(cfg.data_root) if cfg.data_root else default_root()
-    try:
-        return {i: t.gt for i, t in load_trajectories(root, ids, cfg.cache_dir).items()}
-    except DataError as err:  # the tracks are optional: a report of runs needs no data
-        print(f"note: dead-reckoned tracks skipped: {err}")
-        return None
+    found = report_trajectories(cfg, ids, "dead-reckoned tracks")
+    return None if found is None else {i: t.gt for i, t in found.items()}
 
 
 def drift_tracks_figure(predictions: Mapping[str, pd.DataFrame], gts: Mapping[int, np.ndarray], title: str,
