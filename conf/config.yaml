@@ -6,6 +6,7 @@ defaults:
   - variant: I
   - split: S1
   - model: deeponet
+  - safeguard: null        # safeguard=gate: a learned estimator behind the Kalman filter's gate (conf/safeguard/)
   - module: velocity       # the LightningModule: loss weights, optimizer, beam geometry (conf/module/)
   - trainer: default
   - callbacks: default     # best and last checkpoints, seeding; e.g. callbacks=early_stopping

@@ -9,11 +9,13 @@ from typing import TYPE_CHECKING
 
 from hydra.errors import InstantiationException
 from hydra.utils import instantiate
-from omegaconf import DictConfig, open_dict
+from omegaconf import DictConfig, OmegaConf, open_dict
 
+from .checks import load_checkpoint
 from .errors import ConfigError, UserError
 from .models.base import Estimator
 from .models.residual import Residual
+from .models.safeguard import FilterGate
 
 if TYPE_CHECKING:  # Lightning takes seconds to import: loading a trained run (predict, export) needs none of it
     import lightning as L
@@ -41,21 +43,42 @@ def instantiate_checked(node, option: str = "config", **kwargs):
 
 
 def build_estimator(cfg: DictConfig, **overrides) -> Estimator:
-    """The estimator of `cfg.model`; with `model.physics`, in residual form around that physics estimate."""
+    """The estimator of `cfg.model`; with `model.physics`, in residual form around that physics estimate; with
+    `model.safeguard` (safeguard=gate), behind the filter gate."""
     estimator = instantiate_checked(cfg.model.estimator, "model.estimator", **overrides, _convert_="all")
     if "physics" in cfg.model:
         estimator = Residual(estimator, instantiate_checked(cfg.model.physics, "model.physics", _convert_="all"))
+    if cfg.model.get("safeguard"):
+        estimator = instantiate_checked(cfg.model.safeguard, "model.safeguard", network=estimator, _convert_="all")
     return estimator
 
 
 def tune_on_validation(cfg: DictConfig, estimator: Estimator, datamodule) -> None:
     """Model-based parts choose their few settings on the validation trajectories; `cfg` records the choice."""
+    if isinstance(estimator, FilterGate):  # the gate itself is tuned after training (tune_safeguard)
+        estimator = estimator.network
     key, part = ("physics", estimator.physics) if "physics" in cfg.model else ("estimator", estimator)
     if hasattr(part, "tune"):
         chosen = part.tune(list(datamodule.val_dataloader()))
         log.info("tuned on validation: %s", chosen)
         with open_dict(cfg):
             cfg.model[key].update(chosen)  # the logged config.yaml rebuilds the tuned estimator
+
+
+def tune_safeguard(cfg: DictConfig, module: VelocityModule, datamodule, checkpoint: str | None) -> float | None:
+    """The filter gate (model.safeguard) chooses k on the validation trajectories with the kept checkpoint's
+    weights; `cfg` records the choice. Returns the gated estimator's validation VRMSE; None without a gate."""
+    gate = module.estimator
+    if not isinstance(gate, FilterGate):
+        return None
+    if checkpoint:
+        module.load_state_dict(load_checkpoint(Path(checkpoint), "callbacks.best")["state_dict"])
+    chosen = gate.tune(list(datamodule.val_dataloader()))
+    log.info("safeguard tuned on validation: %s (validation VRMSE per k: %s)", chosen,
+             {k: round(v, 4) for k, v in gate.tuning_scores.items()})
+    for key, value in chosen.items():
+        OmegaConf.update(cfg, f"model.safeguard.{key}", value, force_add=True)  # the logged config rebuilds it
+    return gate.validation_vrmse
 
 
 def record_alignment(cfg: DictConfig, datamodule) -> None:

@@ -16,7 +16,7 @@ from hydra.types import RunMode
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
-from .build import build, build_callbacks, build_loggers, checkpoint_dir
+from .build import build, build_callbacks, build_loggers, checkpoint_dir, tune_safeguard
 from .checks import check_config
 from .conf import CONFIG_DIR  # pkg://dvl_deeponet.conf: the top-level conf/, packaged
 from .console import silence_dependency_warnings
@@ -25,7 +25,7 @@ from .drift import drift_metrics, drift_table
 from .errors import UserError, VariantError
 from .lifecycle import stop_signals
 from .mlflow_model import log_estimator_model
-from .tracking import check_tracking_server, log_inputs, log_test_artifacts, open_run, tracking_uri
+from .tracking import check_tracking_server, log_inputs, log_safeguard, log_test_artifacts, open_run, tracking_uri
 
 log = logging.getLogger(__name__)
 silence_dependency_warnings()
@@ -62,9 +62,11 @@ def train_and_test(cfg: DictConfig) -> dict[str, float] | None:
         if module.estimator.learnable and cfg.trainer.max_epochs > 0:
             trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
             checkpoint = callbacks["best"].best_model_path
+            gated = tune_safeguard(cfg, module, datamodule, checkpoint)  # with safeguard=gate, else None
             results = trainer.test(module, datamodule=datamodule, ckpt_path=checkpoint, verbose=False)
         else:  # model-based, or max_epochs=0: the estimator as built (e.g. released weights) is what is scored
             trainer.validate(module, datamodule=datamodule, verbose=False)
+            gated = tune_safeguard(cfg, module, datamodule, None)
             results = trainer.test(module, datamodule=datamodule, verbose=False)
             checkpoint = None
             if module.estimator.learnable:  # the weights scored, as a checkpoint a trained run would keep
@@ -78,6 +80,8 @@ def train_and_test(cfg: DictConfig) -> dict[str, float] | None:
         logger.log_metrics(drift)
         scores = results[0] | drift | {"val/vrmse_best": float(module.val_vrmse_best.compute()),
                                        "best_epoch": int(module.best_epoch)}
+        if gated is not None:  # the run's estimator is the gated one: so is its validation score
+            scores |= log_safeguard(cfg, logger, gated, scores["val/vrmse_best"])
         logger.log_metrics({"time/run_s": time.perf_counter() - start})
         log_test_artifacts(predictions, module.predictions_frame(validation), checkpoint)
         log_estimator_model(cfg, checkpoint, datamodule.trajectories[cfg.split.test[0]])

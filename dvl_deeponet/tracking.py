@@ -357,6 +357,16 @@ def log_input(dataset: MetaDataset, context: str, tags: dict[str, str], attempts
             time.sleep(0.2 * (attempt + 1))
 
 
+def log_safeguard(cfg: DictConfig, logger: RunLogger, gated: float, network: float) -> dict[str, float]:
+    """The gate chosen on validation (build.tune_safeguard): its k as a tag, the config that rebuilds it, and the
+    gated validation VRMSE as the run's val/vrmse_best (the network's own stays as val/vrmse_network)."""
+    scores = {"val/vrmse_best": gated, "val/vrmse_network": network}
+    logger.log_metrics(scores, step=int(cfg.trainer.max_epochs))  # after every epoch's: the run's latest value
+    mlflow.set_tag("safeguard_k", str(cfg.model.safeguard.k))  # inf: the network alone, 0: the filter alone
+    mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
+    return scores
+
+
 def log_test_artifacts(predictions: pd.DataFrame, validation: pd.DataFrame, best_checkpoint: str | None) -> None:
     """Test and validation predictions CSV, a VAE-over-time figure per test trajectory and the best checkpoint."""
     with tempfile.TemporaryDirectory() as tmp:

@@ -10,5 +10,5 @@ hydra:
     params:
       variant: I,II,III
       split: S1,S2,S3
-      model: ls,kf,deeponet,deeponet_ls,deeponet_kf,deeponet_kf_aug,cnn_kf_aug
+      model: ls,kf,deeponet,deeponet_gate,deeponet_ls,deeponet_kf,deeponet_kf_aug,cnn_kf_aug,cnn_kf_aug_gate
       seed: range(0,${seeds})

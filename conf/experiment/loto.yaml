@@ -12,5 +12,5 @@ hydra:
   sweeper:
     params:
       split.fold: range(1,14)
-      model: ls,kf,deeponet,deeponet_kf_aug,cnn_kf_aug
+      model: ls,kf,deeponet,deeponet_gate,deeponet_kf_aug,cnn_kf_aug,cnn_kf_aug_gate
       seed: range(0,${seeds})

@@ -51,6 +51,10 @@ class KalmanFilter(Estimator):
 
     def filter(self, beams: torch.Tensor, mask: torch.Tensor, q: float) -> torch.Tensor:
         """Filtered velocity at the last epoch of each window (B, W, 4) -> (B, 3)."""
+        return self.posterior(beams, mask, q)[0]
+
+    def posterior(self, beams: torch.Tensor, mask: torch.Tensor, q: float) -> tuple[torch.Tensor, torch.Tensor]:
+        """Posterior mean (B, 3) and covariance P (B, 3, 3) at the last epoch of each window (B, W, 4)."""
         H = self.beam_matrix
         b = beams.shape[0]
         eye = torch.eye(3, dtype=beams.dtype)
@@ -63,7 +67,7 @@ class KalmanFilter(Estimator):
             rhs = (prior_info @ v[..., None]).squeeze(-1) + observed / self.sigma**2
             P = torch.linalg.inv(info)
             v = (P @ rhs[..., None]).squeeze(-1)
-        return v
+        return v, P
 
     def tune(self, batches: list[dict[str, torch.Tensor]]) -> dict[str, float]:
         """Pick process_noise from `grid` by VRMSE on validation batches; returns the choice.

@@ -13,6 +13,8 @@ NAMES = {
     "kf": "Kalman filter", "deeponet-ls": "DeepONet on LS (residual)", "deeponet-kf": "DeepONet on KF (residual)",
     "deeponet-kf-aug": "DeepONet on KF (residual), fresh noise",
     "cnn-kf-aug": "Vanilla-CNN on KF (residual), fresh noise",
+    "deeponet-gate": "DVL-DeepONet behind the KF gate",
+    "cnn-kf-aug-gate": "Vanilla-CNN on KF (residual), fresh noise, behind the KF gate",
 }
 # Row order of the paper's tables (the Kalman filter, not in the paper, after LS); DVL-DeepONet last.
 ORDER = ["ls", "kf", "cnn", "beamsnet_v1", "beamsnet_v2", "elc-zero_sway", "elc-last_velocity", "missbeamnet",
@@ -27,7 +29,8 @@ DRIFT_NOTE = ("Drift (% of distance): the horizontal dead-reckoning drift that t
               "summed over the test trajectories and divided by the distance they travelled (GT horizontal speed "
               "integrated), × 100; mean ± std over seeds. '--': runs logged before the metric existed.")
 # Tags that make two runs of one model different estimators (besides model, variant, split, window).
-CONFIG_TAGS = ["pretrained", "frozen", "clip", "attitude"]  # attitude: gravity-compensated IMU, never a paper row
+# attitude: gravity-compensated IMU, never a paper row; safeguard: behind the filter gate (safeguard=gate)
+CONFIG_TAGS = ["pretrained", "frozen", "clip", "attitude", "safeguard"]
 LS_UNDEFINED = ("fewer than three beams at outage epochs: rank(H_p) < 3 (eq. 10), so LS (eq. 4) on the "
                 "available beams has no unique solution")
 MEAN_STD_NOTE = ("Mean ± std over seeds (std 0 when n = 1: the model-based estimators have one run); "

@@ -1,0 +1,116 @@
+"""The filter gate: a learned estimate kept within k sigma of the Kalman filter's posterior, k chosen on validation."""
+
+from __future__ import annotations
+
+import math
+
+import mlflow
+import pandas as pd
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from dvl_deeponet.data.akit import load_trajectories
+from dvl_deeponet.data.datamodule import AkitDataModule
+from dvl_deeponet.inference import TrainedEstimator
+from dvl_deeponet.models.base import Estimator
+from dvl_deeponet.models.kalman import KalmanFilter
+from dvl_deeponet.models.safeguard import FilterGate, gated
+from tests.helpers import assert_clean_failure, only_run
+
+S1 = {"train": [1, 6, 7, 8, 9, 10, 11, 12, 13], "val": [2, 3], "test": [4, 5]}
+
+
+class Fixed(Estimator):
+    """A stand-in network: the true velocity plus a fixed offset (zero: an oracle)."""
+
+    def __init__(self, offset: float):
+        super().__init__()
+        self.offset = torch.nn.Parameter(torch.tensor(offset))
+
+    def forward(self, batch):
+        return batch["v"] + self.offset
+
+
+def test_gate_keeps_the_inside_and_moves_the_outside_onto_the_ellipsoid():
+    g = torch.Generator().manual_seed(0)
+    A = torch.randn(64, 3, 3, generator=g, dtype=torch.float64)
+    P = A @ A.transpose(1, 2) + 0.1 * torch.eye(3, dtype=torch.float64)
+    v_f, v_net = torch.randn(64, 3, generator=g, dtype=torch.float64), torch.randn(64, 3, generator=g,
+                                                                                 dtype=torch.float64)
+    d = v_net - v_f
+    m = torch.linalg.solve(P, d[..., None]).squeeze(-1).mul(d).sum(-1).sqrt()
+    k = float(m.median())
+    out = gated(v_net, v_f, P, k)
+    inside = m <= k
+    torch.testing.assert_close(out[inside], v_net[inside])
+    moved = out[~inside] - v_f[~inside]
+    m_moved = torch.linalg.solve(P[~inside], moved[..., None]).squeeze(-1).mul(moved).sum(-1).sqrt()
+    torch.testing.assert_close(m_moved, torch.full_like(m_moved, k))  # on the k-sigma ellipsoid
+    cosine = torch.nn.functional.cosine_similarity(moved, d[~inside])
+    torch.testing.assert_close(cosine, torch.ones_like(cosine))  # along the network's direction
+    torch.testing.assert_close(gated(v_net, v_f, P, 0.0), v_f)
+    torch.testing.assert_close(gated(v_net, v_f, P, math.inf), v_net)
+
+
+@pytest.fixture(scope="module")
+def validation(akit_root, tmp_path_factory):
+    dm = AkitDataModule(split=S1, root=str(akit_root), cache_dir=str(tmp_path_factory.mktemp("cache")), window=10)
+    dm.setup()
+    return list(dm.val_dataloader())
+
+
+def vrmse(estimator, batches) -> float:
+    with torch.no_grad():
+        sq = sum((estimator(b).double() - b["v"].double()).pow(2).sum().item() for b in batches)
+    return math.sqrt(sq / sum(len(b["v"]) for b in batches))
+
+
+def test_validation_opens_the_gate_for_a_good_network_and_closes_it_for_a_bad_one(validation):
+    good = FilterGate(Fixed(0.0), KalmanFilter(grid=[0.02, 0.05, 0.1]))
+    assert good.k is None and vrmse(good, validation) == pytest.approx(0.0, abs=1e-6)  # open while training
+    good.tune(validation)
+    assert good.k >= 5 and good.validation_vrmse < 1e-6  # the oracle is inside every wide ellipsoid
+
+    bad = FilterGate(Fixed(0.5), KalmanFilter(grid=[0.02, 0.05, 0.1]))
+    chosen = bad.tune(validation)
+    kf = KalmanFilter(process_noise=chosen["filter.process_noise"])
+    assert chosen["k"] <= 1.0
+    assert bad.validation_vrmse == pytest.approx(vrmse(bad, validation), rel=1e-6)  # what tune scored, forward gives
+    assert bad.validation_vrmse <= vrmse(kf, validation) + 1e-9  # k = 0 (the filter) is in the grid
+    assert bad.tuning_scores[0.0] == pytest.approx(vrmse(kf, validation), rel=1e-6)
+    assert bad.tuning_scores[math.inf] == pytest.approx(0.5 * math.sqrt(3), rel=1e-4)  # the network alone
+
+
+def test_bad_gate_settings_are_refused():
+    with pytest.raises(ValueError, match="must be >= 0"):
+        FilterGate(Fixed(0.0), KalmanFilter(), grid=[-1.0, 2.0])
+    with pytest.raises(ValueError, match="must be >= 0"):
+        FilterGate(Fixed(0.0), KalmanFilter(), k=float("nan"))
+
+
+def test_a_gated_run_tunes_on_validation_logs_and_reloads(run_cli, akit_root):
+    code, uri = run_cli("model=cnn_kf_aug", "safeguard=gate")
+    assert code == 0
+    run = only_run(uri)
+    assert run.info.status == "FINISHED" and run.data.tags["safeguard"] == "gate"
+    assert "safeguard=gate" in run.info.run_name
+    config = OmegaConf.create(mlflow.artifacts.load_text(f"runs:/{run.info.run_id}/config.yaml"))
+    k = config.model.safeguard.k
+    assert k is not None and str(k) == run.data.tags["safeguard_k"]  # chosen after training, logged
+    assert run.data.metrics["val/vrmse_best"] <= run.data.metrics["val/vrmse_network"] * (1 + 1e-6)  # float32
+    trained = TrainedEstimator.from_run(run.info.run_id, uri)
+    assert isinstance(trained.estimator, FilterGate) and trained.estimator.k == k
+    logged = pd.read_csv(mlflow.artifacts.download_artifacts(
+        run_id=run.info.run_id, artifact_path="test_predictions.csv", tracking_uri=uri))
+    for traj_id, rows in logged.groupby("trajectory"):
+        [traj] = load_trajectories(akit_root, [traj_id]).values()
+        again = trained.predict_trajectory(traj).iloc[trained.eval_from:]
+        assert again[["v_pred_x", "v_pred_y", "v_pred_z"]].to_numpy() == pytest.approx(
+            rows[["v_pred_x", "v_pred_y", "v_pred_z"]].to_numpy(), abs=1e-5)
+
+
+def test_a_bad_gate_grid_stops_the_run(run_cli, capsys):
+    code, uri = run_cli("model=cnn_kf_aug", "safeguard=gate", "model.safeguard.grid=[-1,2]")
+    assert_clean_failure(code, uri, capsys, "model.safeguard (dvl_deeponet.models.safeguard.FilterGate): cannot be "
+                                            "built from its values")
