@@ -114,6 +114,10 @@ def test_mean_worst_counts_and_ratio_match_the_runs(loto):
             if model != reference:
                 assert row[f"worse_{reference}_count"] == (scores > per_fold.loc[reference]).sum()
                 assert row[f"worse_{reference}_of"] == 2
+    drift = runs.groupby(["model", "split"])["test/drift_pct"].mean().unstack("split")
+    for model, values in drift.drop(index="ls").iterrows():  # the drift target: at most half of LS's drift
+        assert means.loc[model, "drift_half_ls_count"] == (values <= 0.5 * drift.loc["ls"]).sum()
+        assert means.loc[model, "drift_half_ls_of"] == 2
 
 
 def test_the_pick_is_the_lowest_mean_validation_score(loto):

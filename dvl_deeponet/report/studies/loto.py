@@ -18,6 +18,9 @@ from .beyond import ORDER, SCENARIOS, beyond_label, setup_over_splits
 
 TRAJECTORIES = list(range(1, LOTO_TRAJECTORIES + 1))
 REFERENCES = {"kf": "worse_kf", "ls": "worse_ls"}  # the reference estimators and the flag each one sets
+DRIFT_TARGET = 0.5  # the issue's drift target: <= 0.5 x the drift of LS on every test trajectory
+FLAGS = [*REFERENCES.values(), "drift_half_ls"]
+DRIFT_HALF = "Drift ≤ ½ LS"
 
 
 def held_out(runs: pd.DataFrame) -> dict[str, int]:
@@ -41,6 +44,12 @@ def fold_rows(runs: pd.DataFrame, cfg: DictConfig) -> pd.DataFrame:
                                    for key in zip(table["variant"], table["trajectory"], strict=True)]
         worse = pd.Series(table["vrmse_mean"] > table[f"{model}_vrmse"], dtype="boolean")
         table[flag] = worse.mask(table[f"{model}_vrmse"].isna() | (table["model"] == model))
+    # The issue's drift target: at most half the dead-reckoning drift of LS on the same trajectory.
+    ls_drift = table[table["model"] == "ls"].set_index(["variant", "trajectory"])[f"{DRIFT}_mean"]
+    reference = pd.Series([ls_drift.get(key, np.nan) for key in zip(table["variant"], table["trajectory"],
+                                                                     strict=True)], index=table.index)
+    half = pd.Series(table[f"{DRIFT}_mean"] <= DRIFT_TARGET * reference, dtype="boolean")
+    table["drift_half_ls"] = half.mask(reference.isna() | table[f"{DRIFT}_mean"].isna() | (table["model"] == "ls"))
     rank = {m: i for i, m in enumerate(ORDER)}
     order = pd.DataFrame({"v": table["variant"].map(lambda v: SCENARIOS.index(v) if v in SCENARIOS else 9),
                           "m": table["model"].map(lambda m: rank.get(m, len(ORDER))), "e": table["estimator"],
@@ -57,8 +66,8 @@ def summary(variant: str, estimator: str, rows: pd.DataFrame, folds: list[str]) 
         "split": "mean", "kind": "mean", "n": int(rows["n"].min()), "seeds": seeds_text(rows["n"]), "folds": len(rows),
         "vrmse_mean": rows["vrmse_mean"].mean(), "worst_trajectory": int(worst["trajectory"]),
         "worst_vrmse": worst["vrmse_mean"],
-        **{f"{flag}_count": rows[flag].sum() for flag in REFERENCES.values()},
-        **{f"{flag}_of": rows[flag].notna().sum() for flag in REFERENCES.values()},
+        **{f"{flag}_count": rows[flag].sum() for flag in FLAGS},
+        **{f"{flag}_of": rows[flag].notna().sum() for flag in FLAGS},
         "val_vrmse_mean": rows["val_vrmse_mean"].mean() if every_fold else np.nan,
         f"{DRIFT}_mean": rows[f"{DRIFT}_mean"].mean(),
         "setup": setup_over_splits(rows),
@@ -96,9 +105,9 @@ def estimators_of(table: pd.DataFrame):
 
 def count(mean: pd.Series, flag: str, variant: str, model: str) -> str:
     """'2 / 13': trajectories worse than the reference of `flag`; '--' for the reference itself."""
-    if flag == "worse_ls" and variant == "III":
+    if flag in ("worse_ls", "drift_half_ls") and variant == "III":
         return "undefined (no LS)"
-    if mean["model"] == model or not mean.get(f"{flag}_of"):
+    if mean["model"] == model or not mean.get(f"{flag}_of") or pd.isna(mean.get(f"{flag}_of")):
         return "--"
     return f"{int(mean[f'{flag}_count'])} / {int(mean[f'{flag}_of'])}"
 
@@ -113,8 +122,8 @@ def loto_display(table: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
             cells[f"T{i}"] = ("undefined" if undefined else mean_std(rows.loc[i], "vrmse") if i in rows.index
                               else "--")
         if undefined:
-            test.append(cells | dict.fromkeys(["LOTO mean", "÷ LS", "Worst", "Worse than KF", "Worse than LS"],
-                                              "undefined") | {DRIFT_COLUMN: "undefined"}
+            test.append(cells | dict.fromkeys(["LOTO mean", "÷ LS", "Worst", "Worse than KF", "Worse than LS",
+                                               DRIFT_COLUMN, DRIFT_HALF], "undefined")
                         | {"Setup": "--"})
             continue
         cells["LOTO mean"] = number(mean["vrmse_mean"], 3)
@@ -124,6 +133,7 @@ def loto_display(table: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
         cells["Worse than KF"] = count(mean, "worse_kf", variant, "kf")
         cells["Worse than LS"] = count(mean, "worse_ls", variant, "ls")
         cells[DRIFT_COLUMN] = number(mean[f"{DRIFT}_mean"], 2)
+        cells[DRIFT_HALF] = count(mean, "drift_half_ls", variant, "ls")
         cells["Setup"] = mean["setup"]
         test.append(cells)
         cells = {"Scenario": variant, "Estimator": estimator}
@@ -148,7 +158,9 @@ def loto_notes(table: pd.DataFrame) -> list[str]:
         "that of the Kalman filter / LS of the same scenario and fold.",
     ]
     notes.append(f"{DRIFT_COLUMN}: test/drift_pct (the horizontal dead-reckoning drift as % of the distance "
-                 "travelled), mean over the folds; '--' for runs logged before it existed.")
+                 f"travelled), mean over the folds; '--' for runs logged before it existed. {DRIFT_HALF}: on how many "
+                 f"trajectories the mean drift is at most {DRIFT_TARGET} × that of LS on the same trajectory (the "
+                 "issue's drift target asks for all).")
     covered = folds.drop_duplicates("trajectory").sort_values("trajectory")
     if list(covered["trajectory"]) != TRAJECTORIES:
         notes.append(f"These runs cover the folds {', '.join(covered['split'])}: means and counts are "
