@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import mlflow
+import numpy as np
 import pandas as pd
 import pytest
 import torch
@@ -108,6 +109,10 @@ def test_a_gated_run_tunes_on_validation_logs_and_reloads(run_cli, akit_root):
         again = trained.predict_trajectory(traj).iloc[trained.eval_from:]
         assert again[["v_pred_x", "v_pred_y", "v_pred_z"]].to_numpy() == pytest.approx(
             rows[["v_pred_x", "v_pred_y", "v_pred_z"]].to_numpy(), abs=1e-5)
+    stream = trained.stream()  # on the vehicle, one epoch at a time: the same gated velocities
+    streamed = np.array([stream.step(t, beams, imu) for t, beams, imu in trained.replay(traj)])
+    np.testing.assert_allclose(streamed, trained.predict_trajectory(traj)[["v_pred_x", "v_pred_y", "v_pred_z"]],
+                               rtol=1e-4, atol=1e-5)
 
 
 def test_a_bad_gate_grid_stops_the_run(run_cli, capsys):
