@@ -66,16 +66,18 @@ def tune_on_validation(cfg: DictConfig, estimator: Estimator, datamodule) -> Non
 
 
 def tune_safeguard(cfg: DictConfig, module: VelocityModule, datamodule, checkpoint: str | None) -> float | None:
-    """The filter gate (model.safeguard) chooses k on the validation trajectories with the kept checkpoint's
-    weights; `cfg` records the choice. Returns the gated estimator's validation VRMSE; None without a gate."""
+    """The filter gate (model.safeguard) chooses k and its input guard on the validation trajectories with the kept
+    checkpoint's weights (the guard's statistics from the training inputs); `cfg` records the choice. Returns the
+    gated estimator's validation VRMSE; None without a gate."""
     gate = module.estimator
     if not isinstance(gate, FilterGate):
         return None
     if checkpoint:
         module.load_state_dict(load_checkpoint(Path(checkpoint), "callbacks.best")["state_dict"])
-    chosen = gate.tune(list(datamodule.val_dataloader()))
-    log.info("safeguard tuned on validation: %s (validation VRMSE per k: %s)", chosen,
-             {k: round(v, 4) for k, v in gate.tuning_scores.items()})
+    chosen = gate.tune(list(datamodule.val_dataloader()), datamodule.train_dataloader())
+    log.info("safeguard tuned on validation: k=%s, guard quantile %s (validation VRMSE per k at that quantile: %s)",
+             gate.k, gate.guard_quantile,
+             {k: round(v, 4) for (q, k), v in gate.tuning_scores.items() if q == gate.guard_quantile})
     for key, value in chosen.items():
         OmegaConf.update(cfg, f"model.safeguard.{key}", value, force_add=True)  # the logged config rebuilds it
     return gate.validation_vrmse

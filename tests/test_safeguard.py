@@ -16,7 +16,7 @@ from dvl_deeponet.data.datamodule import AkitDataModule
 from dvl_deeponet.inference import TrainedEstimator
 from dvl_deeponet.models.base import Estimator
 from dvl_deeponet.models.kalman import KalmanFilter
-from dvl_deeponet.models.safeguard import FilterGate, gated
+from dvl_deeponet.models.safeguard import FilterGate, gated, imu_features, mahalanobis
 from tests.helpers import assert_clean_failure, only_run
 
 S1 = {"train": [1, 6, 7, 8, 9, 10, 11, 12, 13], "val": [2, 3], "test": [4, 5]}
@@ -55,10 +55,20 @@ def test_gate_keeps_the_inside_and_moves_the_outside_onto_the_ellipsoid():
 
 
 @pytest.fixture(scope="module")
-def validation(akit_root, tmp_path_factory):
+def s1(akit_root, tmp_path_factory):
     dm = AkitDataModule(split=S1, root=str(akit_root), cache_dir=str(tmp_path_factory.mktemp("cache")), window=10)
     dm.setup()
-    return list(dm.val_dataloader())
+    return dm
+
+
+@pytest.fixture(scope="module")
+def validation(s1):
+    return list(s1.val_dataloader())
+
+
+@pytest.fixture(scope="module")
+def training(s1):
+    return list(s1.train_dataloader())
 
 
 def vrmse(estimator, batches) -> float:
@@ -79,8 +89,57 @@ def test_validation_opens_the_gate_for_a_good_network_and_closes_it_for_a_bad_on
     assert chosen["k"] <= 1.0
     assert bad.validation_vrmse == pytest.approx(vrmse(bad, validation), rel=1e-6)  # what tune scored, forward gives
     assert bad.validation_vrmse <= vrmse(kf, validation) + 1e-9  # k = 0 (the filter) is in the grid
-    assert bad.tuning_scores[0.0] == pytest.approx(vrmse(kf, validation), rel=1e-6)
-    assert bad.tuning_scores[math.inf] == pytest.approx(0.5 * math.sqrt(3), rel=1e-4)  # the network alone
+    assert bad.tuning_scores[(None, 0.0)] == pytest.approx(vrmse(kf, validation), rel=1e-6)
+    assert bad.tuning_scores[(None, math.inf)] == pytest.approx(0.5 * math.sqrt(3), rel=1e-4)  # the network alone
+
+
+class WrongOutside(Estimator):
+    """A stand-in network that is exact on training-like IMU inputs and 1 m/s off beyond `threshold`."""
+
+    def __init__(self, mean, precision, threshold):
+        super().__init__()
+        self.scale = torch.nn.Parameter(torch.tensor(1.0))
+        self.mean, self.precision, self.threshold = mean, precision, threshold
+
+    def forward(self, batch):
+        far = mahalanobis(imu_features(batch), self.mean, self.precision) > self.threshold
+        return batch["v"] + self.scale * far[:, None].to(batch["v"].dtype)
+
+
+def test_the_input_guard_hands_unfamiliar_imu_inputs_to_the_filter(validation, training):
+    probe = FilterGate(Fixed(0.0), KalmanFilter())
+    mean, precision, distances = probe.training_distances(training)
+    threshold = float(torch.quantile(distances, 0.95))
+    far = torch.cat([mahalanobis(imu_features(b), mean, precision) > threshold for b in validation])
+    assert 0 < far.float().mean() < 0.5  # the validation trajectories hold some epochs unlike training
+    gate = FilterGate(WrongOutside(mean, precision, threshold), KalmanFilter(grid=[0.02, 0.05, 0.1]),
+                      guard_grid=[None, 1.0, 0.99, 0.95])
+    chosen = gate.tune(validation, training)
+    assert chosen["guard_quantile"] == 0.95 and chosen["guard_threshold"] == pytest.approx(threshold)
+    assert gate.validation_vrmse < min(v for (q, _), v in gate.tuning_scores.items() if q is None)
+    out = torch.cat([gate(b) for b in validation])
+    kf = KalmanFilter(process_noise=chosen["filter.process_noise"])
+    torch.testing.assert_close(out[far], torch.cat([kf(b) for b in validation])[far])  # the filter where unfamiliar
+    again = FilterGate(WrongOutside(mean, precision, threshold), KalmanFilter(process_noise=chosen[
+        "filter.process_noise"]), **{k: v for k, v in chosen.items() if k != "filter.process_noise"})
+    torch.testing.assert_close(torch.cat([again(b) for b in validation]), out)  # the recorded choice rebuilds it
+
+
+def test_a_dvl_only_branch_has_no_guard(akit_root, tmp_path):
+    dm = AkitDataModule(split=S1, root=str(akit_root), cache_dir=str(tmp_path), use_imu=False)
+    dm.setup()
+    gate = FilterGate(Fixed(0.0), KalmanFilter(grid=[0.05]), guard_grid=[None, 0.95])
+    assert gate.training_distances(dm.train_dataloader()) is None
+    assert gate.tune(list(dm.val_dataloader()), dm.train_dataloader())["guard_quantile"] is None
+
+
+def test_gated_models_are_their_model_with_safeguard_gate(compose_cfg):
+    for gated_model, model in (("deeponet_gate", "deeponet"), ("cnn_kf_aug_gate", "cnn_kf_aug")):
+        a, b = compose_cfg(f"model={gated_model}"), compose_cfg(f"model={model}", "safeguard=gate")
+        assert a.model.name == b.model.name + "-gate"
+        a.model.name = b.model.name
+        del a.hydra, b.hydra  # which overrides were given
+        assert OmegaConf.to_yaml(a) == OmegaConf.to_yaml(b)
 
 
 def test_bad_gate_settings_are_refused():
@@ -88,6 +147,8 @@ def test_bad_gate_settings_are_refused():
         FilterGate(Fixed(0.0), KalmanFilter(), grid=[-1.0, 2.0])
     with pytest.raises(ValueError, match="must be >= 0"):
         FilterGate(Fixed(0.0), KalmanFilter(), k=float("nan"))
+    with pytest.raises(ValueError, match="quantiles must be in"):
+        FilterGate(Fixed(0.0), KalmanFilter(), guard_grid=[None, 1.5])
 
 
 def test_a_gated_run_tunes_on_validation_logs_and_reloads(run_cli, akit_root):

@@ -2,7 +2,7 @@
 # The paper's DeepONet (conf/model/deeponet.yaml) behind the Kalman filter's gate (conf/safeguard/gate.yaml), k chosen
 # on validation after training: the same as `model=deeponet safeguard=gate`, as one model a sweep can list.
 defaults:
-  - deeponet
+  - deeponet@model
   - /safeguard/gate
   - _self_
 

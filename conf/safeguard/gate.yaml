@@ -8,6 +8,14 @@ safeguard:
   _target_: dvl_deeponet.models.safeguard.FilterGate
   k: null                    # null: chosen from `grid` on validation after training; the logged config holds it
   grid: [0.0, 0.5, 1.0, 2.0, 3.0, 5.0, 8.0, .inf]
+  # The input guard: the filter alone on epochs whose IMU input is farther (Mahalanobis) from the training inputs
+  # than the quantile q of the training epochs' own distances; q chosen with k on validation (null: no guard, which
+  # a tie picks). Mean, precision and threshold are fitted on the training trajectories and recorded here.
+  guard_quantile: null
+  guard_grid: [null, 1.0, 0.999, 0.99, 0.95]
+  guard_mean: null
+  guard_precision: null
+  guard_threshold: null
   filter:
     _target_: dvl_deeponet.models.kalman.KalmanFilter
     process_noise: 0.08      # replaced by the best of `grid` on validation

@@ -21,6 +21,20 @@ def gated(v_net: torch.Tensor, v_filter: torch.Tensor, P: torch.Tensor, k: float
     return v_filter + d * scale[:, None]
 
 
+IMU_CHANNELS = slice(4, None)  # the branch row is [y_k || u_k] (eq. 15): the IMU after the four beams
+
+
+def imu_features(batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    """The current epoch's normalized IMU input u_k (B, 6); (B, 0) for the DVL-only branch."""
+    return batch["branch"][:, -1, IMU_CHANNELS].double()
+
+
+def mahalanobis(x: torch.Tensor, mean: torch.Tensor, precision: torch.Tensor) -> torch.Tensor:
+    """sqrt((x - mean)^T precision (x - mean)) per row."""
+    d = x - mean
+    return ((d @ precision) * d).sum(-1).clamp_min(0).sqrt()
+
+
 class FilterGate(Estimator):
     """The network's velocity where it lies within k standard deviations of the beam-space Kalman filter's
     posterior (v_f, P), else moved onto that ellipsoid (`gated`): k = inf is the network alone, k = 0 the filter.
@@ -31,10 +45,19 @@ class FilterGate(Estimator):
     filter's process noise from its grid, then k from `grid`, by VRMSE on the validation trajectories with the
     kept weights (build.tune_safeguard): every setting comes from validation data. While training, k is None
     and the gate is open, so the network learns as it would without it.
+
+    The input guard closes the gate (k = 0, the filter alone) on epochs whose IMU input u_k lies farther from
+    the training inputs than a quantile q of the training epochs' own Mahalanobis distances: outside the
+    training distribution the network extrapolates. Its mean, precision and threshold come from the training
+    trajectories; q is chosen from `guard_grid` (null: no guard) together with k on validation, a tie going
+    to the earlier entry. The DVL-only branch has no IMU and no guard.
     """
 
     def __init__(self, network: Estimator, filter: KalmanFilter, k: float | None = None,
-                 grid: Sequence[float] = (0.0, 0.5, 1.0, 2.0, 3.0, 5.0, 8.0, INF)):
+                 grid: Sequence[float] = (0.0, 0.5, 1.0, 2.0, 3.0, 5.0, 8.0, INF),
+                 guard_quantile: float | None = None, guard_grid: Sequence[float | None] = (None,),
+                 guard_mean: Sequence[float] | None = None, guard_precision: Sequence[Sequence[float]] | None = None,
+                 guard_threshold: float | None = None):
         super().__init__()
         self.network = network
         self.filter = filter
@@ -42,20 +65,51 @@ class FilterGate(Estimator):
         self.grid = [float(g) for g in grid]
         if any(g < 0 or math.isnan(g) for g in self.grid) or (self.k is not None and not self.k >= 0):
             raise ValueError(f"k={k} and grid={list(grid)} must be >= 0 (inf: the network alone)")
+        self.guard_grid = [None if q is None else float(q) for q in guard_grid]
+        if any(q is not None and not 0 < q <= 1 for q in self.guard_grid):
+            raise ValueError(f"guard_grid={list(guard_grid)}: quantiles must be in (0, 1], or null (no guard)")
+        self.guard_quantile = guard_quantile
+        self.guard = None  # (mean, precision, threshold) of the training IMU inputs, when the guard is on
+        if guard_quantile is not None and guard_threshold is not None:
+            self.guard = (torch.tensor(guard_mean, dtype=torch.float64),
+                          torch.tensor(guard_precision, dtype=torch.float64), float(guard_threshold))
         self.variants = tuple(v for v in network.variants if v in filter.variants)
         self.name = f"{network.name}+gate"
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         v_net = self.network(batch)
-        if self.k is None or self.k == INF:
+        if self.k is None or (self.k == INF and self.guard is None):
             return v_net
         v_filter, P = self.filter.posterior(batch["beams"].double(), batch["mask"].double(), self.filter.process_noise)
-        return gated(v_net, v_filter, P, self.k).to(v_net.dtype)
+        return self.combine(v_net.double(), v_filter, P, self.k, self.outside(batch, self.guard)).to(v_net.dtype)
 
-    def tune(self, batches: list[dict[str, torch.Tensor]]) -> dict[str, float]:
-        """Pick the filter's process noise, then k from `grid`, by VRMSE on validation batches; returns the choice.
+    @staticmethod
+    def outside(batch: dict[str, torch.Tensor], guard) -> torch.Tensor | None:
+        """Which epochs' IMU input is beyond the guard's threshold; None without a guard."""
+        if guard is None:
+            return None
+        mean, precision, threshold = guard
+        return mahalanobis(imu_features(batch), mean, precision) > threshold
 
-        The VRMSE of every k stays in `tuning_scores`, the chosen one in `validation_vrmse`."""
+    @staticmethod
+    def combine(v_net, v_filter, P, k: float, outside: torch.Tensor | None) -> torch.Tensor:
+        """The gate with k, closed (the filter) on the epochs the guard marks `outside`."""
+        v = gated(v_net, v_filter, P, k)
+        return v if outside is None else torch.where(outside[:, None], v_filter, v)
+
+    def training_distances(self, train_batches) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
+        """Mean and precision of the training epochs' IMU inputs and their Mahalanobis distances; None without IMU."""
+        x = torch.cat([imu_features(b) for b in train_batches])
+        if x.shape[1] == 0:
+            return None
+        mean, precision = x.mean(0), torch.linalg.pinv(torch.cov(x.T))
+        return mean, precision, mahalanobis(x, mean, precision)
+
+    def tune(self, batches: list[dict[str, torch.Tensor]], train_batches=()) -> dict:
+        """Pick the filter's process noise, then (q, k) from `guard_grid` x `grid` by VRMSE on validation batches,
+        the guard's statistics from `train_batches`; returns the choice (what the logged config rebuilds).
+
+        The VRMSE of every (q, k) stays in `tuning_scores`, the chosen one in `validation_vrmse`."""
         chosen = self.filter.tune(batches)
         training = self.training
         self.eval()
@@ -64,9 +118,22 @@ class FilterGate(Estimator):
                                                                        self.filter.process_noise), b["v"].double())
                      for b in batches]
         self.train(training)
+        fitted = self.training_distances(train_batches) if any(q is not None for q in self.guard_grid) else None
+        guards = {None: None} | ({q: (*fitted[:2], float(torch.quantile(fitted[2], q)))
+                                  for q in self.guard_grid if q is not None} if fitted is not None else {})
         n = sum(len(v) for *_, v in parts)
-        self.tuning_scores = {k: math.sqrt(sum((gated(v_net, v_f, P, k) - v).pow(2).sum().item()
-                                               for v_net, v_f, P, v in parts) / n) for k in self.grid}
-        self.k = min(self.tuning_scores, key=self.tuning_scores.get)
-        self.validation_vrmse = self.tuning_scores[self.k]
-        return {"k": self.k, "filter.process_noise": chosen["process_noise"]}
+        self.tuning_scores = {}
+        for q in [q for q in self.guard_grid if q in guards]:
+            outside = [self.outside(b, guards[q]) for b in batches]
+            for k in self.grid:
+                sq = sum((self.combine(v_net, v_f, P, k, out) - v).pow(2).sum().item()
+                         for (v_net, v_f, P, v), out in zip(parts, outside, strict=True))
+                self.tuning_scores[(q, k)] = math.sqrt(sq / n)
+        self.guard_quantile, self.k = min(self.tuning_scores, key=self.tuning_scores.get)
+        self.guard = guards[self.guard_quantile]
+        self.validation_vrmse = self.tuning_scores[(self.guard_quantile, self.k)]
+        choice = {"k": self.k, "filter.process_noise": chosen["process_noise"], "guard_quantile": self.guard_quantile}
+        if self.guard is not None:
+            mean, precision, threshold = self.guard
+            choice |= {"guard_mean": mean.tolist(), "guard_precision": precision.tolist(), "guard_threshold": threshold}
+        return choice
