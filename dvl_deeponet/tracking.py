@@ -358,11 +358,12 @@ def log_input(dataset: MetaDataset, context: str, tags: dict[str, str], attempts
 
 
 def log_safeguard(cfg: DictConfig, logger: RunLogger, gated: float, network: float) -> dict[str, float]:
-    """The gate chosen on validation (build.tune_safeguard): its k as a tag, the config that rebuilds it, and the
-    gated validation VRMSE as the run's val/vrmse_best (the network's own stays as val/vrmse_network)."""
+    """The gate chosen on validation (build.tune_safeguard): its k and guard quantile as tags, the config that
+    rebuilds it, and the gated validation VRMSE as the run's val/vrmse_best (the network's own: val/vrmse_network)."""
     scores = {"val/vrmse_best": gated, "val/vrmse_network": network}
     logger.log_metrics(scores, step=int(cfg.trainer.max_epochs))  # after every epoch's: the run's latest value
-    mlflow.set_tag("safeguard_k", str(cfg.model.safeguard.k))  # inf: the network alone, 0: the filter alone
+    mlflow.set_tags({"safeguard_k": str(cfg.model.safeguard.k),  # inf: the network alone, 0: the filter alone
+                     "safeguard_guard": str(cfg.model.safeguard.guard_quantile)})  # None: no input guard
     mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
     return scores
 

@@ -160,6 +160,7 @@ def test_a_gated_run_tunes_on_validation_logs_and_reloads(run_cli, akit_root):
     config = OmegaConf.create(mlflow.artifacts.load_text(f"runs:/{run.info.run_id}/config.yaml"))
     k = config.model.safeguard.k
     assert k is not None and str(k) == run.data.tags["safeguard_k"]  # chosen after training, logged
+    assert run.data.tags["safeguard_guard"] == str(config.model.safeguard.guard_quantile)
     assert run.data.metrics["val/vrmse_best"] <= run.data.metrics["val/vrmse_network"] * (1 + 1e-6)  # float32
     trained = TrainedEstimator.from_run(run.info.run_id, uri)
     assert isinstance(trained.estimator, FilterGate) and trained.estimator.k == k
