@@ -17,6 +17,7 @@ from dvl_deeponet.inference import TrainedEstimator
 from dvl_deeponet.models.base import Estimator
 from dvl_deeponet.models.kalman import KalmanFilter
 from dvl_deeponet.models.safeguard import FilterGate, gated, imu_features, mahalanobis
+from dvl_deeponet.physics import beam_matrix, least_squares
 from tests.helpers import assert_clean_failure, only_run
 
 S1 = {"train": [1, 6, 7, 8, 9, 10, 11, 12, 13], "val": [2, 3], "test": [4, 5]}
@@ -142,11 +143,25 @@ def test_gated_models_are_their_model_with_safeguard_gate(compose_cfg):
         assert OmegaConf.to_yaml(a) == OmegaConf.to_yaml(b)
 
 
+def test_the_beam_reference_is_least_squares_of_the_current_epoch(validation):
+    gate = FilterGate(Fixed(0.0), KalmanFilter(sigma=0.042), reference="beams")
+    batch = validation[0]
+    v_ref, P = gate.posterior(batch)
+    H = beam_matrix().double()
+    four = batch["mask"][:, -1].sum(1) == 4
+    ls = least_squares(batch["beams"][:, -1].double(), H)
+    torch.testing.assert_close(v_ref[four], ls[four], atol=5e-4, rtol=0)  # up to the weak prior
+    torch.testing.assert_close(P[four], (0.042**2 * torch.linalg.inv(H.T @ H)).expand(int(four.sum()), 3, 3),
+                               atol=1e-6, rtol=1e-3)  # sigma^2 (H^T H)^-1, up to the weak prior
+
+
 def test_bad_gate_settings_are_refused():
     with pytest.raises(ValueError, match="must be >= 0"):
         FilterGate(Fixed(0.0), KalmanFilter(), grid=[-1.0, 2.0])
     with pytest.raises(ValueError, match="must be >= 0"):
         FilterGate(Fixed(0.0), KalmanFilter(), k=float("nan"))
+    with pytest.raises(ValueError, match="reference='ls': expected one of filter, beams"):
+        FilterGate(Fixed(0.0), KalmanFilter(), reference="ls")
     with pytest.raises(ValueError, match="quantiles must be in"):
         FilterGate(Fixed(0.0), KalmanFilter(), guard_grid=[None, 1.5])
 

@@ -6,6 +6,7 @@
 #   python -m dvl_deeponet.run model=cnn_kf_aug safeguard=gate
 safeguard:
   _target_: dvl_deeponet.models.safeguard.FilterGate
+  reference: filter          # the windowed Kalman filter; beams: the current epoch alone (conf/safeguard/beam_gate.yaml)
   k: null                    # null: chosen from `grid` on validation after training; the logged config holds it
   grid: [0.0, 0.5, 1.0, 2.0, 3.0, 5.0, 8.0, .inf]
   # The input guard: the filter alone on epochs whose IMU input is farther (Mahalanobis) from the training inputs

@@ -39,8 +39,9 @@ class FilterGate(Estimator):
     """The network's velocity where it lies within k standard deviations of the beam-space Kalman filter's
     posterior (v_f, P), else moved onto that ellipsoid (`gated`): k = inf is the network alone, k = 0 the filter.
 
-    The filter sees only this epoch's window of beams, so the gate asks whether the beams can explain the
-    network's answer; on inputs unlike the training data (a manoeuvre never seen, an IMU that reads gravity)
+    The filter sees only this epoch's window of beams (reference=beams: the current epoch's beams alone, which
+    cannot lag behind a manoeuvre the way a random-walk filter does), so the gate asks whether the beams can
+    explain the network's answer; on inputs unlike the training data (a manoeuvre never seen, an IMU that reads gravity)
     a network can be confidently wrong while the beams still say where the velocity is. `tune` chooses the
     filter's process noise from its grid, then k from `grid`, by VRMSE on the validation trajectories with the
     kept weights (build.tune_safeguard): every setting comes from validation data. While training, k is None
@@ -53,7 +54,9 @@ class FilterGate(Estimator):
     to the earlier entry. The DVL-only branch has no IMU and no guard.
     """
 
-    def __init__(self, network: Estimator, filter: KalmanFilter, k: float | None = None,
+    REFERENCES = ("filter", "beams")
+
+    def __init__(self, network: Estimator, filter: KalmanFilter, k: float | None = None, reference: str = "filter",
                  grid: Sequence[float] = (0.0, 0.5, 1.0, 2.0, 3.0, 5.0, 8.0, INF),
                  guard_quantile: float | None = None, guard_grid: Sequence[float | None] = (None,),
                  guard_mean: Sequence[float] | None = None, guard_precision: Sequence[Sequence[float]] | None = None,
@@ -65,6 +68,9 @@ class FilterGate(Estimator):
         self.grid = [float(g) for g in grid]
         if any(g < 0 or math.isnan(g) for g in self.grid) or (self.k is not None and not self.k >= 0):
             raise ValueError(f"k={k} and grid={list(grid)} must be >= 0 (inf: the network alone)")
+        if reference not in self.REFERENCES:
+            raise ValueError(f"reference={reference!r}: expected one of {', '.join(self.REFERENCES)}")
+        self.reference = reference
         self.guard_grid = [None if q is None else float(q) for q in guard_grid]
         if any(q is not None and not 0 < q <= 1 for q in self.guard_grid):
             raise ValueError(f"guard_grid={list(guard_grid)}: quantiles must be in (0, 1], or null (no guard)")
@@ -80,8 +86,23 @@ class FilterGate(Estimator):
         v_net = self.network(batch)
         if self.k is None or (self.k == INF and self.guard is None):
             return v_net
-        v_filter, P = self.filter.posterior(batch["beams"].double(), batch["mask"].double(), self.filter.process_noise)
-        return self.combine(v_net.double(), v_filter, P, self.k, self.outside(batch, self.guard)).to(v_net.dtype)
+        outside = self.outside(batch, self.guard)
+        return self.combine(v_net.double(), *self.posterior(batch), self.k, outside,
+                            self.fallback(batch, outside)).to(v_net.dtype)
+
+    def posterior(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """(v_f, P): the filter over the window, or (reference=beams) over the current epoch alone, which is LS
+        with P = sigma^2 (H^T M H)^-1 where the beams observe v: the gate is then innovation gating on the beams."""
+        beams, mask = batch["beams"].double(), batch["mask"].double()
+        if self.reference == "beams":  # no memory: no lag behind a manoeuvre, whatever the process noise
+            beams, mask = beams[:, -1:], mask[:, -1:]
+        return self.filter.posterior(beams, mask, self.filter.process_noise)
+
+    def fallback(self, batch: dict[str, torch.Tensor], outside: torch.Tensor | None) -> torch.Tensor | None:
+        """The windowed filter's velocity, what the guard hands unfamiliar epochs to; None where it hands none."""
+        if outside is None or not outside.any():
+            return None
+        return self.filter.posterior(batch["beams"].double(), batch["mask"].double(), self.filter.process_noise)[0]
 
     @staticmethod
     def outside(batch: dict[str, torch.Tensor], guard) -> torch.Tensor | None:
@@ -92,10 +113,11 @@ class FilterGate(Estimator):
         return mahalanobis(imu_features(batch), mean, precision) > threshold
 
     @staticmethod
-    def combine(v_net, v_filter, P, k: float, outside: torch.Tensor | None) -> torch.Tensor:
-        """The gate with k, closed (the filter) on the epochs the guard marks `outside`."""
-        v = gated(v_net, v_filter, P, k)
-        return v if outside is None else torch.where(outside[:, None], v_filter, v)
+    def combine(v_net, v_ref, P, k: float, outside: torch.Tensor | None, v_filter: torch.Tensor | None
+                ) -> torch.Tensor:
+        """The gate with k around the reference (v_ref, P), the filter's v_filter on the epochs the guard marks."""
+        v = gated(v_net, v_ref, P, k)
+        return v if v_filter is None else torch.where(outside[:, None], v_filter, v)
 
     def training_distances(self, train_batches) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
         """Mean and precision of the training epochs' IMU inputs and their Mahalanobis distances; None without IMU."""
@@ -110,24 +132,24 @@ class FilterGate(Estimator):
         the guard's statistics from `train_batches`; returns the choice (what the logged config rebuilds).
 
         The VRMSE of every (q, k) stays in `tuning_scores`, the chosen one in `validation_vrmse`."""
-        chosen = self.filter.tune(batches)
+        chosen = self.filter.tune(batches)  # the reference (or, reference=beams, the guard's fallback)
         training = self.training
         self.eval()
         with torch.no_grad():
-            parts = [(self.network(b).double(), *self.filter.posterior(b["beams"].double(), b["mask"].double(),
-                                                                       self.filter.process_noise), b["v"].double())
-                     for b in batches]
+            parts = [(self.network(b).double(), *self.posterior(b), b["v"].double()) for b in batches]
         self.train(training)
         fitted = self.training_distances(train_batches) if any(q is not None for q in self.guard_grid) else None
         guards = {None: None} | ({q: (*fitted[:2], float(torch.quantile(fitted[2], q)))
                                   for q in self.guard_grid if q is not None} if fitted is not None else {})
         n = sum(len(v) for *_, v in parts)
         self.tuning_scores = {}
+        filtered = [self.filter.posterior(b["beams"].double(), b["mask"].double(), self.filter.process_noise)[0]
+                    for b in batches] if len(guards) > 1 else [None] * len(batches)
         for q in [q for q in self.guard_grid if q in guards]:
             outside = [self.outside(b, guards[q]) for b in batches]
             for k in self.grid:
-                sq = sum((self.combine(v_net, v_f, P, k, out) - v).pow(2).sum().item()
-                         for (v_net, v_f, P, v), out in zip(parts, outside, strict=True))
+                sq = sum((self.combine(v_net, v_ref, P, k, out, None if out is None else v_f) - v).pow(2).sum().item()
+                         for (v_net, v_ref, P, v), out, v_f in zip(parts, outside, filtered, strict=True))
                 self.tuning_scores[(q, k)] = math.sqrt(sq / n)
         self.guard_quantile, self.k = min(self.tuning_scores, key=self.tuning_scores.get)
         self.guard = guards[self.guard_quantile]
