@@ -71,7 +71,7 @@ def label(row: pd.Series, table: pd.DataFrame, keys: list[str]) -> str:
     name = f"DVL-DeepONet-{row['variant']}" if row["model"] == "deeponet" else NAMES.get(row["model"], row["model"])
     same = table[table["model"] == row["model"]]
     differing = [k for k in keys if same[k].nunique(dropna=False) > 1]
-    return name + "".join(f" {k}={row[k]}" for k in differing)
+    return name + "".join(f" {k}={row[k]}" for k in differing if not pd.isna(row[k]))  # untagged: the plain name
 
 
 def mean_std(row: pd.Series, key: str) -> str:
