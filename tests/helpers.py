@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
+import mlflow
+import pandas as pd
+import pytest
 from mlflow.tracking import MlflowClient
+
+from dvl_deeponet.data.akit import load_trajectories
+from dvl_deeponet.predictions import PRED
 
 
 def runs_in(uri: str, filter_string: str = "", jobs_only: bool = False) -> list:
@@ -26,3 +32,14 @@ def assert_clean_failure(code: int, uri: str, capsys, message: str) -> None:
     assert f"error: {message}" in err
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
     assert runs_in(uri) == []
+
+
+def assert_reloads_its_test_predictions(trained, run_id: str, uri: str, akit_root):
+    """A loaded run predicts its own test_predictions.csv again on every test trajectory; returns the last one."""
+    logged = pd.read_csv(mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path="test_predictions.csv",
+                                                             tracking_uri=uri))
+    for traj_id, rows in logged.groupby("trajectory"):
+        [traj] = load_trajectories(akit_root, [traj_id]).values()
+        again = trained.predict_trajectory(traj).iloc[trained.eval_from:]
+        assert again[PRED].to_numpy() == pytest.approx(rows[PRED].to_numpy(), abs=1e-5)
+    return traj

@@ -5,11 +5,9 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-import mlflow
 import numpy as np
-import pandas as pd
 import pytest
-from helpers import assert_clean_failure, only_run
+from helpers import assert_clean_failure, assert_reloads_its_test_predictions, only_run
 
 from dvl_deeponet.data.akit import load_trajectories
 from dvl_deeponet.data.attitude import (
@@ -108,13 +106,7 @@ def test_a_run_with_ins_attitude_trains_logs_and_reloads(run_cli, akit_root):
     assert "not logged" in run.data.tags["mlflow_model"]  # its model input would need the attitude too
     trained = TrainedEstimator.from_run(run.info.run_id, uri)
     assert trained.attitude.rotation is not None  # the alignment fitted on training travels in the config
-    logged = pd.read_csv(mlflow.artifacts.download_artifacts(
-        run_id=run.info.run_id, artifact_path="test_predictions.csv", tracking_uri=uri))
-    for traj_id, rows in logged.groupby("trajectory"):
-        [traj] = load_trajectories(akit_root, [traj_id]).values()
-        again = trained.predict_trajectory(traj).iloc[trained.eval_from:]
-        assert again[["v_pred_x", "v_pred_y", "v_pred_z"]].to_numpy() == pytest.approx(
-            rows[["v_pred_x", "v_pred_y", "v_pred_z"]].to_numpy(), abs=1e-5)
+    traj = assert_reloads_its_test_predictions(trained, run.info.run_id, uri, akit_root)
     with pytest.raises(ConfigError, match="gravity-compensated"):
         trained.model_input(traj)
     with pytest.raises(ConfigError, match="streaming: this run's IMU inputs are gravity-compensated"):

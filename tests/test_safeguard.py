@@ -6,19 +6,17 @@ import math
 
 import mlflow
 import numpy as np
-import pandas as pd
 import pytest
 import torch
 from omegaconf import OmegaConf
 
-from dvl_deeponet.data.akit import load_trajectories
 from dvl_deeponet.data.datamodule import AkitDataModule
 from dvl_deeponet.inference import TrainedEstimator
 from dvl_deeponet.models.base import Estimator
 from dvl_deeponet.models.kalman import KalmanFilter
 from dvl_deeponet.models.safeguard import FilterGate, gated, imu_features, mahalanobis
 from dvl_deeponet.physics import beam_matrix, least_squares
-from tests.helpers import assert_clean_failure, only_run
+from tests.helpers import assert_clean_failure, assert_reloads_its_test_predictions, only_run
 
 S1 = {"train": [1, 6, 7, 8, 9, 10, 11, 12, 13], "val": [2, 3], "test": [4, 5]}
 
@@ -179,13 +177,7 @@ def test_a_gated_run_tunes_on_validation_logs_and_reloads(run_cli, akit_root):
     assert run.data.metrics["val/vrmse_best"] <= run.data.metrics["val/vrmse_network"] * (1 + 1e-6)  # float32
     trained = TrainedEstimator.from_run(run.info.run_id, uri)
     assert isinstance(trained.estimator, FilterGate) and trained.estimator.k == k
-    logged = pd.read_csv(mlflow.artifacts.download_artifacts(
-        run_id=run.info.run_id, artifact_path="test_predictions.csv", tracking_uri=uri))
-    for traj_id, rows in logged.groupby("trajectory"):
-        [traj] = load_trajectories(akit_root, [traj_id]).values()
-        again = trained.predict_trajectory(traj).iloc[trained.eval_from:]
-        assert again[["v_pred_x", "v_pred_y", "v_pred_z"]].to_numpy() == pytest.approx(
-            rows[["v_pred_x", "v_pred_y", "v_pred_z"]].to_numpy(), abs=1e-5)
+    traj = assert_reloads_its_test_predictions(trained, run.info.run_id, uri, akit_root)
     stream = trained.stream()  # on the vehicle, one epoch at a time: the same gated velocities
     streamed = np.array([stream.step(t, beams, imu) for t, beams, imu in trained.replay(traj)])
     np.testing.assert_allclose(streamed, trained.predict_trajectory(traj)[["v_pred_x", "v_pred_y", "v_pred_z"]],

@@ -87,8 +87,9 @@ class FilterGate(Estimator):
         if self.k is None or (self.k == INF and self.guard is None):
             return v_net
         outside = self.outside(batch, self.guard)
-        return self.combine(v_net.double(), *self.posterior(batch), self.k, outside,
-                            self.fallback(batch, outside)).to(v_net.dtype)
+        v_ref, P = self.posterior(batch)
+        return self.combine(v_net.double(), v_ref, P, self.k, outside, self.fallback(batch, outside, v_ref)).to(
+            v_net.dtype)
 
     def posterior(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         """(v_f, P): the filter over the window, or (reference=beams) over the current epoch alone, which is LS
@@ -98,10 +99,13 @@ class FilterGate(Estimator):
             beams, mask = beams[:, -1:], mask[:, -1:]
         return self.filter.posterior(beams, mask, self.filter.process_noise)
 
-    def fallback(self, batch: dict[str, torch.Tensor], outside: torch.Tensor | None) -> torch.Tensor | None:
+    def fallback(self, batch: dict[str, torch.Tensor], outside: torch.Tensor | None, v_ref: torch.Tensor
+                 ) -> torch.Tensor | None:
         """The windowed filter's velocity, what the guard hands unfamiliar epochs to; None where it hands none."""
         if outside is None or not outside.any():
             return None
+        if self.reference == "filter":  # the reference is that filter already
+            return v_ref
         return self.filter.posterior(batch["beams"].double(), batch["mask"].double(), self.filter.process_noise)[0]
 
     @staticmethod
@@ -143,8 +147,8 @@ class FilterGate(Estimator):
                                   for q in self.guard_grid if q is not None} if fitted is not None else {})
         n = sum(len(v) for *_, v in parts)
         self.tuning_scores = {}
-        filtered = [self.filter.posterior(b["beams"].double(), b["mask"].double(), self.filter.process_noise)[0]
-                    for b in batches] if len(guards) > 1 else [None] * len(batches)
+        filtered = [self.fallback(b, torch.ones(1, dtype=torch.bool), v_ref) if len(guards) > 1 else None
+                    for b, (_, v_ref, _, _) in zip(batches, parts, strict=True)]
         for q in [q for q in self.guard_grid if q in guards]:
             outside = [self.outside(b, guards[q]) for b in batches]
             for k in self.grid:
