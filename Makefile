@@ -48,7 +48,7 @@ reproduce:  ## every study of the paper (5 seeds), then the report
 	@for s in $(STUDIES); do $(PYTHON) -m dvl_deeponet.run -m experiment=$$s $(LAUNCHER) $(ARGS) || exit 1; done
 	$(PYTHON) -m dvl_deeponet.report study=all
 
-# Not in reproduce's STUDIES: 13 folds x 7 estimators x 5 seeds, 351 runs, hours on 2 cores (experiments/README.md).
+# Not in reproduce's STUDIES: 13 folds x (LS + KF + 7 learned x 5 seeds), 481 runs, hours on 2 cores (experiments/README.md).
 loto:  ## leave-one-trajectory-out (13 folds, variant I; ARGS="variant=I,II,III"), then its report
 	$(PYTHON) -m dvl_deeponet.run -m experiment=loto $(LAUNCHER) $(ARGS)
 	$(PYTHON) -m dvl_deeponet.report study=loto

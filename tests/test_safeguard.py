@@ -132,10 +132,11 @@ def test_a_dvl_only_branch_has_no_guard(akit_root, tmp_path):
     assert gate.tune(list(dm.val_dataloader()), dm.train_dataloader())["guard_quantile"] is None
 
 
-def test_gated_models_are_their_model_with_safeguard_gate(compose_cfg):
-    for gated_model, model in (("deeponet_gate", "deeponet"), ("cnn_kf_aug_gate", "cnn_kf_aug")):
-        a, b = compose_cfg(f"model={gated_model}"), compose_cfg(f"model={model}", "safeguard=gate")
-        assert a.model.name == b.model.name + "-gate"
+@pytest.mark.parametrize("safeguard", ["gate", "beam_gate"])
+def test_gated_models_are_their_model_with_the_safeguard(compose_cfg, safeguard):
+    for model in ("deeponet", "cnn_kf_aug"):
+        a, b = compose_cfg(f"model={model}_{safeguard}"), compose_cfg(f"model={model}", f"safeguard={safeguard}")
+        assert a.model.name == b.model.name + "-" + safeguard.replace("_", "-")
         a.model.name = b.model.name
         del a.hydra, b.hydra  # which overrides were given
         assert OmegaConf.to_yaml(a) == OmegaConf.to_yaml(b)

@@ -2,7 +2,8 @@
 # Leave-one-trajectory-out (issue 13): 13 folds, each trajectory the test trajectory once, validation on the two
 # before it cyclically, training on the other ten (conf/split/loto.yaml). LS, the Kalman filter, the paper's
 # DeepONet and the best learned estimators of the beyond study (the residuals on the Kalman filter trained on
-# fresh noise). Scenario I by default; `variant=I,II,III` sweeps the three (LS is skipped under III).
+# fresh noise), the paper's DeepONet and the Vanilla-CNN residual also behind the KF gate and the beam gate
+# (conf/safeguard). Scenario I by default; `variant=I,II,III` sweeps the three (LS is skipped under III).
 #   python -m dvl_deeponet.run -m experiment=loto [seeds=5] [variant=I,II,III]
 defaults:
   - override /split: loto
@@ -12,5 +13,5 @@ hydra:
   sweeper:
     params:
       split.fold: range(1,14)
-      model: ls,kf,deeponet,deeponet_gate,deeponet_kf_aug,cnn_kf_aug,cnn_kf_aug_gate
+      model: ls,kf,deeponet,deeponet_gate,deeponet_beam_gate,deeponet_kf_aug,cnn_kf_aug,cnn_kf_aug_gate,cnn_kf_aug_beam_gate
       seed: range(0,${seeds})

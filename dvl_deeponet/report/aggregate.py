@@ -15,6 +15,8 @@ NAMES = {
     "cnn-kf-aug": "Vanilla-CNN on KF (residual), fresh noise",
     "deeponet-gate": "DVL-DeepONet behind the KF gate",
     "cnn-kf-aug-gate": "Vanilla-CNN on KF (residual), fresh noise, behind the KF gate",
+    "deeponet-beam-gate": "DVL-DeepONet behind the beam gate",
+    "cnn-kf-aug-beam-gate": "Vanilla-CNN on KF (residual), fresh noise, behind the beam gate",
 }
 # Row order of the paper's tables (the Kalman filter, not in the paper, after LS); DVL-DeepONet last.
 ORDER = ["ls", "kf", "cnn", "beamsnet_v1", "beamsnet_v2", "elc-zero_sway", "elc-last_velocity", "missbeamnet",

@@ -14,8 +14,8 @@ from ..runs import trained, validation_minimum
 from ..study import Study, Tables
 from ..tracks import tracks_figure
 
-ORDER = ["ls", "kf", "deeponet", "deeponet-gate", "deeponet-ls", "deeponet-kf", "deeponet-kf-aug", "cnn-kf-aug",
-         "cnn-kf-aug-gate"]
+ORDER = ["ls", "kf", "deeponet", "deeponet-gate", "deeponet-beam-gate", "deeponet-ls", "deeponet-kf", "deeponet-kf-aug",
+         "cnn-kf-aug", "cnn-kf-aug-gate", "cnn-kf-aug-beam-gate"]
 SCENARIOS = ["I", "II", "III"]
 SPLITS = ["S1", "S2", "S3"]
 # The targets per scenario: the test VRMSE against the LS of the same variant and split, or in m/s
