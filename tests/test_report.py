@@ -207,6 +207,25 @@ def test_beyond_means_ratio_to_ls_and_validation_match_the_runs(store, report_al
             assert np.isnan(row["ratio_ls"]) and row["target_met"] == (row["vrmse_mean"] <= 0.085)
 
 
+def test_beyond_counts_the_test_trajectories_worse_than_the_filter(store, report_all):
+    table = beyond_table(report_all)
+    seeds = table[(table["kind"] == "seeds") & (table["n"] > 0)].set_index(["variant", "split", "model"])
+    runs = study_runs(store, "beyond")
+    checked = 0
+    for (variant, split, model), rows in runs[runs["model"] != "kf"].groupby(["variant", "split", "model"]):
+        kf = runs[(runs["variant"] == variant) & (runs["split"] == split) & (runs["model"] == "kf")]
+        test = OmegaConf.load(SPLITS / f"{split}.yaml").test
+        worse = [f"T{i}" for i in test if rows[f"T{i}/vrmse"].mean() > kf[f"T{i}/vrmse"].mean()]
+        row = seeds.loc[variant, split, model]
+        assert (row["worse_kf"] if worse else "") == " ".join(worse)  # '' reads back from the CSV as NaN
+        assert row["compared_kf"] == len(test) and (worse or pd.isna(row["worse_kf"]))
+        checked += 1
+    assert checked == 6  # 2 splits x (LS and DeepONet in I, DeepONet in III)
+    assert pd.isna(seeds.xs("kf", level="model")["worse_kf"]).all()
+    md = (report_all[0] / "beyond" / "table.md").read_text()
+    assert "| Worse than KF |" in md and " of 4" in md  # two test trajectories in each of S1, S2
+
+
 def predictions(store, run_id: str, split: str, tmp_path) -> pd.DataFrame:
     """A run's logged `<split>_predictions.csv`, indexed by (trajectory, t)."""
     local = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=f"{split}_predictions.csv",

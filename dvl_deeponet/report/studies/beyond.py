@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pandas as pd
 from omegaconf import DictConfig
@@ -34,7 +36,7 @@ def beyond_table(runs: pd.DataFrame, cfg: DictConfig) -> tuple[pd.DataFrame, lis
     """Per scenario, estimator and split: test and validation VRMSE over seeds, seed ensembles, the ratio to the LS
     of the same variant and split, and whether the issue's target is met. Returns the rows and notes."""
     runs = runs.assign(val_vrmse=validation_minimum(runs, cfg))
-    table = aggregate(runs, ["vrmse", "val_vrmse", DRIFT])
+    table = aggregate(runs, ["vrmse", "val_vrmse", DRIFT, *trajectory_metrics(runs)])
     table["estimator"] = [beyond_label(row, table) for _, row in table.iterrows()]
     table["kind"] = "seeds"
     ensembles, notes = ensemble_rows(runs[trained(runs)], lambda row: beyond_label(row, table), cfg)
@@ -53,6 +55,7 @@ def beyond_table(runs: pd.DataFrame, cfg: DictConfig) -> tuple[pd.DataFrame, lis
     kind = table["variant"].map(lambda v: TARGETS.get(v, (None, np.nan))[0])
     threshold = table["variant"].map(lambda v: TARGETS.get(v, (None, np.nan))[1])
     value = table["ratio_ls"].where(kind == "ratio", table["vrmse_mean"])
+    table[["worse_kf", "compared_kf"]] = worse_than_kf(table)
     table["target"] = [target_text(v, ascii=True) for v in table["variant"]]
     table["target_met"] = pd.Series(value <= threshold, dtype="boolean").mask(value.isna() | threshold.isna())
     rank = {m: i for i, m in enumerate(ORDER)}
@@ -61,6 +64,31 @@ def beyond_table(runs: pd.DataFrame, cfg: DictConfig) -> tuple[pd.DataFrame, lis
                           "k": table["kind"] == "ensemble", "e": table["estimator"], "s": table["split"]})
     table = table.loc[order.sort_values(["v", "m", "e", "k", "s"], kind="stable").index].reset_index(drop=True)
     return table, notes
+
+
+def trajectory_metrics(runs: pd.DataFrame) -> list[str]:
+    """The per-test-trajectory VRMSE metrics the runs logged (test/T<i>/vrmse, unprefixed: 'T<i>/vrmse')."""
+    return sorted(c.removeprefix("metrics.test/") for c in runs if re.fullmatch(r"metrics\.test/T\d+/vrmse", c))
+
+
+def worse_than_kf(table: pd.DataFrame) -> pd.DataFrame:
+    """Per row, the test trajectories where its mean VRMSE exceeds the Kalman filter's of the same variant and
+    split ('T9', '' for none) and how many were compared; NaN for the filter itself, ensembles and rows
+    without per-trajectory metrics."""
+    columns = [c for c in table if re.fullmatch(r"T\d+/vrmse_mean", c)]
+    kf = table[(table["model"] == "kf") & (table["kind"] == "seeds")].set_index(["variant", "split"])
+    kf = kf[~kf.index.duplicated()]  # one filter per scenario and split (it reads no tagged input)
+    cells = []
+    for _, row in table.iterrows():
+        key = (row["variant"], row["split"])
+        ref = kf.loc[key, columns].dropna() if row["model"] != "kf" and key in kf.index else pd.Series()
+        mine = row[ref.index]
+        if ref.empty or mine.isna().any():
+            cells.append((np.nan, np.nan))
+            continue
+        worse = [c.removesuffix("/vrmse_mean") for c in ref.index if mine[c] > ref[c]]
+        cells.append((" ".join(worse), len(ref)))
+    return pd.DataFrame(cells, columns=["worse_kf", "compared_kf"], index=table.index)
 
 
 def target_text(variant: str, ascii: bool = False) -> str:
@@ -105,6 +133,7 @@ def beyond_display(table: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
             cells[f"{split} ÷ LS"] = ("undefined (no LS)" if variant == "III" else
                                       "1 (reference)" if row["model"] == "ls" else number(row["ratio_ls"], 2))
             cells[f"{split} drift %"] = "--" if row["kind"] == "ensemble" else mean_std(row, DRIFT)
+        cells["Worse than KF"] = "undefined" if undefined else worse_cell(rows, splits)
         cells[f"Target {target_text(variant) or '--'}"] = verdict(rows, splits, undefined)
         cells["Setup"] = setup_over_splits(rows)
         test.append(cells)
@@ -133,6 +162,17 @@ def setup_over_splits(rows: pd.DataFrame) -> str:
     cells = rows["setup"].dropna() if "setup" in rows else pd.Series(dtype=object)
     cells = cells[cells != ""]
     return ("; ".join(departures(cells)) or PAPER) if len(cells) else cell(None)
+
+
+def worse_cell(rows: pd.DataFrame, splits: list[str]) -> str:
+    """'1 of 6: T9': test trajectories of all splits where the estimator is worse than the Kalman filter; '--'
+    for the filter itself, an ensemble, or a split without per-trajectory scores."""
+    scored = [rows.loc[s] for s in splits if s in rows.index]
+    if len(scored) < len(splits) or any(pd.isna(r.get("compared_kf")) for r in scored):
+        return "--"
+    worse = [t for r in scored for t in r["worse_kf"].split()]
+    compared = sum(int(r["compared_kf"]) for r in scored)
+    return f"{len(worse)} of {compared}" + (f": {', '.join(worse)}" if worse else "")
 
 
 def ensemble_cell(row: pd.Series, key: str) -> str:
@@ -176,6 +216,9 @@ def beyond_notes(table: pd.DataFrame) -> list[str]:
         "same VRMSE (sqrt of the mean squared vector-error norm), on test and on validation (each member's "
         "kept checkpoint). One value per split: no std.",
         DRIFT_NOTE + " Drift % per split: of that split's test trajectories; not computed for ensembles (--).",
+        "Worse than KF: on how many of the test trajectories of all splits (two per split) the estimator's mean "
+        "test VRMSE over seeds (test/T<i>/vrmse) exceeds the Kalman filter's, and which; '--' for the filter "
+        "itself and for ensembles.",
         "Validation VRMSE (m/s): val/vrmse at the checkpoint each learned run kept (the minimum over its "
         "epochs), the single value of a model-based run (the Kalman filter tunes its process noise on "
         "these same validation trajectories) and an ensemble's from its members' validation predictions. "
@@ -199,7 +242,8 @@ def beyond_notes(table: pd.DataFrame) -> list[str]:
                 + ("" if variant == "III" or pd.isna(rows.loc[s, "ratio_ls"]) else
                    f" ({rows.loc[s, 'ratio_ls']:.2f} × LS)") for s in splits)
             line += (f" Chosen on validation: {best} (mean validation VRMSE over the splits "
-                     f"{candidates[best]:.3f}); its test VRMSE: {tests}; target met on every split: "
+                     f"{candidates[best]:.3f}); its test VRMSE: {tests}; worse than KF on "
+                     f"{worse_cell(rows, splits)} test trajectories; target met on every split: "
                      f"{verdict(rows, splits, False)}.")
         notes.append(line)
     notes.append("Reading the rows that meet a target off the test columns checks the issue's targets; it is "
