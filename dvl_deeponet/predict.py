@@ -22,16 +22,16 @@ import os
 import re
 import sys
 from pathlib import Path
-
-import pandas as pd
-import torch
+from typing import TYPE_CHECKING
 
 from .cli import parse_args
-from .data.akit import Trajectory, load_trajectory
 from .errors import ConfigError, DataError, UserError
-from .inference import TrainedEstimator
-from .metrics import VMAE, VRMSE
-from .predictions import PRED, TRUE
+
+if TYPE_CHECKING:  # torch, pandas and the models load inside the functions: --help answers without them
+    import pandas as pd
+
+    from .data.akit import Trajectory
+    from .inference import TrainedEstimator
 
 TRAJECTORY_FOLDER = re.compile(r"Trajectory(\d+)")
 
@@ -50,6 +50,8 @@ def trajectory_ids(folder: Path) -> list[int]:
 def load_trained(args: dict[str, str]) -> TrainedEstimator:
     """The estimator named by run_id= (MLflow; several, comma-separated: their seed ensemble) or ckpt= (a
     Lightning checkpoint, config= optional)."""
+    from .inference import TrainedEstimator
+
     if args.get("run_id"):
         return TrainedEstimator.from_runs(args["run_id"].split(","), args.get("tracking_uri") or None)
     return TrainedEstimator.from_checkpoint(args["ckpt"], args.get("config") or None)
@@ -57,6 +59,12 @@ def load_trained(args: dict[str, str]) -> TrainedEstimator:
 
 def scores(frame: pd.DataFrame, eval_from: int) -> pd.DataFrame:
     """VRMSE and VMAE (section 4.2) per trajectory and overall, on epochs k >= eval_from of each trajectory."""
+    import pandas as pd
+    import torch
+
+    from .metrics import VMAE, VRMSE
+    from .predictions import PRED, TRUE
+
     scored = frame[frame.groupby("trajectory").cumcount() >= eval_from]  # the epochs the run scores
     rows = {}
     for name, part in [*((f"T{i}", p) for i, p in scored.groupby("trajectory")), ("all", scored)]:
@@ -73,11 +81,15 @@ def scores(frame: pd.DataFrame, eval_from: int) -> pd.DataFrame:
 
 def predict(trained: TrainedEstimator, trajectories: list[Trajectory]) -> pd.DataFrame:
     """One frame for all trajectories: trained.predict_trajectory of each, concatenated."""
+    import pandas as pd
+
     return pd.concat([trained.predict_trajectory(traj) for traj in trajectories], ignore_index=True)
 
 
 def model_inputs(trained: TrainedEstimator, trajectories: list[Trajectory], path: Path) -> pd.DataFrame:
     """The trajectories' epochs as the MLflow model's input table, checked against the format of `path`."""
+    import pandas as pd
+
     from .mlflow_model import check_model_input_path  # imports MLflow: only when asked for
 
     frame = pd.concat([trained.model_input(traj) for traj in trajectories], ignore_index=True)
@@ -104,6 +116,10 @@ def main(argv: list[str] | None = None) -> int:
         if args is None:
             return 0
         os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")  # keep stderr for errors
+        import torch
+
+        from .data.akit import load_trajectory
+
         torch.set_num_threads(1)  # one epoch per second of data: nothing to gain from more threads
         input_dir, output = Path(args["input"]), Path(args["output"])
         ids = trajectory_ids(input_dir)  # before loading the model: a typo in input= fails fast
