@@ -254,6 +254,9 @@ def test_beyond_ensemble_is_the_mean_of_its_members_predictions(store, report_al
         test = [predictions(store, r, "test", tmp_path) for r in members["run_id"]]
         val = [predictions(store, r, "val", tmp_path) for r in members["run_id"]]
         assert row["n"] == 2 and row["vrmse_mean"] == pytest.approx(vrmse_of_mean(test), rel=1e-9)
+        for i in OmegaConf.load(SPLITS / f"{split}.yaml").test:  # and on each test trajectory
+            alone = [frame.xs(i, level="trajectory", drop_level=False) for frame in test]
+            assert row[f"T{i}/vrmse_mean"] == pytest.approx(vrmse_of_mean(alone), rel=1e-9)
         assert row["val_vrmse_mean"] == pytest.approx(vrmse_of_mean(val), rel=1e-9)
         assert set(val[0].index.get_level_values("trajectory")) == set(OmegaConf.load(SPLITS / f"{split}.yaml").val)
     md = (report_all[0] / "beyond" / "table.md").read_text()

@@ -17,21 +17,34 @@ from .departures import describe
 from .runs import logged_predictions
 
 
-def ensemble_vrmse(members: dict[str, pd.DataFrame], subset: str = "test") -> tuple[float, str]:
-    """VRMSE of the members' mean v_pred per (trajectory, t); (nan, why) unless every member holds the same rows."""
+def ensemble_mean(members: dict[str, pd.DataFrame], subset: str = "test") -> tuple[pd.DataFrame | None, str]:
+    """The members' mean v_pred per (trajectory, t); (None, why) unless every member holds the same rows."""
     keys = ["trajectory", "t", *TRUE]
     frames = [f.sort_values(["trajectory", "t"]).reset_index(drop=True) for f in members.values()]
     first = frames[0]
     if first.duplicated(["trajectory", "t"]).any():
-        return np.nan, f"a (trajectory, t) appears twice in the {subset} predictions"
+        return None, f"a (trajectory, t) appears twice in the {subset} predictions"
     for seed, frame in zip(list(members)[1:], frames[1:], strict=True):
         if not frame[keys].equals(first[keys]):
-            return np.nan, (f"seed {seed} has other {subset} rows (trajectory, t, v_true) than seed "
-                            f"{list(members)[0]}: not the same {subset} epochs")
-    mean = np.mean([f[PRED].to_numpy(dtype=np.float64) for f in frames], axis=0)
+            return None, (f"seed {seed} has other {subset} rows (trajectory, t, v_true) than seed "
+                          f"{list(members)[0]}: not the same {subset} epochs")
+    mean = first[keys].copy()
+    mean[PRED] = np.mean([f[PRED].to_numpy(dtype=np.float64) for f in frames], axis=0)
+    return mean, ""
+
+
+def vrmse(frame: pd.DataFrame) -> float:
+    """The VRMSE (section 4.2) of a predictions table, with the runs' own metric."""
     metric = VRMSE()
-    metric.update(torch.tensor(mean), torch.tensor(first[TRUE].to_numpy(dtype=np.float64)))
-    return float(metric.compute()), ""
+    metric.update(torch.tensor(frame[PRED].to_numpy(dtype=np.float64)),
+                  torch.tensor(frame[TRUE].to_numpy(dtype=np.float64)))
+    return float(metric.compute())
+
+
+def ensemble_vrmse(members: dict[str, pd.DataFrame], subset: str = "test") -> tuple[float, str]:
+    """VRMSE of the members' mean v_pred per (trajectory, t); (nan, why) unless every member holds the same rows."""
+    mean, why = ensemble_mean(members, subset)
+    return (np.nan, why) if mean is None else (vrmse(mean), "")
 
 
 def member_predictions(members: pd.DataFrame, subset: str, logged: str, name: str, tmp: str,
@@ -73,13 +86,16 @@ def ensemble_rows(runs: pd.DataFrame, name_of: Callable[[pd.Series], str], cfg: 
                     seeds = sorted(predictions)
                 elif sorted(predictions) != seeds:
                     continue  # validation predictions of other members than on test: no validation score
-                value, why = ensemble_vrmse(predictions, subset) if len(predictions) >= 2 else (np.nan, "")
+                mean, why = ensemble_mean(predictions, subset) if len(predictions) >= 2 else (None, "")
                 if why:
                     notes.append(f"{name}: no {subset} ensemble, {why}.")
-                scores[subset] = value
+                scores[subset] = np.nan if mean is None else vrmse(mean)
+                if subset == "test" and mean is not None:  # per test trajectory too, as test/T<i>/vrmse of a run
+                    scores |= {f"T{i}/vrmse_mean": vrmse(part) for i, part in mean.groupby("trajectory")}
             if np.isnan(scores["test"]):
                 continue
-            rows.append({**row, "base": name_of(row), "kind": "ensemble", "n": len(seeds),
+            per_trajectory = {k: v for k, v in scores.items() if k.startswith("T")}
+            rows.append({**row, "base": name_of(row), "kind": "ensemble", "n": len(seeds), **per_trajectory,
                          "vrmse_mean": scores["test"], "val_vrmse_mean": scores.get("val", np.nan),
                          "setup": describe(members, varies),
                          "note": f"mean v_pred of seeds {', '.join(map(str, seeds))}"})

@@ -73,8 +73,8 @@ def trajectory_metrics(runs: pd.DataFrame) -> list[str]:
 
 def worse_than_kf(table: pd.DataFrame) -> pd.DataFrame:
     """Per row, the test trajectories where its mean VRMSE exceeds the Kalman filter's of the same variant and
-    split ('T9', '' for none) and how many were compared; NaN for the filter itself, ensembles and rows
-    without per-trajectory metrics."""
+    split ('T9', '' for none) and how many were compared; NaN for the filter itself and rows without
+    per-trajectory scores (runs logged before them)."""
     columns = [c for c in table if re.fullmatch(r"T\d+/vrmse_mean", c)]
     kf = table[(table["model"] == "kf") & (table["kind"] == "seeds")].set_index(["variant", "split"])
     kf = kf[~kf.index.duplicated()]  # one filter per scenario and split (it reads no tagged input)
@@ -165,14 +165,14 @@ def setup_over_splits(rows: pd.DataFrame) -> str:
 
 
 def worse_cell(rows: pd.DataFrame, splits: list[str]) -> str:
-    """'1 of 6: T9': test trajectories of all splits where the estimator is worse than the Kalman filter; '--'
-    for the filter itself, an ensemble, or a split without per-trajectory scores."""
+    """'1 of 6 (T9)': test trajectories of all splits where the estimator is worse than the Kalman filter; '--'
+    for the filter itself or a split without per-trajectory scores."""
     scored = [rows.loc[s] for s in splits if s in rows.index]
     if len(scored) < len(splits) or any(pd.isna(r.get("compared_kf")) for r in scored):
         return "--"
     worse = [t for r in scored for t in r["worse_kf"].split()]
     compared = sum(int(r["compared_kf"]) for r in scored)
-    return f"{len(worse)} of {compared}" + (f": {', '.join(worse)}" if worse else "")
+    return f"{len(worse)} of {compared}" + (f" ({', '.join(worse)})" if worse else "")
 
 
 def ensemble_cell(row: pd.Series, key: str) -> str:
@@ -217,8 +217,8 @@ def beyond_notes(table: pd.DataFrame) -> list[str]:
         "kept checkpoint). One value per split: no std.",
         DRIFT_NOTE + " Drift % per split: of that split's test trajectories; not computed for ensembles (--).",
         "Worse than KF: on how many of the test trajectories of all splits (two per split) the estimator's mean "
-        "test VRMSE over seeds (test/T<i>/vrmse) exceeds the Kalman filter's, and which; '--' for the filter "
-        "itself and for ensembles.",
+        "test VRMSE over seeds (test/T<i>/vrmse; an ensemble's from its mean v_pred on that trajectory) exceeds "
+        "the Kalman filter's, and which; '--' for the filter itself.",
         "Validation VRMSE (m/s): val/vrmse at the checkpoint each learned run kept (the minimum over its "
         "epochs), the single value of a model-based run (the Kalman filter tunes its process noise on "
         "these same validation trajectories) and an ensemble's from its members' validation predictions. "
@@ -242,8 +242,8 @@ def beyond_notes(table: pd.DataFrame) -> list[str]:
                 + ("" if variant == "III" or pd.isna(rows.loc[s, "ratio_ls"]) else
                    f" ({rows.loc[s, 'ratio_ls']:.2f} × LS)") for s in splits)
             line += (f" Chosen on validation: {best} (mean validation VRMSE over the splits "
-                     f"{candidates[best]:.3f}); its test VRMSE: {tests}; worse than KF on "
-                     f"{worse_cell(rows, splits)} test trajectories; target met on every split: "
+                     f"{candidates[best]:.3f}); its test VRMSE: {tests}; test trajectories where it is worse than KF: "
+                     f"{worse_cell(rows, splits)}; target met on every split: "
                      f"{verdict(rows, splits, False)}.")
         notes.append(line)
     notes.append("Reading the rows that meet a target off the test columns checks the issue's targets; it is "
