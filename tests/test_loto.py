@@ -12,6 +12,7 @@ from conftest import call_main
 from dvl_deeponet.conf import LOTO_TRAJECTORIES
 from helpers import assert_clean_failure, runs_in
 from omegaconf import OmegaConf
+from test_report import predictions, vrmse_of_mean
 from test_studies import sweep_jobs
 
 from dvl_deeponet.data.akit import N_TRAJECTORIES
@@ -76,16 +77,22 @@ def loto(akit_root, tmp_path_factory):
         assert call_main(["dvl_deeponet.report", "study=loto", f"tracking_uri={uri}", f"out_dir={tmp}/reports",
                           f"data_root={akit_root}", f"cache_dir={tmp}/cache"], main) == 0
     mlflow.set_tracking_uri(previous)
-    runs = pd.DataFrame([{"model": r.data.tags["model"], "split": r.data.tags["split"], **r.data.metrics}
-                         for r in runs_in(uri, "tags.study = 'loto'", jobs_only=True)])
+    runs = pd.DataFrame([{"run_id": r.info.run_id, "model": r.data.tags["model"], "split": r.data.tags["split"],
+                          **r.data.metrics} for r in runs_in(uri, "tags.study = 'loto'", jobs_only=True)])
     folder = tmp / "reports" / "loto"
-    return runs, pd.read_csv(folder / "table.csv"), (folder / "table.md").read_text()
+    table = pd.read_csv(folder / "table.csv")
+    return runs, table, (folder / "table.md").read_text(), uri
+
+
+def seeds_rows(table: pd.DataFrame, kind: str) -> pd.DataFrame:
+    """The rows of one kind (fold, mean) of the estimators over seeds, without their seed ensembles."""
+    return table[(table["kind"] == kind) & ~table["ensemble"]]
 
 
 def test_each_cell_is_its_held_out_trajectorys_test_vrmse(loto):
-    runs, table, md = loto
+    runs, table, md, _ = loto
     assert sorted(runs.groupby("model").size().items()) == [("deeponet", 4), ("kf", 2), ("ls", 2)]
-    folds = table[table["kind"] == "fold"].set_index(["model", "trajectory"])
+    folds = seeds_rows(table, "fold").set_index(["model", "trajectory"])
     for (model, split), rows in runs.groupby(["model", "split"]):
         i = int(split.removeprefix("L"))
         row = folds.loc[(model, i)]
@@ -102,9 +109,9 @@ def test_each_cell_is_its_held_out_trajectorys_test_vrmse(loto):
 
 
 def test_mean_worst_counts_and_ratio_match_the_runs(loto):
-    runs, table, _ = loto
+    runs, table, _, _ = loto
     per_fold = runs.groupby(["model", "split"])["test/vrmse"].mean().unstack("split")  # model x fold
-    means = table[table["kind"] == "mean"].set_index("model")
+    means = seeds_rows(table, "mean").set_index("model")
     for model, scores in per_fold.iterrows():
         row = means.loc[model]
         assert row["vrmse_mean"] == pytest.approx(scores.mean(), rel=1e-9)
@@ -121,12 +128,29 @@ def test_mean_worst_counts_and_ratio_match_the_runs(loto):
         assert means.loc[model, "drift_half_ls_of"] == 2
 
 
+def test_the_seed_ensemble_is_an_estimator_of_each_fold(loto, tmp_path):
+    runs, table, md, uri = loto
+    ensemble = table[table["ensemble"] & (table["kind"] == "fold")].set_index("split")
+    assert set(ensemble["model"]) == {"deeponet"} and set(ensemble["estimator"]) == {"DVL-DeepONet-I ensemble (2)"}
+    for split, members in runs[runs["model"] == "deeponet"].groupby("split"):
+        store = {"uri": uri}
+        for subset, key in (("test", "vrmse_mean"), ("val", "val_vrmse_mean")):
+            frames = [predictions(store, r, subset, tmp_path) for r in members["run_id"]]
+            assert ensemble.loc[split, key] == pytest.approx(vrmse_of_mean(frames), rel=1e-9)
+    row = next(line for line in md.splitlines() if line.startswith("| I | DVL-DeepONet-I ensemble (2) |"))
+    assert "±" not in row  # one value per fold
+
+
 def test_the_pick_is_the_lowest_mean_validation_score(loto):
-    runs, table, md = loto
+    runs, table, md, _ = loto
     score = runs.groupby(["model", "split"])["val/vrmse_best"].mean().groupby("model").mean()
-    means = table[table["kind"] == "mean"].set_index("model")
+    means = seeds_rows(table, "mean").set_index("model")
     assert means["val_vrmse_mean"].to_dict() == pytest.approx(score.to_dict(), rel=1e-9)
-    assert list(means.index[means["picked"]]) == [score.idxmin()]
-    name = means.loc[score.idxmin(), "estimator"]
+    ensemble = table[table["ensemble"] & (table["kind"] == "fold")]
+    score["ensemble"] = ensemble["val_vrmse_mean"].mean()  # its fold scores are checked above
+    picked = table[(table["kind"] == "mean") & table["picked"]]
+    assert len(picked) == 1 and bool(picked["ensemble"].iloc[0]) == (score.idxmin() == "ensemble")
+    assert picked["model"].iloc[0] == ("deeponet" if score.idxmin() == "ensemble" else score.idxmin())
+    name = picked["estimator"].iloc[0]
     assert f"Scenario I, chosen on validation: {name} (mean validation VRMSE over the folds {score.min():.3f})" in md
     assert "cover the folds L1, L9" in md and means.loc["ls", "worse_ls_of"] == 0  # LS is no worse than itself

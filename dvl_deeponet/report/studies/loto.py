@@ -12,7 +12,8 @@ from omegaconf import DictConfig
 from ...conf import LOTO_TRAJECTORIES
 from ...plots import plt
 from ..aggregate import DRIFT, DRIFT_COLUMN, LS_UNDEFINED, NAMES, aggregate, mean_std, number, seeds_text
-from ..runs import validation_minimum
+from ..ensemble import ensemble_rows
+from ..runs import trained, validation_minimum
 from ..study import Study, Tables
 from .beyond import ORDER, SCENARIOS, beyond_label, setup_over_splits
 
@@ -30,12 +31,15 @@ def held_out(runs: pd.DataFrame) -> dict[str, int]:
 
 
 def fold_rows(runs: pd.DataFrame, cfg: DictConfig) -> pd.DataFrame:
-    """Per scenario, estimator and fold: test and validation VRMSE over seeds, the fold's KF and LS, worse or not."""
+    """Per scenario, estimator and fold: test and validation VRMSE over seeds (and of each learned estimator's
+    seed ensemble, an estimator of its own), the fold's KF and LS, worse or not."""
     trajectory = held_out(runs)
     runs = runs[runs["tags.split"].isin(list(trajectory))]
     runs = runs.assign(val_vrmse=validation_minimum(runs, cfg))
     table = aggregate(runs, ["vrmse", "val_vrmse", DRIFT])  # runs logged before drift existed: NaN
     table["estimator"] = [beyond_label(row, table) for _, row in table.iterrows()]
+    ensembles, _ = ensemble_rows(runs[trained(runs)], lambda row: beyond_label(row, table), cfg)
+    table = pd.concat([table.assign(ensemble=False), ensembles.assign(ensemble=True)], ignore_index=True)
     table["trajectory"] = table["split"].map(trajectory)
     table["kind"] = "fold"
     for model, flag in REFERENCES.items():
@@ -63,6 +67,7 @@ def summary(variant: str, estimator: str, rows: pd.DataFrame, folds: list[str]) 
     every_fold = set(folds) <= set(rows["split"])  # a validation score needs every fold the scenario ran
     return {
         "variant": variant, "estimator": estimator, "model": rows["model"].iloc[0], "window": rows["window"].iloc[0],
+        "ensemble": bool(rows["ensemble"].iloc[0]),
         "split": "mean", "kind": "mean", "n": int(rows["n"].min()), "seeds": seeds_text(rows["n"]), "folds": len(rows),
         "vrmse_mean": rows["vrmse_mean"].mean(), "worst_trajectory": int(worst["trajectory"]),
         "worst_vrmse": worst["vrmse_mean"],
@@ -84,7 +89,7 @@ def loto_table(runs: pd.DataFrame, cfg: DictConfig) -> pd.DataFrame:
                   for estimator, rows in of_variant.groupby("estimator", sort=False)]
         if variant == "III":  # LS never runs there: say why instead of leaving it out
             means.append({"variant": variant, "estimator": NAMES["ls"], "model": "ls", "split": "mean",
-                          "kind": "mean", "n": 0, "note": f"undefined: {LS_UNDEFINED}"})
+                          "kind": "mean", "ensemble": False, "n": 0, "note": f"undefined: {LS_UNDEFINED}"})
     means = pd.DataFrame(means)
     ls = means[means["model"] == "ls"].set_index("variant")["vrmse_mean"]
     means["ratio_ls"] = means["vrmse_mean"] / means["variant"].map(ls)  # NaN under III: no LS there
@@ -112,6 +117,11 @@ def count(mean: pd.Series, flag: str, variant: str, model: str) -> str:
     return f"{int(mean[f'{flag}_count'])} / {int(mean[f'{flag}_of'])}"
 
 
+def fold_cell(row: pd.Series, key: str) -> str:
+    """One fold's score: mean ± std over seeds, or an ensemble's single value (its members' mean prediction)."""
+    return number(row[f"{key}_mean"], 3) if bool(row.get("ensemble", False)) else mean_std(row, key)
+
+
 def loto_display(table: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
     """The test table (VRMSE per held-out trajectory, mean, ratio to LS, worst, counts) and the validation table."""
     test, validation = [], []
@@ -119,7 +129,7 @@ def loto_display(table: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
         undefined = str(mean.get("note", "")).startswith("undefined")
         cells = {"Scenario": variant, "Estimator": estimator}
         for i in TRAJECTORIES:
-            cells[f"T{i}"] = ("undefined" if undefined else mean_std(rows.loc[i], "vrmse") if i in rows.index
+            cells[f"T{i}"] = ("undefined" if undefined else fold_cell(rows.loc[i], "vrmse") if i in rows.index
                               else "--")
         if undefined:
             test.append(cells | dict.fromkeys(["LOTO mean", "÷ LS", "Worst", "Worse than KF", "Worse than LS",
@@ -138,7 +148,7 @@ def loto_display(table: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
         test.append(cells)
         cells = {"Scenario": variant, "Estimator": estimator}
         for i in TRAJECTORIES:
-            cells[f"L{i}"] = mean_std(rows.loc[i], "val_vrmse") if i in rows.index else "--"  # conf/split/loto.yaml
+            cells[f"L{i}"] = fold_cell(rows.loc[i], "val_vrmse") if i in rows.index else "--"  # conf/split/loto.yaml
         cells["Mean over folds"] = number(mean["val_vrmse_mean"], 3)
         validation.append(cells)
     return pd.DataFrame(test), pd.DataFrame(validation)
@@ -156,6 +166,8 @@ def loto_notes(table: pd.DataFrame) -> list[str]:
         "least squares of the same scenario (undefined under variant III: " + LS_UNDEFINED + "). Worst: the "
         "trajectory with the highest VRMSE. Worse than KF / LS: on how many trajectories the mean VRMSE is above "
         "that of the Kalman filter / LS of the same scenario and fold.",
+        "Ensemble (N): per fold, the mean of the N seeds' v_pred, scored with the same VRMSE on test and on "
+        "validation (each member's kept checkpoint); one value per fold, no spread, and no drift (--).",
     ]
     notes.append(f"{DRIFT_COLUMN}: test/drift_pct (the horizontal dead-reckoning drift as % of the distance "
                  f"travelled), mean over the folds; '--' for runs logged before it existed. {DRIFT_HALF}: on how many "
