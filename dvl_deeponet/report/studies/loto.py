@@ -30,15 +30,16 @@ def held_out(runs: pd.DataFrame) -> dict[str, int]:
     return {split: ids[0] for split, ids in tests.items() if len(ids) == 1}
 
 
-def fold_rows(runs: pd.DataFrame, cfg: DictConfig) -> pd.DataFrame:
+def fold_rows(runs: pd.DataFrame, cfg: DictConfig) -> tuple[pd.DataFrame, list[str]]:
     """Per scenario, estimator and fold: test and validation VRMSE over seeds (and of each learned estimator's
-    seed ensemble, an estimator of its own), the fold's KF and LS, worse or not."""
+    seed ensemble, an estimator of its own), the fold's KF and LS, worse or not; and notes on what an ensemble
+    left out."""
     trajectory = held_out(runs)
     runs = runs[runs["tags.split"].isin(list(trajectory))]
     runs = runs.assign(val_vrmse=validation_minimum(runs, cfg))
     table = aggregate(runs, ["vrmse", "val_vrmse", DRIFT])  # runs logged before drift existed: NaN
     table["estimator"] = [beyond_label(row, table) for _, row in table.iterrows()]
-    ensembles, _ = ensemble_rows(runs[trained(runs)], lambda row: beyond_label(row, table), cfg)
+    ensembles, problems = ensemble_rows(runs[trained(runs)], lambda row: beyond_label(row, table), cfg)
     table = pd.concat([table.assign(ensemble=False), ensembles.assign(ensemble=True)], ignore_index=True)
     table["trajectory"] = table["split"].map(trajectory)
     table["kind"] = "fold"
@@ -58,7 +59,7 @@ def fold_rows(runs: pd.DataFrame, cfg: DictConfig) -> pd.DataFrame:
     order = pd.DataFrame({"v": table["variant"].map(lambda v: SCENARIOS.index(v) if v in SCENARIOS else 9),
                           "m": table["model"].map(lambda m: rank.get(m, len(ORDER))), "e": table["estimator"],
                           "t": table["trajectory"]})
-    return table.loc[order.sort_values(["v", "m", "e", "t"], kind="stable").index].reset_index(drop=True)
+    return table.loc[order.sort_values(["v", "m", "e", "t"], kind="stable").index].reset_index(drop=True), problems
 
 
 def summary(variant: str, estimator: str, rows: pd.DataFrame, folds: list[str]) -> dict:
@@ -79,9 +80,10 @@ def summary(variant: str, estimator: str, rows: pd.DataFrame, folds: list[str]) 
     }
 
 
-def loto_table(runs: pd.DataFrame, cfg: DictConfig) -> pd.DataFrame:
-    """The fold rows, then one 'mean' row per scenario and estimator with its ratio to LS and the validation pick."""
-    table = fold_rows(runs, cfg)
+def loto_table(runs: pd.DataFrame, cfg: DictConfig) -> tuple[pd.DataFrame, list[str]]:
+    """The fold rows, then one 'mean' row per scenario and estimator with its ratio to LS and the validation pick;
+    and the notes of fold_rows."""
+    table, problems = fold_rows(runs, cfg)
     means = []
     for variant, of_variant in table.groupby("variant", sort=False):
         folds = sorted(set(of_variant["split"]))
@@ -96,7 +98,7 @@ def loto_table(runs: pd.DataFrame, cfg: DictConfig) -> pd.DataFrame:
     scores = means.groupby("variant")["val_vrmse_mean"]
     means["picked"] = means["val_vrmse_mean"].notna() & (means["val_vrmse_mean"] == scores.transform("min"))
     table = pd.concat([table, means], ignore_index=True)
-    return table.astype({c: "Int64" for c in ("trajectory", "worst_trajectory") if c in table})
+    return table.astype({c: "Int64" for c in ("trajectory", "worst_trajectory") if c in table}), problems
 
 
 def estimators_of(table: pd.DataFrame):
@@ -215,9 +217,9 @@ def loto_figure(table: pd.DataFrame) -> plt.Figure:
 
 def build(runs: pd.DataFrame, cfg: DictConfig) -> Tables:
     """The per-trajectory test table, the validation table, the notes with the picks, and the figure."""
-    numbers = loto_table(runs, cfg)
+    numbers, problems = loto_table(runs, cfg)
     cells, validation = loto_display(numbers)
-    return Tables(numbers, cells, loto_notes(numbers), {"fig_loto.png": loto_figure(numbers)},
+    return Tables(numbers, cells, [*loto_notes(numbers), *problems], {"fig_loto.png": loto_figure(numbers)},
                   [("Validation VRMSE per fold (the pick uses these only)", validation)])
 
 
