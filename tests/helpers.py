@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import mlflow
+import numpy as np
 import pandas as pd
 import pytest
 from mlflow.tracking import MlflowClient
@@ -43,3 +44,20 @@ def assert_reloads_its_test_predictions(trained, run_id: str, uri: str, akit_roo
         again = trained.predict_trajectory(traj).iloc[trained.eval_from:]
         assert again[PRED].to_numpy() == pytest.approx(rows[PRED].to_numpy(), abs=1e-5)
     return traj
+
+
+def predictions(store, run_id: str, split: str, tmp_path) -> pd.DataFrame:
+    """A run's logged `<split>_predictions.csv` from the store {"uri": ...}, indexed by (trajectory, t)."""
+    local = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=f"{split}_predictions.csv",
+                                                dst_path=str(tmp_path / split / run_id), tracking_uri=store["uri"])
+    return pd.read_csv(local).set_index(["trajectory", "t"]).sort_index()
+
+
+def vrmse_of_mean(frames: list[pd.DataFrame]) -> float:
+    """sqrt of the mean squared norm of (mean v_pred - v_true), from the frames' columns by hand."""
+    true, pred = [f"v_true_{x}" for x in "xyz"], [f"v_pred_{x}" for x in "xyz"]
+    first = frames[0]
+    assert all(f.index.equals(first.index) and np.array_equal(f[true].to_numpy(), first[true].to_numpy())
+               for f in frames)
+    error = np.mean([f[pred].to_numpy() for f in frames], axis=0) - first[true].to_numpy()
+    return float(np.sqrt(np.mean(np.sum(error**2, axis=1))))

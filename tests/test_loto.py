@@ -10,9 +10,8 @@ import pandas as pd
 import pytest
 from conftest import call_main
 from dvl_deeponet.conf import LOTO_TRAJECTORIES
-from helpers import assert_clean_failure, runs_in
+from helpers import assert_clean_failure, predictions, runs_in, vrmse_of_mean
 from omegaconf import OmegaConf
-from test_report import predictions, vrmse_of_mean
 from test_studies import sweep_jobs
 
 from dvl_deeponet.data.akit import N_TRAJECTORIES

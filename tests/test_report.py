@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from conftest import call_main
-from helpers import runs_in
+from helpers import predictions, runs_in, vrmse_of_mean
 from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
 
@@ -224,23 +224,6 @@ def test_beyond_counts_the_test_trajectories_worse_than_the_filter(store, report
     assert pd.isna(seeds.xs("kf", level="model")["worse_kf"]).all()
     md = (report_all[0] / "beyond" / "table.md").read_text()
     assert "| Worse than KF |" in md and " of 4" in md  # two test trajectories in each of S1, S2
-
-
-def predictions(store, run_id: str, split: str, tmp_path) -> pd.DataFrame:
-    """A run's logged `<split>_predictions.csv`, indexed by (trajectory, t)."""
-    local = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=f"{split}_predictions.csv",
-                                                dst_path=str(tmp_path / split / run_id), tracking_uri=store["uri"])
-    return pd.read_csv(local).set_index(["trajectory", "t"]).sort_index()
-
-
-def vrmse_of_mean(frames: list[pd.DataFrame]) -> float:
-    """sqrt of the mean squared norm of (mean v_pred - v_true), from the frames' columns by hand."""
-    true, pred = [f"v_true_{x}" for x in "xyz"], [f"v_pred_{x}" for x in "xyz"]
-    first = frames[0]
-    assert all(f.index.equals(first.index) and np.array_equal(f[true].to_numpy(), first[true].to_numpy())
-               for f in frames)
-    error = np.mean([f[pred].to_numpy() for f in frames], axis=0) - first[true].to_numpy()
-    return float(np.sqrt(np.mean(np.sum(error**2, axis=1))))
 
 
 def test_beyond_ensemble_is_the_mean_of_its_members_predictions(store, report_all, tmp_path):

@@ -88,8 +88,8 @@ class FilterGate(Estimator):
             return v_net
         outside = self.outside(batch, self.guard)
         v_ref, P = self.posterior(batch)
-        return self.combine(v_net.double(), v_ref, P, self.k, outside, self.fallback(batch, outside, v_ref)).to(
-            v_net.dtype)
+        v_filter = self.fallback(batch, v_ref) if outside is not None and outside.any() else None
+        return self.combine(v_net.double(), v_ref, P, self.k, outside, v_filter).to(v_net.dtype)
 
     def posterior(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         """(v_f, P): the filter over the window, or (reference=beams) over the current epoch alone, which is LS
@@ -99,11 +99,8 @@ class FilterGate(Estimator):
             beams, mask = beams[:, -1:], mask[:, -1:]
         return self.filter.posterior(beams, mask, self.filter.process_noise)
 
-    def fallback(self, batch: dict[str, torch.Tensor], outside: torch.Tensor | None, v_ref: torch.Tensor
-                 ) -> torch.Tensor | None:
-        """The windowed filter's velocity, what the guard hands unfamiliar epochs to; None where it hands none."""
-        if outside is None or not outside.any():
-            return None
+    def fallback(self, batch: dict[str, torch.Tensor], v_ref: torch.Tensor) -> torch.Tensor:
+        """The windowed filter's velocity, what the guard hands unfamiliar epochs to."""
         if self.reference == "filter":  # the reference is that filter already
             return v_ref
         return self.filter.posterior(batch["beams"].double(), batch["mask"].double(), self.filter.process_noise)[0]
@@ -147,7 +144,7 @@ class FilterGate(Estimator):
                                   for q in self.guard_grid if q is not None} if fitted is not None else {})
         n = sum(len(v) for *_, v in parts)
         self.tuning_scores = {}
-        filtered = [self.fallback(b, torch.ones(1, dtype=torch.bool), v_ref) if len(guards) > 1 else None
+        filtered = [self.fallback(b, v_ref) if len(guards) > 1 else None  # only a guard hands epochs to it
                     for b, (_, v_ref, _, _) in zip(batches, parts, strict=True)]
         for q in [q for q in self.guard_grid if q in guards]:
             outside = [self.outside(b, guards[q]) for b in batches]

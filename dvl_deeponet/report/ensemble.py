@@ -78,7 +78,7 @@ def ensemble_rows(runs: pd.DataFrame, name_of: Callable[[pd.Series], str], cfg: 
                 continue
             row = pd.Series(dict(zip(keys, group, strict=True)))
             name = f"{name_of(row)} {row['split']}"
-            scores = {}
+            scores, per_trajectory = {}, {}
             for subset, logged in (("test", "vrmse"), ("val", "val_vrmse")):
                 predictions, missing = member_predictions(members, subset, logged, name, tmp, cfg)
                 notes += missing
@@ -91,10 +91,9 @@ def ensemble_rows(runs: pd.DataFrame, name_of: Callable[[pd.Series], str], cfg: 
                     notes.append(f"{name}: no {subset} ensemble, {why}.")
                 scores[subset] = np.nan if mean is None else vrmse(mean)
                 if subset == "test" and mean is not None:  # per test trajectory too, as test/T<i>/vrmse of a run
-                    scores |= {f"T{i}/vrmse_mean": vrmse(part) for i, part in mean.groupby("trajectory")}
+                    per_trajectory = {f"T{i}/vrmse_mean": vrmse(part) for i, part in mean.groupby("trajectory")}
             if np.isnan(scores["test"]):
                 continue
-            per_trajectory = {k: v for k, v in scores.items() if k.startswith("T")}
             rows.append({**row, "base": name_of(row), "kind": "ensemble", "n": len(seeds), **per_trajectory,
                          "vrmse_mean": scores["test"], "val_vrmse_mean": scores.get("val", np.nan),
                          "setup": describe(members, varies),
