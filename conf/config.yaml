@@ -19,6 +19,8 @@ seed: 0          # weights and mini-batch order; the noise seed is data.noise.se
 study: single    # MLflow tag that groups the runs of one study (set by conf/experiment/*)
 search: null     # MLflow tag naming the hyper-parameter search a run is a trial of (set by conf/hparams_search/*)
 seeds: 5         # a study sweeps seed = 0 .. seeds-1
+members: 1       # train seeds seed .. seed+members-1 in this process: as one vectorized model where the estimator
+                 # allows it (dvl_deeponet/members.py), else one after another; each seed is its own MLflow run
 ckpt_path: null  # resume an interrupted training from its outputs/.../checkpoints/last.ckpt (saved every epoch);
                  # give the same overrides (trainer.max_epochs may grow); checkpoints go on into that folder
 threads: 1       # torch CPU threads: these models are too small to gain from more, and parallel runs need cores

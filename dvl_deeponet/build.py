@@ -100,8 +100,12 @@ def build(cfg: DictConfig) -> tuple[L.LightningDataModule, VelocityModule]:
     datamodule.setup()
     record_alignment(cfg, datamodule)
     tune_on_validation(cfg, estimator, datamodule)
-    module = instantiate_checked(cfg.module, "module", estimator=estimator, _convert_="all")  # conf/module/
-    return datamodule, module
+    return datamodule, build_module(cfg, estimator)
+
+
+def build_module(cfg: DictConfig, estimator: Estimator) -> VelocityModule:
+    """The LightningModule of conf/module/ that trains, selects and tests `estimator`."""
+    return instantiate_checked(cfg.module, "module", estimator=estimator, _convert_="all")
 
 
 def checkpoint_dir(cfg: DictConfig) -> Path:

@@ -46,6 +46,10 @@ def check_config(cfg: DictConfig) -> None:
     whole(cfg.seed, "seed", 0, 2**32 - 1)
     whole(cfg.threads, "threads", 1, what="a number of CPU threads")
     whole(cfg.seeds, "seeds", 1, what="a number of seeds")
+    whole(cfg.members, "members", 1, what="a number of seeds trained together")
+    if cfg.members > 1 and cfg.ckpt_path is not None:
+        raise ConfigError(f"members={cfg.members} with ckpt_path: a training resumes one seed at a time "
+                          "(a vectorized run writes no last.ckpt); resume it with members=1")
     whole(cfg.trainer.max_epochs, "trainer.max_epochs", 0, what="a whole number of epochs",
           note=" (0 scores the estimator as built, e.g. released weights, without training)")
     for name, weight in cfg.model.get("loss", {}).items():

@@ -45,8 +45,8 @@ os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")  # a bar 
 PROBE_TIMEOUT_S = 3.0
 SWEEP_ROLE = "sweep"  # tag role=sweep marks the parent run of a multirun; its jobs are its child runs
 # Overrides that do not change what a run computes, or that its name already says: left out of the name.
-UNNAMED = ("variant", "split", "model", "seed", "data.window", "experiment", "hparams_search", "seeds", "study",
-           "search", "data.root", "data.cache_dir", "data.download", "ckpt_path", "threads", "logger", "logger.",
+UNNAMED = ("variant", "split", "model", "seed", "members", "data.window", "experiment", "hparams_search", "seeds",
+           "study", "search", "data.root", "data.cache_dir", "data.download", "ckpt_path", "threads", "logger", "logger.",
            "hydra.", "trainer.enable_progress_bar", "split.fold")  # split.fold: the split's name says it (L9)
 SHOWN = {"data.attitude.source": "attitude"}  # a name shows an override by its last key, or by this
 MAX_NAME = 120
@@ -299,16 +299,21 @@ def run_tags(cfg: DictConfig) -> dict[str, str]:
 
 
 @contextmanager
-def open_run(cfg: DictConfig) -> Iterator[RunLogger]:
+def open_run(cfg: DictConfig, members: list[int] | None = None) -> Iterator[RunLogger]:
     """Start the MLflow run of `cfg` (FINISHED on success, KILLED when a stop signal ends it, FAILED on any other
     error) and yield its logger; the tracking server was probed by the caller (run.check_run), before any data
-    was read. Runs of this host left RUNNING by a dead process are marked KILLED first."""
+    was read. Runs of this host left RUNNING by a dead process are marked KILLED first. `members`: the seeds it
+    was trained with as one vectorized model (tag `members`, in the description)."""
     uri = tracking_uri(cfg)
     mlflow.set_tracking_uri(uri)
     experiment_id = prepare_store(uri, cfg.logger.mlflow.experiment_name)
     client = MlflowClient(uri)
     lifecycle.end_dead_runs(client)
-    with mlflow.start_run(experiment_id=experiment_id, tags=run_tags(cfg), description=description(cfg),
+    tags, note = run_tags(cfg), description(cfg)
+    if members:
+        tags["members"] = ",".join(map(str, members))
+        note += f"; trained as one vectorized model with seeds {members[0]}-{members[-1]} (members={len(members)})"
+    with mlflow.start_run(experiment_id=experiment_id, tags=tags, description=note,
                           run_name=run_name(cfg, client, experiment_id),
                           parent_run_id=sweep_parent(client, experiment_id, sweep_id())) as run:
         try:

@@ -356,9 +356,12 @@ class AkitDataModule(L.LightningDataModule):
         """The trainer's epoch (0 outside a fit): it picks a training epoch's noise and batch order."""
         return self.trainer.current_epoch if self.trainer is not None else 0
 
+    def train_batches(self, seed: int) -> TensorBatches:
+        """The training batches of seed `seed`: its order of every epoch."""
+        return TensorBatches(self.train_samples, self.batch_size, shuffle=True, seed=seed, epoch=self.current_epoch)
+
     def train_dataloader(self) -> TensorBatches:
-        return TensorBatches(self.train_samples, self.batch_size, shuffle=True, seed=self.seed,
-                             epoch=self.current_epoch)
+        return self.train_batches(self.seed)
 
     def val_dataloader(self) -> TensorBatches:
         return TensorBatches(lambda _: self.samples["val"], self.eval_batch_size, shuffle=False)

@@ -99,6 +99,8 @@ class BeamsNetV1(BeamsNet):
     - Dropout: the released code calls `F.dropout(x, p=0.2)` with its default training=True, so it is
       active even in eval mode and its test predictions are random. Here it is `nn.Dropout(0.2)`, active
       only while training, so validation and test are deterministic. (A deviation; it changes no weight.)
+      It is also why `members=K` cannot stack its seeds into one vectorized model (members.py): each seed's
+      dropout draws come from its own (seed, epoch) stream, so they train one after another instead.
     - Initialisation: kaiming_uniform_ on the Conv1d and Linear weights, PyTorch's default for biases,
       as in the released `initialize_weights`.
     - Why variant I only: the network needs the IMU window and all four current beams; under the beam

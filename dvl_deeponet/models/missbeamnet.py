@@ -39,6 +39,9 @@ class MissBeamNet(Estimator):
 
     Inputs are divided by the fixed `beam_scale` (m/s), outputs multiplied by it; no statistic is
     computed from data.
+
+    Not vectorized (`members=K`, members.py): its dropout draws come from each seed's own (seed, epoch) stream,
+    its loss is its own and vmap has no LSTM batching rule, so its seeds train one after another.
     """
 
     variants = ("III",)
