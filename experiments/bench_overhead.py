@@ -1,40 +1,55 @@
-"""Framework overhead: one DeepONet-I run (S1) through dvl_deeponet.run against a plain PyTorch loop.
+"""Framework overhead: DeepONet-I runs (S1) through dvl_deeponet.run against a plain PyTorch loop.
 
-    python experiments/bench_overhead.py [--epochs 100] [--repeat 1] [OVERRIDES ...]
+    python experiments/bench_overhead.py [--epochs 100] [--repeat 1] [--members 5] [OVERRIDES ...]
 
 Both train the same model on the same tensors in this process, validate every epoch and keep the best
 epoch, then test once; the framework run also does everything a user gets (Lightning, MLflow params,
-per-epoch metrics, checkpoint, artifacts). Prints both wall times and their ratio.
+per-epoch metrics, checkpoints, artifacts, the MLflow model, figures). Per repeat it times the plain loop,
+one framework run, and `members` seeds trained as one vectorized model (members.py, one MLflow run each),
+and prints the one-run ratio (framework / plain), the five-seed ratio (vectorized / (members x plain)), and
+where the framework's time goes (its last repeat; start-up from a fresh interpreter).
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
 import copy
+import functools
+import subprocess
+import sys
 import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import lightning as L
+import mlflow
+import mlflow.tracking.fluent
 import torch
 from dvl_deeponet.conf import CONFIG_MODULE
 from hydra import compose, initialize_config_module
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
+from lightning.pytorch.callbacks import ModelCheckpoint
 from omegaconf import open_dict
 
+import dvl_deeponet.run as run
+import dvl_deeponet.tracking as tracking
 from dvl_deeponet.build import build
 from dvl_deeponet.metrics import VRMSE
 from dvl_deeponet.module import physics_loss, velocity_loss
-from dvl_deeponet.run import train_and_test
 from dvl_deeponet.tracking import prepare_store
 
 
-def plain_loop(cfg) -> float:
-    """The same training as the framework's, hand-written: AdamW, eq. 34 loss, best validation epoch, test."""
+def plain_loop(cfg, phases: dict[str, float] | None = None) -> float:
+    """The same training as the framework's, hand-written: AdamW, eq. 34 loss, best validation epoch, test.
+    `phases` receives the time of its data set-up ("data") and of its training epochs ("training")."""
+    begun = time.perf_counter()
     torch.set_num_threads(cfg.threads)
     L.seed_everything(cfg.seed, verbose=False)
     datamodule, module = build(cfg)
+    built = time.perf_counter()
     net, H = module.estimator, module.beam_matrix
     optimizer = instantiate(cfg.model.optimizer)(net.parameters())
     train, val, test = (datamodule.samples[s] for s in ("train", "val", "test"))
@@ -57,6 +72,8 @@ def plain_loop(cfg) -> float:
             score = metric.compute().item()
         if score < best:
             best, best_state = score, copy.deepcopy(net.state_dict())
+    if phases is not None:
+        phases.update(data=built - begun, training=time.perf_counter() - built)
     net.load_state_dict(best_state)
     with torch.no_grad():
         metric = VRMSE()
@@ -64,10 +81,63 @@ def plain_loop(cfg) -> float:
         return metric.compute().item()
 
 
+# Where a framework run's time goes: (owner, attribute, part). Lightning's own cost per step is what is left of
+# trainer.fit after the checkpoints and the plain loop's training time.
+PARTS = (
+    (run, "build", "data (read, inputs, windows)"),
+    (L.Trainer, "fit", "fit"),
+    (ModelCheckpoint, "_save_checkpoint", "checkpoint writes"),
+    (mlflow, "start_run", "MLflow calls (run, params, config, datasets, end)"),
+    (run, "log_inputs", "MLflow calls (run, params, config, datasets, end)"),
+    (mlflow.tracking.fluent, "end_run", "MLflow calls (run, params, config, datasets, end)"),
+    (L.Trainer, "test", "test and predictions"),
+    (L.Trainer, "predict", "test and predictions"),
+    (run, "log_estimator_model", "MLflow model (pyfunc)"),
+    (run, "log_test_artifacts", "artifacts (predictions CSV, checkpoint, figures)"),
+    (tracking, "vae_over_time", "figures"),
+    (mlflow, "log_figure", "figures"),
+)
+
+
+@contextmanager
+def breakdown(spent: dict[str, float]):
+    """Within: the time spent in each of PARTS, added up into `spent`."""
+    saved = [(owner, name, getattr(owner, name)) for owner, name, _ in PARTS]
+
+    def timed(function, part):
+        @functools.wraps(function)
+        def wrapper(*args, **kwargs):
+            start = time.perf_counter()
+            try:
+                return function(*args, **kwargs)
+            finally:
+                spent[part] += time.perf_counter() - start
+        return wrapper
+
+    for (owner, name, part), (_, _, function) in zip(PARTS, saved, strict=True):
+        setattr(owner, name, timed(function, part))
+    try:
+        yield
+    finally:
+        for owner, name, function in saved:
+            setattr(owner, name, function)
+
+
+def start_up() -> dict[str, float]:
+    """Seconds to import what a training run imports, and what `predict --help` imports, in fresh interpreters."""
+    def fresh(code: str) -> float:
+        out = subprocess.run([sys.executable, "-c", f"import time; t = time.perf_counter(); {code}; "
+                              "print(time.perf_counter() - t)"], capture_output=True, text=True, check=True)
+        return float(out.stdout.split()[-1])
+    return {"import dvl_deeponet.run": fresh("import dvl_deeponet.run"),
+            "import dvl_deeponet.predict": fresh("import dvl_deeponet.predict")}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--epochs", type=int, default=100)
     parser.add_argument("--repeat", type=int, default=1)
+    parser.add_argument("--members", type=int, default=5)
     parser.add_argument("overrides", nargs="*")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp, initialize_config_module(CONFIG_MODULE, version_base="1.3"):
@@ -79,22 +149,46 @@ def main() -> None:
             HydraConfig.instance().set_config(cfg)
             del cfg["hydra"]
         Path(HydraConfig.get().runtime.output_dir).mkdir(parents=True)
+        members = cfg.copy()
+        members.members = args.members
         plain_loop(cfg)  # warm-up: the data cache, torch kernels, imports
         # a store is created once, not per run: not part of a run's cost
         prepare_store(cfg.logger.mlflow.tracking_uri, cfg.logger.mlflow.experiment_name)
-        times = {"plain": [], "framework": []}
+        times, phases = {"plain": [], "framework": [], "members": []}, {}
         for _ in range(args.repeat):
             start = time.perf_counter()
-            plain = plain_loop(cfg)
+            plain = plain_loop(cfg, phases)
             times["plain"].append(time.perf_counter() - start)
+            spent = collections.defaultdict(float)
             start = time.perf_counter()
-            framework = train_and_test(cfg)["test/vrmse"]
+            with breakdown(spent):
+                [framework] = run.train_and_test(cfg)
             times["framework"].append(time.perf_counter() - start)
+            start = time.perf_counter()
+            stacked = run.train_and_test(members)
+            times["members"].append(time.perf_counter() - start)
     span = {k: f"{min(v):.2f}-{max(v):.2f} s" if len(v) > 1 else f"{v[0]:.2f} s" for k, v in times.items()}
-    ratios = [f / p for f, p in zip(times["framework"], times["plain"], strict=True)]
-    print(f"\nplain PyTorch loop: {span['plain']} (test VRMSE {plain:.4f})")
-    print(f"framework run:      {span['framework']} (test VRMSE {framework:.4f})")
-    print(f"ratio framework / plain, per repeat: {min(ratios):.2f}-{max(ratios):.2f}")
+    one = [f / p for f, p in zip(times["framework"], times["plain"], strict=True)]
+    five = [m / (args.members * p) for m, p in zip(times["members"], times["plain"], strict=True)]
+    steps = args.epochs * -(-len(build(cfg)[0].samples["train"]["v"]) // cfg.data.batch_size)
+    print(f"\nplain PyTorch loop, one seed:     {span['plain']} (test VRMSE {plain:.4f})")
+    print(f"framework run, one seed:          {span['framework']} (test VRMSE {framework['test/vrmse']:.4f})")
+    print(f"framework, {args.members} seeds vectorized:    {span['members']} (test VRMSE "
+          + ", ".join(f"{s['test/vrmse']:.4f}" for s in stacked) + ")")
+    print(f"ratio framework / plain, one run, per repeat:          {min(one):.2f}-{max(one):.2f}")
+    print(f"ratio {args.members} vectorized / ({args.members} x plain), per repeat:      "
+          f"{min(five):.2f}-{max(five):.2f}")
+    lightning = spent["fit"] - spent["checkpoint writes"] - phases["training"]
+    rows = {"start-up: " + k: v for k, v in start_up().items()} | {
+        "data (plain loop: same)": spent["data (read, inputs, windows)"],
+        f"Lightning per step ({steps} steps; fit - checkpoints - plain training)": lightning,
+        **{k: v for k, v in spent.items() if k not in ("fit", "data (read, inputs, windows)")}}
+    rows["artifacts (predictions CSV, checkpoint, figures)"] -= spent["figures"]  # figures on their own row
+    print(f"\nwhere a framework run's time goes (last repeat; total {times['framework'][-1]:.2f} s, "
+          f"plain {times['plain'][-1]:.2f} s of which {phases['training']:.2f} s training):")
+    for part, seconds in rows.items():
+        extra = f" ({1e3 * seconds / steps:.2f} ms a step)" if part.startswith("Lightning") else ""
+        print(f"  {part:<72} {seconds:6.2f} s{extra}")
 
 
 if __name__ == "__main__":
