@@ -3,7 +3,7 @@ PYTHON ?= python
 ARGS ?=
 
 .PHONY: help install test lint train ls ui study report reproduce loto bench server
-STUDIES := noise_resilient dvl_only beam_recovery window_ablation cross_validation
+STUDIES := beam_recovery cross_validation window_ablation noise_resilient dvl_only
 LAUNCHER ?= hydra/launcher=joblib
 # make server: where it listens (e.g. make server PORT=5001, or HOST=0.0.0.0 for runs on other machines) and where
 # it keeps the runs and their artifacts. `:=`, not `?=`: a HOST or PORT set in the environment is not taken.
@@ -44,9 +44,15 @@ study:  ## one paper study as a parallel multirun: make study STUDY=window_ablat
 report:  ## the paper's tables and figures from the MLflow runs (ARGS="study=noise_resilient")
 	$(PYTHON) -m dvl_deeponet.report $(ARGS)
 
+# Two studies at a time, each on its own launcher pool: when one study is down to its last long job (a
+# MissBeamNet or BeamsNetV1 seed, which cannot be vectorized), the other keeps the second core busy.
+# The studies with those jobs start first.
 reproduce:  ## every study of the paper (5 seeds), then the report
-	@for s in $(STUDIES); do $(PYTHON) -m dvl_deeponet.run -m experiment=$$s $(LAUNCHER) $(ARGS) || exit 1; done
+	$(MAKE) -j2 --no-print-directory $(addprefix study-,$(STUDIES))
 	$(PYTHON) -m dvl_deeponet.report study=all
+
+study-%:
+	$(PYTHON) -m dvl_deeponet.run -m experiment=$* $(LAUNCHER) $(ARGS)
 
 # Not in reproduce's STUDIES: 13 folds x (LS + KF + 7 learned x 5 seeds), 481 runs, hours on 2 cores (experiments/README.md).
 loto:  ## leave-one-trajectory-out (13 folds, variant I; ARGS="variant=I,II,III"), then its report
