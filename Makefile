@@ -48,7 +48,7 @@ report:  ## the paper's tables and figures from the MLflow runs (ARGS="study=noi
 # MissBeamNet or BeamsNetV1 seed, which cannot be vectorized), the other keeps the second core busy.
 # The studies with those jobs start first.
 reproduce:  ## every study of the paper (5 seeds), then the report
-	$(MAKE) -j2 --no-print-directory $(addprefix study-,$(STUDIES))
+	$(MAKE) -f $(firstword $(MAKEFILE_LIST)) -j2 --no-print-directory $(addprefix study-,$(STUDIES))
 	$(PYTHON) -m dvl_deeponet.report study=all
 
 study-%:
