@@ -138,8 +138,10 @@ class SweepRun(Callback):
         uri = tracking_uri(config)
         check_tracking_uri(config.logger.mlflow.tracking_uri)  # as every job does: no store folder created silently
         check_tracking_server(uri)  # once for the sweep: a server that does not answer fails before any job
-        self.client = MlflowClient(uri)
+        # First the store, under its lock: an MlflowClient creates a missing SQLite store at once, and two sweeps
+        # starting on one new store (make reproduce runs two studies at a time) would race to create it.
         self.experiment_id = prepare_store(uri, config.logger.mlflow.experiment_name)
+        self.client = MlflowClient(uri)
         lifecycle.end_dead_runs(self.client)
         what = config.get("search") or (config.study if config.study != "single" else "multirun")
         sweep = str(config.hydra.sweep.dir)  # what every job reads as its HydraConfig sweep.dir

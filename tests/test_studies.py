@@ -80,3 +80,34 @@ def test_parallel_runs_into_one_store_lose_nothing(run_cli, launcher, n):
         assert len(client.get_metric_history(run.info.run_id, "train/loss")) == 1
         artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
         assert {"config.yaml", "test_predictions.csv", "figures", "checkpoints"} <= artifacts
+
+
+def test_a_sweep_creates_a_new_store_only_under_its_lock(tmp_path, monkeypatch):
+    """An MlflowClient creates a missing SQLite store at once: a sweep must not make one before prepare_store
+    (under the store's lock), or two sweeps starting on one new store race (make reproduce runs two at once)."""
+    from omegaconf import OmegaConf
+
+    from dvl_deeponet import tracking
+
+    db, inside, made = tmp_path / "mlflow.db", [False], []
+    client, prepare = tracking.MlflowClient, tracking.prepare_store
+
+    def recording_client(uri):
+        made.append(db.exists() or inside[0])  # the store exists already, or prepare_store is making it
+        return client(uri)
+
+    def locked_prepare(uri, name):
+        inside[0] = True
+        try:
+            return prepare(uri, name)
+        finally:
+            inside[0] = False
+
+    monkeypatch.setattr(tracking, "MlflowClient", recording_client)
+    monkeypatch.setattr(tracking, "prepare_store", locked_prepare)
+    config = OmegaConf.create({"logger": {"mlflow": {"tracking_uri": f"sqlite:///{db}", "experiment_name": "x"}},
+                               "study": "noise_resilient", "hydra": {"sweep": {"dir": str(tmp_path / "sweep")}}})
+    sweep = tracking.SweepRun()
+    sweep.on_multirun_start(config)
+    sweep.end("FINISHED")
+    assert made and all(made)
