@@ -5,6 +5,8 @@ ARGS ?=
 .PHONY: help install test lint train ls ui study report reproduce loto bench server
 STUDIES := beam_recovery cross_validation window_ablation noise_resilient dvl_only
 LAUNCHER ?= hydra/launcher=joblib
+# make reproduce: each study's jobs in turn, two studies at a time (e.g. REPRODUCE_LAUNCHER=hydra/launcher=slurm)
+REPRODUCE_LAUNCHER ?= hydra/launcher=basic
 # make server: where it listens (e.g. make server PORT=5001, or HOST=0.0.0.0 for runs on other machines) and where
 # it keeps the runs and their artifacts. `:=`, not `?=`: a HOST or PORT set in the environment is not taken.
 HOST := 127.0.0.1
@@ -44,11 +46,13 @@ study:  ## one paper study as a parallel multirun: make study STUDY=window_ablat
 report:  ## the paper's tables and figures from the MLflow runs (ARGS="study=noise_resilient")
 	$(PYTHON) -m dvl_deeponet.report $(ARGS)
 
-# Two studies at a time, each on its own launcher pool: when one study is down to its last long job (a
-# MissBeamNet or BeamsNetV1 seed, which cannot be vectorized), the other keeps the second core busy.
-# The studies with those jobs start first.
+# Two studies at a time, their jobs one after another: two processes on the two cores, and no core idle
+# while a study waits for its last long job (a MissBeamNet or BeamsNetV1 seed, which cannot be vectorized).
+# Four processes on two cores (two studies on two-job pools) measured slower: each ran 3.5x its time alone.
+# The studies with those long jobs start first.
 reproduce:  ## every study of the paper (5 seeds), then the report
-	$(MAKE) -f $(firstword $(MAKEFILE_LIST)) -j2 --no-print-directory $(addprefix study-,$(STUDIES))
+	$(MAKE) -f $(firstword $(MAKEFILE_LIST)) -j2 --no-print-directory $(addprefix study-,$(STUDIES)) \
+		LAUNCHER="$(REPRODUCE_LAUNCHER)"
 	$(PYTHON) -m dvl_deeponet.report study=all
 
 study-%:

@@ -110,9 +110,10 @@ class MemberStack(L.LightningModule):
         self.sums[f"{prefix}/n"] = self.sums.get(f"{prefix}/n", 0) + n
 
     def epoch_means(self, prefix: str) -> dict[str, torch.Tensor]:
+        """The epoch's means of `prefix`'s terms, per member (K,); its sums start over."""
         n = self.sums.pop(f"{prefix}/n")
-        means = {k: self.sums.pop(k) / n for k in [k for k in self.sums if k.startswith(f"{prefix}/")]}
-        return means
+        keys = [k for k in self.sums if k.startswith(f"{prefix}/")]
+        return {k: self.sums.pop(k) / n for k in keys}
 
     def training_step(self, batch: Batch, batch_idx: int) -> torch.Tensor:
         terms = self.losses(batch, shared=False)

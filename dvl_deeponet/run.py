@@ -136,7 +136,7 @@ def train_members(cfg: DictConfig, datamodule, first, seeds: list[int]) -> list[
     log.info("members=%d: seeds %s trained as one vectorized model in %.1f s", len(seeds), seeds,
              time.perf_counter() - start)
     share = (time.perf_counter() - start) / len(seeds)
-    scores = []
+    scores, runs = [], []
     for k, (member, module) in enumerate(zip(configs, modules, strict=True)):
         begun = time.perf_counter() - share  # its run time: its share of the stack, then its own test and logging
         with open_run(member, members=seeds) as logger:
@@ -147,6 +147,9 @@ def train_members(cfg: DictConfig, datamodule, first, seeds: list[int]) -> list[
             checkpoint = save_member_checkpoint(member, module, datamodule)
             trainer = run_trainer(member, logger, [])
             scores.append(test_and_log(member, trainer, module, datamodule, logger, checkpoint, begun))
+            runs.append(mlflow.active_run().info.run_id)
+    log.info("Their seed ensemble: python -m dvl_deeponet.predict run_id=%s tracking_uri=%s input=<trajectory "
+             "folder> output=<csv>", ",".join(runs), tracking_uri(cfg))
     return scores
 
 

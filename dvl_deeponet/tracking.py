@@ -46,8 +46,8 @@ PROBE_TIMEOUT_S = 3.0
 SWEEP_ROLE = "sweep"  # tag role=sweep marks the parent run of a multirun; its jobs are its child runs
 # Overrides that do not change what a run computes, or that its name already says: left out of the name.
 UNNAMED = ("variant", "split", "model", "seed", "members", "data.window", "experiment", "hparams_search", "seeds",
-           "study", "search", "data.root", "data.cache_dir", "data.download", "ckpt_path", "threads", "logger", "logger.",
-           "hydra.", "trainer.enable_progress_bar", "split.fold")  # split.fold: the split's name says it (L9)
+           "study", "search", "data.root", "data.cache_dir", "data.download", "ckpt_path", "threads", "logger",
+           "logger.", "hydra.", "trainer.enable_progress_bar", "split.fold")  # split.fold: the split name says it (L9)
 SHOWN = {"data.attitude.source": "attitude"}  # a name shows an override by its last key, or by this
 MAX_NAME = 120
 # MLflow 3's UI opens an experiment of this kind on its training runs (else on its GenAI tracing pages).
