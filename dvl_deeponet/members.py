@@ -20,7 +20,7 @@ from torch.func import functional_call, stack_module_state, vmap
 from .build import checkpoint_dir
 from .data.datamodule import Batch, TensorBatches
 from .metrics import VRMSE
-from .module import VelocityModule, physics_loss, velocity_loss
+from .module import VelocityModule
 
 # Modules whose forward draws random numbers or mixes the samples of a batch: a member's result would then
 # depend on what the other members draw, or on a batching rule vmap does not have (LSTM).
@@ -66,7 +66,8 @@ class MemberStack(L.LightningModule):
     def __init__(self, members: list[VelocityModule]):
         super().__init__()
         first = members[0]
-        self.base = [first.estimator]  # a list: its structure for functional_call, not a registered submodule
+        # A list, not a registered submodule: its estimator's structure for functional_call, its loss (eq. 34)
+        self.template = [first]
         params, buffers = stack_module_state([m.estimator for m in members])
         self.names, self.buffer_names = list(params), list(buffers)
         self.stacked = nn.ParameterList(nn.Parameter(p.detach()) for p in params.values())
@@ -74,9 +75,7 @@ class MemberStack(L.LightningModule):
             self.register_buffer(f"buffer{i}", value)
         for i, p in enumerate(params.values()):  # the best epoch's weights of every member
             self.register_buffer(f"best{i}", p.detach().clone())
-        self.lambda_vel, self.lambda_ls = first.lambda_vel, first.lambda_ls
         self.optimizer_factory = first.optimizer_factory
-        self.register_buffer("beam_matrix", first.beam_matrix.clone(), persistent=False)
         size = len(members)
         self.register_buffer("val_best", torch.full((size,), float("inf")))
         self.register_buffer("best_epoch", torch.zeros(size, dtype=torch.long))
@@ -90,12 +89,10 @@ class MemberStack(L.LightningModule):
         return params, buffers
 
     def member_losses(self, params, buffers, batch: Batch) -> dict[str, torch.Tensor]:
-        """One member's loss terms (eq. 34) and its velocities, as VelocityModule.losses computes them."""
-        v_hat = functional_call(self.base[0], (params, buffers), (batch,))
-        terms = {"loss_vel": velocity_loss(v_hat, batch["v"]),
-                 "loss_ls": physics_loss(v_hat, batch["y"], batch["mask"][:, -1], self.beam_matrix)}
-        terms["loss"] = self.lambda_vel * terms["loss_vel"] + self.lambda_ls * terms["loss_ls"]
-        return terms | {"v_hat": v_hat}
+        """One member's loss terms (eq. 34, VelocityModule.losses) and its velocities."""
+        template = self.template[0]
+        v_hat = functional_call(template.estimator, (params, buffers), (batch,))
+        return template.losses(batch, v_hat) | {"v_hat": v_hat}
 
     def losses(self, batch: Batch, shared: bool) -> dict[str, torch.Tensor]:
         """Every member's terms (K,) and velocities (K, B, 3); `shared`: one batch for all (validation)."""

@@ -58,11 +58,12 @@ def train_and_test(cfg: DictConfig) -> list[dict[str, float]]:
         return [run_one(cfg, datamodule, module)]
     why_not = not_vectorizable(module.estimator)
     seeds = seed_block(cfg, why_not is None)
-    if len(seeds) <= 1:
-        if not seeds:
-            log.info("%s: trained as a member of the vectorized run of seed %d", cfg.logger.mlflow.run_name,
-                     cfg.seed - cfg.seed % cfg.members)
-        return [run_one(cfg, datamodule, module)] if seeds else []
+    if not seeds:
+        log.info("%s: trained as a member of the vectorized run of seed %d", cfg.logger.mlflow.run_name,
+                 cfg.seed - cfg.seed % cfg.members)
+        return []
+    if len(seeds) == 1:
+        return [run_one(cfg, datamodule, module)]
     if why_not:  # the fallback: one seed after another, each exactly the run it is alone
         log.info("members=%d: %s, so its seeds %s train one after another", cfg.members, why_not, seeds)
         return [run_one(cfg, datamodule, module)] + [train_alone(member_config(cfg, s)) for s in seeds[1:]]
@@ -133,12 +134,12 @@ def train_members(cfg: DictConfig, datamodule, first, seeds: list[int]) -> list[
                           enable_progress_bar=show_progress(cfg))
     batches = MemberBatches([datamodule.train_batches(s) for s in seeds], epoch=lambda: fitting.current_epoch)
     fitting.fit(stack, train_dataloaders=batches, val_dataloaders=datamodule.val_dataloader())
-    log.info("members=%d: seeds %s trained as one vectorized model in %.1f s", len(seeds), seeds,
-             time.perf_counter() - start)
-    share = (time.perf_counter() - start) / len(seeds)
+    fitted = time.perf_counter() - start
+    log.info("members=%d: seeds %s trained as one vectorized model in %.1f s", len(seeds), seeds, fitted)
     scores, runs = [], []
     for k, (member, module) in enumerate(zip(configs, modules, strict=True)):
-        begun = time.perf_counter() - share  # its run time: its share of the stack, then its own test and logging
+        # Its run time (time/run_s): its share of the stack, then its own test and logging.
+        begun = time.perf_counter() - fitted / len(seeds)
         with open_run(member, members=seeds) as logger:
             log_inputs(datamodule, member)
             for epoch, row in enumerate(stack.history[k]):
