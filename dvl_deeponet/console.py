@@ -9,6 +9,8 @@ import warnings
 TIP_PREFIX = "💡 Tip:"  # Lightning's advertisements for its cloud loggers and model registry
 DEPENDENCY_WARNINGS = (  # what dependencies warn about on every run that a user cannot act on
     r"`isinstance\(treespec, LeafSpec\)` is deprecated",  # Lightning's pytree use on torch 2.13
+    r"You are using the `dataloader_iter` step flavor",  # module.EpochSteps: an epoch per training_step
+    r"Found `dataloader_iter` argument in the `training_step`",  # the same
     r"\s*'hydra/launcher/ray' is validated against ConfigStore schema",  # conf/hydra/launcher/ray.yaml by design
 )
 

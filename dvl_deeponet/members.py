@@ -20,7 +20,7 @@ from torch.func import functional_call, stack_module_state, vmap
 from .build import checkpoint_dir
 from .data.datamodule import Batch, TensorBatches
 from .metrics import VRMSE
-from .module import VelocityModule
+from .module import EpochSteps, VelocityModule
 
 # Modules whose forward draws random numbers or mixes the samples of a batch: a member's result would then
 # depend on what the other members draw, or on a batching rule vmap does not have (LSTM).
@@ -59,7 +59,7 @@ class MemberBatches:
             yield {k: v[rows] for k, v in samples.items()}
 
 
-class MemberStack(L.LightningModule):
+class MemberStack(EpochSteps):
     """K VelocityModules of one estimator trained as one: loss sum_k (lambda_vel L_vel + lambda_LS L_LS)_k (eq. 34
     per member), validation VRMSE and best epoch per member, each member's epoch history for its MLflow run."""
 
@@ -112,7 +112,7 @@ class MemberStack(L.LightningModule):
         keys = [k for k in self.sums if k.startswith(f"{prefix}/")]
         return {k: self.sums.pop(k) / n for k in keys}
 
-    def training_step(self, batch: Batch, batch_idx: int) -> torch.Tensor:
+    def step_loss(self, batch: Batch) -> torch.Tensor:
         terms = self.losses(batch, shared=False)
         self.accumulate("train", terms, batch["v"].shape[1])
         return terms["loss"].sum()  # each member's parameters receive the gradient of its own loss alone

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 
 import lightning as L
 import pandas as pd
@@ -26,7 +26,36 @@ def velocity_loss(v_hat: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     return ((v_hat - v) ** 2).sum(dim=1).mean()
 
 
-class VelocityModule(L.LightningModule):
+class EpochSteps(L.LightningModule):
+    """A LightningModule whose training_step is a whole epoch: an optimizer step per mini-batch of it.
+
+    Lightning's per-batch loop (automatic optimization's closure, a dozen hooks per batch) costs ~2 ms, about half
+    of one of these models' steps; its `dataloader_iter` step flavour with manual optimization pays it once an
+    epoch. Each mini-batch is still zero_grad, forward, backward (manual_backward: its hooks), optimizer.step
+    (LightningOptimizer: its hooks, the global step), in that order, so the numbers are those of one Lightning
+    step per batch. Validation, checkpoints, logging, early stopping and resuming work per epoch as before.
+    """
+
+    def __init__(self):
+        super().__init__()
+        self.automatic_optimization = False
+
+    def step_loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The loss of one mini-batch, to minimize (a subclass also keeps what it logs of it)."""
+        raise NotImplementedError
+
+    def training_step(self, dataloader_iter: Iterator) -> None:
+        optimizer, trainer = self.optimizers(), self.trainer
+        for batch, _, _ in dataloader_iter:
+            loss = self.step_loss(batch)
+            optimizer.zero_grad()
+            self.manual_backward(loss)
+            optimizer.step()
+            if trainer.received_sigterm or 0 <= trainer.max_steps <= trainer.global_step:
+                break  # Lightning ends the epoch here: a stop signal without a checkpoint of the part epoch
+
+
+class VelocityModule(EpochSteps):
     """Loss lambda_vel L_vel + lambda_LS L_LS (eq. 34; eq. 42), metrics and predictions for any estimator.
 
     An estimator may define its own `loss(batch) -> dict` (terms and a "loss" key), e.g. one that
@@ -75,7 +104,7 @@ class VelocityModule(L.LightningModule):
         terms["loss"] = self.lambda_vel * terms["loss_vel"] + self.lambda_ls * terms["loss_ls"]
         return terms
 
-    def training_step(self, batch, batch_idx):
+    def step_loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         terms = self.losses(batch)
         # Epoch means as sample-weighted sums: a self.log (or a Metric update) per step and term costs
         # more than the step itself.
@@ -89,7 +118,7 @@ class VelocityModule(L.LightningModule):
         n = self.train_sums.pop("n")
         # "step" is the x axis of the logged curves (Lightning takes it as the logger's step): the epoch
         self.log_dict({f"train/{name}": total / n for name, total in self.train_sums.items()}
-                      | {"step": float(self.current_epoch)})
+                      | {"step": float(self.current_epoch)}, batch_size=n)  # epoch means, logged once
         self.train_sums = {}
 
     def validation_step(self, batch, batch_idx):

@@ -27,6 +27,8 @@ from dvl_deeponet.predict import main as predict_main
     ("seeds=0", "seeds=0: expected a number of seeds >= 1"),
     ("trainer.max_epochs=-1", "trainer.max_epochs=-1: expected a whole number of epochs >= 0"),
     ("trainer.max_epochs=2.5", "trainer.max_epochs=2.5: expected a whole number of epochs >= 0"),
+    ("+trainer.gradient_clip_val=1", "trainer.gradient_clip_val=1: not supported, a training step here is a whole"),
+    ("+trainer.accumulate_grad_batches=2", "trainer.accumulate_grad_batches=2: not supported"),
     ("model.optimizer.lr=-1", "model.optimizer (torch.optim.AdamW): Invalid learning rate: -1"),
     ("model.optimizer.lr=nan", "model.optimizer.lr=nan: expected a finite number"),
     ("model.optimizer.lr=inf", "model.optimizer.lr=inf: expected a finite number"),
