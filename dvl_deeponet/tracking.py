@@ -187,14 +187,26 @@ class RunLogger(MLFlowLogger):
     and is in the store some 10-40 ms later (unless MLFLOW_ASYNC_LOGGING_BUFFERING_SECONDS is set). What it
     does not do is report when: `wait_for_writes` waits for the batches logged so far, at the cost of
     their write time, where a flush (mlflow.flush_async_logging) waits up to a second more for its thread.
+
+    The metrics of one epoch (its validation, then its training) are one write: the writer thread's
+    SQLAlchemy work (~5 ms of Python a write, plus ~0.3 ms a metric) holds the GIL the training needs.
     """
 
     def __init__(self, tracking_uri: str, **kwargs):
         super().__init__(tracking_uri=tracking_uri, **kwargs, synchronous=False)
         self._mlflow_client = PendingWrites(tracking_uri)  # Lightning's client, keeping its write handles
+        self.step: int | None = None  # the step of the metrics not yet written
+        self.unwritten: dict[str, float] = {}
+
+    def write_unwritten(self) -> None:
+        """Queue the metrics held back for their step's write."""
+        if self.unwritten:
+            metrics, self.unwritten = self.unwritten, {}
+            super().log_metrics(metrics, self.step)
 
     def wait_for_writes(self) -> None:
         """Return once every metric and parameter logged so far is in the store (raise if a write failed)."""
+        self.write_unwritten()
         self._mlflow_client.wait()
 
     def callbacks(self) -> list[LightningCallback]:
@@ -205,11 +217,18 @@ class RunLogger(MLFlowLogger):
     def log_metrics(self, metrics, step: int | None = None) -> None:
         """Every metric of a run passes here: a non-finite or absurd one fails the run (checks.check_metrics)."""
         check_metrics(metrics, step)
-        super().log_metrics(metrics, step)
+        if step != self.step:
+            self.write_unwritten()
+            self.step = step
+        self.unwritten.update(metrics)
+        if step is None:  # not an epoch's: the run's own numbers (drift, time), written at once
+            self.write_unwritten()
 
     def finalize(self, status: str = "success") -> None:
-        """Nothing: fit, validate, test and predict each finalize, but the run's status is set once, when
-        open_run ends it (MLflow flushes the asynchronous metrics then; each flush waits up to a second)."""
+        """Only the metrics held back are queued: fit, validate, test and predict each finalize, but the run's
+        status is set once, when open_run ends it (MLflow flushes the asynchronous metrics then; each flush
+        waits up to a second)."""
+        self.write_unwritten()
 
 
 class PendingWrites(MlflowClient):
@@ -235,11 +254,15 @@ class PendingWrites(MlflowClient):
 class MetricsStored(LightningCallback):
     """At every validation start, wait for the metrics logged so far: a last.ckpt of epoch k means the store
     holds every metric of the epochs before k (those of epoch k follow within milliseconds). Free: they were
-    logged an epoch ago (3 ms per 100 epochs here; waiting at validation end for the metrics just logged
-    would cost 10 ms an epoch). A write that failed fails the run rather than leave a gap."""
+    queued as one write when the epoch's training began (3 ms per 100 epochs here; waiting at validation end
+    for the metrics just logged would cost 10 ms an epoch). A write that failed fails the run rather than
+    leave a gap."""
 
     def __init__(self, logger: RunLogger):
         self.logger = logger
+
+    def on_train_epoch_start(self, trainer, pl_module) -> None:
+        self.logger.write_unwritten()  # the previous epoch's metrics, validation and training together
 
     def on_validation_start(self, trainer, pl_module) -> None:
         self.logger.wait_for_writes()
@@ -323,7 +346,10 @@ def open_run(cfg: DictConfig, members: list[int] | None = None) -> Iterator[RunL
                                  run_name=run.info.run_name)
             logger.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
             mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
-            yield logger  # ending the run (FINISHED, KILLED or FAILED) first writes every queued metric
+            try:
+                yield logger  # ending the run (FINISHED, KILLED or FAILED) first writes every queued metric
+            finally:
+                logger.write_unwritten()
         except BaseException:
             if lifecycle.received():
                 end_stopped(client, run.info.run_id)

@@ -81,8 +81,8 @@ def plain_loop(cfg, phases: dict[str, float] | None = None) -> float:
         return metric.compute().item()
 
 
-# Where a framework run's time goes: (owner, attribute, part). Lightning's own cost per step is what is left of
-# trainer.fit after the checkpoints and the plain loop's training time.
+# Where a framework run's time goes: (owner, attribute, part). What Lightning's loops, validation and per-epoch
+# logging cost is what is left of trainer.fit after the checkpoints and the plain loop's training time.
 PARTS = (
     (run, "build", "data (read, inputs, windows)"),
     (L.Trainer, "fit", "fit"),
@@ -160,10 +160,13 @@ def main() -> None:
             plain = plain_loop(cfg, phases)
             times["plain"].append(time.perf_counter() - start)
             spent = collections.defaultdict(float)
-            start = time.perf_counter()
+            start, cpu, main_cpu = time.perf_counter(), time.process_time(), time.thread_time()
             with breakdown(spent):
                 [framework] = run.train_and_test(cfg)
             times["framework"].append(time.perf_counter() - start)
+            # CPU of the other threads (MLflow's writers): Python work that holds the GIL the training needs
+            spent["other threads' CPU (MLflow writers; they hold the GIL too)"] = (
+                time.process_time() - cpu - (time.thread_time() - main_cpu))
             start = time.perf_counter()
             stacked = run.train_and_test(members)
             times["members"].append(time.perf_counter() - start)
@@ -181,7 +184,7 @@ def main() -> None:
     lightning = spent["fit"] - spent["checkpoint writes"] - phases["training"]
     rows = {"start-up: " + k: v for k, v in start_up().items()} | {
         "data (plain loop: same)": spent["data (read, inputs, windows)"],
-        f"Lightning per step ({steps} steps; fit - checkpoints - plain training)": lightning,
+        f"Lightning, validation, logging ({steps} steps; fit - checkpoints - plain training)": lightning,
         **{k: v for k, v in spent.items() if k not in ("fit", "data (read, inputs, windows)")}}
     rows["artifacts (predictions CSV, checkpoint, figures)"] -= spent["figures"]  # figures on their own row
     print(f"\nwhere a framework run's time goes (last repeat; total {times['framework'][-1]:.2f} s, "

@@ -43,6 +43,10 @@ def test_deeponet_run_logs_everything(run_cli):
                       "A-KIT-original-S2-test": {"mlflow.data.context": "test", "trajectories": "2,3"}}
     for key in ("train/loss", "train/loss_vel", "train/loss_ls", "val/loss"):
         assert len(client.get_metric_history(run.info.run_id, key)) == 2
+    # An epoch's validation and training metrics are one write to the store (tracking.RunLogger): one timestamp.
+    for epoch in (0, 1):
+        assert len({m.timestamp for key in ("train/loss", "train/loss_ls", "val/loss", "val/vrmse", "val/best_epoch")
+                    for m in client.get_metric_history(run.info.run_id, key) if m.step == epoch}) == 1
     artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
     assert {"config.yaml", "test_predictions.csv", "figures", "checkpoints"} <= artifacts
     assert {a.path for a in client.list_artifacts(run.info.run_id, "figures")} == {"figures/vae_T2.png",
