@@ -52,8 +52,8 @@ def check_config(cfg: DictConfig) -> None:
                           "(a vectorized run writes no last.ckpt); resume it with members=1")
     whole(cfg.trainer.max_epochs, "trainer.max_epochs", 0, what="a whole number of epochs",
           note=" (0 scores the estimator as built, e.g. released weights, without training)")
-    for key, default in (("gradient_clip_val", None), ("accumulate_grad_batches", 1)):
-        if cfg.trainer.get(key, default) not in (default, 0 if default is None else default):
+    for key, allowed in (("gradient_clip_val", (None, 0)), ("accumulate_grad_batches", (1,))):
+        if cfg.trainer.get(key, allowed[0]) not in allowed:  # Lightning's, for automatic optimization only
             raise ConfigError(f"trainer.{key}={cfg.trainer[key]}: not supported, a training step here is a whole "
                               "epoch that steps the optimizer per mini-batch itself (module.EpochSteps)")
     for name, weight in cfg.model.get("loss", {}).items():

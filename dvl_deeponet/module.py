@@ -29,11 +29,12 @@ def velocity_loss(v_hat: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
 class EpochSteps(L.LightningModule):
     """A LightningModule whose training_step is a whole epoch: an optimizer step per mini-batch of it.
 
-    Lightning's per-batch loop (automatic optimization's closure, a dozen hooks per batch) costs ~2 ms, about half
-    of one of these models' steps; its `dataloader_iter` step flavour with manual optimization pays it once an
-    epoch. Each mini-batch is still zero_grad, forward, backward (manual_backward: its hooks), optimizer.step
-    (LightningOptimizer: its hooks, the global step), in that order, so the numbers are those of one Lightning
-    step per batch. Validation, checkpoints, logging, early stopping and resuming work per epoch as before.
+    Lightning's per-batch loop (automatic optimization's closure, each per-batch hook called on every callback)
+    cost ~0.6 ms of these models' ~4.5 ms steps (experiments/bench_overhead.py); its `dataloader_iter` step
+    flavour with manual optimization pays it once an epoch. Each mini-batch is still zero_grad, forward,
+    backward (manual_backward: its hooks), optimizer.step (LightningOptimizer: its hooks, the global step), in
+    that order, so the numbers are those of one Lightning step per batch. Validation, checkpoints, logging,
+    early stopping and resuming work per epoch as before.
     """
 
     def __init__(self):

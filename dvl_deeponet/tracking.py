@@ -195,14 +195,14 @@ class RunLogger(MLFlowLogger):
     def __init__(self, tracking_uri: str, **kwargs):
         super().__init__(tracking_uri=tracking_uri, **kwargs, synchronous=False)
         self._mlflow_client = PendingWrites(tracking_uri)  # Lightning's client, keeping its write handles
-        self.step: int | None = None  # the step of the metrics not yet written
+        self.unwritten_step: int | None = None  # the step (epoch) of the metrics not yet written
         self.unwritten: dict[str, float] = {}
 
     def write_unwritten(self) -> None:
         """Queue the metrics held back for their step's write."""
         if self.unwritten:
             metrics, self.unwritten = self.unwritten, {}
-            super().log_metrics(metrics, self.step)
+            super().log_metrics(metrics, self.unwritten_step)
 
     def wait_for_writes(self) -> None:
         """Return once every metric and parameter logged so far is in the store (raise if a write failed)."""
@@ -217,9 +217,9 @@ class RunLogger(MLFlowLogger):
     def log_metrics(self, metrics, step: int | None = None) -> None:
         """Every metric of a run passes here: a non-finite or absurd one fails the run (checks.check_metrics)."""
         check_metrics(metrics, step)
-        if step != self.step:
+        if step != self.unwritten_step:
             self.write_unwritten()
-            self.step = step
+            self.unwritten_step = step
         self.unwritten.update(metrics)
         if step is None:  # not an epoch's: the run's own numbers (drift, time), written at once
             self.write_unwritten()
