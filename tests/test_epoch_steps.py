@@ -33,11 +33,8 @@ def fit(compose_cfg, steps: Steps, *overrides: str):
     datamodule, module = build(cfg)
     trainer = instantiate(cfg.trainer, logger=False, enable_checkpointing=False, callbacks=[steps],
                           enable_progress_bar=False)
-    try:
-        trainer.fit(module, datamodule=datamodule)
-    finally:
-        per_epoch = len(datamodule.train_dataloader())
-    return trainer, per_epoch
+    trainer.fit(module, datamodule=datamodule)
+    return trainer, len(datamodule.train_dataloader())
 
 
 def test_a_training_step_is_an_epoch_of_optimizer_steps(compose_cfg):
