@@ -24,6 +24,8 @@ members: 1       # train seeds seed .. seed+members-1 in this process: as one ve
 ckpt_path: null  # resume an interrupted training from its outputs/.../checkpoints/last.ckpt (saved every epoch);
                  # give the same overrides (trainer.max_epochs may grow); checkpoints go on into that folder
 threads: 1       # torch CPU threads: these models are too small to gain from more, and parallel runs need cores
+flush_denormal: true  # CPU floats below 1.2e-38 computed as zero (torch.set_flush_denormal): Adam's moments of a weight
+                      # whose gradient stays zero (BeamsNetV1's dead ReLUs) decay into denormals, ~1.8x slower steps
 
 hydra:
   callbacks:

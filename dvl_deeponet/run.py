@@ -41,7 +41,7 @@ def check_run(cfg: DictConfig) -> None:
 def train_and_test(cfg: DictConfig) -> list[dict[str, float]]:
     """Train, select and test the seeds this job trains (`members`, seed_block); one MLflow run and scores each."""
     check_run(cfg)
-    torch.set_num_threads(cfg.threads)
+    set_cpu(cfg)
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     try:
         datamodule, module = build(cfg)
@@ -68,6 +68,13 @@ def train_and_test(cfg: DictConfig) -> list[dict[str, float]]:
         log.info("members=%d: %s, so its seeds %s train one after another", cfg.members, why_not, seeds)
         return [run_one(cfg, datamodule, module)] + [train_alone(member_config(cfg, s)) for s in seeds[1:]]
     return train_members(cfg, datamodule, module, seeds)
+
+
+def set_cpu(cfg: DictConfig) -> None:
+    """This process's torch CPU settings for training: threads, and denormal floats computed as zero."""
+    torch.set_num_threads(cfg.threads)
+    if not torch.set_flush_denormal(cfg.flush_denormal) and cfg.flush_denormal:
+        log.info("flush_denormal=true: not supported by this CPU, denormal floats are computed as they are")
 
 
 def seed_block(cfg: DictConfig, vectorizable: bool) -> list[int]:

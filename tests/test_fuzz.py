@@ -167,6 +167,7 @@ CONFIG_VALUES = {
     "trainer.max_epochs": [-1, 0, 1, 1.5],
     "seed": [-1, 0, 4294967296, "x"],
     "threads": [0, 1, 2, -1],
+    "flush_denormal": ["true", "false", "yes", 0],
     "model.estimator.p": [0, -4, 8],
     "model.estimator.branch_channels": ["[8,8]", "[]", "[-1,4]"],
 }
