@@ -2,7 +2,7 @@
 PYTHON ?= python
 ARGS ?=
 
-.PHONY: help install test lint train ls ui study report reproduce loto bench server
+.PHONY: help install test lint train ls ui study report reproduce loto bench floor server
 STUDIES := beam_recovery cross_validation window_ablation noise_resilient dvl_only
 LAUNCHER ?= hydra/launcher=joblib
 # make reproduce: each study's jobs in turn, two studies at a time (e.g. REPRODUCE_LAUNCHER=hydra/launcher=slurm)
@@ -65,3 +65,6 @@ loto:  ## leave-one-trajectory-out (13 folds, variant I; ARGS="variant=I,II,III"
 
 bench:  ## framework overhead against a plain PyTorch loop
 	$(PYTHON) experiments/bench_overhead.py
+
+floor:  ## the training compute of make reproduce's studies without the framework: its least wall time here
+	$(PYTHON) experiments/bench_floor.py

@@ -46,7 +46,7 @@ def plain_loop(cfg, phases: dict[str, float] | None = None) -> float:
     """The same training as the framework's, hand-written: AdamW, eq. 34 loss, best validation epoch, test.
     `phases` receives the time of its data set-up ("data") and of its training epochs ("training")."""
     begun = time.perf_counter()
-    torch.set_num_threads(cfg.threads)
+    run.set_cpu(cfg)
     L.seed_everything(cfg.seed, verbose=False)
     datamodule, module = build(cfg)
     built = time.perf_counter()
@@ -123,14 +123,19 @@ def breakdown(spent: dict[str, float]):
             setattr(owner, name, function)
 
 
-def start_up() -> dict[str, float]:
-    """Seconds to import what a training run imports, and what `predict --help` imports, in fresh interpreters."""
-    def fresh(code: str) -> float:
-        out = subprocess.run([sys.executable, "-c", f"import time; t = time.perf_counter(); {code}; "
+def start_up(uri: str) -> dict[str, float]:
+    """Seconds to import what a training run imports, and what `predict --help` imports, in fresh interpreters;
+    beside them the floor no run avoids: importing its dependencies, and MLflow opening an existing store."""
+    def fresh(code: str, setup: str = "pass") -> float:
+        out = subprocess.run([sys.executable, "-c", f"{setup}; import time; t = time.perf_counter(); {code}; "
                               "print(time.perf_counter() - t)"], capture_output=True, text=True, check=True)
         return float(out.stdout.split()[-1])
     return {"import dvl_deeponet.run": fresh("import dvl_deeponet.run"),
-            "import dvl_deeponet.predict": fresh("import dvl_deeponet.predict")}
+            "import dvl_deeponet.predict": fresh("import dvl_deeponet.predict"),
+            "its dependencies alone (import lightning, torchmetrics, mlflow)": fresh(
+                "import lightning, torchmetrics, mlflow"),
+            "MLflow opening the existing store (its schema check)": fresh(
+                f"mlflow.MlflowClient({uri!r}).search_experiments()", setup="import mlflow")}
 
 
 def main() -> None:
@@ -182,7 +187,7 @@ def main() -> None:
     print(f"ratio {args.members} vectorized / ({args.members} x plain), per repeat:      "
           f"{min(five):.2f}-{max(five):.2f}")
     lightning = spent["fit"] - spent["checkpoint writes"] - phases["training"]
-    rows = {"start-up: " + k: v for k, v in start_up().items()} | {
+    rows = {"start-up: " + k: v for k, v in start_up(cfg.logger.mlflow.tracking_uri).items()} | {
         "data (plain loop: same)": spent["data (read, inputs, windows)"],
         f"Lightning, validation, logging ({steps} steps; fit - checkpoints - plain training)": lightning,
         **{k: v for k, v in spent.items() if k not in ("fit", "data (read, inputs, windows)")}}

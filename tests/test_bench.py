@@ -20,3 +20,22 @@ def test_the_overhead_benchmark_prints_both_ratios_and_the_breakdown(akit_root, 
         assert part in out, part
     [members] = [line for line in out.splitlines() if line.startswith("framework, 2 seeds vectorized")]
     assert len(members.split("test VRMSE ")[1].split(", ")) == 2  # a test VRMSE per member
+
+
+FLOOR = BENCH.parent / "bench_floor.py"
+
+
+def test_the_floor_benchmark_times_the_jobs_a_study_trains(akit_root, parse_cache, tmp_path):
+    """dvl_only with 2 seeds: LS and KF train nothing, and each learned estimator is one job whose 2 seeds are one
+    vectorized model, timed beside its one-seed step; the totals and the two-process floor are printed."""
+    out = subprocess.run([sys.executable, str(FLOOR), "--steps", "1", "--probe-seconds", "0.2", "--studies",
+                          "dvl_only", "seeds=2", "trainer.max_epochs=1", f"data.root={akit_root}",
+                          f"data.cache_dir={parse_cache}"], capture_output=True, text=True, cwd=tmp_path,
+                         env=os.environ | {"PYTHONPATH": str(BENCH.parents[1])}, check=True).stdout
+    rows = {line.split()[1]: line.split() for line in out.splitlines() if line.startswith("dvl_only ")}
+    assert sorted(rows) == ["beamsnet_v2", "cnn", "deeponet"]  # no ls, no kf
+    for row in rows.values():
+        assert row[2] == "II" and row[4] == "2" and row[7] == "1", row  # variant, seeds vectorized, one job
+        assert float(row[5]) > 0 and float(row[6]) > 0 and float(row[8]) > 0, row
+    assert rows["beamsnet_v2"][3] == "4" and rows["deeponet"][3] == "2"  # its window, the default one
+    assert "all of them, one process:" in out and "two processes at a time (make reproduce): throughput" in out
