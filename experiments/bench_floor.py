@@ -8,8 +8,8 @@ it decides as dvl_deeponet.run does whether the job trains, and which seeds as o
 step (the loss, eq. 34 or the estimator's own, backward, optimizer step) and one validation forward an epoch,
 for one seed and, where the seeds are vectorized, for all of them. Summed over a study's runs (epochs x steps)
 that is the study's training compute in one process; two processes at a time (make reproduce) get the
-throughput of two copies of one step loop run at once, measured too. Nothing here is the framework's:
-what a run costs beyond this floor is measured by experiments/bench_overhead.py.
+throughput of two copies of one step loop run at once, measured too. Nothing here is the framework's (the
+mini-batches are even sliced beforehand): what a run costs beyond this floor is experiments/bench_overhead.py's.
 """
 
 from __future__ import annotations
