@@ -20,6 +20,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import lightning as L
 import torch
@@ -35,6 +36,18 @@ from dvl_deeponet.run import member_config, seed_block, set_cpu
 
 MAKEFILE = Path(__file__).resolve().parents[1] / "Makefile"
 WARM_UP = 3  # steps before the clock starts: first-call allocations and kernel choices
+
+
+class Job(NamedTuple):
+    """A study job that trains, and its training compute: epochs x (steps x a step + a validation pass)."""
+
+    study: str
+    estimator: str
+    variant: str
+    window: int
+    seeds: int  # trained as one vectorized model when > 1
+    seconds: float
+    overrides: list[str]
 
 
 def reproduce_studies() -> list[str]:
@@ -157,7 +170,8 @@ def main() -> None:
         if args.probe:
             print(probe_steps(args.overrides, args.probe_seconds))
             return
-        rows, timed = [], {}
+        rows: list[Job] = []
+        timed: dict[tuple, tuple[float, float]] = {}
         for study in args.studies.split(","):
             for job in sweep_jobs(study, args.overrides):
                 cfg = compose("config", overrides=job)
@@ -175,21 +189,25 @@ def main() -> None:
                         one.members = 1
                         timed[key[:3] + (1,)] = seconds(*training_unit(one), args.steps)
                 step, validation = timed[key]
-                rows.append((study, *key, cfg.trainer.max_epochs * (len(batches) * step + validation), job))
+                rows.append(Job(study, *key, cfg.trainer.max_epochs * (len(batches) * step + validation), job))
+        if not rows:
+            print(f"no job of {args.studies} trains")
+            return
         # Two processes share the cores differently for each kernel: probe the costliest one-seed job and the
         # costliest vectorized job, and take the better throughput (the lower floor).
         probes = {}
         for vectorized in (False, True):
-            jobs = [row for row in rows if (row[4] > 1) == vectorized]
+            jobs = [row for row in rows if (row.seeds > 1) == vectorized]
             if jobs:
-                job = max(jobs, key=lambda row: row[5])
-                probes[f"{job[1]} W={job[3]} seeds={job[4]}"] = pair_throughput(job[6], args.probe_seconds)
+                job = max(jobs, key=lambda row: row.seconds)
+                probes[f"{job.estimator} W={job.window} seeds={job.seeds}"] = pair_throughput(job.overrides,
+                                                                                              args.probe_seconds)
         throughput = max(probes.values())
     print(f"\n{'study':<17} {'estimator':<20} {'var':<4} {'W':>3} {'seeds':>5} {'step ms':>8} "
           f"{'vs seeds x one':>14} {'jobs':>4} {'compute s':>10}")
     groups: dict[tuple, list[float]] = {}
     for row in rows:
-        groups.setdefault(row[:5], []).append(row[5])
+        groups.setdefault(row[:5], []).append(row.seconds)
     totals: dict[str, float] = {}
     for (study, name, variant, window, members), jobs in groups.items():
         step = timed[name, variant, window, members][0]
