@@ -99,6 +99,14 @@ def validate(module, batches) -> None:
             module.losses(batch, shared=True) if isinstance(module, MemberStack) else module(batch)
 
 
+def train_step(module, optimizer, batch) -> None:
+    """One optimizer step on `batch`: the framework's per-batch loss (eq. 34, per member, or the estimator's)."""
+    loss = module.step_loss(batch)
+    optimizer.zero_grad()
+    loss.backward()
+    optimizer.step()
+
+
 def seconds(module, batches, val_batches, steps: int) -> tuple[float, float]:
     """Seconds of one training step (mean of `steps`) and of one validation pass (mean of three)."""
     optimizer = module.configure_optimizers()
@@ -107,10 +115,7 @@ def seconds(module, batches, val_batches, steps: int) -> tuple[float, float]:
     for i in range(WARM_UP + steps):
         if i == WARM_UP:
             start = time.perf_counter()
-        loss = module.step_loss(next(cycle))  # the framework's per-batch loss: eq. 34 (per member) or the estimator's
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
+        train_step(module, optimizer, next(cycle))
     step = (time.perf_counter() - start) / steps
     module.eval()
     validate(module, val_batches)
@@ -147,14 +152,11 @@ def probe_steps(job: list[str], probe_s: float) -> float:
     optimizer, cycle, steps = module.configure_optimizers(), itertools.cycle(batches), 0
     print("ready", flush=True)
     sys.stdin.readline()
-    end = time.perf_counter() + probe_s
-    while time.perf_counter() < end:
-        loss = module.step_loss(next(cycle))
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
+    start = time.perf_counter()
+    while not steps or time.perf_counter() < start + probe_s:  # at least one step, however late it starts
+        train_step(module, optimizer, next(cycle))
         steps += 1
-    return probe_s / steps
+    return (time.perf_counter() - start) / steps
 
 
 def main() -> None:
