@@ -1,4 +1,5 @@
-"""experiments/bench_overhead.py runs end to end and prints what issue 14 asks of it (no timing is asserted)."""
+"""experiments/bench_overhead.py and bench_floor.py run end to end and print what issue 14 asks of them (no timing is
+asserted)."""
 
 from __future__ import annotations
 
@@ -7,13 +8,20 @@ import subprocess
 import sys
 from pathlib import Path
 
-BENCH = Path(__file__).resolve().parents[1] / "experiments" / "bench_overhead.py"
+EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
+
+
+def bench(script: str, tmp_path: Path, *args: str) -> str:
+    """What experiments/<script> prints; its failure shows what it wrote to stderr."""
+    done = subprocess.run([sys.executable, str(EXPERIMENTS / script), *args], capture_output=True, text=True,
+                          cwd=tmp_path, env=os.environ | {"PYTHONPATH": str(EXPERIMENTS.parent)})
+    assert done.returncode == 0, done.stderr[-3000:]
+    return done.stdout
 
 
 def test_the_overhead_benchmark_prints_both_ratios_and_the_breakdown(akit_root, parse_cache, tmp_path):
-    out = subprocess.run([sys.executable, str(BENCH), "--epochs", "1", "--members", "2", f"data.root={akit_root}",
-                          f"data.cache_dir={parse_cache}"], capture_output=True, text=True, cwd=tmp_path,
-                         env=os.environ | {"PYTHONPATH": str(BENCH.parents[1])}, check=True).stdout
+    out = bench("bench_overhead.py", tmp_path, "--epochs", "1", "--members", "2", f"data.root={akit_root}",
+                f"data.cache_dir={parse_cache}")
     assert "ratio framework / plain, one run" in out and "ratio 2 vectorized / (2 x plain)" in out
     for part in ("start-up: import dvl_deeponet.run", "data", "Lightning, validation, logging",
                  "checkpoint writes", "MLflow calls", "MLflow model", "artifacts", "figures", "other threads' CPU"):
@@ -22,16 +30,11 @@ def test_the_overhead_benchmark_prints_both_ratios_and_the_breakdown(akit_root, 
     assert len(members.split("test VRMSE ")[1].split(", ")) == 2  # a test VRMSE per member
 
 
-FLOOR = BENCH.parent / "bench_floor.py"
-
-
 def test_the_floor_benchmark_times_the_jobs_a_study_trains(akit_root, parse_cache, tmp_path):
     """dvl_only with 2 seeds: LS and KF train nothing, and each learned estimator is one job whose 2 seeds are one
     vectorized model, timed beside its one-seed step; the totals and the two-process floor are printed."""
-    out = subprocess.run([sys.executable, str(FLOOR), "--steps", "1", "--probe-seconds", "0.2", "--studies",
-                          "dvl_only", "seeds=2", "trainer.max_epochs=1", f"data.root={akit_root}",
-                          f"data.cache_dir={parse_cache}"], capture_output=True, text=True, cwd=tmp_path,
-                         env=os.environ | {"PYTHONPATH": str(BENCH.parents[1])}, check=True).stdout
+    out = bench("bench_floor.py", tmp_path, "--steps", "1", "--probe-seconds", "0.2", "--studies", "dvl_only",
+                "seeds=2", "trainer.max_epochs=1", f"data.root={akit_root}", f"data.cache_dir={parse_cache}")
     rows = {line.split()[1]: line.split() for line in out.splitlines() if line.startswith("dvl_only ")}
     assert sorted(rows) == ["beamsnet_v2", "cnn", "deeponet"]  # no ls, no kf
     for row in rows.values():
