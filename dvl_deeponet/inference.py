@@ -169,7 +169,7 @@ class TrainedEstimator:
                                   "(not a dvl_deeponet.run run?)") from None
             checkpoints = sorted(a.path for a in client.list_artifacts(run_id, "checkpoints")
                                  if a.path.endswith(".ckpt"))
-            # run.py logs only the best-validation checkpoint; prefer it if a run ever holds more.
+            # train.py logs only the best-validation checkpoint; prefer it if a run ever holds more.
             best = [p for p in checkpoints if Path(p).name.startswith("best")] or checkpoints
             checkpoint = shown = None
             if best:

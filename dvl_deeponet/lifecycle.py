@@ -1,35 +1,27 @@
-"""How a run's process ends, so that a scheduler and the MLflow store can trust it.
+"""How a run's process ends on a stop signal, so that a scheduler and the MLflow store can trust it.
 
 A SIGTERM (what SLURM sends at a time limit) or SIGINT (Ctrl+C) stops a run cleanly: inside a trainer stage
 at the end of the current batch (Lightning's own SIGTERM handling, so no checkpoint of a part epoch is
 written and last.ckpt stays the last whole epoch), elsewhere at once. The MLflow run then ends KILLED (its
 queued metrics written first) and the process exits with 128+signal (143, 130), as a shell reports a
-killed process. A run whose process died without ending it (kill -9, out of memory, a reboot) stays RUNNING
-in the store; each run records which process runs it (host, pid, the pid's start time), and the next run or
-sweep on the same host marks such runs KILLED. Runs of other hosts are left alone: their processes cannot be
-seen from here.
+killed process. A run whose process died without a signal it could catch: store.end_dead_runs.
 """
 
 from __future__ import annotations
 
 import logging
-import os
 import signal
-import socket
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
-from pathlib import Path
 
 import torch
 from lightning.pytorch.callbacks import Callback
-from mlflow.tracking import MlflowClient
 
 from .physics import epoch_seed
 
 log = logging.getLogger(__name__)
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
-KILLED_REASON = "killed_reason"  # tag: why a run ended KILLED
 
 
 
@@ -113,8 +105,6 @@ class StopAtBatchEnd(Callback):
             raise stop_now()
 
 
-# ---------------------------------------------------------------- runs whose process died
-
 
 class SeedEachEpoch(Callback):
     """Reseed the global RNG from (seed, epoch): dropout of a resumed epoch draws what it drew uninterrupted."""
@@ -126,40 +116,3 @@ class SeedEachEpoch(Callback):
         torch.manual_seed(epoch_seed(self.seed, trainer.current_epoch))
 
 
-def process_start(pid: int) -> str | None:
-    """When process `pid` started (clock ticks after boot, /proc/PID/stat field 22): with the pid it names one
-    process, even once the pid is reused. None when there is no such live process, or no /proc (not Linux)."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return None
-    state, *fields = stat.rsplit(")", 1)[1].split()  # after the command name, which may hold spaces: field 3 on
-    return None if state in "ZX" else fields[18]  # a zombie has ended, only not been waited for
-
-
-def process_tags() -> dict[str, str]:
-    """The tags that say which process runs a run: host, pid and (Linux) the pid's start time."""
-    pid, start = os.getpid(), process_start(os.getpid())
-    return {"host": socket.gethostname(), "pid": str(pid), **({"pid_start": start} if start else {})}
-
-
-def end_killed(client: MlflowClient, run_id: str, reason: str) -> None:
-    """End run `run_id` KILLED, with a tag saying why."""
-    client.set_tag(run_id, KILLED_REASON, reason)
-    client.set_terminated(run_id, "KILLED")
-
-
-def end_dead_runs(client: MlflowClient) -> None:
-    """Mark KILLED the RUNNING runs of this host whose process is gone. Runs of other hosts, and runs without a
-    recorded start time (another OS, older code), are left alone: their processes cannot be checked."""
-    host = socket.gethostname()
-    experiments = [e.experiment_id for e in client.search_experiments()]
-    running = client.search_runs(experiments, f"attributes.status = 'RUNNING' and tags.host = '{host}'",
-                                 max_results=50000) if experiments else []
-    for run in running:
-        tags = run.data.tags
-        if "pid_start" in tags and process_start(int(tags["pid"])) != tags["pid_start"]:
-            log.info("MLflow run %s (%s): its process %s is gone; marked KILLED", run.info.run_id,
-                     run.info.run_name, tags["pid"])
-            end_killed(client, run.info.run_id, f"its process {tags['pid']} on {host} ended without ending the run "
-                       f"(kill -9, out of memory, a reboot); found by process {os.getpid()}")

@@ -55,7 +55,7 @@ from dvl_deeponet.mlflow_model import VelocityModel
 mlflow.models.set_model(VelocityModel())
 """
 EXAMPLE_EPOCHS = 5  # rows of the logged input example: enough to show the layout, cheap to validate
-# What loading and predicting imports (dvl_deeponet.inference -> run.py -> Lightning, Hydra, tracking):
+# What loading and predicting imports (dvl_deeponet.inference -> build.py, data/datamodule.py -> Hydra, Lightning):
 # listed, because MLflow's inference of requirements loads the model in a subprocess and costs seconds.
 REQUIREMENTS = ("dvl-deeponet", "mlflow", "torch", "lightning", "hydra-core", "omegaconf", "torchmetrics",
                 "numpy", "pandas", "matplotlib", "platformdirs")

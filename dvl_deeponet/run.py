@@ -2,211 +2,15 @@
 
 from __future__ import annotations
 
-import logging
 import sys
-import time
 
 import hydra
-import lightning as L
-import mlflow
-import pandas as pd
-import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
-from hydra.utils import instantiate
 from omegaconf import DictConfig
 
-from .build import build, build_callbacks, build_estimator, build_loggers, build_module, checkpoint_dir, tune_safeguard
-from .checks import check_config
 from .conf import CONFIG_DIR  # pkg://dvl_deeponet.conf: the top-level conf/, packaged
-from .console import silence_dependency_warnings
-from .drift import COLUMNS as DRIFT_COLUMNS
-from .drift import drift_metrics, drift_table
-from .errors import UserError, VariantError
-from .lifecycle import StopAtBatchEnd, stop_signals
-from .members import MemberBatches, MemberStack, not_vectorizable, save_member_checkpoint
-from .mlflow_model import log_estimator_model
-from .tracking import check_tracking_server, log_inputs, log_safeguard, log_test_artifacts, open_run, tracking_uri
-
-log = logging.getLogger(__name__)
-silence_dependency_warnings()
-
-
-def check_run(cfg: DictConfig) -> None:
-    """Stop on a bad config value, checkpoint, store or tracking server before any data is read."""
-    check_config(cfg)
-    check_tracking_server(tracking_uri(cfg))
-
-
-def train_and_test(cfg: DictConfig) -> list[dict[str, float]]:
-    """Train, select and test the seeds this job trains (`members`, seed_block); one MLflow run and scores each."""
-    check_run(cfg)
-    set_cpu(cfg)
-    L.seed_everything(cfg.seed, workers=True, verbose=False)
-    try:
-        datamodule, module = build(cfg)
-    except VariantError as err:
-        if cfg.study == "single":
-            raise
-        log.info("%s: skipped, %s", cfg.logger.mlflow.run_name, err)  # a study sweeping scenarios x estimators
-        return []
-    if not module.estimator.learnable or cfg.trainer.max_epochs == 0:
-        if not module.estimator.learnable and cfg.study != "single" and cfg.seed != 0:
-            # A model-based estimator has no training seed and the noise seed is the study's: one run is enough.
-            log.info("%s: model-based, identical for every seed; its run is seed 0", cfg.logger.mlflow.run_name)
-            return []
-        return [run_one(cfg, datamodule, module)]
-    why_not = not_vectorizable(module.estimator)
-    seeds = seed_block(cfg, why_not is None)
-    if not seeds:
-        log.info("%s: trained as a member of the vectorized run of seed %d", cfg.logger.mlflow.run_name,
-                 cfg.seed - cfg.seed % cfg.members)
-        return []
-    if len(seeds) == 1:
-        return [run_one(cfg, datamodule, module)]
-    if why_not:  # the fallback: one seed after another, each exactly the run it is alone
-        log.info("members=%d: %s, so its seeds %s train one after another", cfg.members, why_not, seeds)
-        return [run_one(cfg, datamodule, module)] + [train_alone(member_config(cfg, s)) for s in seeds[1:]]
-    return train_members(cfg, datamodule, module, seeds)
-
-
-def set_cpu(cfg: DictConfig) -> None:
-    """This process's torch CPU settings for training: threads, and denormal floats computed as zero."""
-    torch.set_num_threads(cfg.threads)
-    if not torch.set_flush_denormal(cfg.flush_denormal) and cfg.flush_denormal:
-        log.info("flush_denormal=true: not supported by this CPU, denormal floats are computed as they are")
-
-
-def seed_block(cfg: DictConfig, vectorizable: bool) -> list[int]:
-    """The seeds a job trains: seed .. seed+members-1. In a study, whose jobs are the seeds 0..seeds-1, a
-    vectorizable estimator's block goes to the job of its first seed (the others train nothing); one that cannot
-    be vectorized trains its own seed alone, so that the launcher runs its seeds in parallel."""
-    if cfg.members == 1 or cfg.study == "single":
-        return list(range(cfg.seed, cfg.seed + cfg.members))
-    if not vectorizable:
-        return [cfg.seed]
-    return list(range(cfg.seed, cfg.seed + cfg.members)) if cfg.seed % cfg.members == 0 else []
-
-
-def member_config(cfg: DictConfig, seed: int) -> DictConfig:
-    """The config of seed `seed`'s run: the job's (with what it tuned on validation), another seed."""
-    member = cfg.copy()
-    member.seed = seed
-    return member
-
-
-def train_alone(cfg: DictConfig) -> dict[str, float]:
-    """One seed's run from scratch, as a job of its own would train it."""
-    L.seed_everything(cfg.seed, workers=True, verbose=False)
-    datamodule, module = build(cfg)
-    return run_one(cfg, datamodule, module)
-
-
-def run_one(cfg: DictConfig, datamodule, module) -> dict[str, float]:
-    """Fit on the training trajectories, keep the best validation epoch, test it once; log it all."""
-    start = time.perf_counter()
-    with open_run(cfg) as logger:
-        log_inputs(datamodule, cfg)
-        callbacks = build_callbacks(cfg)
-        trainer = run_trainer(cfg, logger, callbacks.values())
-        if module.estimator.learnable and cfg.trainer.max_epochs > 0:
-            trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
-            checkpoint = callbacks["best"].best_model_path
-        else:  # model-based, or max_epochs=0: the estimator as built (e.g. released weights) is what is scored
-            trainer.validate(module, datamodule=datamodule, verbose=False)
-            checkpoint = None
-            if module.estimator.learnable:  # the weights scored, as a checkpoint a trained run would keep
-                checkpoint = str(checkpoint_dir(cfg) / "best-epoch=0-untrained.ckpt")
-                trainer.save_checkpoint(checkpoint)
-        return test_and_log(cfg, trainer, module, datamodule, logger, checkpoint, start)
-
-
-def run_trainer(cfg: DictConfig, logger, callbacks) -> L.Trainer:
-    """The Lightning Trainer of one run: conf/trainer, the run's loggers and callbacks."""
-    return instantiate(cfg.trainer, logger=[logger, *build_loggers(cfg)], callbacks=[*callbacks, *logger.callbacks()],
-                       enable_progress_bar=show_progress(cfg))
-
-
-def train_members(cfg: DictConfig, datamodule, first, seeds: list[int]) -> list[dict[str, float]]:
-    """The seeds trained as one vectorized model (members.MemberStack), then each member's run: its epoch history,
-    its best checkpoint, test, predictions and artifacts, as a run of that seed alone would log them."""
-    start = time.perf_counter()
-    configs, modules = [cfg], [first]
-    for seed in seeds[1:]:
-        configs.append(member_config(cfg, seed))
-        L.seed_everything(seed, workers=True, verbose=False)  # the initialization of that seed's run alone
-        modules.append(build_module(configs[-1], build_estimator(configs[-1])))
-    stack = MemberStack(modules)
-    fitting = instantiate(cfg.trainer, logger=False, enable_checkpointing=False, callbacks=[StopAtBatchEnd()],
-                          enable_progress_bar=show_progress(cfg))
-    batches = MemberBatches([datamodule.train_batches(s) for s in seeds], epoch=lambda: fitting.current_epoch)
-    fitting.fit(stack, train_dataloaders=batches, val_dataloaders=datamodule.val_dataloader())
-    fitted = time.perf_counter() - start
-    log.info("members=%d: seeds %s trained as one vectorized model in %.1f s", len(seeds), seeds, fitted)
-    scores, runs = [], []
-    for k, (member, module) in enumerate(zip(configs, modules, strict=True)):
-        # Its run time (time/run_s): its share of the stack, then its own test and logging.
-        begun = time.perf_counter() - fitted / len(seeds)
-        with open_run(member, members=seeds) as logger:
-            log_inputs(datamodule, member)
-            for epoch, row in enumerate(stack.history[k]):
-                logger.log_metrics(row, step=epoch)
-            stack.unstack(k, module)
-            checkpoint = save_member_checkpoint(member, module, datamodule)
-            trainer = run_trainer(member, logger, [])
-            scores.append(test_and_log(member, trainer, module, datamodule, logger, checkpoint, begun))
-            runs.append(mlflow.active_run().info.run_id)
-    log.info("Their seed ensemble: python -m dvl_deeponet.predict run_id=%s tracking_uri=%s input=<trajectory "
-             "folder> output=<csv>", ",".join(runs), tracking_uri(cfg))
-    return scores
-
-
-def test_and_log(cfg: DictConfig, trainer: L.Trainer, module, datamodule, logger, checkpoint: str | None,
-                 start: float) -> dict[str, float]:
-    """Test the kept checkpoint (behind its gate, if any, tuned on validation first); log scores and artifacts."""
-    gated = tune_safeguard(cfg, module, datamodule, checkpoint)  # with safeguard=gate, else None
-    results = trainer.test(module, datamodule=datamodule, ckpt_path=checkpoint, verbose=False)
-    # The kept checkpoint's validation predictions: what a seed ensemble is selected on (report).
-    validation = trainer.predict(module, dataloaders=datamodule.val_dataloader())
-    predictions = module.predictions_frame()
-    # The dead-reckoning drift of the test velocity errors, in metres (drift.py; checked like every metric).
-    drift = drift_metrics(drift_table(predictions, {i: t.gt for i, t in datamodule.trajectories.items()}))
-    logger.log_metrics(drift)
-    scores = results[0] | drift | {"val/vrmse_best": float(module.val_vrmse_best.compute()),
-                                   "best_epoch": int(module.best_epoch)}
-    if gated is not None:  # the run's estimator is the gated one: so is its validation score
-        scores |= log_safeguard(cfg, logger, gated, scores["val/vrmse_best"])
-    logger.log_metrics({"time/run_s": time.perf_counter() - start})
-    log_test_artifacts(predictions, module.predictions_frame(validation), checkpoint)
-    log_estimator_model(cfg, checkpoint, datamodule.trajectories[cfg.split.test[0]])
-    log_summary(scores, tracking_uri(cfg))
-    return scores
-
-
-def show_progress(cfg: DictConfig) -> bool:
-    """trainer.enable_progress_bar, or by default a (rich) bar only when the output is a terminal."""
-    shown = cfg.trainer.get("enable_progress_bar")
-    return sys.stdout.isatty() if shown is None else bool(shown)
-
-
-def log_summary(scores: dict[str, float], uri: str) -> None:
-    """The test metrics overall and per trajectory, the kept epoch's validation score, where the run was logged."""
-    rows = {}
-    for key, value in scores.items():
-        if key.startswith("test/"):
-            scope, _, name = key.removeprefix("test/").rpartition("/")
-            rows.setdefault(scope or "all", {})[name] = value
-    # Overall there is no one distance (drift_pct is sum of finals / sum of distances): '-' in that cell.
-    table = pd.DataFrame(rows).T.reindex(columns=["vrmse", "vmae", "rmse_x", "rmse_y", "rmse_z", "r2", "vaf",
-                                                  *DRIFT_COLUMNS])
-    run = mlflow.active_run()
-    log.info("\nTest metrics (m/s; R2 mean over axes; VAF %% mean over axes; drift: dead-reckoning, horizontal, m; "
-             "distance travelled m; drift_pct: final drift %% of distance; all: mean final, largest max)\n%s\n\n"
-             "Validation VRMSE of the kept epoch %d: %.4f\nMLflow run %s (%s) in %s\n  open the UI with: mlflow ui "
-             "--backend-store-uri %s",
-             table.to_string(float_format=lambda x: f"{x:.4f}", na_rep="-"), scores["best_epoch"],
-             scores["val/vrmse_best"],
-             run.info.run_id, run.info.run_name, uri, uri)
+from .errors import UserError
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="config")
@@ -214,6 +18,11 @@ def main(cfg: DictConfig) -> float | None:
     """The Hydra task; its value (what a sweeper minimizes) is the kept checkpoint's validation VRMSE, never a test.
 
     SIGTERM and SIGINT end it with lifecycle.Stopped: exit status 143 or 130, the MLflow run KILLED."""
+    # Imported here, not above: --help, --cfg and --info only compose the config, and the training side
+    # (torch, Lightning, MLflow) takes ~6 s to import.
+    from .lifecycle import stop_signals
+    from .train import train_and_test
+
     try:
         with stop_signals():
             runs = train_and_test(cfg)

@@ -8,17 +8,14 @@ import os
 import signal
 import tempfile
 import time
-import urllib.error
-import urllib.request
 import warnings
 from collections.abc import Iterator
-from contextlib import contextmanager, nullcontext
+from contextlib import contextmanager
 from datetime import datetime
 from pathlib import Path
 
 import mlflow
 import pandas as pd
-from filelock import FileLock
 from hydra.core.hydra_config import HydraConfig
 from hydra.experimental.callback import Callback
 from hydra.types import RunMode
@@ -30,19 +27,16 @@ from mlflow.data.meta_dataset import MetaDataset
 from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 from mlflow.utils.async_logging.run_operations import RunOperations
-from mlflow.utils.git_utils import get_git_commit
 from mlflow.utils.mlflow_tags import MLFLOW_GIT_COMMIT, MLFLOW_PARENT_RUN_ID
 from omegaconf import DictConfig, OmegaConf
-from sqlalchemy.engine import make_url
 
-from . import lifecycle
+from . import lifecycle, store
 from .checks import check_metrics, check_tracking_uri
-from .errors import ConfigError
 from .plots import plt, vae_over_time  # plots selects the Agg backend before pyplot loads
+from .store import check_tracking_server, git_commit, prepare_store, tracking_uri
 
 log = logging.getLogger(__name__)
 os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")  # a bar per artifact read is noise in a log
-PROBE_TIMEOUT_S = 3.0
 SWEEP_ROLE = "sweep"  # tag role=sweep marks the parent run of a multirun; its jobs are its child runs
 # Overrides that do not change what a run computes, or that its name already says: left out of the name.
 UNNAMED = ("variant", "split", "model", "seed", "members", "data.window", "experiment", "hparams_search", "seeds",
@@ -50,31 +44,6 @@ UNNAMED = ("variant", "split", "model", "seed", "members", "data.window", "exper
            "logger.", "hydra.", "trainer.enable_progress_bar", "split.fold")  # split.fold: the split name says it (L9)
 SHOWN = {"data.attitude.source": "attitude"}  # a name shows an override by its last key, or by this
 MAX_NAME = 120
-# MLflow 3's UI opens an experiment of this kind on its training runs (else on its GenAI tracing pages).
-KIND = {"mlflow.experimentKind": "custom_model_development"}
-
-
-def tracking_uri(cfg: DictConfig) -> str:
-    """The store a run logs to: logger.mlflow.tracking_uri, else MLflow's default."""
-    return cfg.logger.mlflow.tracking_uri or mlflow.get_tracking_uri()
-
-
-def check_tracking_server(uri: str, timeout_s: float = PROBE_TIMEOUT_S) -> None:
-    """Fail in seconds when an http(s) tracking server does not answer: MLflow itself retries for minutes."""
-    if not uri.startswith(("http://", "https://")):
-        return
-    try:
-        urllib.request.urlopen(f"{uri.rstrip('/')}/health", timeout=timeout_s).close()
-    except urllib.error.HTTPError:
-        pass  # a server answered (e.g. 401 before authentication): MLflow takes it from here
-    except (urllib.error.URLError, OSError, ValueError) as err:
-        reason = getattr(err, "reason", err)
-        raise ConfigError(f"logger.mlflow.tracking_uri={uri}: no MLflow tracking server answers ({reason})") from None
-
-
-def git_commit() -> str:
-    """The commit of the code that ran (MLflow's own lookup), or 'unknown' outside a git checkout."""
-    return get_git_commit(Path(__file__).parent) or "unknown"
 
 
 # ---------------------------------------------------------------- sweeps: one parent run, the jobs as children
@@ -106,24 +75,6 @@ def job_table(client: MlflowClient, experiment_id: str, parent: str) -> pd.DataF
                           "time_s": r.data.metrics.get("time/run_s")} for r in runs])
 
 
-def prepare_store(uri: str, experiment_name: str) -> str:
-    """Create the store and the experiment (if new) before any run; the experiment's id."""
-    with store_lock(uri):
-        client = MlflowClient(uri)
-        experiment = client.get_experiment_by_name(experiment_name)  # the first use creates a new store
-        return experiment.experiment_id if experiment else client.create_experiment(experiment_name, tags=KIND)
-
-
-def store_lock(uri: str) -> FileLock | nullcontext:
-    """One process at a time creates a SQLite store: MLflow's schema migrations, run by several processes at once
-    on a new file, break it (table _alembic_tmp_... already exists). Once it exists, SQLite serialises writers
-    itself (MLflow waits up to 20 s for its lock). Servers and other databases need no lock here."""
-    database = make_url(uri).database if uri.startswith("sqlite:") else None
-    if not database or database == ":memory:":
-        return nullcontext()
-    return FileLock(f"{database}.lock")  # its folder exists: checks.check_tracking_uri, before any store is used
-
-
 class SweepRun(Callback):
     """Hydra callback: a multirun is one MLflow parent run (tag role=sweep) whose child runs are its jobs.
 
@@ -142,12 +93,12 @@ class SweepRun(Callback):
         # starting on one new store (make reproduce runs two studies at a time) would race to create it.
         self.experiment_id = prepare_store(uri, config.logger.mlflow.experiment_name)
         self.client = MlflowClient(uri)
-        lifecycle.end_dead_runs(self.client)
+        store.end_dead_runs(self.client)
         what = config.get("search") or (config.study if config.study != "single" else "multirun")
         sweep = str(config.hydra.sweep.dir)  # what every job reads as its HydraConfig sweep.dir
         run = self.client.create_run(self.experiment_id, run_name=f"{what}-{datetime.now():%Y%m%d-%H%M%S}", tags={
             "role": SWEEP_ROLE, "study": str(config.study), "sweep_id": sweep, MLFLOW_GIT_COMMIT: git_commit(),
-            **({"search": str(config.search)} if config.get("search") else {}), **lifecycle.process_tags(),
+            **({"search": str(config.search)} if config.get("search") else {}), **store.process_tags(),
             "mlflow.note.content": f"Hydra multirun of {what}; its jobs are the child runs (sweep folder {sweep})."})
         self.parent = run.info.run_id
         atexit.register(self.end, None)  # undone by a normal end; a crashed sweep must not look RUNNING
@@ -169,10 +120,10 @@ class SweepRun(Callback):
         atexit.unregister(self.end)
         lifecycle.restore_signals(self.handlers)
         if status is None:
-            lifecycle.end_dead_runs(self.client)
+            store.end_dead_runs(self.client)
             signum = lifecycle.received()
             if signum:
-                self.client.set_tag(self.parent, lifecycle.KILLED_REASON, signal.Signals(signum).name)
+                self.client.set_tag(self.parent, store.KILLED_REASON, signal.Signals(signum).name)
             status = "KILLED" if signum else "FAILED"
         self.client.set_terminated(self.parent, status)
 
@@ -319,21 +270,21 @@ def run_tags(cfg: DictConfig) -> dict[str, str]:
         **({"search": str(cfg.search)} if cfg.get("search") else {}),
         "sweep_id": sweep_id(),
         MLFLOW_GIT_COMMIT: git_commit(),
-        **lifecycle.process_tags(),  # a run left RUNNING by a dead process is recognised by them
+        **store.process_tags(),  # a run left RUNNING by a dead process is recognised by them
     }
 
 
 @contextmanager
 def open_run(cfg: DictConfig, members: list[int] | None = None) -> Iterator[RunLogger]:
     """Start the MLflow run of `cfg` (FINISHED on success, KILLED when a stop signal ends it, FAILED on any other
-    error) and yield its logger; the tracking server was probed by the caller (run.check_run), before any data
+    error) and yield its logger; the tracking server was probed by the caller (train.check_run), before any data
     was read. Runs of this host left RUNNING by a dead process are marked KILLED first. `members`: the seeds it
     was trained with as one vectorized model (tag `members`, in the description)."""
     uri = tracking_uri(cfg)
     mlflow.set_tracking_uri(uri)
     experiment_id = prepare_store(uri, cfg.logger.mlflow.experiment_name)
     client = MlflowClient(uri)
-    lifecycle.end_dead_runs(client)
+    store.end_dead_runs(client)
     tags, note = run_tags(cfg), description(cfg)
     if members:
         tags["members"] = ",".join(map(str, members))
@@ -361,7 +312,7 @@ def end_stopped(client: MlflowClient, run_id: str) -> None:
     name = signal.Signals(lifecycle.received()).name
     log.info("Stopped by %s: MLflow run %s ends KILLED; its last whole epoch is in checkpoints/last.ckpt: resume "
              "with the same overrides and ckpt_path=.../checkpoints/last.ckpt", name, run_id)
-    client.set_tag(run_id, lifecycle.KILLED_REASON, name)
+    client.set_tag(run_id, store.KILLED_REASON, name)
     mlflow.end_run("KILLED")  # writes the queued metrics first; start_run's exit leaves an ended run alone
 
 

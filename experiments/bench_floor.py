@@ -3,7 +3,7 @@
     python experiments/bench_floor.py [--steps 20] [--studies beam_recovery,dvl_only] [OVERRIDES ...]
 
 For every job of every study (conf/experiment/<study>.yaml, its sweep expanded as Hydra's basic sweeper does)
-it decides as dvl_deeponet.run does whether the job trains, and which seeds as one vectorized model
+it decides as dvl_deeponet.train does whether the job trains, and which seeds as one vectorized model
 (members.py), builds that job's data and modules (build.build) and times what no training loop can skip: a
 step (the loss, eq. 34 or the estimator's own, backward, optimizer step) and one validation forward an epoch,
 for one seed and, where the seeds are vectorized, for all of them. Summed over a study's runs (epochs x steps)
@@ -32,7 +32,7 @@ from omegaconf import OmegaConf
 from dvl_deeponet.build import build, build_estimator, build_module
 from dvl_deeponet.errors import VariantError
 from dvl_deeponet.members import MemberBatches, MemberStack, not_vectorizable
-from dvl_deeponet.run import member_config, seed_block, set_cpu
+from dvl_deeponet.train import member_config, seed_block, set_cpu
 
 MAKEFILE = Path(__file__).resolve().parents[1] / "Makefile"
 WARM_UP = 3  # steps before the clock starts: first-call allocations and kernel choices
@@ -72,7 +72,7 @@ def sweep_jobs(study: str, overrides: list[str]) -> list[list[str]]:
 def training_unit(cfg):
     """(module, batches of one epoch, validation batches) the job trains, or None when it trains nothing.
 
-    The module is the job's VelocityModule, or its seeds' MemberStack where run.train_and_test vectorizes them."""
+    The module is the job's VelocityModule, or its seeds' MemberStack where train.train_and_test vectorizes them."""
     estimator = build_estimator(cfg)
     try:
         estimator.check_variant(cfg.variant.name)

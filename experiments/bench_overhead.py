@@ -34,19 +34,19 @@ from hydra.utils import instantiate
 from lightning.pytorch.callbacks import ModelCheckpoint
 from omegaconf import open_dict
 
-import dvl_deeponet.run as run
 import dvl_deeponet.tracking as tracking
+import dvl_deeponet.train as training
 from dvl_deeponet.build import build
 from dvl_deeponet.metrics import VRMSE
 from dvl_deeponet.module import physics_loss, velocity_loss
-from dvl_deeponet.tracking import prepare_store
+from dvl_deeponet.store import prepare_store
 
 
 def plain_loop(cfg, phases: dict[str, float] | None = None) -> float:
     """The same training as the framework's, hand-written: AdamW, eq. 34 loss, best validation epoch, test.
     `phases` receives the time of its data set-up ("data") and of its training epochs ("training")."""
     begun = time.perf_counter()
-    run.set_cpu(cfg)
+    training.set_cpu(cfg)
     L.seed_everything(cfg.seed, verbose=False)
     datamodule, module = build(cfg)
     built = time.perf_counter()
@@ -84,16 +84,16 @@ def plain_loop(cfg, phases: dict[str, float] | None = None) -> float:
 # Where a framework run's time goes: (owner, attribute, part). What Lightning's loops, validation and per-epoch
 # logging cost is what is left of trainer.fit after the checkpoints and the plain loop's training time.
 PARTS = (
-    (run, "build", "data (read, inputs, windows)"),
+    (training, "build", "data (read, inputs, windows)"),
     (L.Trainer, "fit", "fit"),
     (ModelCheckpoint, "_save_checkpoint", "checkpoint writes"),
     (mlflow, "start_run", "MLflow calls (run, params, config, datasets, end)"),
-    (run, "log_inputs", "MLflow calls (run, params, config, datasets, end)"),
+    (training, "log_inputs", "MLflow calls (run, params, config, datasets, end)"),
     (mlflow.tracking.fluent, "end_run", "MLflow calls (run, params, config, datasets, end)"),
     (L.Trainer, "test", "test and predictions"),
     (L.Trainer, "predict", "test and predictions"),
-    (run, "log_estimator_model", "MLflow model (pyfunc)"),
-    (run, "log_test_artifacts", "artifacts (predictions CSV, checkpoint, figures)"),
+    (training, "log_estimator_model", "MLflow model (pyfunc)"),
+    (training, "log_test_artifacts", "artifacts (predictions CSV, checkpoint, figures)"),
     (tracking, "vae_over_time", "figures"),
     (mlflow, "log_figure", "figures"),
 )
@@ -124,14 +124,15 @@ def breakdown(spent: dict[str, float]):
 
 
 def start_up(uri: str) -> dict[str, float]:
-    """Seconds to import what a training run imports, and what `predict --help` imports, in fresh interpreters;
+    """Seconds to import what a training run imports, and what the commands' --help imports, in fresh interpreters;
     beside them the floor no run avoids: importing its dependencies, and MLflow opening an existing store."""
     def fresh(code: str, setup: str = "pass") -> float:
         out = subprocess.run([sys.executable, "-c", f"{setup}; import time; t = time.perf_counter(); {code}; "
                               "print(time.perf_counter() - t)"], capture_output=True, text=True, check=True)
         return float(out.stdout.split()[-1])
-    return {"import dvl_deeponet.run": fresh("import dvl_deeponet.run"),
-            "import dvl_deeponet.predict": fresh("import dvl_deeponet.predict"),
+    return {"import dvl_deeponet.train": fresh("import dvl_deeponet.train"),
+            "import dvl_deeponet.run, .report, .predict (what their --help loads)": fresh(
+                "import dvl_deeponet.run, dvl_deeponet.report, dvl_deeponet.predict"),
             "its dependencies alone (import lightning, torchmetrics, mlflow)": fresh(
                 "import lightning, torchmetrics, mlflow"),
             "MLflow opening the existing store (its schema check)": fresh(
@@ -167,13 +168,13 @@ def main() -> None:
             spent = collections.defaultdict(float)
             start, cpu, main_cpu = time.perf_counter(), time.process_time(), time.thread_time()
             with breakdown(spent):
-                [framework] = run.train_and_test(cfg)
+                [framework] = training.train_and_test(cfg)
             times["framework"].append(time.perf_counter() - start)
             # CPU of the other threads (MLflow's writers): Python work that holds the GIL the training needs
             spent["other threads' CPU (MLflow writers; they hold the GIL too)"] = (
                 time.process_time() - cpu - (time.thread_time() - main_cpu))
             start = time.perf_counter()
-            stacked = run.train_and_test(members)
+            stacked = training.train_and_test(members)
             times["members"].append(time.perf_counter() - start)
     span = {k: f"{min(v):.2f}-{max(v):.2f} s" if len(v) > 1 else f"{v[0]:.2f} s" for k, v in times.items()}
     one = [f / p for f, p in zip(times["framework"], times["plain"], strict=True)]

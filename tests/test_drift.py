@@ -176,11 +176,11 @@ def test_least_squares_drift_on_the_test_trajectories(ls_store):
 
 
 def test_a_non_finite_drift_fails_the_run(ls_store, monkeypatch, capsys):
-    import dvl_deeponet.run as run_module
+    import dvl_deeponet.train as train_module
 
     run, uri, _ = ls_store
-    real = run_module.drift_table
-    monkeypatch.setattr(run_module, "drift_table", lambda *args: real(*args).assign(drift_final_m=np.nan))
+    real = train_module.drift_table
+    monkeypatch.setattr(train_module, "drift_table", lambda *args: real(*args).assign(drift_final_m=np.nan))
     capsys.readouterr()
     assert run("model=ls", "split=S3") == 2
     assert "error: test/drift_final_m=nan" in capsys.readouterr().err

@@ -11,7 +11,7 @@ from omegaconf import OmegaConf
 
 from dvl_deeponet.inference import TrainedEstimator
 from dvl_deeponet.members import not_vectorizable
-from dvl_deeponet.run import seed_block
+from dvl_deeponet.train import seed_block
 
 EPOCHS = 3
 # Float tolerance: vmap batches a member's convolutions and products with the others', which rounds differently;

@@ -149,7 +149,7 @@ def test_failure_after_the_run_opened_marks_it_failed(run_cli, monkeypatch):
     def fail(*args):
         raise RuntimeError("disk full")  # an error no check can foresee, after training
 
-    monkeypatch.setattr("dvl_deeponet.run.log_test_artifacts", fail)
+    monkeypatch.setattr("dvl_deeponet.train.log_test_artifacts", fail)
     code, uri = run_cli(epochs=1)
     assert code == 1  # Hydra prints the traceback of an unforeseen error and exits 1
     assert only_run(uri).info.status == "FAILED"

@@ -15,11 +15,32 @@ with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.St
     code = main(sys.argv[1:])
 print(code, *sorted(m for m in {heavy} if m in sys.modules))
 """
+# A Hydra command as `python -m` runs it; Hydra exits with 1 on a config error, returns after --help or --cfg.
+HYDRA_PROBE = """
+import contextlib, io, runpy, sys
+module, sys.argv = sys.argv[1], sys.argv[1:]
+code = 0
+with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+    try:
+        runpy.run_module(module, run_name="__main__", alter_sys=True)
+    except SystemExit as stop:
+        code = stop.code
+print(code, *sorted(m for m in {heavy} if m in sys.modules))
+"""
+
+
+def probe(code: str, *argv: str) -> list[str]:
+    """What `code` prints in a fresh interpreter (this test process has imported everything already)."""
+    return subprocess.run([sys.executable, "-c", code.format(heavy=HEAVY), *argv], capture_output=True, text=True,
+                          check=True).stdout.split()
 
 
 @pytest.mark.parametrize(("argv", "code"), [(["--help"], 0), (["input=x"], 2), (["nonsense"], 2)])
 def test_predict_answers_help_and_bad_arguments_without_the_heavy_imports(argv, code):
-    # A fresh interpreter: this test process has imported everything already.
-    out = subprocess.run([sys.executable, "-c", PROBE.format(heavy=HEAVY), *argv], capture_output=True, text=True,
-                         check=True).stdout.split()
-    assert out == [str(code)]
+    assert probe(PROBE, *argv) == [str(code)]
+
+
+@pytest.mark.parametrize("module", ["dvl_deeponet.run", "dvl_deeponet.report"])
+@pytest.mark.parametrize(("argv", "code"), [(["--help"], 0), (["--cfg", "job"], 0), (["nonsense=1"], 1)])
+def test_hydra_commands_answer_help_config_and_bad_overrides_without_the_heavy_imports(module, argv, code):
+    assert probe(HYDRA_PROBE, module, *argv) == [str(code)]

@@ -8,7 +8,7 @@ defaults:
   - override /split: S1
 
 study: beam_recovery
-members: ${seeds}  # the seeds of a vectorizable estimator train as one model, in the job of seed 0 (run.seed_block)
+members: ${seeds}  # the seeds of a vectorizable estimator train as one model, in the job of seed 0 (train.seed_block)
 hydra:
   sweeper:
     params:

@@ -6,7 +6,7 @@
 # (LS or the LS residual under variant III's outages) are skipped.
 #   python -m dvl_deeponet.run -m experiment=beyond [seeds=5]
 study: beyond
-members: ${seeds}  # the seeds of a vectorizable estimator train as one model, in the job of seed 0 (run.seed_block)
+members: ${seeds}  # the seeds of a vectorizable estimator train as one model, in the job of seed 0 (train.seed_block)
 hydra:
   sweeper:
     params:

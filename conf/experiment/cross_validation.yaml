@@ -6,7 +6,7 @@ defaults:
   - override /variant: I
 
 study: cross_validation
-members: ${seeds}  # the seeds of a vectorizable estimator train as one model, in the job of seed 0 (run.seed_block)
+members: ${seeds}  # the seeds of a vectorizable estimator train as one model, in the job of seed 0 (train.seed_block)
 hydra:
   sweeper:
     params:

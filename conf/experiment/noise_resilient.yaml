@@ -7,7 +7,7 @@ defaults:
   - override /split: S1
 
 study: noise_resilient
-members: ${seeds}  # the seeds of a vectorizable estimator train as one model, in the job of seed 0 (run.seed_block)
+members: ${seeds}  # the seeds of a vectorizable estimator train as one model, in the job of seed 0 (train.seed_block)
 hydra:
   sweeper:
     params:

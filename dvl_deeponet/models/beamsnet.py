@@ -81,7 +81,7 @@ class BeamsNet(Estimator):
             if not pretrained:
                 raise ConfigError(f"model.frozen=true for model={self.name} needs model.pretrained=<file>: "
                                   "a frozen network with random weights would be scored as it is")
-            self.requires_grad_(False)  # not learnable: run.py skips fit and scores the weights as released
+            self.requires_grad_(False)  # not learnable: train.py skips fit and scores the weights as released
 
 
 class BeamsNetV1(BeamsNet):

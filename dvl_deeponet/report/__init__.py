@@ -9,6 +9,6 @@ A study is one module of report/studies/ defining a Study (study.py); the paper'
 its setup paper_setup.yaml: a table flags the rows whose runs depart from it.
 """
 
-from .command import main, report
+from .command import main
 
-__all__ = ["main", "report"]
+__all__ = ["main"]

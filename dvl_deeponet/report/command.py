@@ -1,107 +1,23 @@
-"""The report command: every registered study with runs -> its tables and figures, logged as one MLflow run."""
+"""`python -m dvl_deeponet.report key=value ...`: the report command (its work: compose.py)."""
 
 from __future__ import annotations
 
-import os
 import sys
-from pathlib import Path
 
 import hydra
-import mlflow
-import pandas as pd
-from mlflow.utils.mlflow_tags import MLFLOW_GIT_COMMIT
 from omegaconf import DictConfig
 
 from ..conf import CONFIG_DIR  # pkg://dvl_deeponet.conf: the top-level conf/, packaged
 from ..errors import UserError
-from ..lifecycle import process_tags
-from ..tracking import git_commit, prepare_store
-from .departures import departures, warning
-from .departures import note as setup_note
-from .maps import trajectory_maps
-from .runs import find_runs
-from .study import Study, registry
-from .writers import save, write_table
-
-
-def report_study(study: Study, runs: pd.DataFrame, cfg: DictConfig) -> tuple[list[Path], str]:
-    """Table and figures of one study into OUT_DIR/<study>/; returns the files and the table's Markdown."""
-    folder = Path(cfg.out_dir) / study.name
-    sweeps = ", ".join(sorted(set(runs["tags.sweep_id"]) - {""})) or "(single runs)"
-    source = f"{len(runs)} FINISHED MLflow runs (tag study={study.name}), sweep: {sweeps}."
-    tables = study.build(runs, cfg)
-    figures = [save(fig, folder / name) for name, fig in tables.figures.items() if fig is not None]
-    setups = tables.numbers.get("setup", pd.Series(dtype=object))
-    flags = departures(setups)
-    if flags:  # also on the console: a table beside the paper's numbers must not hide it
-        print(f"warning: {study.name}: runs not in the paper's setup: {'; '.join(flags)} "
-              f"(the Setup column of {folder / 'table.md'})")
-    notes = [*tables.notes, *([setup_note()] if setups.notna().any() else []), source]
-    notes += [f"![{f.stem}]({f.name})" for f in figures]
-    files, text = write_table(folder, study.name, study.title, tables.numbers, tables.cells, notes,
-                              [warning(flags)] if flags else [], tables.more)
-    return files + figures, text
-
-
-def log_report(study: str, files: list[Path], sweeps: dict[str, str], cfg: DictConfig) -> str:
-    """One MLflow run `report-<study>` holding every file written, so the report shows in the UI."""
-    # Its own experiment: reports hold tables, not metrics, and would clutter the training runs' table.
-    experiment_id = prepare_store(cfg.tracking_uri, f"{cfg.experiment_name}-reports")
-    tags = {"study": "report", "reported_study": study, "sweep": str(cfg.sweep), MLFLOW_GIT_COMMIT: git_commit(),
-            **process_tags(),
-            "mlflow.note.content": f"Tables and figures of {study} from the runs of experiment {cfg.experiment_name}"}
-    with mlflow.start_run(experiment_id=experiment_id, run_name=f"report-{study}", tags=tags) as run:
-        mlflow.log_params({f"sweep_id/{s}": v for s, v in sweeps.items()})
-        for path in files:
-            parent = path.parent.relative_to(cfg.out_dir).as_posix()
-            mlflow.log_artifact(str(path), None if parent == "." else parent)
-        return run.info.run_id
-
-
-def report(cfg: DictConfig) -> list[Path]:
-    """Every table and figure of cfg.study (or of every registered study with runs), logged as one MLflow run."""
-    os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")  # keep the printed report readable
-    studies = registry()
-    if cfg.study != "all" and cfg.study not in studies:
-        raise UserError(f"unknown study {cfg.study!r}; choose one of {', '.join(studies)} or all")
-    cfg.tracking_uri = cfg.tracking_uri or mlflow.get_tracking_uri()
-    mlflow.set_tracking_uri(cfg.tracking_uri)
-    chosen = list(studies.values()) if cfg.study == "all" else [studies[cfg.study]]
-    files, texts, sweeps = [], [], {}
-    for study in chosen:
-        runs = find_runs(study.name, cfg)
-        if runs.empty:
-            if cfg.study != "all":
-                raise UserError(f"no FINISHED runs with tag study={study.name} (sweep={cfg.sweep}) in experiment "
-                                f"{cfg.experiment_name!r} of {cfg.tracking_uri}; run `python -m dvl_deeponet.run -m "
-                                f"experiment={study.name}` first, or pass tracking_uri=...")
-            print(f"note: no runs of {study.name} in {cfg.tracking_uri}; left out of the report")
-            continue
-        sweeps[study.name] = ",".join(sorted(set(runs["tags.sweep_id"]))) or "-"
-        study_files, text = report_study(study, runs, cfg)
-        files += study_files
-        # The summary README sits one folder above the table: its figure links need the study's folder.
-        texts.append("\n".join(f"![{line[2:].replace('](', f']({study.name}/', 1)}" if line.startswith("![")
-                               else line for line in text.splitlines()))
-    if not texts:
-        raise UserError(f"no FINISHED runs of any study in experiment {cfg.experiment_name!r} of {cfg.tracking_uri}")
-    files += trajectory_maps(cfg, Path(cfg.out_dir) / "figures")
-    if cfg.study == "all":
-        summary = Path(cfg.out_dir) / "README.md"
-        maps = [f"![{f.stem}]({f.relative_to(cfg.out_dir).as_posix()})" for f in files if f.parent.name == "figures"]
-        summary.write_text("\n\n".join(["# DVL-DeepONet report: every study", *texts, *maps]) + "\n")
-        files.append(summary)
-    run_id = log_report(cfg.study, files, sweeps, cfg)
-    print(f"\nReport of {cfg.study}: {len(files)} files under {Path(cfg.out_dir).resolve()}")
-    for path in files:
-        print(f"  {path}")
-    print(f"MLflow run {run_id} (report-{cfg.study}, experiment {cfg.experiment_name}-reports) in {cfg.tracking_uri}")
-    return files
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="report")
 def main(cfg: DictConfig) -> None:
-    """`python -m dvl_deeponet.report key=value ...`: a user error is one line on stderr and exit status 2."""
+    """The report of cfg.study; a user error is one line on stderr and exit status 2."""
+    # Imported here, not above: --help and --cfg only compose the config, and MLflow, pandas and the
+    # figures take seconds to import.
+    from .compose import report
+
     try:
         report(cfg)
     except UserError as err:

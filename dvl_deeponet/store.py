@@ -1,0 +1,115 @@
+"""The MLflow store that runs and reports write to: its URI, a server probe, its creation, the code's commit,
+and the runs whose process died. No torch or Lightning here: the report command imports it too.
+
+A run whose process died without ending it (kill -9, out of memory, a reboot) stays RUNNING in the store;
+each run records which process runs it (host, pid, the pid's start time), and the next run or sweep on the
+same host marks such runs KILLED. Runs of other hosts are left alone: their processes cannot be seen from here.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import urllib.error
+import urllib.request
+from contextlib import nullcontext
+from pathlib import Path
+
+import mlflow
+from filelock import FileLock
+from mlflow.tracking import MlflowClient
+from mlflow.utils.git_utils import get_git_commit
+from omegaconf import DictConfig
+from sqlalchemy.engine import make_url
+
+from .errors import ConfigError
+
+log = logging.getLogger(__name__)
+PROBE_TIMEOUT_S = 3.0
+KILLED_REASON = "killed_reason"  # tag: why a run ended KILLED
+# MLflow 3's UI opens an experiment of this kind on its training runs (else on its GenAI tracing pages).
+KIND = {"mlflow.experimentKind": "custom_model_development"}
+
+
+def tracking_uri(cfg: DictConfig) -> str:
+    """The store a run logs to: logger.mlflow.tracking_uri, else MLflow's default."""
+    return cfg.logger.mlflow.tracking_uri or mlflow.get_tracking_uri()
+
+
+def check_tracking_server(uri: str, timeout_s: float = PROBE_TIMEOUT_S) -> None:
+    """Fail in seconds when an http(s) tracking server does not answer: MLflow itself retries for minutes."""
+    if not uri.startswith(("http://", "https://")):
+        return
+    try:
+        urllib.request.urlopen(f"{uri.rstrip('/')}/health", timeout=timeout_s).close()
+    except urllib.error.HTTPError:
+        pass  # a server answered (e.g. 401 before authentication): MLflow takes it from here
+    except (urllib.error.URLError, OSError, ValueError) as err:
+        reason = getattr(err, "reason", err)
+        raise ConfigError(f"logger.mlflow.tracking_uri={uri}: no MLflow tracking server answers ({reason})") from None
+
+
+def git_commit() -> str:
+    """The commit of the code that ran (MLflow's own lookup), or 'unknown' outside a git checkout."""
+    return get_git_commit(Path(__file__).parent) or "unknown"
+
+
+def prepare_store(uri: str, experiment_name: str) -> str:
+    """Create the store and the experiment (if new) before any run; the experiment's id."""
+    with store_lock(uri):
+        client = MlflowClient(uri)
+        experiment = client.get_experiment_by_name(experiment_name)  # the first use creates a new store
+        return experiment.experiment_id if experiment else client.create_experiment(experiment_name, tags=KIND)
+
+
+def store_lock(uri: str) -> FileLock | nullcontext:
+    """One process at a time creates a SQLite store: MLflow's schema migrations, run by several processes at once
+    on a new file, break it (table _alembic_tmp_... already exists). Once it exists, SQLite serialises writers
+    itself (MLflow waits up to 20 s for its lock). Servers and other databases need no lock here."""
+    database = make_url(uri).database if uri.startswith("sqlite:") else None
+    if not database or database == ":memory:":
+        return nullcontext()
+    return FileLock(f"{database}.lock")  # its folder exists: checks.check_tracking_uri, before any store is used
+
+
+# ---------------------------------------------------------------- runs whose process died
+
+
+def process_start(pid: int) -> str | None:
+    """When process `pid` started (clock ticks after boot, /proc/PID/stat field 22): with the pid it names one
+    process, even once the pid is reused. None when there is no such live process, or no /proc (not Linux)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    state, *fields = stat.rsplit(")", 1)[1].split()  # after the command name, which may hold spaces: field 3 on
+    return None if state in "ZX" else fields[18]  # a zombie has ended, only not been waited for
+
+
+def process_tags() -> dict[str, str]:
+    """The tags that say which process runs a run: host, pid and (Linux) the pid's start time."""
+    pid, start = os.getpid(), process_start(os.getpid())
+    return {"host": socket.gethostname(), "pid": str(pid), **({"pid_start": start} if start else {})}
+
+
+def end_killed(client: MlflowClient, run_id: str, reason: str) -> None:
+    """End run `run_id` KILLED, with a tag saying why."""
+    client.set_tag(run_id, KILLED_REASON, reason)
+    client.set_terminated(run_id, "KILLED")
+
+
+def end_dead_runs(client: MlflowClient) -> None:
+    """Mark KILLED the RUNNING runs of this host whose process is gone. Runs of other hosts, and runs without a
+    recorded start time (another OS, older code), are left alone: their processes cannot be checked."""
+    host = socket.gethostname()
+    experiments = [e.experiment_id for e in client.search_experiments()]
+    running = client.search_runs(experiments, f"attributes.status = 'RUNNING' and tags.host = '{host}'",
+                                 max_results=50000) if experiments else []
+    for run in running:
+        tags = run.data.tags
+        if "pid_start" in tags and process_start(int(tags["pid"])) != tags["pid_start"]:
+            log.info("MLflow run %s (%s): its process %s is gone; marked KILLED", run.info.run_id,
+                     run.info.run_name, tags["pid"])
+            end_killed(client, run.info.run_id, f"its process {tags['pid']} on {host} ended without ending the run "
+                       f"(kill -9, out of memory, a reboot); found by process {os.getpid()}")
