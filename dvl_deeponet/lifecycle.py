@@ -24,7 +24,6 @@ log = logging.getLogger(__name__)
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
 
 
-
 class Stopped(SystemExit):
     """A stop signal ended the run: its code is 128+signal. A SystemExit, so that no `except Exception` on the way
     (Hydra's job runner, a launcher) turns it into an ordinary failure, and the process exits with that code."""
@@ -105,7 +104,6 @@ class StopAtBatchEnd(Callback):
             raise stop_now()
 
 
-
 class SeedEachEpoch(Callback):
     """Reseed the global RNG from (seed, epoch): dropout of a resumed epoch draws what it drew uninterrupted."""
 
@@ -114,5 +112,3 @@ class SeedEachEpoch(Callback):
 
     def on_train_epoch_start(self, trainer, pl_module) -> None:
         torch.manual_seed(epoch_seed(self.seed, trainer.current_epoch))
-
-
