@@ -124,15 +124,21 @@ def run_trainer(cfg: DictConfig, logger, callbacks) -> L.Trainer:
                        enable_progress_bar=show_progress(cfg))
 
 
-def train_members(cfg: DictConfig, datamodule, first, seeds: list[int]) -> list[dict[str, float]]:
-    """The seeds trained as one vectorized model (members.MemberStack), then each member's run: its epoch history,
-    its best checkpoint, test, predictions and artifacts, as a run of that seed alone would log them."""
-    start = time.perf_counter()
+def member_modules(cfg: DictConfig, first, seeds: list[int]) -> tuple[list[DictConfig], list]:
+    """The configs and VelocityModules of `seeds`, each initialized as that seed's run alone; `first` is seeds[0]'s."""
     configs, modules = [cfg], [first]
     for seed in seeds[1:]:
         configs.append(member_config(cfg, seed))
         L.seed_everything(seed, workers=True, verbose=False)  # the initialization of that seed's run alone
         modules.append(build_module(configs[-1], build_estimator(configs[-1])))
+    return configs, modules
+
+
+def train_members(cfg: DictConfig, datamodule, first, seeds: list[int]) -> list[dict[str, float]]:
+    """The seeds trained as one vectorized model (members.MemberStack), then each member's run: its epoch history,
+    its best checkpoint, test, predictions and artifacts, as a run of that seed alone would log them."""
+    start = time.perf_counter()
+    configs, modules = member_modules(cfg, first, seeds)
     stack = MemberStack(modules)
     fitting = instantiate(cfg.trainer, logger=False, enable_checkpointing=False, callbacks=[StopAtBatchEnd()],
                           enable_progress_bar=show_progress(cfg))

@@ -29,10 +29,10 @@ from hydra import compose, initialize_config_module
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from omegaconf import OmegaConf
 
-from dvl_deeponet.build import build, build_estimator, build_module
+from dvl_deeponet.build import build, build_estimator
 from dvl_deeponet.errors import VariantError
 from dvl_deeponet.members import MemberBatches, MemberStack, not_vectorizable
-from dvl_deeponet.train import member_config, seed_block, set_cpu
+from dvl_deeponet.train import member_config, member_modules, seed_block, set_cpu
 
 MAKEFILE = Path(__file__).resolve().parents[1] / "Makefile"
 WARM_UP = 3  # steps before the clock starts: first-call allocations and kernel choices
@@ -87,7 +87,7 @@ def training_unit(cfg):
     datamodule, module = build(cfg)
     if len(seeds) == 1:
         return module, list(datamodule.train_batches(cfg.seed)), list(datamodule.val_dataloader())
-    members = [module] + [build_module(member_config(cfg, s), build_estimator(cfg)) for s in seeds[1:]]
+    _, members = member_modules(cfg, module, seeds)
     batches = MemberBatches([datamodule.train_batches(s) for s in seeds], epoch=lambda: 0)
     return MemberStack(members), list(batches), list(datamodule.val_dataloader())
 
