@@ -6,6 +6,7 @@ import math
 import tempfile
 from collections.abc import Mapping
 from pathlib import Path
+from types import ModuleType
 from urllib.parse import urlparse
 
 import torch
@@ -13,10 +14,14 @@ from omegaconf import DictConfig, ListConfig
 
 from .errors import ConfigError, DivergedError
 
-# Targets a run's config may name: a logged config.yaml is instantiated when a run is loaded (predict,
-# export, the MLflow model), so anyone who can write to a store could otherwise have a reader call any
-# importable callable. Prefixes of this package's estimators and physics parts, and of torch's optimizers.
-ALLOWED_TARGETS = ("dvl_deeponet.models.", "torch.optim.")
+# What a run's config may instantiate under model.*: a logged config.yaml is instantiated when a run is loaded
+# (predict, export, the MLflow model), so anyone who can write to a store could otherwise have a reader call any
+# importable callable. A target is judged by the object Hydra resolves it to, never by its string: Hydra follows
+# attributes, so "dvl_deeponet.models.deeponet.torch.hub.load" starts like an estimator and reaches torch's hub
+# loader. (Hydra 1.3.8's own target blocklist is best-effort by its own account.) Each kind: where its classes are
+# defined, and the base class they derive from; only names under these packages are resolved (imported) at all.
+ALLOWED_TARGETS = (("dvl_deeponet.models.", "dvl_deeponet.models.base.Estimator"),
+                   ("torch.optim.", "torch.optim.optimizer.Optimizer"))
 # A velocity error above this is no estimate (an AUV moves at a few m/s): the run fails, it is not a result.
 MAX_VELOCITY_ERROR = 100.0  # m/s
 VELOCITY_METRICS = ("vrmse", "vmae", "rmse_x", "rmse_y", "rmse_z")
@@ -113,14 +118,37 @@ def targets(node, path: str = "") -> list[tuple[str, str]]:
     return found
 
 
+def target_refusal(target) -> str:
+    """Why `target` may not be instantiated from a logged config ('' if it may): it must resolve to a class derived
+    from the base of ALLOWED_TARGETS whose package it is defined in (an estimator, a torch optimizer)."""
+    from hydra._internal.utils import _locate  # what hydra.utils.instantiate resolves with (get_object logs errors)
+
+    if not isinstance(target, str) or not target.startswith(tuple(package for package, _ in ALLOWED_TARGETS)):
+        return "names nothing under " + " or ".join(package + "*" for package, _ in ALLOWED_TARGETS)
+    try:
+        found = _locate(target)
+    except Exception as err:  # noqa: BLE001  a name that does not resolve is refused like any other
+        return f"does not resolve ({type(err).__name__})"
+    for package, base in ALLOWED_TARGETS:
+        if (isinstance(found, type) and issubclass(found, _locate(base))
+                and found.__module__.startswith(package)):
+            return ""
+    if isinstance(found, ModuleType):
+        return f"resolves to the module {found.__name__}"
+    kind = "class" if isinstance(found, type) else type(found).__name__
+    name, module = getattr(found, "__qualname__", repr(found)), getattr(found, "__module__", "?")
+    return f"resolves to the {kind} {name} of {module}"
+
+
 def check_targets(cfg: DictConfig, where: str) -> None:
     """The estimator's config (model.*) names only this package's estimators and physics parts and torch
-    optimizers: loading a run instantiates it."""
+    optimizers, judged by the objects they resolve to: loading a run instantiates it."""
     for key, target in targets(cfg.get("model", {}), "model"):
-        if not target.startswith(ALLOWED_TARGETS):
+        if refusal := target_refusal(target):
             raise ConfigError(f"{where}: {key}={target} is not an estimator, physics part or optimizer of "
-                              f"dvl_deeponet (allowed: {', '.join(p + '*' for p in ALLOWED_TARGETS)}); refusing "
-                              "to instantiate it")
+                              f"dvl_deeponet ({refusal}; allowed: classes of "
+                              f"{' and '.join(f'{base} in {package}*' for package, base in ALLOWED_TARGETS)}); "
+                              "refusing to instantiate it")
 
 
 def check_checkpoint(path: Path) -> None:

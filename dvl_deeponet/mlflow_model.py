@@ -24,8 +24,12 @@ table holding whole trajectories (from their first epoch) reproduces predict row
 
 The model's code is three lines naming `dvl_deeponet.mlflow_model.VelocityModel` (MLflow's "models from
 code", no pickle): it is served by an environment with this package installed (`--env-manager local`
-in the project's virtualenv). Its requirements.txt pins dvl-deeponet, which is not on PyPI, so the
-virtualenv/uv/conda managers need the package's wheel on their index.
+in the project's virtualenv). Loading an MLflow model runs the code file the store holds under it, whatever it
+now says: `mlflow.pyfunc.load_model` and `mlflow models predict` are for stores you trust. `load_model` below
+first checks that the model's files run nothing but this package (`check_model_files`), then loads that checked
+copy; its config then passes the allow-list of checks.check_targets and its checkpoint is read as tensors only.
+Its requirements.txt pins dvl-deeponet, which is not on PyPI, so the virtualenv/uv/conda managers need the
+package's wheel on their index.
 """
 
 from __future__ import annotations
@@ -134,3 +138,49 @@ def write_model_input(frame: pd.DataFrame, path: str | Path) -> None:
         path.write_text(convert_input_example_to_serving_input(frame))
     else:
         frame.to_csv(path, index=False)
+
+
+# What MLflow runs when it loads the model (mlflow.pyfunc.load_model): the flavor's loader module, the model's code
+# file, any `code` folders (put on sys.path) and, for pickled models, python_model. Only these values are ours.
+MODEL_LOADER = "mlflow.pyfunc.loaders.code_model"
+MODEL_ARTIFACTS = {"config", "checkpoint"}
+
+
+def check_model_files(folder: Path, shown: str) -> None:
+    """Refuse a model folder whose loading would run code other than this package's: its MLmodel must name
+    MLflow's models-from-code loader, no code paths and no pickle, and its code file must be MODEL_CODE."""
+    import yaml
+
+    try:
+        meta = yaml.safe_load((folder / "MLmodel").read_text())
+        flavors = meta["flavors"]
+        pyfunc = flavors["python_function"]
+        code = (folder / Path(pyfunc["model_code_path"]).name).read_text()
+    except (OSError, yaml.YAMLError, KeyError, TypeError) as err:
+        raise ConfigError(f"{shown}: not an MLflow model of dvl_deeponet ({type(err).__name__}: {err})") from None
+    problems = [
+        *([f"flavors {sorted(flavors)}"] if set(flavors) != {"python_function"} else []),
+        *([f"loader_module {pyfunc.get('loader_module')}"] if pyfunc.get("loader_module") != MODEL_LOADER else []),
+        *([f"code paths {pyfunc['code']}"] if pyfunc.get("code") else []),
+        *(["a pickled python_model"] if pyfunc.get("python_model") else []),
+        *([f"artifacts {sorted(pyfunc.get('artifacts') or {})}"]
+          if not set(pyfunc.get("artifacts") or {}) <= MODEL_ARTIFACTS else []),
+        *(["a model code file that is not dvl_deeponet's"] if code != MODEL_CODE else []),
+    ]
+    if problems:
+        raise ConfigError(f"{shown}: its files would run code other than dvl_deeponet's when loaded "
+                          f"({'; '.join(problems)}); refusing to load it")
+
+
+def load_model(model_uri: str, tracking_uri: str | None = None) -> mlflow.pyfunc.PyFuncModel:
+    """mlflow.pyfunc.load_model of a run's model (e.g. runs:/<id>/model) after check_model_files of its download."""
+    from mlflow.exceptions import MlflowException
+
+    with tempfile.TemporaryDirectory() as tmp:
+        try:
+            folder = Path(mlflow.artifacts.download_artifacts(artifact_uri=model_uri, dst_path=tmp,
+                                                              tracking_uri=tracking_uri))
+        except (MlflowException, OSError) as err:
+            raise ConfigError(f"{model_uri}: cannot download it ({str(err).splitlines()[0]})") from None
+        check_model_files(folder, model_uri)
+        return mlflow.pyfunc.load_model(str(folder))  # loads what was checked; its files are read while loading
