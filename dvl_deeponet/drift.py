@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from .data.akit import interpolate
 from .predictions import PRED, TRUE
 
 # Columns of data.akit.Trajectory.gt: t, lon, lat, alt, v_N, v_E, v_D, roll, pitch, yaw.
@@ -34,13 +35,14 @@ def body_to_ned(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndar
     ], axis=-2)
 
 
-def gt_at(gt: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The GT body-to-NED rotation (N, 3, 3) and NED velocity (N, 3) interpolated at the times t."""
+def gt_at(gt: np.ndarray, t: np.ndarray, what: str = "the GT") -> tuple[np.ndarray, np.ndarray]:
+    """The GT body-to-NED rotation (N, 3, 3) and NED velocity (N, 3) interpolated at the times t; a DataError
+    (naming `what`) where the GT does not cover them."""
     angles = gt[:, GT_ATTITUDE].copy()
     angles[:, 2] = np.unwrap(angles[:, 2])  # yaw lies in [0, 2 pi): interpolate across the wrap, not through it
-    roll, pitch, yaw = (np.interp(t, gt[:, GT_T], angles[:, i]) for i in range(3))
-    velocity = np.stack([np.interp(t, gt[:, GT_T], gt[:, c]) for c in range(4, 7)], axis=1)
-    return body_to_ned(roll, pitch, yaw), velocity
+    at = interpolate(t, gt[:, GT_T], np.concatenate([angles, gt[:, GT_VELOCITY]], axis=1), what,
+                     "the scored DVL epochs")
+    return body_to_ned(at[:, 0], at[:, 1], at[:, 2]), at[:, 3:6]
 
 
 def integrate(t: np.ndarray, rate: np.ndarray) -> np.ndarray:
@@ -70,9 +72,9 @@ class Drift:
                 "drift_pct": 100.0 * final / distance if distance > 0 else np.nan}
 
 
-def trajectory_drift(t: np.ndarray, v: np.ndarray, v_hat: np.ndarray, gt: np.ndarray) -> Drift:
+def trajectory_drift(t: np.ndarray, v: np.ndarray, v_hat: np.ndarray, gt: np.ndarray, what: str = "the GT") -> Drift:
     """The drift of estimate v_hat against target v (N, 3; body frame, m/s) at the DVL times t, from gt's attitude."""
-    rotation, velocity = gt_at(gt, t)
+    rotation, velocity = gt_at(gt, t, what)
     error = np.einsum("kij,kj->ki", rotation, v_hat - v)  # NED
     return Drift(t, integrate(t, error[:, :2]), integrate(t, np.linalg.norm(velocity[:, :2], axis=1)),
                  integrate(t, velocity[:, :2]))
@@ -83,7 +85,8 @@ def drifts(predictions: pd.DataFrame, gts: Mapping[int, np.ndarray]) -> dict[int
     found = {}
     for traj, rows in predictions.sort_values(["trajectory", "t"]).groupby("trajectory"):
         found[int(traj)] = trajectory_drift(rows["t"].to_numpy(np.float64), rows[TRUE].to_numpy(np.float64),
-                                            rows[PRED].to_numpy(np.float64), gts[int(traj)])
+                                            rows[PRED].to_numpy(np.float64), gts[int(traj)],
+                                            f"the GT of trajectory {int(traj)}")
     return found
 
 

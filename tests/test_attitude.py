@@ -3,6 +3,7 @@ real trajectories, and a run that trains, logs and reloads with them."""
 
 from __future__ import annotations
 
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -18,7 +19,7 @@ from dvl_deeponet.data.attitude import (
     ins_attitude,
     previous_velocity,
 )
-from dvl_deeponet.errors import ConfigError
+from dvl_deeponet.errors import ConfigError, DataError
 from dvl_deeponet.inference import TrainedEstimator
 from dvl_deeponet.physics import beam_matrix
 
@@ -126,3 +127,39 @@ def test_transport_term_uses_the_previous_causal_estimate():
     assert Attitude("ins").without_transport(imu, v @ H.T, mask, H) is imu  # off by default
     with pytest.raises(ConfigError, match="transport=true: expected data.attitude.source=ins or ahrs"):
         Attitude(transport=True)
+
+
+def with_imu_beyond(traj, before_s: float, after_s: float):
+    """The trajectory with IMU samples (copies of its own, re-timed) before_s seconds before and after_s after it."""
+    imu, dt = traj.imu, 0.01
+    n_before, n_after = round(before_s / dt), round(after_s / dt)
+    pre, post = imu[:n_before].copy(), imu[-n_after:].copy() if n_after else imu[:0]
+    pre[:, 0] = imu[0, 0] - dt * np.arange(n_before, 0, -1)
+    post[:, 0] = imu[-1, 0] + dt * np.arange(1, n_after + 1)
+    return replace(traj, imu=np.concatenate([pre, imu, post]))
+
+
+def test_ins_attitude_reads_only_the_imu_samples_the_inputs_read(trajectories):
+    """IMU samples after the last DVL epoch are never read: they need no GT, and change no input or alignment."""
+    traj = trajectories[4]
+    longer = with_imu_beyond(traj, 0.0, 30.0)
+    assert np.array_equal(longer.read_imu().imu, traj.imu)
+    early = with_imu_beyond(traj, 3.0, 5.0)  # reads 1 s before the first epoch: its first interval and raw window
+    np.testing.assert_allclose(early.read_imu().imu_mean(), early.imu_mean(), rtol=1e-12, atol=1e-12)  # cumsums
+    assert np.array_equal(early.read_imu().imu_raw(), early.imu_raw())
+    attitude = Attitude("ins").fitted([trajectories[i] for i in S1_TRAIN])
+    assert Attitude("ins").fitted([longer, *[trajectories[i] for i in S1_TRAIN[1:]]]) == Attitude("ins").fitted(
+        [traj, *[trajectories[i] for i in S1_TRAIN[1:]]])
+    np.testing.assert_array_equal(attitude.compensate(longer).imu_mean(), attitude.compensate(traj).imu_mean())
+
+
+def test_ins_attitude_never_holds_the_gt_ends(trajectories):
+    """IMU samples the inputs read that the GT does not cover: a DataError naming the GT file, not a held attitude."""
+    early = with_imu_beyond(trajectories[6], 3.0, 0.0)  # the first interval reads from -1.0 s on, GT starts at 0
+    for attitude in (Attitude("ins"), Attitude("ins", rotation=np.eye(3).tolist(), bias=[0.0, 0.0, 0.0])):
+        with pytest.raises(DataError, match=(
+                rf"^{re.escape(str(trajectories[6].files['GT']))}: GT spans 0.000-400.000 s, expected it to cover "
+                r"the IMU samples that data.attitude.source=ins compensates with its attitude, -1.000-400.000 s "
+                r"\(to within 0.5 s at either end\)$")):
+            attitude.fitted([early]) if attitude.fits else attitude.compensate(early)
+    assert np.isfinite(Attitude("ahrs").compensate(early).imu_mean()).all()  # the AHRS needs no GT

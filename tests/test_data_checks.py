@@ -508,3 +508,103 @@ def test_edge_values_are_accepted(tmp_path, kwargs):
     dm = AkitDataModule(split=S1, root=str(tmp_path / "no-data-here"), **kwargs)
     for block, given in (kwargs.get("checks") or {}).items():
         assert dm.checks[block] == DEFAULT_CHECKS[block] | (given or {})
+
+
+# --- 6. coverage: nothing is interpolated beyond the samples of a file --------------------------------
+
+
+def shift_time(offset: float):
+    """An edit_rows edit: every time of a file moved by `offset` seconds."""
+    def edit(rows):
+        return [",".join([repr(float(r.split(",")[0]) + offset), *r.split(",")[1:]]) for r in rows]
+    return edit
+
+
+# (edit, GT span it leaves): truncated at the start or at the end, shifted later or earlier; every one is
+# a whole DVL epoch or more outside the tolerance of half a DVL interval.
+UNCOVERED = {
+    "first row dropped": lambda rows: rows[1:],
+    "first 40 s dropped": lambda rows: rows[40:],
+    "last row dropped": lambda rows: rows[:-1],
+    "last 100 s dropped": lambda rows: rows[:-100],
+    "shifted +0.6 s": shift_time(0.6),
+    "shifted +30 s": shift_time(30.0),
+    "shifted -0.6 s": shift_time(-0.6),
+    "shifted -5 s": shift_time(-5.0),
+}
+
+
+def linked_with_gt(akit_root: Path, root: Path, traj: int, edit) -> Path:
+    """Trajectory `traj` under root: its DVL and IMU files linked to the real ones, its GT file edited."""
+    (root / f"Trajectory{traj}").mkdir(parents=True)
+    for sensor in ("DVL", "IMU"):
+        csv_path(root, traj, sensor).symlink_to(csv_path(akit_root, traj, sensor))
+    shutil.copyfile(csv_path(akit_root, traj, "GT"), csv_path(root, traj, "GT"))
+    edit_rows(csv_path(root, traj, "GT"), edit)
+    return root
+
+
+def gt_coverage_message(root: Path, traj: int) -> str:
+    """The loader's message on a GT file that does not cover the DVL span."""
+    gt_t, dvl_t = (column_values(csv_path(root, traj, s))[:, 0] for s in ("GT", "DVL"))
+    return (f"{csv_path(root, traj, 'GT')}: GT spans {gt_t[0]:.3f}-{gt_t[-1]:.3f} s, expected it to cover the DVL "
+            f"span {dvl_t[0]:.3f}-{dvl_t[-1]:.3f} s of {csv_path(root, traj, 'DVL')} (to within 0.5 s at either "
+            "end: a truncated or time-shifted GT file?)")
+
+
+@pytest.mark.parametrize("traj", [2, 7, 13])
+@pytest.mark.parametrize("case", list(UNCOVERED))
+def test_gt_that_does_not_cover_the_dvl_span_stops_the_loader(akit_root, tmp_path, traj, case):
+    """Today's bug: np.interp held the GT's end values, a FINISHED run with wrong drift, distance and ins inputs."""
+    root = linked_with_gt(akit_root, tmp_path / "akit", traj, UNCOVERED[case])
+    with pytest.raises(DataError) as err:
+        load_trajectory(root, traj, tmp_path / "cache")
+    assert str(err.value) == gt_coverage_message(root, traj)
+    assert not (tmp_path / "cache").exists()
+
+
+@pytest.mark.parametrize(("traj", "offset"), [(3, 0.45), (11, -0.45)])
+def test_gt_within_half_a_dvl_interval_is_accepted(akit_root, tmp_path, traj, offset):
+    root = linked_with_gt(akit_root, tmp_path / "akit", traj, shift_time(offset))
+    loaded = load_trajectory(root, traj, tmp_path / "cache")
+    np.testing.assert_allclose(loaded.gt[:, 0] - offset, column_values(csv_path(akit_root, traj, "GT"))[:, 0])
+
+
+def test_interpolate_refuses_to_hold_the_end_values():
+    source_t = np.arange(10.0)
+    values = np.stack([source_t, -source_t], axis=1)
+    np.testing.assert_allclose(akit.interpolate(np.array([-0.5, 4.5, 9.5]), source_t, values, "x", "y"),
+                               [[0.0, 0.0], [4.5, -4.5], [9.0, -9.0]])  # within half a DVL interval: held
+    for t in (np.array([-0.6, 5.0]), np.array([3.0, 9.6]), np.array([20.0, 30.0])):
+        with pytest.raises(DataError, match=rf"^F: GT spans 0.000-9.000 s, expected it to cover the needed times "
+                                            rf"{t[0]:.3f}-{t[-1]:.3f} s \(to within 0.5 s at either end\)$"):
+            akit.interpolate(t, source_t, values, "F: GT", "the needed times")
+
+
+def gt_runs(akit_root: Path, parse_cache: Path, tmp: Path, capsys, edit, *overrides: str) -> tuple[str, Path]:
+    """1-epoch runs of the entry point on all 13 trajectories, trajectory 4's GT edited (a test trajectory
+    of S1): each must stop with one `error:` line and leave no run; returns (that line, root)."""
+    from conftest import call_main
+    from helpers import assert_clean_failure
+
+    root = tmp / "akit"
+    for i in range(1, 14):
+        if i != 4:
+            root.mkdir(parents=True, exist_ok=True)
+            (root / f"Trajectory{i}").symlink_to(akit_root / f"Trajectory{i}", target_is_directory=True)
+    linked_with_gt(akit_root, root, 4, edit)
+    uri = f"sqlite:///{tmp}/mlflow.db"
+    message = gt_coverage_message(root, 4)
+    for extra in ([], *[[o] for o in overrides]):
+        with pytest.MonkeyPatch.context() as mp:
+            mp.chdir(tmp)
+            code = call_main(["dvl_deeponet.run", f"data.root={root}", f"data.cache_dir={parse_cache}",
+                              f"logger.mlflow.tracking_uri={uri}", f"hydra.run.dir={tmp}/outputs",
+                              "trainer.max_epochs=1", "trainer.enable_progress_bar=false", *extra])
+        assert_clean_failure(code, uri, capsys, message)
+    return message, root
+
+
+@pytest.mark.parametrize("case", ["last 100 s dropped", "shifted +30 s"])
+def test_a_run_on_gt_that_does_not_cover_the_dvl_span_stops(akit_root, parse_cache, tmp_path, capsys, case):
+    gt_runs(akit_root, parse_cache, tmp_path, capsys, UNCOVERED[case], "data.attitude.source=ins")

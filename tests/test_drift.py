@@ -14,7 +14,7 @@ from helpers import runs_in
 from dvl_deeponet.checks import check_metrics
 from dvl_deeponet.data.akit import load_trajectories
 from dvl_deeponet.drift import body_to_ned, drift_metrics, drift_table, gt_at, trajectory_drift
-from dvl_deeponet.errors import DivergedError
+from dvl_deeponet.errors import DataError, DivergedError
 from dvl_deeponet.predictions import PRED, TRUE
 
 TEST_IDS = [2, 3, 4, 5, 9, 10]  # the test trajectories of S1-S3
@@ -185,3 +185,17 @@ def test_a_non_finite_drift_fails_the_run(ls_store, monkeypatch, capsys):
     assert run("model=ls", "split=S3") == 2
     assert "error: test/drift_final_m=nan" in capsys.readouterr().err
     assert runs_in(uri)[-1].info.status == "FAILED"
+
+
+def test_drift_never_holds_the_gt_ends():
+    """A GT that stops (or starts) more than half a DVL interval from the scored epochs: a DataError, no drift."""
+    t = 19.0 + 1.0025 * np.arange(200)
+    v = np.tile([1.5, 0.2, 0.0], (200, 1))
+    predictions = pd.DataFrame({"trajectory": 7, "t": t, **dict(zip(TRUE, v.T, strict=True)),
+                                **dict(zip(PRED, (v + 0.1).T, strict=True))})
+    for gt_t in (t[:-1], t[1:], t + 0.6, t - 0.6):
+        with pytest.raises(DataError, match=rf"^the GT of trajectory 7 spans {gt_t[0]:.3f}-{gt_t[-1]:.3f} s, "
+                                            rf"expected it to cover the scored DVL epochs 19.000-{t[-1]:.3f} s"):
+            drift_table(predictions, {7: still_gt(gt_t)})
+    for gt_t in (t + 0.4, t - 0.4):  # within half a DVL interval: the same constant GT, the same drift
+        assert drift_table(predictions, {7: still_gt(gt_t)}).equals(drift_table(predictions, {7: still_gt(t)}))

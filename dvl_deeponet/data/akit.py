@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import csv
 import hashlib
 import logging
 import math
 import os
 import tempfile
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from numbers import Real
 from pathlib import Path
 
@@ -59,6 +60,15 @@ DEFAULT_CHECKS = {
 # Nominal sample periods and the relative tolerance on the median spacing.
 PERIOD = {"DVL": 1.0, "IMU": 0.01, "GT": 1.0}
 PERIOD_TOLERANCE = 0.1
+# How far a file that another sensor's clock is interpolated over (GT at the DVL and IMU times) may fall short
+# of that span at either end: half a DVL interval. Within it every DVL epoch still has its nearest GT sample
+# in the file (np.interp holds the end value there, as a nearest-sample match would); beyond it whole epochs
+# would be scored against, rotated by or compensated with another epoch's GT (a truncated or time-shifted file).
+COVERAGE_SLACK_S = PERIOD["DVL"] / 2
+# A CSV written by a decimal-comma locale (1,5 or "1,5"; ';' between columns; 1.234,5 or 1,234.5): the cell
+# text is named, never parsed as another number.
+LOCALE_HINT = ("(a decimal comma or a thousands separator? expected '.' as the decimal point, no thousands "
+               "separators and ',' between the columns)")
 IMU_RAW_SAMPLES = 100
 CACHE_VERSION = "2"  # 2: entries hold the arrays as in the files (before the original release's GT fix)
 _UNWRITABLE: set[Path] = set()  # cache folders already warned about, so a run warns once per folder
@@ -74,6 +84,7 @@ class Trajectory:
     gt: np.ndarray  # (N_gt, 10): t, lon, lat, alt, v_N, v_E, v_D, roll, pitch, yaw
     digest: str = ""  # sha1 over the git blob ids of its three files: what the data was, byte for byte
     release: str = "unknown"  # the A-KIT release its GT file comes from (manifest), or unknown
+    files: Mapping[str, Path] | None = None  # {sensor: CSV path}, named by the errors of later checks
 
     @property
     def t(self) -> np.ndarray:
@@ -103,6 +114,16 @@ class Trajectory:
         """Index range [start, end) of the IMU samples in each interval (t_{k-1}, t_k]."""
         return imu_intervals(self.t, self.imu[:, 0])
 
+    def read_imu(self) -> Trajectory:
+        """The trajectory with only the IMU samples imu_mean and imu_raw read (both give the same values on it)."""
+        start, end = self._intervals()
+        first = min(int(start[0]), max(int(end[0]) - IMU_RAW_SAMPLES, 0))
+        return replace(self, imu=self.imu[first:int(end[-1])])
+
+    def file(self, sensor: str) -> str:
+        """The CSV file of `sensor` for a message (or what it is, for a trajectory not read from files)."""
+        return str(self.files[sensor]) if self.files else f"the {sensor} data of trajectory {self.id}"
+
 
 def imu_intervals(dvl_t: np.ndarray, imu_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Index range [start, end) of the IMU samples in each DVL interval (t_{k-1}, t_k]; t_{-1} = t_0 - spacing."""
@@ -110,10 +131,50 @@ def imu_intervals(dvl_t: np.ndarray, imu_t: np.ndarray) -> tuple[np.ndarray, np.
     return np.searchsorted(imu_t, previous, side="right"), np.searchsorted(imu_t, dvl_t, side="right")
 
 
+def covers(span_t: np.ndarray, t: np.ndarray, slack: float) -> bool:
+    """Whether samples at span_t reach within `slack` seconds of both ends of the times t."""
+    return bool(span_t[0] <= t[0] + slack and span_t[-1] >= t[-1] - slack)
+
+
+def interpolate(t: np.ndarray, source_t: np.ndarray, values: np.ndarray, what: str, needed: str) -> np.ndarray:
+    """values (n, c), sampled at source_t, linearly at the times t; a DataError where np.interp would hold an end
+    value silently (t more than COVERAGE_SLACK_S outside source_t): `what` spans ..., expected to cover `needed`."""
+    if len(t) and not covers(source_t, t, COVERAGE_SLACK_S):
+        raise DataError(f"{what} spans {source_t[0]:.3f}-{source_t[-1]:.3f} s, expected it to cover {needed} "
+                        f"{t[0]:.3f}-{t[-1]:.3f} s (to within {COVERAGE_SLACK_S:g} s at either end)")
+    return np.stack([np.interp(t, source_t, values[:, c]) for c in range(values.shape[1])], axis=1)
+
+
 def default_root() -> Path:
-    """Data root: $DVL_DEEPONET_DATA if set, else a per-user cache folder."""
+    """Data root: $DVL_DEEPONET_DATA if set, else a per-user cache folder; a DataError if it is set but empty."""
     env = os.environ.get(ENV_ROOT)
-    return Path(env) if env else Path(platformdirs.user_cache_dir("dvl-deeponet")) / "akit"
+    if env is None:
+        return Path(platformdirs.user_cache_dir("dvl-deeponet")) / "akit"
+    if not env.strip():
+        raise DataError(f"${ENV_ROOT} is set to an empty string, expected the path of an A-KIT folder "
+                        f"(ROOT/TrajectoryN/*.csv); unset it to use the per-user folder "
+                        f"{platformdirs.user_cache_dir('dvl-deeponet')}/akit")
+    return Path(env)
+
+
+def root_name(root: Path) -> str:
+    """`root` for a message, with where it came from when that was $DVL_DEEPONET_DATA."""
+    return f"{root} (${ENV_ROOT})" if os.environ.get(ENV_ROOT) == str(root) else str(root)
+
+
+def check_root(root: Path) -> None:
+    """root is a folder holding A-KIT trajectory folders; else a DataError saying what it is instead."""
+    layout = f"the A-KIT layout ROOT/TrajectoryN/{{DVL,IMU,GT}}_trajectoryN.csv, N = 1..{N_TRAJECTORIES}"
+    name = root_name(root)
+    if not root.exists():
+        raise DataError(f"data root {name} does not exist (expected {layout})")
+    if not root.is_dir():
+        raise DataError(f"data root {name} is a file, not a folder (expected a folder with {layout})")
+    if not any((root / f"Trajectory{i}").is_dir() for i in range(1, N_TRAJECTORIES + 1)):
+        held = sorted(p.name for p in root.iterdir())
+        shown = ", ".join(held[:5]) + (f" and {len(held) - 5} more" if len(held) > 5 else "") if held else "nothing"
+        raise DataError(f"data root {name} is a folder without A-KIT trajectories: it holds {shown} "
+                        f"(expected {layout})")
 
 
 def default_cache_dir() -> Path:
@@ -152,8 +213,7 @@ def load_trajectories(root: Path, ids, cache_dir: Path | None = None,
                       checks: Mapping | None = None) -> dict[int, Trajectory]:
     """Read (or take from the parse cache) the trajectories `ids` under root, checked with data.checks."""
     root = Path(root)
-    if not root.is_dir():
-        raise DataError(f"data root {root} does not exist (expected the A-KIT layout ROOT/TrajectoryN/*.csv)")
+    check_root(root)
     checks = resolve_checks(checks)
     return {i: load_trajectory(root, i, cache_dir, checks) for i in ids}
 
@@ -184,7 +244,8 @@ def load_trajectory(root: Path, traj: int, cache_dir: Path | None = None,
         arrays = {s: read_csv(p, s) for s, p in paths.items()}
         validate(arrays, paths, checks, release)  # before caching: nothing is cached from a bad file
         write_cache(cache_file, blob_ids, arrays)
-    return Trajectory(traj, arrays["DVL"], arrays["IMU"], corrected_gt(arrays["GT"], release), digest, release)
+    return Trajectory(traj, arrays["DVL"], arrays["IMU"], corrected_gt(arrays["GT"], release), digest, release,
+                      paths)
 
 
 def corrected_gt(gt: np.ndarray, release: str) -> np.ndarray:
@@ -200,23 +261,61 @@ def corrected_gt(gt: np.ndarray, release: str) -> np.ndarray:
 def read_csv(path: Path, sensor: str) -> np.ndarray:
     """Parse one sensor file: the expected header and a number in every cell; (rows, columns) float64."""
     expected = COLUMNS[sensor]
-    try:
-        frame = pd.read_csv(path, dtype=str, keep_default_na=False, skipinitialspace=True)
-    except pd.errors.EmptyDataError:
-        raise DataError(f"{path}: file is empty (expected the header {','.join(expected)})") from None
-    except (pd.errors.ParserError, UnicodeDecodeError) as err:
-        raise DataError(f"{path}: not a readable CSV file ({str(err).strip()})") from None
-    header = [c.strip() for c in frame.columns]
-    if header != expected:
-        raise DataError(f"{path}: columns are {header}, expected {expected}")
-    values = frame.apply(pd.to_numeric, errors="coerce").to_numpy(dtype=np.float64, copy=True)
+    rows = read_rows(path)
+    if not rows:
+        raise DataError(f"{path}: file is empty (expected the header {','.join(expected)})")
+    (_, text, header), body = rows[0], rows[1:]
+    if [c.strip() for c in header] != expected:
+        if ";" in text or "\t" in text:
+            raise DataError(f"{path}: row 1 (the header), column 1: got {text!r}, expected the columns "
+                            f"{','.join(expected)} {LOCALE_HINT}")
+        raise DataError(f"{path}: columns are {[c.strip() for c in header]}, expected {expected}")
+    short = next((i for i, (_, _, fields) in enumerate(body) if len(fields) != len(expected)), len(body))
+    cells = np.array([fields for _, _, fields in body[:short]], dtype=object).reshape(short, len(expected))
+    values = np.column_stack([pd.to_numeric(cells[:, j], errors="coerce") for j in range(len(expected))])
+    values = values.astype(np.float64).reshape(short, len(expected))
     bad = ~np.isfinite(values)
     if bad.any():  # reported here with the cell's text (validate would only see NaN)
-        row, col = np.argwhere(bad)[0]
-        raise DataError(
-            f"{path}: row {row + 2}, column '{expected[col]}': expected a finite number, got {frame.iat[row, col]!r}"
-        )
+        i, col = np.argwhere(bad)[0]
+        raise DataError(f"{path}: row {body[i][0]}, column '{expected[col]}': expected a finite number, got "
+                        f"{cells[i, col]!r}{locale_note(cells[i, col])}")
+    if short < len(body):
+        line, text, fields = body[short]
+        raise DataError(field_count_message(path, line, text, fields, expected))
     return values
+
+
+def read_rows(path: Path) -> list[tuple[int, str, list[str]]]:
+    """(line number, line text, fields) of every non-blank line of a CSV file."""
+    try:
+        lines = Path(path).read_text(encoding="utf-8-sig").splitlines()
+        reader = csv.reader(lines, skipinitialspace=True)
+        return [(reader.line_num, lines[reader.line_num - 1], fields) for fields in reader if fields]
+    except (UnicodeDecodeError, csv.Error) as err:
+        raise DataError(f"{path}: not a readable CSV file ({str(err).strip()})") from None
+
+
+def locale_note(cell: str) -> str:
+    """LOCALE_HINT for a cell that reads like a locale-formatted number (a ',' or ';' among digits)."""
+    return f" {LOCALE_HINT}" if any(sep in cell for sep in ",;") and any(c.isdigit() for c in cell) else ""
+
+
+def field_count_message(path: Path, line: int, text: str, fields: list[str], expected: list[str]) -> str:
+    """A row with another number of fields than the header: the column where it goes wrong, and the row's text."""
+    n, k = len(expected), len(fields)
+    bad = next((j for j, f in enumerate(fields[:n]) if not is_number(f)), k if k < n else None)
+    # More fields than columns: a ',' inside the numbers (a decimal comma, a thousands separator) split them.
+    hint = f" {LOCALE_HINT}" if k > n or ";" in text else ""
+    row = f"the row {text!r} has {k} fields, the header {n}"
+    if bad is None:
+        return f"{path}: row {line}: {row}{hint}"
+    got = repr(fields[bad]) if bad < k else "no value"
+    return f"{path}: row {line}, column '{expected[bad]}': expected a finite number, got {got} ({row}){hint}"
+
+
+def is_number(text: str) -> bool:
+    """Whether pandas reads the cell text as a finite number."""
+    return bool(np.isfinite(pd.to_numeric(pd.Series([text], dtype=object), errors="coerce").to_numpy(float))[0])
 
 
 def read_cache(cache_file: Path, source: str, paths: dict[str, Path], checks: dict,
@@ -263,6 +362,7 @@ def validate(arrays: dict[str, np.ndarray], paths: dict[str, Path], checks: dict
         check_gaps(path, values[:, 0], checks["max_gap_s"][sensor], f"data.checks.max_gap_s.{sensor}")
         check_ranges(path, sensor, values, release, checks["ranges"])
     check_coverage(paths, arrays["IMU"][:, 0], arrays["DVL"][:, 0])
+    check_gt_coverage(paths, arrays["GT"][:, 0], arrays["DVL"][:, 0])
 
 
 def check_table(path: Path, sensor: str, values: np.ndarray) -> None:
@@ -325,8 +425,7 @@ def check_ranges(path: Path, sensor: str, values: np.ndarray, release: str, rang
 
 def check_coverage(paths: dict[str, Path], imu_t: np.ndarray, dvl_t: np.ndarray) -> None:
     """The IMU covers the DVL span (one IMU period of slack at either end) and has a sample in every DVL interval."""
-    slack = PERIOD["IMU"]
-    if imu_t[0] > dvl_t[0] + slack or imu_t[-1] < dvl_t[-1] - slack:
+    if not covers(imu_t, dvl_t, PERIOD["IMU"]):
         raise DataError(
             f"{paths['IMU']}: IMU spans {imu_t[0]:.3f}-{imu_t[-1]:.3f} s, expected it to cover the DVL span "
             f"{dvl_t[0]:.3f}-{dvl_t[-1]:.3f} s of {paths['DVL']}"
@@ -339,6 +438,17 @@ def check_coverage(paths: dict[str, Path], imu_t: np.ndarray, dvl_t: np.ndarray)
         raise DataError(
             f"{paths['IMU']}: column 'Time [s]': no IMU sample in ({lower:.3f}, {dvl_t[k]:.3f}] s, the interval "
             f"of DVL epoch row {k + 2} of {paths['DVL']}; expected at least one IMU sample per DVL interval"
+        )
+
+
+def check_gt_coverage(paths: dict[str, Path], gt_t: np.ndarray, dvl_t: np.ndarray) -> None:
+    """The GT covers the DVL span (to within COVERAGE_SLACK_S): drift, distance and the ins attitude interpolate it
+    at the DVL and IMU times, and np.interp would hold its end values beyond it."""
+    if not covers(gt_t, dvl_t, COVERAGE_SLACK_S):
+        raise DataError(
+            f"{paths['GT']}: GT spans {gt_t[0]:.3f}-{gt_t[-1]:.3f} s, expected it to cover the DVL span "
+            f"{dvl_t[0]:.3f}-{dvl_t[-1]:.3f} s of {paths['DVL']} (to within {COVERAGE_SLACK_S:g} s at either end: "
+            "a truncated or time-shifted GT file?)"
         )
 
 

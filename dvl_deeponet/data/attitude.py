@@ -17,7 +17,7 @@ from scipy.signal import lfilter
 from ..checks import finite
 from ..errors import ConfigError
 from ..physics import reduced_least_squares
-from .akit import Trajectory
+from .akit import Trajectory, interpolate
 
 GRAVITY = 9.81  # m/s^2
 SOURCES = ("none", "ins", "ahrs")
@@ -29,9 +29,11 @@ def gravity_body(roll: np.ndarray, pitch: np.ndarray) -> np.ndarray:
 
 
 def ins_attitude(traj: Trajectory) -> tuple[np.ndarray, np.ndarray]:
-    """Roll and pitch at the IMU times from the navigation attitude (GT, pitch in the corrected convention)."""
-    t = traj.imu[:, 0]
-    return np.interp(t, traj.gt[:, 0], traj.gt[:, 7]), np.interp(t, traj.gt[:, 0], traj.gt[:, 8])
+    """Roll and pitch at the IMU times from the navigation attitude (GT, pitch in the corrected convention); a
+    DataError naming the GT file where it does not cover them (pass `read_imu()`: the samples the inputs read)."""
+    angles = interpolate(traj.imu[:, 0], traj.gt[:, 0], traj.gt[:, 7:9], f"{traj.file('GT')}: GT",
+                         "the IMU samples that data.attitude.source=ins compensates with its attitude,")
+    return angles[:, 0], angles[:, 1]
 
 
 def ahrs_attitude(imu: np.ndarray, time_constant_s: float) -> tuple[np.ndarray, np.ndarray]:
@@ -60,6 +62,7 @@ def fit_alignment(trajectories: list[Trajectory]) -> tuple[np.ndarray, np.ndarra
     """IMU-to-body alignment (C, b) with C orthogonal: C f + b ~ -g_b(navigation attitude) on the given
     (training) trajectories, by orthogonal Procrustes on every 10th sample. A reflection is allowed: the
     recorded IMU y axis of A-KIT points opposite to the attitude's (C ~ diag(1, -1, 1) on every split)."""
+    trajectories = [t.read_imu() for t in trajectories]  # the samples the inputs read: those the GT covers
     force = np.concatenate([t.imu[::10, 1:4] for t in trajectories])
     gravity = np.concatenate([-gravity_body(*ins_attitude(t))[::10] for t in trajectories])
     u, _, vt = np.linalg.svd((gravity - gravity.mean(0)).T @ (force - force.mean(0)))
@@ -122,10 +125,11 @@ class Attitude:
         `none`, the paper's inputs."""
         if self.source == "none":
             return traj
-        traj = self.aligned(traj)
         if self.source == "ins":
+            traj = self.aligned(traj.read_imu())  # the GT attitude is needed (and promised) over these samples only
             roll, pitch = ins_attitude(traj)
         else:
+            traj = self.aligned(traj)  # every sample: the causal filter settles on the earlier ones
             roll, pitch = ahrs_attitude(traj.imu, self.ahrs_time_constant_s)
         imu = traj.imu.copy()
         imu[:, 1:4] += gravity_body(roll, pitch)

@@ -301,7 +301,7 @@ class AkitDataModule(L.LightningDataModule):
     def resolve_root(self) -> Path:
         """The data folder; the default folder is downloaded when missing, an explicit one only on request."""
         root = Path(self.root) if self.root else default_root()
-        if root.is_dir():
+        if root.exists():  # a file, or a folder that is no A-KIT copy: load_trajectories says what it is
             return root
         if self.download is True or (self.download == "auto" and not self.root):
             from .download import download_akit

@@ -23,7 +23,7 @@ from collections.abc import Iterable
 from pathlib import Path, PurePosixPath
 
 from dvl_deeponet.cli import parse_args
-from dvl_deeponet.data.akit import default_root
+from dvl_deeponet.data.akit import default_root, root_name
 from dvl_deeponet.data.manifest import RELEASES, Entry, file_blob_sha1, load_manifest
 from dvl_deeponet.errors import ConfigError, DataError, UserError
 
@@ -86,6 +86,9 @@ def download_akit(
     if release not in RELEASES:
         raise DataError(f"unknown A-KIT release {release!r}; known releases: {', '.join(RELEASES)}")
     root = Path(root)
+    if root.exists() and not root.is_dir():  # before any download: the files could not be moved into it
+        raise DataError(f"{root_name(root)} is a file, expected the folder to download A-KIT into "
+                        "(it holds TrajectoryN/*.csv afterwards)")
     wanted = set(trajectories)
     entries = [e for e in load_manifest() if e.release == release]
     unknown = wanted - {_trajectory(e) for e in entries}
@@ -95,12 +98,15 @@ def download_akit(
     todo = [e for e in entries if _trajectory(e) in wanted and not (root / _local_path(e)).exists()]
     if not todo:
         return root
-    root.parent.mkdir(parents=True, exist_ok=True)  # root itself appears only with its first finished file
-
+    try:
+        root.parent.mkdir(parents=True, exist_ok=True)  # root itself appears only with its first finished file
+        # A sibling of root lies on the same file system, so the final moves are atomic renames.
+        # absolute() so that a root of "." still gets a named sibling.
+        tmp = Path(tempfile.mkdtemp(prefix=root.absolute().name + ".partial-", dir=root.absolute().parent))
+    except OSError as err:  # e.g. a parent that is a file, or a read-only folder
+        raise DataError(f"cannot download A-KIT into {root_name(root)}: cannot write in {root.absolute().parent} "
+                        f"({err.strerror or err})") from None
     base_url = base_url.rstrip("/")
-    # A sibling of root lies on the same file system, so the final moves are atomic renames.
-    # absolute() so that a root of "." still gets a named sibling.
-    tmp = Path(tempfile.mkdtemp(prefix=root.absolute().name + ".partial-", dir=root.absolute().parent))
     width = len(str(len(todo)))
     try:
         for i, entry in enumerate(todo, 1):
