@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from dvl_deeponet.data import akit
 from dvl_deeponet.data.akit import load_trajectories, load_trajectory
 from dvl_deeponet.errors import DataError
 
@@ -122,3 +123,55 @@ def test_missing_file_and_folder(trajectory_copy, tmp_path):
         load_trajectory(trajectory_copy, 6, tmp_path)
     with pytest.raises(DataError, match=r"data root .*nowhere does not exist"):
         load_trajectories(tmp_path / "nowhere", [1])
+
+
+
+def comma(value: str) -> str:
+    """A number as a decimal-comma locale writes it."""
+    return value.replace(".", ",")
+
+
+def rows_as(first: int, write):
+    """An edit_lines edit: every data row from file row `first` on written as write(list of cells)."""
+    return lambda ls: [write(line.split(",")) if n >= first else line for n, line in enumerate(ls, 1)]
+
+
+def cell_as(row: int, col: int, text: str):
+    """An edit_lines edit: the cell (file row, column index) written as `text`."""
+    return lambda ls: [",".join([*line.split(",")[:col], text, *line.split(",")[col + 1:]]) if n == row else line
+                       for n, line in enumerate(ls, 1)]
+
+
+# (sensor, edit, file row, column or None, offending text or None: the row's own text): every way a
+# decimal-comma locale (or a thousands separator) can write a CSV file of numbers.
+LOCALE_FILES = {
+    "';' columns, decimal comma": ("IMU", lambda ls: [";".join(map(comma, line.split(","))) for line in ls], 1,
+                                   None, None),
+    "';' rows under a ',' header": ("DVL", rows_as(7, lambda cs: ";".join(map(comma, cs))), 7, "DVL X [m/s]", None),
+    "decimal comma, quoted": ("GT", rows_as(2, lambda cs: ",".join(f'"{comma(c)}"' for c in cs)), 2, "Time [s]",
+                              "0,0"),
+    "one quoted decimal comma": ("IMU", cell_as(4321, 5, '"0,0123"'), 4321, "GYRO Y [rad/s]", "0,0123"),
+    "thousands separator, quoted": ("DVL", cell_as(12, 0, '"1,011.0276"'), 12, "Time [s]", "1,011.0276"),
+    "thousands '.', decimal comma, quoted": ("GT", cell_as(5, 3, '"-1.011,28"'), 5, "Altitude [m]", "-1.011,28"),
+    "thousands '.', decimal comma, ';' columns": (
+        "GT", lambda ls: [ls[0].replace(",", ";"), *["1.002,5;" + ";".join(map(comma, line.split(",")[1:]))
+                                                      for line in ls[1:]]], 1, None, None),
+    "decimal comma, unquoted": ("DVL", rows_as(30, lambda cs: ",".join(map(comma, cs))), 30, None, None),
+    "thousands separator, unquoted": ("IMU", cell_as(9, 0, "1,011.08"), 9, None, None),
+}
+
+
+@pytest.mark.parametrize("case", list(LOCALE_FILES))
+def test_a_locale_formatted_csv_is_named_with_row_column_and_text(trajectory_copy, tmp_path, case):
+    """One line naming file, row, column and the text as written; never another cell's text or a value."""
+    sensor, edit, row, column, text = LOCALE_FILES[case]
+    path = trajectory_copy / "Trajectory5" / f"{sensor}_trajectory5.csv"
+    edit_lines(path, edit)
+    line = path.read_text().splitlines()[row - 1]
+    with pytest.raises(DataError) as err:
+        load_trajectory(trajectory_copy, 5, tmp_path / "cache")
+    message = str(err.value)
+    assert message.startswith(f"{path}: row {row}" + (f", column '{column}'" if column else "")), message
+    assert repr(text if text is not None else line) in message and "\n" not in message
+    assert message.endswith(akit.LOCALE_HINT)
+    assert not (tmp_path / "cache").exists()

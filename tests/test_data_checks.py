@@ -608,3 +608,18 @@ def gt_runs(akit_root: Path, parse_cache: Path, tmp: Path, capsys, edit, *overri
 @pytest.mark.parametrize("case", ["last 100 s dropped", "shifted +30 s"])
 def test_a_run_on_gt_that_does_not_cover_the_dvl_span_stops(akit_root, parse_cache, tmp_path, capsys, case):
     gt_runs(akit_root, parse_cache, tmp_path, capsys, UNCOVERED[case], "data.attitude.source=ins")
+
+
+def test_a_run_with_the_data_variable_at_a_file_says_so(parse_cache, tmp_path, monkeypatch, capsys):
+    """Through the entry point (conf/data/akit.yaml reads the variable): the file named, no run left."""
+    from conftest import call_main
+    from helpers import assert_clean_failure
+
+    (tmp_path / "akit.tar").write_bytes(b"\0")
+    monkeypatch.setenv("DVL_DEEPONET_DATA", str(tmp_path / "akit.tar"))
+    monkeypatch.chdir(tmp_path)
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    code = call_main(["dvl_deeponet.run", f"data.cache_dir={parse_cache}", f"logger.mlflow.tracking_uri={uri}",
+                      f"hydra.run.dir={tmp_path}/outputs", "trainer.max_epochs=1"])
+    assert_clean_failure(code, uri, capsys, f"data root {tmp_path / 'akit.tar'} ($DVL_DEEPONET_DATA) is a file, "
+                                            "not a folder (expected a folder with the A-KIT layout")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import http.server
+import re
 import shutil
 import socket
 import subprocess
@@ -182,3 +183,42 @@ def test_explicit_data_variable_without_data_is_an_error(tmp_path):
 def test_data_variable_comes_first(akit_root, tmp_path):
     assert find_akit(str(akit_root), shared=tmp_path / "none", cache=tmp_path / "none") == akit_root
     assert find_akit(None, shared=akit_root, cache=tmp_path / "none") == akit_root
+
+
+def not_akit(kind: str, tmp_path: Path) -> tuple[str, str]:
+    """A value of DVL_DEEPONET_DATA that is no A-KIT folder, and what the message must say it is."""
+    if kind == "empty":
+        return "", ("$DVL_DEEPONET_DATA is set to an empty string, expected the path of an A-KIT folder "
+                    "(ROOT/TrajectoryN/*.csv); unset it to use the per-user folder")
+    if kind == "file":
+        (tmp_path / "akit.zip").write_bytes(b"PK")
+        return str(tmp_path / "akit.zip"), f"{tmp_path / 'akit.zip'} ($DVL_DEEPONET_DATA) is a file"
+    (tmp_path / "other" / "data").mkdir(parents=True)
+    (tmp_path / "other" / "notes.txt").write_text("")
+    return str(tmp_path / "other"), (f"data root {tmp_path / 'other'} ($DVL_DEEPONET_DATA) is a folder without "
+                                     "A-KIT trajectories: it holds data, notes.txt (expected the A-KIT layout")
+
+
+@pytest.mark.parametrize("kind", ["file", "folder", "empty"])
+def test_a_data_variable_that_is_no_akit_folder_says_what_it_is(tmp_path, monkeypatch, kind):
+    """The loader (as a run's data module reads it) and the download: never 'does not exist', never a fallback."""
+    from dvl_deeponet.data.datamodule import AkitDataModule
+
+    value, says = not_akit(kind, tmp_path)
+    monkeypatch.setenv("DVL_DEEPONET_DATA", value)
+    split = {"train": [1], "val": [2], "test": [3]}
+    with pytest.raises(DataError, match=re.escape(says)):
+        AkitDataModule(split=split, root=value or None, download_base_url=closed_port_url()).setup()
+    if kind != "folder":  # a folder that is no A-KIT copy yet is where a download goes
+        assert main([f"base_url={closed_port_url()}"]) == 2
+
+
+def test_the_download_names_a_root_it_cannot_use(tmp_path, capsys):
+    (tmp_path / "file").write_text("")
+    assert main([f"root={tmp_path / 'file'}", f"base_url={closed_port_url()}"]) == 2  # before any request
+    assert capsys.readouterr().err == (f"error: {tmp_path / 'file'} is a file, expected the folder to download "
+                                       "A-KIT into (it holds TrajectoryN/*.csv afterwards)\n")
+    assert main([f"root={tmp_path / 'file' / 'akit'}", f"base_url={closed_port_url()}"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: cannot download A-KIT into {tmp_path / 'file' / 'akit'}: cannot write in "
+                          f"{tmp_path / 'file'} (") and err.count("\n") == 1
