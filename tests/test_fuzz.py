@@ -12,7 +12,7 @@ import pytest
 from conftest import call_main
 from helpers import runs_in
 
-from dvl_deeponet.data.akit import COLUMNS, DEFAULT_CHECKS, GROUPS, csv_path, load_trajectory
+from dvl_deeponet.data.akit import COLUMNS, DEFAULT_CHECKS, GROUPS, PERIOD, csv_path, load_trajectory
 from dvl_deeponet.errors import DataError
 
 SEED = 20261214
@@ -28,7 +28,8 @@ def mutate(lines: list[str], sensor: str, rng: random.Random) -> tuple[str, list
     header, rows = lines[0], lines[1:]
     n = len(rows)
     kind = rng.choice(["drop_block", "absurd_cell", "scaled_cell", "repeat_time", "swap_rows", "truncate",
-                       "duplicate_row", "shift_time", "scale_column", "drop_column", "blank_line"])
+                       "duplicate_row", "shift_time", "scale_column", "drop_column", "blank_line", "trim_ends",
+                       "trim_ends"])
     i = rng.randrange(1, n - 1)
     cells = [r.split(",") for r in rows]
     col = rng.randrange(1, len(COLUMNS[sensor]))
@@ -47,8 +48,11 @@ def mutate(lines: list[str], sensor: str, rng: random.Random) -> tuple[str, list
         rows = rows[: rng.choice([0, 1, n // 2])]
     elif kind == "duplicate_row":
         rows = rows[: i + 1] + rows[i:]
+    elif kind == "trim_ends":  # the first or last seconds missing: the file no longer spans the others
+        size = round(rng.choice([0.3, 1.0, 3.0, 40.0]) / PERIOD[sensor])
+        rows = rows[size:] if rng.random() < 0.5 else rows[:-size] if size else rows
     elif kind == "shift_time":
-        offset = rng.choice([-30.0, 5.0, 120.0])
+        offset = rng.choice([-30.0, -0.6, 0.3, 5.0, 120.0])
         for c in cells:
             c[0] = repr(float(c[0]) + offset)
     elif kind == "scale_column":
@@ -84,13 +88,17 @@ def damaged_root(real: Path, tmp: Path, traj: int, rng: random.Random) -> tuple[
 
 
 def assert_checked(traj) -> None:
-    """What a loaded trajectory promises: finite, plausible, time ordered, every DVL interval has IMU samples."""
+    """What a loaded trajectory promises: finite, plausible, time ordered, GT and IMU spanning the DVL span
+    (to within half a DVL interval and one IMU period), every DVL interval has IMU samples."""
     for sensor, array in (("DVL", traj.dvl), ("IMU", traj.imu), ("GT", traj.gt)):
         assert np.isfinite(array).all(), sensor
         assert (np.diff(array[:, 0]) > 0).all(), sensor
         for j, group in enumerate(GROUPS[sensor]):
             if group is not None:
                 assert np.abs(array[:, j]).max() <= DEFAULT_CHECKS["ranges"][group], (sensor, j)
+    dvl_t, gt_t, imu_t = traj.dvl[:, 0], traj.gt[:, 0], traj.imu[:, 0]
+    assert gt_t[0] <= dvl_t[0] + 0.5 and gt_t[-1] >= dvl_t[-1] - 0.5, (gt_t[[0, -1]], dvl_t[[0, -1]])
+    assert imu_t[0] <= dvl_t[0] + 0.01 and imu_t[-1] >= dvl_t[-1] - 0.01, (imu_t[[0, -1]], dvl_t[[0, -1]])
     assert np.isfinite(traj.imu_mean()).all() and np.isfinite(traj.imu_raw()).all()
 
 
