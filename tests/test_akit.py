@@ -94,6 +94,12 @@ BAD_FILES = {
     "extra field": ("GT", lambda ls: ls[:3] + [ls[3] + ",1.0"] + ls[4:],
                     r"row 4: the row '[^']*,1.0' has 11 fields, the header 10"),
     "text": ("DVL", lambda ls: ls[:5] + ["1.0,abc,0.1,0.1"] + ls[6:], r"row 6, column 'DVL X \[m/s\]'.*'abc'"),
+    "empty cells after a blank line": ("DVL", lambda ls: ls[:10] + ["", ",,,"] + ls[10:],
+                                       r"DVL_trajectory5.csv: row 12, column 'Time \[s\]': expected a finite number, "
+                                       r"got ''$"),  # the file's own row: pandas skipped the blank line, said 11
+    "a row too short": ("IMU", lambda ls: ls[:99] + [",".join(ls[99].split(",")[:5])] + ls[100:],
+                        r"row 100, column 'GYRO Y \[rad/s\]': expected a finite number, got no value \(the row "
+                        r"'[-\d.,]+' has 5 fields, the header 7\)$"),
     "truncated": ("DVL", lambda ls: ls[:50] + [ls[50][:8]], r"row 51, column 'DVL X \[m/s\]'.*finite number"),
     "decreasing time": ("DVL", lambda ls: ls[:20] + [ls[22], ls[21]] + ls[23:], r"row 22.*strictly increasing"),
     "duplicate time": ("IMU", lambda ls: ls[:30] + [ls[30], ls[30]] + ls[32:], r"row 32.*strictly increasing"),

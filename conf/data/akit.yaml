@@ -31,6 +31,8 @@ download: auto               # auto: download only into the default folder; true
 download_base_url: https://raw.githubusercontent.com/ansfl/A-KIT
 release: original            # A-KIT release to download: original | corrected
 checks:                      # every trajectory read (CSV or parse cache) must pass these, else the run stops
+  # Always checked too: the IMU and the GT cover the DVL span, the GT to within half a DVL interval (0.5 s,
+  # akit.COVERAGE_SLACK_S): drift, distance and the ins attitude interpolate the GT at the DVL and IMU times.
   max_gap_s:                 # longest time between consecutive samples of a file, s (all 13 real trajectories: max)
     DVL: 1.5                 # 1.0025 s; one missing DVL epoch is a 2 s gap
     IMU: 0.05                # 0.0100005 s; a few dropped samples barely move the 100-sample means
