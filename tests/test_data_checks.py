@@ -623,3 +623,31 @@ def test_a_run_with_the_data_variable_at_a_file_says_so(parse_cache, tmp_path, m
                       f"hydra.run.dir={tmp_path}/outputs", "trainer.max_epochs=1"])
     assert_clean_failure(code, uri, capsys, f"data root {tmp_path / 'akit.tar'} ($DVL_DEEPONET_DATA) is a file, "
                                             "not a folder (expected a folder with the A-KIT layout")
+
+
+def test_a_run_with_ins_attitude_on_imu_samples_the_gt_does_not_cover_stops(akit_root, parse_cache, tmp_path,
+                                                                            capsys):
+    """IMU recorded from 3 s before the first DVL epoch, GT from that epoch on: the loader accepts it (the inputs
+    need no GT), the ins attitude would hold the GT's first attitude over the first interval: it stops instead."""
+    from conftest import call_main
+    from helpers import assert_clean_failure
+
+    root = tmp_path / "akit"
+    root.mkdir()
+    for i in range(2, 14):
+        (root / f"Trajectory{i}").symlink_to(akit_root / f"Trajectory{i}", target_is_directory=True)
+    linked_with_gt(akit_root, root, 1, lambda rows: rows)
+    imu = csv_path(root, 1, "IMU")
+    imu.unlink()
+    shutil.copyfile(csv_path(akit_root, 1, "IMU"), imu)
+    edit_rows(imu, lambda rows: [f"{-0.01 * (300 - j):.2f}," + rows[j].split(",", 1)[1] for j in range(300)] + rows)
+    assert load_trajectory(root, 1, tmp_path / "cache").imu[0, 0] == -3.0
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(tmp_path)
+        code = call_main(["dvl_deeponet.run", f"data.root={root}", f"data.cache_dir={parse_cache}",
+                          f"logger.mlflow.tracking_uri={uri}", f"hydra.run.dir={tmp_path}/outputs",
+                          "trainer.max_epochs=1", "data.attitude.source=ins"])
+    assert_clean_failure(code, uri, capsys, f"{csv_path(root, 1, 'GT')}: GT spans 0.000-400.000 s, expected it to "
+                                            "cover the IMU samples that data.attitude.source=ins compensates with "
+                                            "its attitude, -1.000-400.000 s (to within 0.5 s at either end)")
