@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from dvl_deeponet.data import akit
 from dvl_deeponet.data.akit import load_trajectories, load_trajectory
 from dvl_deeponet.errors import DataError
 
@@ -90,8 +91,15 @@ BAD_FILES = {
             r"IMU_trajectory5.csv: row 11, column 'GYRO Z \[rad/s\]': expected a finite number, got 'nan'"),
     "inf": ("GT", lambda ls: ls[:3] + [",".join(["1.0", "inf", *ls[3].split(",")[2:]])] + ls[4:],
             r"row 4, column 'Longitude \[rad\]': expected a finite number, got 'inf'"),
-    "extra field": ("GT", lambda ls: ls[:3] + [ls[3] + ",1.0"] + ls[4:], r"not a readable CSV.*line 4, saw 11"),
+    "extra field": ("GT", lambda ls: ls[:3] + [ls[3] + ",1.0"] + ls[4:],
+                    r"row 4: the row '[^']*,1.0' has 11 fields, the header 10"),
     "text": ("DVL", lambda ls: ls[:5] + ["1.0,abc,0.1,0.1"] + ls[6:], r"row 6, column 'DVL X \[m/s\]'.*'abc'"),
+    "empty cells after a blank line": ("DVL", lambda ls: ls[:10] + ["", ",,,"] + ls[10:],
+                                       r"DVL_trajectory5.csv: row 12, column 'Time \[s\]': expected a finite number, "
+                                       r"got ''$"),  # the file's own row: pandas skipped the blank line, said 11
+    "a row too short": ("IMU", lambda ls: ls[:99] + [",".join(ls[99].split(",")[:5])] + ls[100:],
+                        r"row 100, column 'GYRO Y \[rad/s\]': expected a finite number, got no value \(the row "
+                        r"'[-\d.,]+' has 5 fields, the header 7\)$"),
     "truncated": ("DVL", lambda ls: ls[:50] + [ls[50][:8]], r"row 51, column 'DVL X \[m/s\]'.*finite number"),
     "decreasing time": ("DVL", lambda ls: ls[:20] + [ls[22], ls[21]] + ls[23:], r"row 22.*strictly increasing"),
     "duplicate time": ("IMU", lambda ls: ls[:30] + [ls[30], ls[30]] + ls[32:], r"row 32.*strictly increasing"),
@@ -121,3 +129,55 @@ def test_missing_file_and_folder(trajectory_copy, tmp_path):
         load_trajectory(trajectory_copy, 6, tmp_path)
     with pytest.raises(DataError, match=r"data root .*nowhere does not exist"):
         load_trajectories(tmp_path / "nowhere", [1])
+
+
+
+def comma(value: str) -> str:
+    """A number as a decimal-comma locale writes it."""
+    return value.replace(".", ",")
+
+
+def rows_as(first: int, write):
+    """An edit_lines edit: every data row from file row `first` on written as write(list of cells)."""
+    return lambda ls: [write(line.split(",")) if n >= first else line for n, line in enumerate(ls, 1)]
+
+
+def cell_as(row: int, col: int, text: str):
+    """An edit_lines edit: the cell (file row, column index) written as `text`."""
+    return lambda ls: [",".join([*line.split(",")[:col], text, *line.split(",")[col + 1:]]) if n == row else line
+                       for n, line in enumerate(ls, 1)]
+
+
+# (sensor, edit, file row, column or None, offending text or None: the row's own text): every way a
+# decimal-comma locale (or a thousands separator) can write a CSV file of numbers.
+LOCALE_FILES = {
+    "';' columns, decimal comma": ("IMU", lambda ls: [";".join(map(comma, line.split(","))) for line in ls], 1,
+                                   None, None),
+    "';' rows under a ',' header": ("DVL", rows_as(7, lambda cs: ";".join(map(comma, cs))), 7, "DVL X [m/s]", None),
+    "decimal comma, quoted": ("GT", rows_as(2, lambda cs: ",".join(f'"{comma(c)}"' for c in cs)), 2, "Time [s]",
+                              "0,0"),
+    "one quoted decimal comma": ("IMU", cell_as(4321, 5, '"0,0123"'), 4321, "GYRO Y [rad/s]", "0,0123"),
+    "thousands separator, quoted": ("DVL", cell_as(12, 0, '"1,011.0276"'), 12, "Time [s]", "1,011.0276"),
+    "thousands '.', decimal comma, quoted": ("GT", cell_as(5, 3, '"-1.011,28"'), 5, "Altitude [m]", "-1.011,28"),
+    "thousands '.', decimal comma, ';' columns": (
+        "GT", lambda ls: [ls[0].replace(",", ";"), *["1.002,5;" + ";".join(map(comma, line.split(",")[1:]))
+                                                      for line in ls[1:]]], 1, None, None),
+    "decimal comma, unquoted": ("DVL", rows_as(30, lambda cs: ",".join(map(comma, cs))), 30, None, None),
+    "thousands separator, unquoted": ("IMU", cell_as(9, 0, "1,011.08"), 9, None, None),
+}
+
+
+@pytest.mark.parametrize("case", list(LOCALE_FILES))
+def test_a_locale_formatted_csv_is_named_with_row_column_and_text(trajectory_copy, tmp_path, case):
+    """One line naming file, row, column and the text as written; never another cell's text or a value."""
+    sensor, edit, row, column, text = LOCALE_FILES[case]
+    path = trajectory_copy / "Trajectory5" / f"{sensor}_trajectory5.csv"
+    edit_lines(path, edit)
+    line = path.read_text().splitlines()[row - 1]
+    with pytest.raises(DataError) as err:
+        load_trajectory(trajectory_copy, 5, tmp_path / "cache")
+    message = str(err.value)
+    assert message.startswith(f"{path}: row {row}" + (f", column '{column}'" if column else "")), message
+    assert repr(text if text is not None else line) in message and "\n" not in message
+    assert message.endswith(akit.LOCALE_HINT)
+    assert not (tmp_path / "cache").exists()
