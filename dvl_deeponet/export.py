@@ -10,7 +10,7 @@ window (the `StreamingEstimator.push` output), batch size 1:
     beams   (1, W, 4)   float32  measured beams, m/s (any value where mask = 0)
     mask    (1, W, 4)   float32  beam availability, 1 = measured
     imu     (1, W, 6)   float32  IMU mean per epoch over (t_{k-1}, t_k]: acc xyz m/s^2, gyro xyz rad/s
-    t       (1, 1)      float64  time of the current epoch, s (float64: large timestamps keep sub-ms resolution)
+    t       (1, 1)      float64  time since the trajectory's first epoch, s (as in training; push subtracts it)
     imu_raw (1, 100, 6) float32  the last 100 raw IMU samples (read by BeamsNetV1 only)
     -> v    (1, 3)      float32  body-frame velocity, m/s
 """
@@ -222,13 +222,17 @@ def signature(trained: TrainedEstimator) -> dict:
             "mask": {"shape": [1, w, 4], "dtype": "float32", "note": "1 = beam measured, 0 = missing"},
             "imu": {"shape": [1, w, 6], "dtype": "float32", "unit": "m/s^2 (acc xyz), rad/s (gyro xyz)",
                     "note": "mean of the IMU samples in (t_{k-1}, t_k]"},
-            "t": {"shape": [1, 1], "dtype": "float64", "unit": "s"},
+            "t": {"shape": [1, 1], "dtype": "float64", "unit": "s",
+                  "note": "time since the trajectory's first epoch (subtract it from the vehicle's clock)"},
             "imu_raw": {"shape": [1, IMU_RAW_SAMPLES, 6], "dtype": "float32",
                         "note": "last 100 raw IMU samples (read by BeamsNetV1 only)"},
         },
         "output": {"v": {"shape": [1, 3], "dtype": "float32", "unit": "m/s", "frame": "body"}},
         "beam_angle_deg": float(data.beam_angle_deg),
         "azimuths_deg": [float(a) for a in data.azimuths_deg],
+        # the model does not check its inputs: the vehicle refuses values beyond these, as StreamingEstimator does
+        "plausible_ranges": {group: {"max_abs": limit, "unit": unit}
+                             for group, (limit, unit) in trained.ranges.items()},
         "padding": "until W epochs are seen, repeat the first epoch; until 100 IMU samples, the first sample",
         "torch": torch.__version__,
     }

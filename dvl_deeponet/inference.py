@@ -29,9 +29,9 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from .build import build_estimator  # the run's own construction (residual form included)
 from .checks import check_targets, load_checkpoint
-from .data.akit import IMU_RAW_SAMPLES, Trajectory
+from .data.akit import IMU_RAW_SAMPLES, Trajectory, resolve_checks
 from .data.attitude import Attitude
-from .data.datamodule import Batch, Normalizer, epoch_inputs, input_settings, window_inputs
+from .data.datamodule import Batch, Normalizer, elapsed, epoch_inputs, input_settings, window_inputs
 from .errors import ConfigError
 from .models.base import Estimator
 from .models.ensemble import SeedEnsemble
@@ -43,6 +43,24 @@ CHECKPOINT_PREFIX = "estimator."  # VelocityModule keeps the estimator under thi
 # NaN = missing; beam1..beam4 as in predictions.py, there the availability) and the epoch's IMU mean u_k.
 IMU_COLUMNS = ["acc_x", "acc_y", "acc_z", "gyro_x", "gyro_y", "gyro_z"]
 RAW_IMU_COLUMN = "imu_raw"  # per epoch the last 100 raw IMU samples (100 x 6), for estimators that read them
+IMU_GROUPS = ["acc"] * 3 + ["gyro"] * 3  # the data.checks.ranges group of each IMU column
+
+
+class InputError(ConfigError, ValueError):
+    """An inference input the estimator cannot serve (the message names the field and what was expected).
+
+    A UserError, so the entry points print it as one line, and a ValueError, what a stream step raised before."""
+
+
+def numbers(value, field: str) -> np.ndarray:
+    """`value` as a float64 array; an InputError naming `field` for strings, None, ragged lists or other non-numbers."""
+    try:
+        array = np.asarray(value)
+    except (TypeError, ValueError):  # e.g. a ragged list
+        array = np.asarray(None)
+    if array.dtype.kind not in "iuf":  # bool, str, object (None, mixed): not a measurement
+        raise InputError(f"{field}: expected numbers, got {str(value)[:60]!r}")
+    return array.astype(np.float64)
 
 
 def padded_window_indices(n: int, window: int) -> np.ndarray:
@@ -133,6 +151,7 @@ class TrainedEstimator:
         self.use_imu = bool(data.use_imu)  # what the data module was built with (= variant.use_imu)
         self.partial_beams = bool(data.partial_beams)
         self.H = beam_matrix(data.beam_angle_deg, list(data.azimuths_deg)).numpy()
+        self.ranges = plausible_ranges(data.get("checks"), self.H)
         # resample_train is training-only: the inputs of validation, test and inference never change.
         self.attitude = Attitude(**(OmegaConf.to_container(data.attitude) if data.get("attitude") else {}))
         self.noise, self.noise_seed, _, self.outage = input_settings(
@@ -266,6 +285,7 @@ class TrainedEstimator:
         """v_hat at every DVL epoch k = 0..N-1 (columns as the run's test_predictions.csv)."""
         inputs = self.epoch_inputs(traj)
         v_hat = self.predict_inputs(inputs, batch_size)
+        check_velocity(v_hat, self.ranges, where=lambda i: f"trajectory {traj.id}, DVL epoch {i[0]}: ")
         return prediction_table(np.full(len(v_hat), traj.id), inputs["t"], inputs["v"], v_hat, inputs["mask"])
 
     # --- the model-input table: what the MLflow model (mlflow_model.py) is fed --------------------------
@@ -310,42 +330,52 @@ class TrainedEstimator:
         """v_hat for every row of a model-input table: trajectory, t, v_pred xyz (m/s), in the rows' order.
 
         Rows are grouped by trajectory and ordered by t within each, and every epoch gets the padded window
-        of `predict_trajectory`, so a table holding whole trajectories gets that method's velocities.
+        of `predict_trajectory`, so a table holding whole trajectories gets that method's velocities. The
+        estimator sees t since each trajectory's first row (any clock: UNIX time gives the same velocities).
         """
-        self.check_table(frame)
-        frame = frame.reset_index(drop=True)  # positions, whatever index the caller's table has
-        v_hat = np.empty((len(frame), 3))
-        for _, rows in frame.groupby("trajectory", sort=False):
-            rows = rows.sort_values("t", kind="stable")
+        numeric = self.check_table(frame)  # positions 0..n-1 and float64 values, whatever the caller's table holds
+        v_hat = np.full((len(numeric), 3), np.nan)
+        for _, rows in numeric.groupby("trajectory", sort=False):
+            rows = rows.sort_values("t", kind="stable")  # the first row is the trajectory's first epoch (elapsed)
             v_hat[rows.index] = self.predict_inputs(self.table_inputs(rows), batch_size)
-        out = pd.DataFrame({"trajectory": frame["trajectory"].to_numpy(), "t": frame["t"].to_numpy(dtype=np.float64)})
+        check_velocity(v_hat, self.ranges, where=lambda i: f"model input: row {i[0]}: ")
+        out = pd.DataFrame({"trajectory": frame["trajectory"].to_numpy(), "t": numeric["t"].to_numpy()})
         out[PRED] = v_hat
         return out
 
-    def check_table(self, frame: pd.DataFrame) -> None:
-        """Stop on a table predict_table cannot serve: missing columns, non-finite values, repeated times."""
+    def check_table(self, frame: pd.DataFrame) -> pd.DataFrame:
+        """Stop on a table predict_table cannot serve: no rows, missing columns, cells that are not numbers,
+        non-finite or implausible values (the run's data.checks.ranges), repeated times."""
         self.check_recorded_imu("a model-input table")
         needed = ["trajectory", "t", *BEAMS, *(IMU_COLUMNS if self.use_imu else [])]
         if missing := [c for c in needed if c not in frame.columns]:
-            raise ConfigError(f"model input: missing columns {', '.join(missing)} (expected {', '.join(needed)}"
-                              f"{'' if self.use_imu else ', the IMU columns optional'})")
-        t = pd.to_numeric(frame["t"], errors="coerce")
-        if not np.isfinite(t.to_numpy(dtype=np.float64)).all():
-            raise ConfigError("model input: column t holds a missing or non-finite time")
-        if frame.duplicated(["trajectory", "t"]).any():
-            raise ConfigError("model input: a trajectory has two rows with the same t (expected one per DVL epoch)")
-        for column in [*BEAMS, *(c for c in IMU_COLUMNS if c in frame)]:
-            values = pd.to_numeric(frame[column], errors="coerce").to_numpy(dtype=np.float64)
-            # NaN is a missing beam (the stream's convention); an IMU value must be there, and nothing infinite.
-            bad = np.isinf(values) | (np.isnan(values) & (column not in BEAMS))
-            if bad.any():
-                row = int(np.argmax(bad))
-                raise ConfigError(f"model input: row {row}, column {column}: {frame[column].iloc[row]!r} is not a "
-                                  f"finite number{'' if column in IMU_COLUMNS else ' (NaN marks a missing beam)'}")
+            raise InputError(f"model input: missing columns {', '.join(missing)} (expected {', '.join(needed)}"
+                             f"{'' if self.use_imu else ', the IMU columns optional'})")
+        if len(frame) == 0:
+            raise InputError("model input: the table has no rows (expected one row per DVL epoch)")
+        columns = ["trajectory", "t", *BEAMS, *(c for c in IMU_COLUMNS if c in frame)]
+        numeric = pd.DataFrame({c: table_numbers(frame, c) for c in columns})
+        for column, ok, expected in [("trajectory", lambda x: np.isfinite(x) & (x == np.round(x)), "a whole number"),
+                                     ("t", np.isfinite, "a finite time in s")]:
+            if not ok(numeric[column].to_numpy()).all():
+                row = int(np.argmax(~ok(numeric[column].to_numpy())))
+                raise InputError(f"model input: row {row}, column {column}: {frame[column].iloc[row]!r}, "
+                                 f"expected {expected}")
+        check_values(numeric[columns[2:]].to_numpy(), columns[2:], ["beam"] * 4 + IMU_GROUPS[:len(columns) - 6],
+                     self.ranges, where=lambda i: f"model input: row {i[0]}, column ")
+        if numeric.duplicated(["trajectory", "t"]).any():
+            raise InputError("model input: a trajectory has two rows with the same t (expected one per DVL epoch)")
         if RAW_IMU_COLUMN in frame:
-            bad = [i for i, w in enumerate(frame[RAW_IMU_COLUMN]) if not np.isfinite(np.asarray(w, float)).all()]
-            if bad:
-                raise ConfigError(f"model input: row {bad[0]}, column {RAW_IMU_COLUMN}: holds a non-finite sample")
+            for row, window in enumerate(frame[RAW_IMU_COLUMN]):
+                field = f"model input: row {row}, column {RAW_IMU_COLUMN}"
+                window = numbers(window, field)
+                if window.shape != (IMU_RAW_SAMPLES, 6):
+                    raise InputError(f"{field}: shape {window.shape}, expected ({IMU_RAW_SAMPLES}, 6): the last "
+                                     f"{IMU_RAW_SAMPLES} IMU samples, acc xyz m/s^2, gyro xyz rad/s")
+                check_values(window, IMU_COLUMNS, IMU_GROUPS, self.ranges,
+                             where=lambda i, f=field: f"{f}, sample {i[0]}: ")
+            numeric[RAW_IMU_COLUMN] = list(frame[RAW_IMU_COLUMN])
+        return numeric
 
     def table_inputs(self, rows: pd.DataFrame) -> dict[str, np.ndarray]:
         """The epoch inputs (as `epoch_inputs`, without the target) of one trajectory's rows, ordered by t."""
@@ -360,8 +390,7 @@ class TrainedEstimator:
             "imu": imu,
         }
         if RAW_IMU_COLUMN in rows:
-            inputs["imu_raw"] = np.array([np.asarray(w, dtype=np.float64).reshape(-1, 6)
-                                          for w in rows[RAW_IMU_COLUMN]])
+            inputs["imu_raw"] = np.array([np.asarray(w, dtype=np.float64) for w in rows[RAW_IMU_COLUMN]])
         return inputs
 
     @torch.inference_mode()
@@ -412,19 +441,78 @@ class TrainedEstimator:
         return StreamingEstimator(self)
 
 
+def plausible_ranges(checks, H: np.ndarray) -> dict[str, tuple[float, str]]:
+    """Largest plausible |value| of each inference input and of v_hat, with the option that sets it: the ranges
+    of the run's data.checks, which every training file passed (beams: the DVL range projected onto them)."""
+    ranges = resolve_checks(OmegaConf.to_container(checks) if isinstance(checks, DictConfig) else checks)["ranges"]
+    velocity = ranges["dvl_velocity"]
+    # |h . v| <= ||h||_1 max|v_i| for a velocity v inside ±dvl_velocity per axis
+    beam = velocity * float(np.abs(H).sum(axis=1).max())
+    return {"beam": (beam, f"m/s (data.checks.ranges.dvl_velocity={velocity:g} m/s projected onto the beams)"),
+            "velocity": (velocity, "m/s (data.checks.ranges.dvl_velocity)"),
+            "acc": (ranges["acc"], "m/s^2 (data.checks.ranges.acc)"),
+            "gyro": (ranges["gyro"], "rad/s (data.checks.ranges.gyro)")}
+
+
+def check_values(values: np.ndarray, fields: Sequence[str], groups: Sequence[str],
+                 ranges: dict[str, tuple[float, str]], where=lambda index: "") -> None:
+    """Stop on a value that is infinite, NaN (beams excepted: NaN = missing) or beyond its group's plausible range.
+
+    `values` (..., C) has columns `fields` of range groups `groups`; `where(index)` names the row (e.g. 'row 3, ').
+    Refused, never clipped: a clipped input would give a velocity nobody measured."""
+    values = np.asarray(values, dtype=np.float64)
+    limits = np.array([ranges[g][0] for g in groups])
+    missing_ok = np.array([g == "beam" for g in groups])
+    bad = np.isinf(values) | (np.isnan(values) & ~missing_ok) | (np.abs(values) > limits)
+    if bad.any():
+        index = tuple(int(i) for i in np.argwhere(bad)[0])
+        column, value = index[-1], values[index]
+        limit, unit = ranges[groups[column]]
+        kind = "not a finite number" if not np.isfinite(value) else "implausible"
+        raise InputError(f"{where(index[:-1])}{fields[column]}: {value:.6g} is {kind}, expected a "
+                         f"finite value within ±{limit:g} {unit}{' or NaN for a missing beam' if missing_ok[column] else ''}")
+
+
+def check_velocity(v_hat: np.ndarray, ranges: dict[str, tuple[float, str]], where=lambda index: "") -> None:
+    """Stop on a v_hat that is not finite or beyond the plausible velocity range: no wrong number leaves."""
+    bad = ~np.isfinite(v_hat) | (np.abs(v_hat) > ranges["velocity"][0])
+    if bad.any():
+        row, axis = (int(i) for i in np.argwhere(bad)[0])
+        limit, unit = ranges["velocity"]
+        raise InputError(f"{where((row,))}v_hat_{'xyz'[axis]}: the estimator gives {v_hat[row, axis]:.6g}, not a "
+                         f"velocity within ±{limit:g} {unit}: its inputs lie outside what it was trained on")
+
+
 def identity_normalizer(dim: int) -> Normalizer:
     """Mean 0, std 1: model-based estimators read raw beams, never the normalized branch or tau."""
     return Normalizer(np.zeros(dim), np.ones(dim), 0.0, 1.0)
 
 
+def table_numbers(frame: pd.DataFrame, column: str) -> np.ndarray:
+    """A table column as float64 (an empty cell is NaN); an InputError naming row and column for a cell that is
+    there but not a number."""
+    cells = frame[column]
+    try:
+        values = pd.to_numeric(cells, errors="coerce").to_numpy(dtype=np.float64)
+    except (TypeError, ValueError):  # e.g. lists in the cells: coerce cannot even try
+        values = np.full(len(cells), np.nan)
+    bad = np.isnan(values) & ~cells.isna().to_numpy()
+    if bad.any():
+        row = int(np.argmax(bad))
+        raise InputError(f"model input: row {row}, column {column}: {str(cells.iloc[row])[:60]!r} is not a number")
+    return values
+
+
 class StreamingEstimator:
     """One DVL epoch at a time, as on the vehicle: keeps the last W epochs and the last 100 raw IMU samples.
 
-    `step(t, beams, imu)` takes the epoch's time (s), its four beams (m/s, NaN = missing: mask 0 and
-    value 0, the y^p = M y of eq. 7) and the raw IMU samples (n, 6) since the previous epoch (acc xyz
-    m/s^2, gyro xyz rad/s), whose mean is u_k. Until W epochs have been seen the window is padded by
+    `step(t, beams, imu)` takes the epoch's time (s, any clock: the estimator sees the time since the stream's
+    first epoch, as training sees the time since a trajectory's first epoch), its four beams (m/s, NaN =
+    missing: mask 0 and value 0, the y^p = M y of eq. 7) and the raw IMU samples (n, 6) since the previous
+    epoch (acc xyz m/s^2, gyro xyz rad/s), whose mean is u_k. Until W epochs have been seen the window is padded by
     repeating the first epoch, and until 100 IMU samples have been seen the raw IMU window by repeating
-    the first sample, as `predict_trajectory` (and the data module's imu_raw) do.
+    the first sample, as `predict_trajectory` (and the data module's imu_raw) do. An epoch whose inputs are not
+    finite, not of these shapes or beyond the run's data.checks.ranges is refused with an InputError.
     """
 
     def __init__(self, trained: TrainedEstimator):
@@ -438,24 +526,15 @@ class StreamingEstimator:
         self.rows: np.ndarray | None = None  # (W, 14): masked beams, mask, IMU mean per epoch (raw, float64)
         self.imu_raw: np.ndarray | None = None  # (100, 6) last raw IMU samples
         self.t: float | None = None
+        self.t0: float | None = None  # the first epoch's time
 
     def push(self, t: float, beams, imu=None, mask=None) -> dict[str, np.ndarray]:
-        """Add one epoch to the history; returns the raw window, the inputs of the exported model (export.py)."""
-        beams = np.asarray(beams, dtype=np.float64).reshape(-1)
-        if beams.shape != (4,):
-            raise ValueError(f"beams: expected 4 values (m/s, NaN = missing), got shape {beams.shape}")
-        available = np.isfinite(beams)
-        if mask is not None:
-            available &= np.asarray(mask).reshape(4) > 0
-        imu = np.empty((0, 6)) if imu is None else np.asarray(imu, dtype=np.float64).reshape(-1, 6)
-        if len(imu) == 0:
-            if self.trained.use_imu:
-                raise ValueError(f"imu: model={self.trained.model} (variant {self.trained.variant}) needs the IMU "
-                                 "samples since the previous epoch, got none")
-            imu = np.zeros((1, 6))  # DVL-only estimators never read it
-        t = float(t)
-        if self.t is not None and not t > self.t:
-            raise ValueError(f"t={t}: expected a time after the previous epoch's t={self.t}")
+        """Add one epoch to the history; returns the raw window, the inputs of the exported model (export.py).
+
+        Every input is checked before the history changes, so a refused epoch leaves the stream as it was."""
+        t, beams, imu, available = self.checked(t, beams, imu, mask)
+        if self.t0 is None:
+            self.t0 = t  # the trajectory's first epoch: the estimator sees the time since it (datamodule.elapsed)
         self.t = t
         row = np.concatenate([np.where(available, beams, 0.0), available.astype(np.float64), imu.mean(axis=0)])
         if self.rows is None:  # first epoch: a full window of it, as padded_window_indices clamps to epoch 0
@@ -468,9 +547,48 @@ class StreamingEstimator:
             "beams": self.rows[None, :, 0:4].astype(np.float32),
             "mask": self.rows[None, :, 4:8].astype(np.float32),
             "imu": self.rows[None, :, 8:14].astype(np.float32),
-            "t": np.array([[t]], dtype=np.float64),  # float64: timestamps may be large (e.g. UNIX time)
+            "t": elapsed(np.array([[t]]), self.t0),  # float64, seconds since the stream's first epoch
             "imu_raw": self.imu_raw[None].astype(np.float32),
         }
+
+    def checked(self, t, beams, imu, mask) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+        """(t, beams, imu samples, availability) of one epoch as float64, exact shapes, finite and plausible values
+        (the run's data.checks.ranges); an InputError naming the field otherwise. Nothing is reshaped or clipped."""
+        trained = self.trained
+        t = numbers(t, "t")
+        if t.shape != () or not np.isfinite(t):
+            raise InputError(f"t={t}: expected one finite time in s")
+        t = float(t)
+        if self.t is not None and not t > self.t:
+            raise InputError(f"t={t}: expected a time after the previous epoch's t={self.t}")
+        beams = numbers(beams, "beams")
+        if beams.shape != (4,):
+            raise InputError(f"beams: expected 4 values (m/s, NaN = missing), got shape {beams.shape}")
+        available = np.ones(4, bool)
+        if mask is not None:
+            mask = numbers(mask, "mask")
+            if mask.shape != (4,) or not np.isfinite(mask).all():
+                raise InputError(f"mask: expected 4 finite values (1 = measured, 0 = missing), got {mask.tolist()}")
+            available = mask > 0
+        # a beam the mask removes never enters (y^p = M y): whatever it holds is not checked
+        check_values(np.where(available, beams, np.nan), [f"beams[{i}]" for i in range(4)], ["beam"] * 4,
+                     trained.ranges)
+        available &= np.isfinite(beams)
+        if not available.any():
+            raise InputError("beams: all four beams are missing (expected at least one measured beam, as in every "
+                             "training epoch)")
+        imu = np.empty((0, 6)) if imu is None else numbers(imu, "imu")
+        if imu.ndim != 2 or imu.shape[1] != 6:
+            raise InputError(f"imu: shape {imu.shape}, expected (n, 6): the n raw IMU samples since the previous "
+                             "epoch, one per row (acc xyz m/s^2, gyro xyz rad/s)")
+        if len(imu) == 0:
+            if trained.use_imu:
+                raise InputError(f"imu: model={trained.model} (variant {trained.variant}) needs the IMU "
+                                 "samples since the previous epoch, got none")
+            imu = np.zeros((1, 6))  # DVL-only estimators never read it
+        check_values(imu, [f"imu[:, {i}] ({c})" for i, c in enumerate(IMU_COLUMNS)], IMU_GROUPS, trained.ranges,
+                     where=lambda i: f"sample {i[0]}, ")
+        return t, beams, imu, available
 
     def batch(self) -> Batch:
         """The batch contract (B = 1) of the current window, normalized in float64 as the data module does."""
@@ -478,7 +596,7 @@ class StreamingEstimator:
         channels = rows[:, np.r_[0:4, 8:14]] if self.trained.use_imu else rows[:, 0:4]
         sample = {
             "branch": norm.branch(channels)[None],
-            "tau": norm.tau(np.array([[self.t]])),
+            "tau": norm.tau(elapsed(np.array([[self.t]]), self.t0)),
             "beams": rows[None, :, 0:4],
             "mask": rows[None, :, 4:8],
             "imu_raw": self.imu_raw[None],
@@ -490,4 +608,6 @@ class StreamingEstimator:
     def step(self, t: float, beams, imu=None, mask=None) -> np.ndarray:
         """v_hat (3,) in m/s (body frame) at this epoch; `mask` optionally marks available beams (1) explicitly."""
         self.push(t, beams, imu, mask)
-        return self.trained.forward(self.batch())[0].numpy().astype(np.float64)
+        v_hat = self.trained.forward(self.batch()).numpy().astype(np.float64)
+        check_velocity(v_hat, self.trained.ranges, where=lambda i: f"t={self.t}: ")
+        return v_hat[0]

@@ -55,6 +55,14 @@ def branch_channels(inputs: dict[str, np.ndarray], use_imu: bool) -> np.ndarray:
     return np.concatenate([inputs["beams"], inputs["imu"]], axis=1) if use_imu else inputs["beams"]
 
 
+def elapsed(t: np.ndarray, first: float) -> np.ndarray:
+    """The time the estimator sees (tau's t, eq. 18): seconds since the trajectory's first epoch `first`.
+
+    Training, tables, streams and exports all use it, so a clock's origin (UNIX time, a mission clock) never
+    moves a velocity: A-KIT's files start at 0 s, where it is the recorded time itself."""
+    return np.asarray(t, dtype=np.float64) - float(first)
+
+
 def window_indices(n: int, window: int, start: int) -> np.ndarray:
     """Index matrix (S, W) of the windows [k-W+1 .. k] for k = start..n-1, all inside one trajectory."""
     ends = np.arange(max(start, window - 1), n)
@@ -79,7 +87,7 @@ class Normalizer:
         return (rows - self.branch_mean) / self.branch_std
 
     def tau(self, t: np.ndarray) -> np.ndarray:
-        """Normalized temporal coordinate tau_k = (t_k - mu_t) / sigma_t (eq. 18)."""
+        """Normalized temporal coordinate tau_k = (t_k - mu_t) / sigma_t (eq. 18) of `elapsed` times t_k."""
         return (t - self.tau_mean) / self.tau_std
 
     def state_dict(self) -> dict:
@@ -91,7 +99,7 @@ def window_inputs(x: dict[str, np.ndarray], norm: Normalizer, idx: np.ndarray, u
     k = idx[:, -1]
     return {
         "branch": norm.branch(branch_channels(x, use_imu))[idx],
-        "tau": norm.tau(x["t"][k])[:, None],
+        "tau": norm.tau(elapsed(x["t"], x["t"][0])[k])[:, None],
         "beams": x["beams"][idx],
         "mask": x["mask"][idx],
         "imu_raw": x["imu_raw"][k],
@@ -329,7 +337,7 @@ class AkitDataModule(L.LightningDataModule):
         # Statistics from the training trajectories only: validation and test never shape the inputs.
         self.normalizer = Normalizer.fit(
             np.concatenate([branch_channels(x, self.use_imu) for x in train]),
-            np.concatenate([x["t"] for x in train]),
+            np.concatenate([elapsed(x["t"], x["t"][0]) for x in train]),
         )
         for name, split_ids in self.split.items():
             start = self.window - 1 if name == "train" else self.eval_from
