@@ -363,6 +363,9 @@ class TrainedEstimator:
                                  f"expected {expected}")
         check_values(numeric[columns[2:]].to_numpy(), columns[2:], ["beam"] * 4 + IMU_GROUPS[:len(columns) - 6],
                      self.ranges, where=lambda i: f"model input: row {i[0]}, column ")
+        if (none := numeric[BEAMS].isna().all(axis=1).to_numpy()).any():
+            raise InputError(f"model input: row {int(np.argmax(none))}: all four beams are missing (expected at "
+                             "least one measured beam, as in every training epoch)")
         if numeric.duplicated(["trajectory", "t"]).any():
             raise InputError("model input: a trajectory has two rows with the same t (expected one per DVL epoch)")
         if RAW_IMU_COLUMN in frame:
@@ -469,8 +472,9 @@ def check_values(values: np.ndarray, fields: Sequence[str], groups: Sequence[str
         column, value = index[-1], values[index]
         limit, unit = ranges[groups[column]]
         kind = "not a finite number" if not np.isfinite(value) else "implausible"
+        nan = " or NaN for a missing beam" if missing_ok[column] else ""
         raise InputError(f"{where(index[:-1])}{fields[column]}: {value:.6g} is {kind}, expected a "
-                         f"finite value within ±{limit:g} {unit}{' or NaN for a missing beam' if missing_ok[column] else ''}")
+                         f"finite value within ±{limit:g} {unit}{nan}")
 
 
 def check_velocity(v_hat: np.ndarray, ranges: dict[str, tuple[float, str]], where=lambda index: "") -> None:
@@ -586,8 +590,8 @@ class StreamingEstimator:
                 raise InputError(f"imu: model={trained.model} (variant {trained.variant}) needs the IMU "
                                  "samples since the previous epoch, got none")
             imu = np.zeros((1, 6))  # DVL-only estimators never read it
-        check_values(imu, [f"imu[:, {i}] ({c})" for i, c in enumerate(IMU_COLUMNS)], IMU_GROUPS, trained.ranges,
-                     where=lambda i: f"sample {i[0]}, ")
+        check_values(imu, [f"{i}] ({c})" for i, c in enumerate(IMU_COLUMNS)], IMU_GROUPS, trained.ranges,
+                     where=lambda i: f"imu[{i[0]}, ")  # e.g. imu[12, 3] (gyro_x): sample 12, column 3
         return t, beams, imu, available
 
     def batch(self) -> Batch:
