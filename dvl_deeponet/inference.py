@@ -59,8 +59,15 @@ def numbers(value, field: str) -> np.ndarray:
     except (TypeError, ValueError):  # e.g. a ragged list
         array = np.asarray(None)
     if array.dtype.kind not in "iuf":  # bool, str, object (None, mixed): not a measurement
-        raise InputError(f"{field}: expected numbers, got {str(value)[:60]!r}")
+        raise InputError(f"{field}: expected numbers, got {shown(value)}")
     return array.astype(np.float64)
+
+
+def shown(value) -> str:
+    """A value as a message shows it: a number plainly, anything else quoted and cut to 60 characters."""
+    if isinstance(value, int | float | np.number):
+        return str(value)
+    return repr(str(value)[:60])
 
 
 def padded_window_indices(n: int, window: int) -> np.ndarray:
@@ -359,7 +366,7 @@ class TrainedEstimator:
                                      ("t", np.isfinite, "a finite time in s")]:
             if not ok(numeric[column].to_numpy()).all():
                 row = int(np.argmax(~ok(numeric[column].to_numpy())))
-                raise InputError(f"model input: row {row}, column {column}: {frame[column].iloc[row]!r}, "
+                raise InputError(f"model input: row {row}, column {column}: {shown(frame[column].iloc[row])}, "
                                  f"expected {expected}")
         check_values(numeric[columns[2:]].to_numpy(), columns[2:], ["beam"] * 4 + IMU_GROUPS[:len(columns) - 6],
                      self.ranges, where=lambda i: f"model input: row {i[0]}, column ")
@@ -503,7 +510,7 @@ def table_numbers(frame: pd.DataFrame, column: str) -> np.ndarray:
     bad = np.isnan(values) & ~cells.isna().to_numpy()
     if bad.any():
         row = int(np.argmax(bad))
-        raise InputError(f"model input: row {row}, column {column}: {str(cells.iloc[row])[:60]!r} is not a number")
+        raise InputError(f"model input: row {row}, column {column}: {shown(cells.iloc[row])} is not a number")
     return values
 
 

@@ -74,6 +74,8 @@ def assert_refused(err: BaseException, field: str, first: bool = False) -> None:
     assert isinstance(err, UserError | MlflowException), f"{type(err).__name__}: {message}"
     if isinstance(err, UserError):
         assert len(message.splitlines()) == 1, message
+    else:  # MLflow's message prints the table first: its reason is what follows the last "Error: "
+        message = message.rpartition("Error: ")[2]
     assert (message.startswith(field) if first else field in message), f"expected {field!r} in: {message}"
 
 
