@@ -491,7 +491,7 @@ def check_velocity(v_hat: np.ndarray, ranges: dict[str, tuple[float, str]], wher
         row, axis = (int(i) for i in np.argwhere(bad)[0])
         limit, unit = ranges["velocity"]
         raise InputError(f"{where((row,))}v_hat_{'xyz'[axis]}: the estimator gives {v_hat[row, axis]:.6g}, not a "
-                         f"velocity within ±{limit:g} {unit}: its inputs lie outside what it was trained on")
+                         f"velocity within ±{limit:g} {unit} (inputs unlike its training data, or a diverged run)")
 
 
 def identity_normalizer(dim: int) -> Normalizer:
@@ -617,7 +617,10 @@ class StreamingEstimator:
 
     @torch.inference_mode()
     def step(self, t: float, beams, imu=None, mask=None) -> np.ndarray:
-        """v_hat (3,) in m/s (body frame) at this epoch; `mask` optionally marks available beams (1) explicitly."""
+        """v_hat (3,) in m/s (body frame) at this epoch; `mask` optionally marks available beams (1) explicitly.
+
+        A v_hat that is not finite or beyond data.checks.ranges.dvl_velocity is refused (InputError); the epoch
+        stays in the history, as it was measured."""
         self.push(t, beams, imu, mask)
         v_hat = self.trained.forward(self.batch()).numpy().astype(np.float64)
         check_velocity(v_hat, self.trained.ranges, where=lambda i: f"t={self.t}: ")
