@@ -340,3 +340,18 @@ def test_fuzz_export_wrapper(trained, traj, name):
             assert "v_hat" in str(err) and not (np.abs(v) <= BOUND).all(), (err, v)
             continue
         np.testing.assert_allclose(v, expected, rtol=1e-5, atol=1e-5)
+
+
+def test_the_mlflow_model_on_unix_time_gives_the_recorded_velocities(store, trained, traj, monkeypatch):
+    """Class 4 through the logged model: a table stamped with UNIX time, two trajectories on different clocks."""
+    uri, runs, _ = store
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    model = trained["III"]
+    pyfunc = mlflow.pyfunc.load_model(f"runs:/{runs['III']}/model")
+    table = model.model_input(traj).iloc[:EPOCHS]
+    reference = pyfunc.predict(table)[PRED].to_numpy()
+    later = table.assign(t=table.t + SHIFTS[0])
+    np.testing.assert_allclose(pyfunc.predict(later)[PRED].to_numpy(), reference, **SHIFT_TOL)
+    other = table.assign(trajectory=99, t=table.t - 1e4)
+    both = pyfunc.predict(pd.concat([later, other], ignore_index=True))[PRED].to_numpy()
+    np.testing.assert_allclose(both, np.concatenate([reference, reference]), **SHIFT_TOL)

@@ -18,7 +18,7 @@ from dvl_deeponet.build import build_estimator
 from dvl_deeponet.data.akit import load_trajectory
 from dvl_deeponet.data.datamodule import Normalizer, elapsed, make_samples
 from dvl_deeponet.errors import UserError
-from dvl_deeponet.export import ExportedEstimator, as_tensors
+from dvl_deeponet.export import ExportedEstimator, as_tensors, signature
 from dvl_deeponet.inference import InputError, TrainedEstimator, resolved
 from dvl_deeponet.predictions import PRED
 
@@ -120,6 +120,8 @@ def test_the_runs_own_ranges_guard_its_inputs(compose_cfg, traj):
         tight.stream().step(t, beams, imu)
     default = TrainedEstimator.from_config(run_config(compose_cfg, "model=ls"))
     assert np.isfinite(default.stream().step(t, beams, imu)).all()
+    # the exported model checks nothing: its signature.json hands the vehicle the run's ranges
+    assert signature(tight)["plausible_ranges"]["acc"] == {"max_abs": 12.0, "unit": "m/s^2 (data.checks.ranges.acc)"}
 
 
 def test_a_refused_epoch_leaves_the_stream_as_it_was(compose_cfg, traj):
