@@ -19,3 +19,9 @@ class VariantError(ConfigError):
 
 class DivergedError(UserError):
     """A metric of a run is not finite or not a plausible velocity error: the run fails, it is never a result."""
+
+
+class InputError(ConfigError, ValueError):
+    """An inference input the estimator cannot serve (the message names the field and what was expected).
+
+    A UserError, so the entry points print it as one line, and a ValueError, what a stream step raised before."""

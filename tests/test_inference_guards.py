@@ -17,9 +17,9 @@ from omegaconf import open_dict
 from dvl_deeponet.build import build_estimator
 from dvl_deeponet.data.akit import load_trajectory
 from dvl_deeponet.data.datamodule import Normalizer, elapsed, make_samples
-from dvl_deeponet.errors import UserError
+from dvl_deeponet.errors import InputError, UserError
 from dvl_deeponet.export import ExportedEstimator, as_tensors, signature
-from dvl_deeponet.inference import InputError, TrainedEstimator, resolved
+from dvl_deeponet.inference import TrainedEstimator, resolved
 from dvl_deeponet.predictions import PRED
 
 UNIX = 1.7e9  # a UNIX time of 2023, as a vehicle's clock may stamp its epochs
