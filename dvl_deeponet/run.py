@@ -10,11 +10,11 @@ from hydra.types import RunMode
 from omegaconf import DictConfig
 
 from .conf import CONFIG_DIR  # pkg://dvl_deeponet.conf: the top-level conf/, packaged
-from .errors import UserError
+from .entry import run_entry, user_message
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="config")
-def main(cfg: DictConfig) -> float | None:
+def task(cfg: DictConfig) -> float | None:
     """The Hydra task; its value (what a sweeper minimizes) is the kept checkpoint's validation VRMSE, never a test.
 
     SIGTERM and SIGINT end it with lifecycle.Stopped: exit status 143 or 130, the MLflow run KILLED."""
@@ -28,11 +28,18 @@ def main(cfg: DictConfig) -> float | None:
             runs = train_and_test(cfg)
         # members: the mean over the seeds trained (each selected on validation, as a seed alone would be)
         return sum(r["val/vrmse_best"] for r in runs) / len(runs) if runs else None
-    except UserError as err:
-        if HydraConfig.get().mode == RunMode.MULTIRUN:
+    except Exception as err:
+        message = user_message(err)  # a user error, or a write the system refused (a full disk)
+        if message is None or HydraConfig.get().mode == RunMode.MULTIRUN:
             raise  # the launcher reports it as the job's failure (an exit would kill a Ray worker unexplained)
-        print(f"error: {err}", file=sys.stderr)
+        print(f"error: {message}", file=sys.stderr)
         sys.exit(2)
+
+
+def main() -> None:
+    """`python -m dvl_deeponet.run [OVERRIDES]`: the task, with Hydra's own errors (a bad override, an unknown
+    option) and the output folder's refusals as one `error:` line and exit status 2 too."""
+    run_entry(task)
 
 
 if __name__ == "__main__":

@@ -113,15 +113,13 @@ def test_bad_option_stops_before_training(run_cli, capsys, override, message):
     ("split=S9", "split", ["S1", "S2", "S3"]),
     ("model=transformer", "model", ["deeponet", "ls", "cnn"]),
 ])
-def test_unknown_choice_is_named_by_hydra(run_cli, capsys, override, group, choices):
+def test_unknown_choice_is_one_line_naming_the_choices(run_cli, capsys, override, group, choices):
     code, uri = run_cli(override)
-    captured = capsys.readouterr()
-    out = captured.out + captured.err
-    assert code == 1  # Hydra's own exit code for a config it cannot compose
-    assert f"Could not find '{group}/{override.split('=')[1]}'" in out
-    listed = out.split(f"Available options in '{group}':")[1].split("Config search path")[0].split()
-    assert set(choices) <= set(listed)
-    assert "Traceback" not in out
+    err = capsys.readouterr().err
+    assert code == 2, err
+    [line] = err.strip().splitlines()  # Hydra's composition error, as one line (entry.run_entry)
+    assert line.startswith(f"error: {override}: no such option of {group} (one of "), line
+    assert set(choices) <= set(line.split("(one of ")[1].split(")")[0].split(", "))
     assert runs_in(uri) == []
 
 

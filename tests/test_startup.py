@@ -15,7 +15,8 @@ with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.St
     code = main(sys.argv[1:])
 print(code, *sorted(m for m in {heavy} if m in sys.modules))
 """
-# A Hydra command as `python -m` runs it; Hydra exits with 1 on a config error, returns after --help or --cfg.
+# A Hydra command as `python -m` runs it: it returns after --help or --cfg; a bad override is one `error:` line
+# and exit status 2 (dvl_deeponet.entry.run_entry) where the command is wrapped, Hydra's traceback and 1 where not.
 HYDRA_PROBE = """
 import contextlib, io, runpy, sys
 module, sys.argv = sys.argv[1], sys.argv[1:]
@@ -27,6 +28,7 @@ with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.St
         code = stop.code
 print(code, *sorted(m for m in {heavy} if m in sys.modules))
 """
+BAD_OVERRIDE = {"dvl_deeponet.run": 2, "dvl_deeponet.report": 1}  # report: not yet through run_entry
 
 
 def probe(code: str, *argv: str) -> list[str]:
@@ -41,6 +43,7 @@ def test_predict_answers_help_and_bad_arguments_without_the_heavy_imports(argv, 
 
 
 @pytest.mark.parametrize("module", ["dvl_deeponet.run", "dvl_deeponet.report"])
-@pytest.mark.parametrize(("argv", "code"), [(["--help"], 0), (["--cfg", "job"], 0), (["nonsense=1"], 1)])
-def test_hydra_commands_answer_help_config_and_bad_overrides_without_the_heavy_imports(module, argv, code):
+@pytest.mark.parametrize("argv", [["--help"], ["--cfg", "job"], ["nonsense=1"], ["split=S9"], ["data.root=/a", "b"]])
+def test_hydra_commands_answer_help_config_and_bad_overrides_without_the_heavy_imports(module, argv):
+    code = 0 if argv[0].startswith("--") else BAD_OVERRIDE[module]
     assert probe(HYDRA_PROBE, module, *argv) == [str(code)]

@@ -1,0 +1,211 @@
+"""The edge of the Hydra commands: a fault the user can fix is one `error:` line and exit status 2, never a traceback.
+
+Light on purpose (Hydra and OmegaConf only): a bad override is answered without loading torch or Lightning.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import re
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from hydra.core.hydra_config import HydraConfig
+from hydra.errors import HydraException, InstantiationException, MissingConfigException, OverrideParseException
+from hydra.experimental.callback import Callback
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+from .errors import ConfigError, UserError
+
+FULL_ERROR = "HYDRA_FULL_ERROR"  # set: Hydra raises instead of printing its own traceback and exiting 1
+# A write refused by the system: a full disk or quota, a read-only or unsuitable folder, a name too long.
+WRITE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EACCES, errno.EPERM, errno.ENOTDIR,
+                errno.EEXIST, errno.ENAMETOOLONG, errno.EISDIR}
+OUTPUT_OPTIONS = "hydra.run.dir (hydra.sweep.dir with -m)"
+SYNTAX = ("overrides are key=value (a new key: +key=value); quote a value with spaces or brackets, "
+          "e.g. data.root='/my data'")
+
+
+def run_entry(main: Callable[[], Any]) -> None:
+    """Call the hydra.main-decorated `main`: a user error, Hydra's composition error or a refused write ends in
+    one `error:` line and exit status 2; anything else keeps its traceback. HYDRA_FULL_ERROR=1 in the
+    environment keeps Hydra's own handling (every traceback in full)."""
+    if os.environ.get(FULL_ERROR) == "1":
+        main()
+        return
+    os.environ[FULL_ERROR] = "1"
+    try:
+        main()
+    except Exception as err:
+        message = user_message(err)
+        if message is None:
+            raise
+        print(f"error: {message}", file=sys.stderr)
+        sys.exit(2)
+    finally:
+        os.environ.pop(FULL_ERROR, None)
+
+
+def user_message(err: BaseException) -> str | None:
+    """The one line that tells the user what to fix, or None for an error that is no user's (a bug)."""
+    seen = err
+    while seen is not None:  # a UserError anywhere in the chain (e.g. inside Hydra's instantiate) is the cause
+        if isinstance(seen, UserError):
+            return str(seen)
+        seen = seen.__cause__ or seen.__context__
+    if isinstance(err, (HydraException, OmegaConfBaseException)):
+        return hydra_message(err)
+    if isinstance(err, OSError) and err.errno in WRITE_ERRNOS and err.filename:
+        return write_message(err)
+    if isinstance(err, ValueError) and from_hydra(err):  # e.g. an override `=5`
+        return f"the command line: {first_line(err)}; {SYNTAX}"
+    return None
+
+
+def hydra_message(err: BaseException) -> str:
+    """Hydra's composition error in one line: which override or option, and what to do."""
+    if isinstance(err, MissingConfigException) and err.options is not None:
+        group, _, name = str(err.missing_cfg_file or "").rpartition("/")
+        return (f"{group}={name}: no such option of {group} (one of {', '.join(err.options)}); see "
+                f"conf/{group.removeprefix('hydra/')}/ or --help")
+    if isinstance(err, OverrideParseException):
+        return f"{lines(err)}; {SYNTAX}"
+    if isinstance(err, InstantiationException):
+        return f"{lines(err)} (HYDRA_FULL_ERROR=1 shows where)"
+    cause = err.__cause__
+    unknown = re.match(r"Could not override '(.+?)'", str(err))
+    if unknown and "not in struct" in str(cause):
+        append = re.search(r"use (\+\S+)", str(err))
+        return (f"{unknown[1]}: no such option; check its spelling (--cfg job lists every option)"
+                + (f", or add it as a new key with {append[1]}" if append else ""))
+    return lines(err) + (f" ({first_line(cause)})" if cause is not None else "")
+
+
+def write_message(err: OSError) -> str:
+    """A refused write in one line: the file, why, and which option puts the outputs elsewhere."""
+    if err.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):
+        todo = f"free space there, or write the outputs elsewhere with {OUTPUT_OPTIONS}"
+    elif err.errno == errno.ENAMETOOLONG:
+        todo = f"shorten the run name (logger.mlflow.run_name) or give a shorter {OUTPUT_OPTIONS}"
+    else:
+        todo = f"give a folder that can be written with {OUTPUT_OPTIONS}"
+    return f"cannot write {err.filename} ({err.strerror}); {todo}"
+
+
+def from_hydra(err: BaseException) -> bool:
+    """Whether `err` was raised inside Hydra or OmegaConf (composing the config), not in this package's code."""
+    tb = err.__traceback__
+    while tb is not None and tb.tb_next is not None:
+        tb = tb.tb_next
+    name = tb.tb_frame.f_globals.get("__name__", "") if tb is not None else ""
+    return name.split(".")[0] in ("hydra", "omegaconf")
+
+
+def lines(err: BaseException) -> str:
+    """An exception's message on one line, without Hydra's pointers to its documentation and search path."""
+    kept = []
+    for line in str(err).splitlines():
+        if line.startswith(("See https://", "Config search path")):
+            break
+        if line.strip():
+            kept.append(line.strip())
+    return "; ".join(kept)
+
+
+def first_line(err: BaseException) -> str:
+    """The first line of an exception's message."""
+    text = str(err).strip()
+    return text.splitlines()[0] if text else type(err).__name__
+
+
+# ---------------------------------------------------------------- the output folders, checked before Hydra writes
+
+
+def run_folder(path: Path) -> bool:
+    """Whether `path` holds a run (Hydra's record .hydra/, a checkpoints/ folder) or a sweep (multirun.yaml):
+    what resume, predict and the report read, and what a new run there would replace. An empty folder is none."""
+    checkpoints = path / "checkpoints"
+    return ((path / ".hydra").exists() or (path / "multirun.yaml").exists()
+            or (checkpoints.is_dir() and any(checkpoints.iterdir())))
+
+
+def check_output_dir(folder: str, option: str, sweep: bool = False) -> None:
+    """Refuse an output folder that is an earlier run's (or, for a sweep, holds one) or that cannot be written;
+    create it otherwise (Hydra would, a moment later)."""
+    path = Path(folder)
+    check_name_lengths(path, option)
+    if path.is_dir():
+        held = [path] + (sorted(p for p in path.iterdir() if p.is_dir()) if sweep else [])
+        if taken := next((p for p in held if run_folder(p)), None):
+            raise ConfigError(f"{option}={folder}: {taken} holds an earlier run (its .hydra/config.yaml, "
+                              "checkpoints or multirun.yaml would be replaced); give a new folder, or leave "
+                              f"{option} out for a fresh timestamped one (a resume: ckpt_path=.../last.ckpt "
+                              "alone, its checkpoints go on in their own folder)")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / f".write-test-{os.getpid()}"
+        probe.touch()
+        probe.unlink()
+    except OSError as err:
+        why = "it is a file" if path.is_file() else err.strerror
+        raise ConfigError(f"{option}={folder}: cannot create or write that folder ({why}); give a folder that "
+                          "can be written") from None
+
+
+def check_name_lengths(path: Path, option: str) -> None:
+    """Every part of `path` fits in a file name of its file system (NAME_MAX, 255 bytes on most)."""
+    existing = next((p for p in path.absolute().parents if is_folder(p)), Path("/"))
+    try:
+        limit = os.pathconf(existing, "PC_NAME_MAX")
+    except (OSError, ValueError):
+        limit = 255
+    for part in path.parts:
+        if len(os.fsencode(part)) > limit:
+            raise ConfigError(f"{option}: the folder name {part[:40]}... is {len(os.fsencode(part))} bytes, more "
+                              f"than the {limit} a file name may have; shorten the run name "
+                              f"(logger.mlflow.run_name, or the overrides that make it) or give {option}")
+
+
+def is_folder(path: Path) -> bool:
+    """path.is_dir(), False where the path itself is unusable (e.g. a name too long)."""
+    try:
+        return path.is_dir()
+    except OSError:
+        return False
+
+
+def resolved(config: DictConfig, key: str) -> str:
+    """`key` of the composed config, resolved as run_job will resolve it (${now:} is cached, so it agrees)."""
+    HydraConfig.instance().set_config(config)  # ${hydra:...} resolves against it, as run_job sets it next
+    return str(OmegaConf.select(config, key, throw_on_missing=True))
+
+
+class OutputFolder(Callback):
+    """Hydra callback: the run's (sweep's) output folder is checked before Hydra writes .hydra/ into it."""
+
+    def on_run_start(self, config: DictConfig, **kwargs) -> None:
+        with refusing():
+            check_output_dir(resolved(config, "hydra.run.dir"), "hydra.run.dir")
+
+    def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
+        with refusing():
+            sweep = resolved(config, "hydra.sweep.dir")
+            run_name = str(OmegaConf.select(config, "logger.mlflow.run_name", default="run"))
+            check_name_lengths(Path(sweep, f"0-{run_name}"), "hydra.sweep.dir")  # a job's folder: <num>-<name>
+            check_output_dir(sweep, "hydra.sweep.dir", sweep=True)
+
+
+@contextmanager
+def refusing() -> Iterator[None]:
+    """A user error inside a Hydra callback ends the command (one line, exit 2): Hydra turns a callback's
+    exception into a warning and goes on, but a SystemExit passes."""
+    try:
+        yield
+    except UserError as err:
+        print(f"error: {err}", file=sys.stderr)
+        raise SystemExit(2) from None
