@@ -20,6 +20,7 @@ ALLOWED_TARGETS = ("dvl_deeponet.models.", "torch.optim.")
 # A velocity error above this is no estimate (an AUV moves at a few m/s): the run fails, it is not a result.
 MAX_VELOCITY_ERROR = 100.0  # m/s
 VELOCITY_METRICS = ("vrmse", "vmae", "rmse_x", "rmse_y", "rmse_z")
+MAX_EXPERIMENT_NAME = 256  # the width of MLflow's experiments.name column
 
 
 def whole(value, name: str, minimum: int = 0, maximum: int | None = None, what: str = "a whole number",
@@ -66,6 +67,7 @@ def check_config(cfg: DictConfig) -> None:
     if cfg.ckpt_path is not None:
         check_checkpoint(Path(cfg.ckpt_path))
     check_parts(cfg)
+    check_experiment_name(cfg.logger.mlflow.experiment_name)
     check_tracking_uri(cfg.logger.mlflow.tracking_uri)
 
 
@@ -132,6 +134,45 @@ def check_checkpoint(path: Path) -> None:
     if missing:
         raise ConfigError(f"ckpt_path={path}: not a resumable training checkpoint (no {', '.join(missing)}); "
                           "resume from a run's outputs/.../checkpoints/last.ckpt")
+
+
+def check_resumes(path: Path, module: torch.nn.Module) -> None:
+    """ckpt_path holds the weights and optimizer state of the run being resumed: same parameters, shapes and
+    optimizer (a checkpoint of another model or setting would stop Lightning mid-restore, with a traceback)."""
+    state = load_checkpoint(path, option="ckpt_path")
+    saved, expected = state["state_dict"], module.state_dict()
+    differ = ([f"{k} missing" for k in expected if k not in saved][:2]
+              + [f"{k} unexpected" for k in saved if k not in expected][:2]
+              + [f"{k} {tuple(saved[k].shape)} instead of {tuple(v.shape)}" for k, v in expected.items()
+                 if k in saved and tuple(saved[k].shape) != tuple(v.shape)][:2])
+    optimizer = module.configure_optimizers()
+    saved_groups = [g for s in state.get("optimizer_states", []) for g in s.get("param_groups", [])]
+    if not differ and saved_groups:
+        keys = lambda group: sorted(k for k in group if k != "params")  # noqa: E731 (the settings an optimizer has)
+        if [keys(g) for g in saved_groups] != [keys(g) for g in optimizer.param_groups]:
+            differ.append(f"its optimizer has the settings {keys(saved_groups[0])}, not {type(optimizer).__name__}'s")
+        elif [len(g["params"]) for g in saved_groups] != [len(g["params"]) for g in optimizer.param_groups]:
+            differ.append("its optimizer holds another number of parameters")
+    if differ:
+        raise ConfigError(f"ckpt_path={path}: a checkpoint of another model or setting ({'; '.join(differ)}); resume "
+                          "with the overrides of the run that wrote it (its .hydra/overrides.yaml)")
+
+
+def check_monitors(cfg: DictConfig, logged: set[str]) -> None:
+    """Every callback's `monitor` is a metric the validation logs: Lightning would stop at the first epoch's end."""
+    for name, node in cfg.get("callbacks", {}).items():
+        monitor = node.get("monitor") if isinstance(node, DictConfig) else None
+        if monitor is not None and monitor not in logged:
+            raise ConfigError(f"callbacks.{name}.monitor={monitor}: no such validation metric (one of "
+                              f"{', '.join(sorted(logged))})")
+
+
+def check_experiment_name(name) -> None:
+    """logger.mlflow.experiment_name: a name MLflow can store (not empty, 256 characters at most)."""
+    if not isinstance(name, str) or not name.strip() or len(name) > MAX_EXPERIMENT_NAME:
+        shown = f"{name[:40]!r}... ({len(name)} characters)" if isinstance(name, str) and len(name) > 40 else repr(name)
+        raise ConfigError(f"logger.mlflow.experiment_name={shown}: expected a name of 1 to {MAX_EXPERIMENT_NAME} "
+                          "characters, e.g. dvl-deeponet")
 
 
 def load_checkpoint(path: Path, option: str = "ckpt", shown: str | None = None) -> dict:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import sys
 import time
+from pathlib import Path
 
 import lightning as L
 import mlflow
@@ -14,7 +15,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig
 
 from .build import build, build_callbacks, build_estimator, build_loggers, build_module, checkpoint_dir, tune_safeguard
-from .checks import check_config
+from .checks import check_config, check_monitors, check_resumes
 from .console import silence_dependency_warnings
 from .drift import COLUMNS as DRIFT_COLUMNS
 from .drift import drift_metrics, drift_table
@@ -47,6 +48,7 @@ def train_and_test(cfg: DictConfig) -> list[dict[str, float]]:
             raise
         log.info("%s: skipped, %s", cfg.logger.mlflow.run_name, err)  # a study sweeping scenarios x estimators
         return []
+    check_built(cfg, datamodule, module)
     if not module.estimator.learnable or cfg.trainer.max_epochs == 0:
         if not module.estimator.learnable and cfg.study != "single" and cfg.seed != 0:
             # A model-based estimator has no training seed and the noise seed is the study's: one run is enough.
@@ -65,6 +67,29 @@ def train_and_test(cfg: DictConfig) -> list[dict[str, float]]:
         log.info("members=%d: %s, so its seeds %s train one after another", cfg.members, why_not, seeds)
         return [run_one(cfg, datamodule, module)] + [train_alone(member_config(cfg, s)) for s in seeds[1:]]
     return train_members(cfg, datamodule, module, seeds)
+
+
+def check_built(cfg: DictConfig, datamodule, module) -> None:
+    """What only the built module tells, checked before the MLflow run opens: each callback monitors a metric
+    the validation logs, and ckpt_path is a checkpoint of this model and optimizer."""
+    if not module.estimator.learnable or cfg.trainer.max_epochs == 0:
+        return  # nothing is fitted: no checkpoint is monitored or resumed
+    check_monitors(cfg, validation_metrics(module, datamodule))
+    if cfg.ckpt_path is not None:
+        check_resumes(Path(cfg.ckpt_path), module)
+
+
+def validation_metrics(module, datamodule) -> set[str]:
+    """The metrics a validation epoch logs (VelocityModule.validation_step and on_validation_epoch_end), from
+    one validation batch; in eval mode and a forked RNG, so that the training draws what it draws unchecked."""
+    batch = next(iter(datamodule.val_dataloader()))
+    with torch.random.fork_rng(devices=[]), torch.no_grad():
+        module.eval()
+        try:
+            terms = module.losses(batch)
+        finally:
+            module.train()
+    return {f"val/{k}" for k in terms} | {"val/vrmse", "val/vrmse_best", "val/best_epoch"}
 
 
 def set_cpu(cfg: DictConfig) -> None:
