@@ -7,6 +7,11 @@ import json
 import math
 import os
 import tempfile
+
+try:
+    import fcntl
+except ImportError:  # Windows: no lock, the digest check below still refuses a file another search wrote
+    fcntl = None
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -15,6 +20,7 @@ import numpy as np
 from hydra.core.utils import JobReturn, JobStatus
 from hydra.experimental.callback import Callback
 from optuna.distributions import distribution_to_json, json_to_distribution
+from optuna.exceptions import OptunaError
 from optuna.samplers import TPESampler
 from optuna.storages import InMemoryStorage
 from optuna.study import StudyDirection
@@ -23,6 +29,8 @@ from optuna.trial import FrozenTrial, TrialState
 from .errors import ConfigError
 
 FORMAT = 1  # version of the JSON layout below
+OPTION = "hparams_search.storage"
+_HELD: dict[Path, int] = {}  # this process's study-file locks (fd), held until it exits
 
 
 # optuna 2.10's RDBStorage (sqlite:///...) fails with SQLAlchemy 2 (AssertionError in get_current_version),
@@ -36,13 +44,18 @@ class JsonStorage(InMemoryStorage):
         self.path = Path(path).resolve()  # the launching directory's, whatever a job later changes to
         self._digest: str | None = None  # of the file as this process last read or wrote it
         self._loading = False
-        if self.path.is_file():
+        hold_lock(self.path)
+        if self.path.exists():
+            if not self.path.is_file():
+                raise ConfigError(f"{OPTION}={self.path}: not a file; give the path of a study file (*.json)")
             self._load()
 
     def __repr__(self) -> str:  # the sweeper logs "Storage: ..."
         return f"{type(self).__name__}({self.path})"
 
     def set_trial_state(self, trial_id: int, state: TrialState) -> bool:
+        if state.is_finished():
+            self._check_unchanged()  # before the state changes: the sweeper's FAIL after this error is refused too
         changed = super().set_trial_state(trial_id, state)
         if changed and state.is_finished():
             self._save()
@@ -55,10 +68,12 @@ class JsonStorage(InMemoryStorage):
         return trial_id
 
     def _load(self) -> None:
-        text = self.path.read_text()
         self._loading = True  # create_new_trial must not save a half-loaded study over the whole file
         try:
+            text = self.path.read_text()
             data = json.loads(text)
+            if not isinstance(data, dict) or type(data.get("format")) is not int or data["format"] != FORMAT:
+                raise ValueError(f"format {data.get('format') if isinstance(data, dict) else None}, not {FORMAT}")
             for study in data["studies"]:
                 study_id = self.create_new_study(study["name"])
                 self.set_study_directions(study_id, [StudyDirection[d] for d in study["directions"]])
@@ -68,22 +83,22 @@ class JsonStorage(InMemoryStorage):
                     self.set_study_system_attr(study_id, key, value)
                 for record in study["trials"]:
                     trial = trial_from_json(record)
+                    check_trial(trial, len(study["directions"]))
                     self.create_new_trial(study_id, template_trial=trial)
                     # As set_trial_param records it: a resumed search whose parameter changed its distribution
                     # then stops (check_distribution_compatibility) instead of mixing two search spaces.
                     self._studies[study_id].param_distribution.update(trial.distributions)
-        except (ValueError, KeyError, TypeError) as err:
-            raise ConfigError(f"{self.path}: not an Optuna study file of this program ({err!r}); "
-                              "move it away or point hparams_search.storage elsewhere") from None
+        except (ValueError, KeyError, TypeError, AttributeError, IndexError, OptunaError) as err:
+            raise ConfigError(f"{OPTION}={self.path}: not an Optuna study file of this program "
+                              f"({type(err).__name__}: {str(err)[:200]}); move it away or point {OPTION} elsewhere"
+                              ) from None
         finally:
             self._loading = False
         self._digest = hashlib.sha1(text.encode()).hexdigest()
 
     def _save(self) -> None:
         """Write every study's finished trials to the file, atomically (a crash never leaves half a file)."""
-        if self.path.is_file() and hashlib.sha1(self.path.read_bytes()).hexdigest() != self._digest:
-            raise RuntimeError(f"{self.path} was written by another search since this one read it: "
-                               "run one search per study file at a time")
+        self._check_unchanged()
         data = {"format": FORMAT, "studies": [
             {
                 "name": study.name,
@@ -106,6 +121,53 @@ class JsonStorage(InMemoryStorage):
             Path(tmp).unlink(missing_ok=True)
             raise
         self._digest = hashlib.sha1(text.encode()).hexdigest()
+
+
+    def _check_unchanged(self) -> None:
+        """Stop if another search wrote the file since this one read or wrote it (where locks do not hold)."""
+        if self.path.is_file() and hashlib.sha1(self.path.read_bytes()).hexdigest() != self._digest:
+            raise ConfigError(f"{OPTION}={self.path} was written by another search since this one read it: run "
+                              "one search per study file at a time")
+
+
+def hold_lock(path: Path) -> None:
+    """Hold `path`.lock for as long as this process lives: a second search on the study file stops at once."""
+    if fcntl is None or path in _HELD:
+        return
+    lock = path.with_name(path.name + ".lock")
+    try:
+        lock.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as err:
+        raise ConfigError(f"{OPTION}={path}: cannot write in {lock.parent} ({err.strerror})") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+        os.close(fd)
+        raise ConfigError(f"{OPTION}={path}: another search (pid {holder}) is using this study file; wait for it "
+                          f"to end, or give this search a file of its own ({OPTION}=...)") from None
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, str(os.getpid()).encode(), 0)
+    _HELD[path] = fd
+
+
+def check_trial(trial: FrozenTrial, directions: int) -> None:
+    """A loaded trial is one a search can go on from: finished, its values and parameters consistent."""
+    if not trial.state.is_finished():
+        raise ValueError(f"trial {trial.number} is {trial.state.name}, not finished")
+    if trial.state == TrialState.COMPLETE:
+        values = trial.values
+        if (not isinstance(values, list) or len(values) != directions
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                           for v in values)):
+            raise ValueError(f"trial {trial.number}: values {values!r}, not {directions} finite number(s)")
+    if not isinstance(trial.params, dict) or set(trial.params) != set(trial.distributions):
+        raise ValueError(f"trial {trial.number}: its params and distributions name different parameters")
+    for name, value in trial.params.items():
+        distribution = trial.distributions[name]
+        if not distribution._contains(distribution.to_internal_repr(value)):
+            raise ValueError(f"trial {trial.number}: {name}={value!r} outside its distribution {distribution}")
 
 
 def trial_to_json(trial: FrozenTrial) -> dict[str, Any]:
