@@ -60,7 +60,7 @@ def user_message(err: BaseException) -> str | None:
         seen = seen.__cause__ or seen.__context__
     if isinstance(err, (HydraException, OmegaConfBaseException)):
         return hydra_message(err)
-    if isinstance(err, OSError) and err.errno in WRITE_ERRNOS and err.filename:
+    if isinstance(err, OSError) and err.errno in WRITE_ERRNOS:
         return write_message(err)
     if isinstance(err, ValueError) and from_hydra(err):  # e.g. an override `=5`
         return f"the command line: {first_line(err)}; {SYNTAX}"
@@ -94,7 +94,8 @@ def write_message(err: OSError) -> str:
         todo = f"shorten the run name (logger.mlflow.run_name) or give a shorter {OUTPUT_OPTIONS}"
     else:
         todo = f"give a folder that can be written with {OUTPUT_OPTIONS}"
-    return f"cannot write {err.filename} ({err.strerror}); {todo}"
+    where = err.filename2 or err.filename  # a copy's destination, else the file
+    return f"cannot write {where or f'in {_Output.folder}'} ({err.strerror}); {todo}"
 
 
 def from_hydra(err: BaseException) -> bool:
@@ -138,6 +139,7 @@ def check_output_dir(folder: str, option: str, sweep: bool = False) -> None:
     """Refuse an output folder that is an earlier run's (or, for a sweep, holds one) or that cannot be written;
     create it otherwise (Hydra would, a moment later)."""
     path = Path(folder)
+    _Output.folder = folder
     check_name_lengths(path, option)
     if path.is_dir():
         held = [path] + (sorted(p for p in path.iterdir() if p.is_dir()) if sweep else [])
@@ -183,6 +185,12 @@ def resolved(config: DictConfig, key: str) -> str:
     """`key` of the composed config, resolved as run_job will resolve it (${now:} is cached, so it agrees)."""
     HydraConfig.instance().set_config(config)  # ${hydra:...} resolves against it, as run_job sets it next
     return str(OmegaConf.select(config, key, throw_on_missing=True))
+
+
+class _Output:
+    """The output folder this process checked last (a write that fails without a file name is said to be in it)."""
+
+    folder = "the output folder"
 
 
 class OutputFolder(Callback):

@@ -8,3 +8,5 @@ num_sanity_val_steps: 0
 enable_model_summary: false
 log_every_n_steps: 10
 enable_progress_bar: null   # null: a (rich) bar only when the output is a terminal
+plugins:   # every checkpoint written whole or not at all (a full disk never truncates last.ckpt)
+  - _target_: dvl_deeponet.checkpoint_io.AtomicCheckpointIO
