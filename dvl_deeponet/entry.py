@@ -72,7 +72,7 @@ def hydra_message(err: BaseException) -> str:
     if isinstance(err, MissingConfigException) and err.options is not None:
         group, _, name = str(err.missing_cfg_file or "").rpartition("/")
         return (f"{group}={name}: no such option of {group} (one of {', '.join(err.options)}); see "
-                f"conf/{group.removeprefix('hydra/')}/ or --help")
+                f"conf/{group}/ or --help")
     if isinstance(err, OverrideParseException):
         return f"{lines(err)}; {SYNTAX}"
     if isinstance(err, InstantiationException):
@@ -194,7 +194,8 @@ class _Output:
 
 
 class OutputFolder(Callback):
-    """Hydra callback: the run's (sweep's) output folder is checked before Hydra writes .hydra/ into it."""
+    """Hydra callback, the first: the run's (sweep's) output folder, and a search's study file, are checked before
+    Hydra writes .hydra/ into it (and before tracking.SweepRun opens the sweep's MLflow run)."""
 
     def on_run_start(self, config: DictConfig, **kwargs) -> None:
         with refusing():
@@ -206,6 +207,17 @@ class OutputFolder(Callback):
             run_name = str(OmegaConf.select(config, "logger.mlflow.run_name", default="run"))
             check_name_lengths(Path(sweep, f"0-{run_name}"), "hydra.sweep.dir")  # a job's folder: <num>-<name>
             check_output_dir(sweep, "hydra.sweep.dir", sweep=True)
+            check_study_file(config)
+
+
+def check_study_file(config: DictConfig) -> None:
+    """A search's study file (hparams_search.storage) is one it can go on from and no other search holds: checked
+    (and held) before the sweep's MLflow parent run opens, not when the sweeper starts after it."""
+    storage = OmegaConf.select(config, "hydra.sweeper.storage")
+    if isinstance(storage, DictConfig) and storage.get("_target_") == "dvl_deeponet.search.JsonStorage":
+        from .search import JsonStorage  # Optuna: imported by a search only
+
+        JsonStorage(resolved(config, "hydra.sweeper.storage.path"))  # the sweeper's own instance reuses its lock
 
 
 @contextmanager
@@ -214,6 +226,9 @@ def refusing() -> Iterator[None]:
     exception into a warning and goes on, but a SystemExit passes."""
     try:
         yield
-    except UserError as err:
-        print(f"error: {err}", file=sys.stderr)
+    except Exception as err:
+        message = user_message(err)  # e.g. an interpolation of hydra.run.dir that does not resolve
+        if message is None:
+            raise
+        print(f"error: {message}", file=sys.stderr)
         raise SystemExit(2) from None

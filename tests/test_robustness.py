@@ -143,14 +143,14 @@ def test_unreachable_tracking_server_fails_fast(run_cli, capsys):
     assert "Traceback" not in err
 
 
-def test_failure_after_the_run_opened_marks_it_failed(run_cli, monkeypatch):
+def test_failure_after_the_run_opened_marks_it_failed(run_cli, monkeypatch, tmp_path):
     def fail(*args):
-        raise RuntimeError("disk full")  # an error no check can foresee, after training
+        raise RuntimeError("no check foresees this")  # a bug, after training
 
     monkeypatch.setattr("dvl_deeponet.train.log_test_artifacts", fail)
-    code, uri = run_cli(epochs=1)
-    assert code == 1  # Hydra prints the traceback of an unforeseen error and exits 1
-    assert only_run(uri).info.status == "FAILED"
+    with pytest.raises(RuntimeError, match="no check foresees this"):  # a bug keeps its traceback (exit 1)
+        run_cli(epochs=1)
+    assert only_run(f"sqlite:///{tmp_path}/mlflow.db").info.status == "FAILED"
 
 
 # 5. Leakage

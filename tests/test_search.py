@@ -204,7 +204,7 @@ def test_storage_refuses_a_file_another_search_wrote(tmp_path):
     study = optuna.create_study(study_name="a", storage=first)
     study.tell(study.ask(), values=[1.0])  # a finished trial: first writes the file
     other = optuna.create_study(study_name="b", storage=second)
-    with pytest.raises(RuntimeError, match="written by another search"):
+    with pytest.raises(ConfigError, match="written by another search"):  # one process: no lock between them
         other.tell(other.ask(), values=[2.0])
 
 
