@@ -6,8 +6,10 @@ Light on purpose (Hydra and OmegaConf only): a bad override is answered without 
 from __future__ import annotations
 
 import errno
+import logging
 import os
 import re
+import shutil
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -39,16 +41,41 @@ def run_entry(main: Callable[[], Any]) -> None:
         main()
         return
     os.environ[FULL_ERROR] = "1"
+    _Output.fresh = None  # until OutputFolder checks this command's folder
     try:
         main()
     except Exception as err:
         message = user_message(err)
         if message is None:
             raise
+        if isinstance(err, OSError) and not isinstance(err, HydraException):  # a write, not a missing config
+            discard_unstarted()
         print(f"error: {message}", file=sys.stderr)
         sys.exit(2)
     finally:
         os.environ.pop(FULL_ERROR, None)
+
+
+def discard_unstarted() -> None:
+    """Remove the run folder of a run whose task never began (Hydra's own writes failed, e.g. a full disk) if it
+    was new or empty: its half-written .hydra/ would pass for an earlier run's. A task's failure of a single run
+    never reaches here: the task ends the process itself (run.task)."""
+    if _Output.fresh is not None and _Output.fresh.is_dir():
+        close_file_logs(_Output.fresh)
+        shutil.rmtree(_Output.fresh, ignore_errors=True)
+    _Output.fresh = None
+
+
+def close_file_logs(folder: Path) -> None:
+    """Close and detach the logging handlers that write into `folder` (Hydra's run.log there): a later message of
+    this process would otherwise try to reopen a file in a folder that is gone."""
+    folder = Path(folder).resolve()
+    loggers = [logging.getLogger(), *(logging.getLogger(n) for n in list(logging.Logger.manager.loggerDict))]
+    for logger in loggers:
+        for handler in list(logger.handlers):
+            if isinstance(handler, logging.FileHandler) and Path(handler.baseFilename).resolve().is_relative_to(folder):
+                logger.removeHandler(handler)
+                handler.close()
 
 
 def user_message(err: BaseException) -> str | None:
@@ -141,6 +168,7 @@ def check_output_dir(folder: str, option: str, sweep: bool = False) -> None:
     path = Path(folder)
     _Output.folder = folder
     check_name_lengths(path, option)
+    _Output.fresh = None if sweep or (path.is_dir() and any(path.iterdir())) else path
     if path.is_dir():
         held = [path] + (sorted(p for p in path.iterdir() if p.is_dir()) if sweep else [])
         if taken := next((p for p in held if run_folder(p)), None):
@@ -188,9 +216,11 @@ def resolved(config: DictConfig, key: str) -> str:
 
 
 class _Output:
-    """The output folder this process checked last (a write that fails without a file name is said to be in it)."""
+    """The output folder this process checked last (a write that fails without a file name is said to be in it),
+    and that folder again if it was new or empty: what Hydra writes there before the task may be discarded."""
 
     folder = "the output folder"
+    fresh: Path | None = None
 
 
 class OutputFolder(Callback):

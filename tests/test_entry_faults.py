@@ -19,6 +19,7 @@ from helpers import runs_in
 
 from dvl_deeponet.build import build_estimator, build_module
 from dvl_deeponet.checks import check_resumes
+from dvl_deeponet.entry import close_file_logs
 from dvl_deeponet.errors import ConfigError
 from dvl_deeponet.search import JsonStorage, ResumableTPESampler
 
@@ -56,7 +57,8 @@ def mounts():
     mounted = []
     yield lambda path, *options: mounted.append(tmpfs(path, *options)) or path
     for path in mounted:
-        subprocess.run(["umount", "--lazy", str(path)], check=False)  # lazy: run.log may still be open
+        close_file_logs(path)  # the run's run.log, which Hydra's logging keeps open in this process
+        subprocess.run(["umount", "--lazy", str(path)], check=False)
 
 
 # ---------------------------------------------------------------- class 5: an earlier run's folder
@@ -148,6 +150,9 @@ def test_a_full_disk_under_the_outputs_is_one_line_and_truncates_no_checkpoint(r
     for checkpoint in disk.rglob("*.ckpt"):  # whatever checkpoint is there is whole (AtomicCheckpointIO)
         assert "state_dict" in torch.load(checkpoint, weights_only=True)
     assert not list(disk.rglob("*.tmp"))
+    # A run that never began leaves no folder (its half-written .hydra/ would pass for an earlier run's); one that
+    # trained keeps its whole record and checkpoints, FAILED in the store.
+    assert (disk / "run").exists() == (fails_at == "last.ckpt")
 
 
 # ---------------------------------------------------------------- class 7: another model's checkpoint, monitors
