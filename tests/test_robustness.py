@@ -113,15 +113,13 @@ def test_bad_option_stops_before_training(run_cli, capsys, override, message):
     ("split=S9", "split", ["S1", "S2", "S3"]),
     ("model=transformer", "model", ["deeponet", "ls", "cnn"]),
 ])
-def test_unknown_choice_is_named_by_hydra(run_cli, capsys, override, group, choices):
+def test_unknown_choice_is_one_line_naming_the_choices(run_cli, capsys, override, group, choices):
     code, uri = run_cli(override)
-    captured = capsys.readouterr()
-    out = captured.out + captured.err
-    assert code == 1  # Hydra's own exit code for a config it cannot compose
-    assert f"Could not find '{group}/{override.split('=')[1]}'" in out
-    listed = out.split(f"Available options in '{group}':")[1].split("Config search path")[0].split()
-    assert set(choices) <= set(listed)
-    assert "Traceback" not in out
+    err = capsys.readouterr().err
+    assert code == 2, err
+    [line] = err.strip().splitlines()  # Hydra's composition error, as one line (entry.run_entry)
+    assert line.startswith(f"error: {override}: no such option of {group} (one of "), line
+    assert set(choices) <= set(line.split("(one of ")[1].split(")")[0].split(", "))
     assert runs_in(uri) == []
 
 
@@ -145,14 +143,14 @@ def test_unreachable_tracking_server_fails_fast(run_cli, capsys):
     assert "Traceback" not in err
 
 
-def test_failure_after_the_run_opened_marks_it_failed(run_cli, monkeypatch):
+def test_failure_after_the_run_opened_marks_it_failed(run_cli, monkeypatch, tmp_path):
     def fail(*args):
-        raise RuntimeError("disk full")  # an error no check can foresee, after training
+        raise RuntimeError("no check foresees this")  # a bug, after training
 
     monkeypatch.setattr("dvl_deeponet.train.log_test_artifacts", fail)
-    code, uri = run_cli(epochs=1)
-    assert code == 1  # Hydra prints the traceback of an unforeseen error and exits 1
-    assert only_run(uri).info.status == "FAILED"
+    with pytest.raises(RuntimeError, match="no check foresees this"):  # a bug keeps its traceback (exit 1)
+        run_cli(epochs=1)
+    assert only_run(f"sqlite:///{tmp_path}/mlflow.db").info.status == "FAILED"
 
 
 # 5. Leakage
