@@ -8,12 +8,15 @@ same host marks such runs KILLED. Runs of other hosts are left alone: their proc
 
 from __future__ import annotations
 
+import errno
 import logging
 import os
 import socket
+import sqlite3
 import urllib.error
 import urllib.request
-from contextlib import nullcontext
+from collections.abc import Iterator
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 import mlflow
@@ -23,10 +26,20 @@ from mlflow.utils.git_utils import get_git_commit
 from omegaconf import DictConfig
 from sqlalchemy.engine import make_url
 
-from .errors import ConfigError
+from .errors import ConfigError, UserError
 
 log = logging.getLogger(__name__)
 PROBE_TIMEOUT_S = 3.0
+# MLflow's own bounds on a call to a tracking server (its defaults: 120 s a try, 7 retries with backoff 2, some
+# 4 minutes before a dead server fails a call). A user on a slow network raises them by setting these variables.
+HTTP_BOUNDS = {"MLFLOW_HTTP_REQUEST_TIMEOUT": "10", "MLFLOW_HTTP_REQUEST_MAX_RETRIES": "1",
+               "MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR": "1"}
+# While a broken-off run is being ended: one short try, then the next run marks it (end_dead_runs).
+ENDING_BOUNDS = {"MLFLOW_HTTP_REQUEST_TIMEOUT": "3", "MLFLOW_HTTP_REQUEST_MAX_RETRIES": "0"}
+for _name, _value in HTTP_BOUNDS.items():
+    os.environ.setdefault(_name, _value)
+# MLflow logs a traceback for every failed SQLite statement before it raises; the entry point says it in a line.
+logging.getLogger("mlflow.store.db.utils").setLevel(logging.CRITICAL)
 KILLED_REASON = "killed_reason"  # tag: why a run ended KILLED
 # MLflow 3's UI opens an experiment of this kind on its training runs (else on its GenAI tracing pages).
 KIND = {"mlflow.experimentKind": "custom_model_development"}
@@ -43,11 +56,92 @@ def check_tracking_server(uri: str, timeout_s: float = PROBE_TIMEOUT_S) -> None:
         return
     try:
         urllib.request.urlopen(f"{uri.rstrip('/')}/health", timeout=timeout_s).close()
-    except urllib.error.HTTPError:
-        pass  # a server answered (e.g. 401 before authentication): MLflow takes it from here
+    except urllib.error.HTTPError as err:
+        if err.code >= 500:  # MLflow would retry it for minutes
+            raise ConfigError(f"logger.mlflow.tracking_uri={uri}: the tracking server answers {err.code} "
+                              f"{err.reason} (see its log)") from None
+        # else a server answered (e.g. 401 before authentication): MLflow takes it from here
     except (urllib.error.URLError, OSError, ValueError) as err:
         reason = getattr(err, "reason", err)
         raise ConfigError(f"logger.mlflow.tracking_uri={uri}: no MLflow tracking server answers ({reason})") from None
+
+
+class StoreError(UserError):
+    """The MLflow store cannot be used: a tracking server that does not answer, a locked or broken SQLite file,
+    a full disk. The message names the store, what went wrong and what to do."""
+
+
+# What to do about a fault, by words of its message (SQLite's, or the HTTP client's through MLflow).
+ADVICE = (
+    (("database is locked",), "another process holds the store's lock: wait for it to end, or log to another store"),
+    (("file is not a database", "malformed", "no such table", "not a database"),
+     "it is not an intact MLflow SQLite store: give another tracking_uri, or restore the file from a copy"),
+    (("readonly", "read-only", "unable to open", "permission denied"),
+     "the store file or its folder cannot be written: make them writable, or log to another store"),
+    (("disk is full", "no space left", "file too large", "disk quota"),
+     "the disk under the store is full: free space, or log to another store"),
+    (("api request to",), "check that the tracking server runs and answers (on a slow network raise "
+                          "MLFLOW_HTTP_REQUEST_TIMEOUT and MLFLOW_HTTP_REQUEST_MAX_RETRIES)"),
+)
+FULL_DISK = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT, errno.EROFS)
+
+
+def causes(err: BaseException) -> Iterator[BaseException]:
+    """err and the exceptions it was raised from, outermost first."""
+    seen = set()
+    while err is not None and id(err) not in seen:
+        seen.add(id(err))
+        yield err
+        err = err.__cause__ or err.__context__
+
+
+def fault(err: BaseException) -> str | None:
+    """What to do about err when it is a fault of the store (see ADVICE), else None (a bug: its traceback)."""
+    from sqlalchemy.exc import SQLAlchemyError
+
+    chain = list(causes(err))
+    stored = any(isinstance(e, (SQLAlchemyError, sqlite3.Error)) or str(e).startswith("API request to")
+                 or (isinstance(e, OSError) and e.errno in FULL_DISK) for e in chain)
+    if not stored:
+        return None
+    text = " ".join(str(e) for e in chain).lower()
+    return next((advice for words, advice in ADVICE if any(w in text for w in words)), "check the store")
+
+
+def reason(err: BaseException) -> str:
+    """The first line of the innermost message of err: SQLite's or the HTTP client's own words."""
+    *_, inner = causes(err)
+    text = str(inner).strip() or type(inner).__name__
+    return text.splitlines()[0][:300]
+
+
+@contextmanager
+def faults(uri: str, doing: str = "") -> Iterator[None]:
+    """Within: a fault of the store at `uri` ends in a StoreError (one line: the store, the fault, what to do)."""
+    try:
+        yield
+    except UserError:
+        raise
+    except Exception as err:
+        advice = fault(err)
+        if advice is None:
+            raise
+        raise StoreError(f"MLflow store {uri}{doing}: {reason(err)}; {advice}") from err
+
+
+@contextmanager
+def ending() -> Iterator[None]:
+    """Within: MLflow's calls to a tracking server get one short try (ENDING_BOUNDS), while a run breaks off."""
+    before = {name: os.environ.get(name) for name in ENDING_BOUNDS}
+    os.environ.update(ENDING_BOUNDS)
+    try:
+        yield
+    finally:
+        for name, value in before.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
 
 
 def git_commit() -> str:
@@ -57,7 +151,7 @@ def git_commit() -> str:
 
 def prepare_store(uri: str, experiment_name: str) -> str:
     """Create the store and the experiment (if new) before any run; the experiment's id."""
-    with store_lock(uri):
+    with faults(uri), store_lock(uri):
         client = MlflowClient(uri)
         experiment = client.get_experiment_by_name(experiment_name)  # the first use creates a new store
         return experiment.experiment_id if experiment else client.create_experiment(experiment_name, tags=KIND)

@@ -279,32 +279,47 @@ def open_run(cfg: DictConfig, members: list[int] | None = None) -> Iterator[RunL
     """Start the MLflow run of `cfg` (FINISHED on success, KILLED when a stop signal ends it, FAILED on any other
     error) and yield its logger; the tracking server was probed by the caller (train.check_run), before any data
     was read. Runs of this host left RUNNING by a dead process are marked KILLED first. `members`: the seeds it
-    was trained with as one vectorized model (tag `members`, in the description)."""
+    was trained with as one vectorized model (tag `members`, in the description). A fault of the store (a server
+    gone, a locked or full SQLite file) ends in store.StoreError, one line."""
     uri = tracking_uri(cfg)
-    mlflow.set_tracking_uri(uri)
-    experiment_id = prepare_store(uri, cfg.logger.mlflow.experiment_name)
-    client = MlflowClient(uri)
-    store.end_dead_runs(client)
-    tags, note = run_tags(cfg), description(cfg)
-    if members:
-        tags["members"] = ",".join(map(str, members))
-        note += f"; trained as one vectorized model with seeds {members[0]}-{members[-1]} (members={len(members)})"
-    with mlflow.start_run(experiment_id=experiment_id, tags=tags, description=note,
-                          run_name=run_name(cfg, client, experiment_id),
-                          parent_run_id=sweep_parent(client, experiment_id, sweep_id())) as run:
-        try:
-            logger = instantiate(cfg.logger.mlflow, tracking_uri=uri, run_id=run.info.run_id,  # conf/logger/mlflow
-                                 run_name=run.info.run_name)
-            logger.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
-            mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
+    with store.faults(uri):
+        mlflow.set_tracking_uri(uri)
+        experiment_id = prepare_store(uri, cfg.logger.mlflow.experiment_name)
+        client = MlflowClient(uri)
+        store.end_dead_runs(client)
+        tags, note = run_tags(cfg), description(cfg)
+        if members:
+            tags["members"] = ",".join(map(str, members))
+            note += f"; trained as one vectorized model with seeds {members[0]}-{members[-1]} (members={len(members)})"
+        with mlflow.start_run(experiment_id=experiment_id, tags=tags, description=note,
+                              run_name=run_name(cfg, client, experiment_id),
+                              parent_run_id=sweep_parent(client, experiment_id, sweep_id())) as run:
             try:
-                yield logger  # ending the run (FINISHED, KILLED or FAILED) first writes every queued metric
-            finally:
-                logger.write_unwritten()
-        except BaseException:
+                logger = instantiate(cfg.logger.mlflow, tracking_uri=uri, run_id=run.info.run_id,  # conf/logger/mlflow
+                                     run_name=run.info.run_name)
+                logger.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
+                mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
+                try:
+                    yield logger  # ending the run (FINISHED, KILLED or FAILED) first writes every queued metric
+                finally:
+                    logger.write_unwritten()
+            except BaseException as err:
+                end_broken(client, run.info.run_id, err)
+                raise
+
+
+def end_broken(client: MlflowClient, run_id: str, err: BaseException) -> None:
+    """End the active run that `err` broke off: KILLED after a stop signal, else FAILED. One short try (a store
+    that failed may fail again): a run it cannot end stays RUNNING until the next run marks it (end_dead_runs)."""
+    with store.ending():
+        try:
             if lifecycle.received():
-                end_stopped(client, run.info.run_id)
-            raise
+                end_stopped(client, run_id)
+            else:
+                mlflow.end_run("FAILED")
+        except Exception as failed:  # MLflow took the run off its active stack before its call failed
+            log.warning("MLflow run %s could not be ended (%s); the next run on this host marks it KILLED",
+                        run_id, store.reason(failed))
 
 
 def end_stopped(client: MlflowClient, run_id: str) -> None:
@@ -312,8 +327,10 @@ def end_stopped(client: MlflowClient, run_id: str) -> None:
     name = signal.Signals(lifecycle.received()).name
     log.info("Stopped by %s: MLflow run %s ends KILLED; its last whole epoch is in checkpoints/last.ckpt: resume "
              "with the same overrides and ckpt_path=.../checkpoints/last.ckpt", name, run_id)
-    client.set_tag(run_id, store.KILLED_REASON, name)
-    mlflow.end_run("KILLED")  # writes the queued metrics first; start_run's exit leaves an ended run alone
+    try:
+        client.set_tag(run_id, store.KILLED_REASON, name)
+    finally:
+        mlflow.end_run("KILLED")  # writes the queued metrics first; start_run's exit leaves an ended run alone
 
 
 def log_inputs(datamodule, cfg: DictConfig) -> None:
