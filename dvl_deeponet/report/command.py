@@ -16,10 +16,14 @@ def main(cfg: DictConfig) -> None:
     """The report of cfg.study; a user error is one line on stderr and exit status 2."""
     # Imported here, not above: --help and --cfg only compose the config, and MLflow, pandas and the
     # figures take seconds to import.
+    from mlflow import get_tracking_uri
+
+    from ..store import faults
     from .compose import report
 
     try:
-        report(cfg)
+        with faults(cfg.tracking_uri or get_tracking_uri()):
+            report(cfg)
     except UserError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)

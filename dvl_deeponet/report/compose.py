@@ -9,13 +9,14 @@ import mlflow
 import pandas as pd
 from mlflow.utils.mlflow_tags import MLFLOW_GIT_COMMIT
 from omegaconf import DictConfig
+from sqlalchemy.engine import make_url
 
 from ..errors import UserError
 from ..store import git_commit, prepare_store, process_tags
 from .departures import departures, warning
 from .departures import note as setup_note
 from .maps import trajectory_maps
-from .runs import find_runs
+from .runs import broken_off, find_runs
 from .study import Study, registry
 from .writers import save, write_table
 
@@ -32,6 +33,10 @@ def report_study(study: Study, runs: pd.DataFrame, cfg: DictConfig) -> tuple[lis
     if flags:  # also on the console: a table beside the paper's numbers must not hide it
         print(f"warning: {study.name}: runs not in the paper's setup: {'; '.join(flags)} "
               f"(the Setup column of {folder / 'table.md'})")
+    unfinished = broken_off(study.name, set(runs["tags.sweep_id"]), cfg)
+    if unfinished:  # a table of a sweep broken off holds only some of its runs: it must say so
+        print(f"warning: {study.name}: {unfinished}; the table holds its {len(runs)} FINISHED runs only")
+        source += f" Not finished: {unfinished}."
     notes = [*tables.notes, *([setup_note()] if setups.notna().any() else []), source]
     notes += [f"![{f.stem}]({f.name})" for f in figures]
     files, text = write_table(folder, study.name, study.title, tables.numbers, tables.cells, notes,
@@ -54,6 +59,14 @@ def log_report(study: str, files: list[Path], sweeps: dict[str, str], cfg: DictC
         return run.info.run_id
 
 
+def existing_store(uri: str) -> None:
+    """Stop unless a SQLite store file is there: MLflow would create an empty one, and report it has no runs."""
+    database = make_url(uri).database if uri.startswith("sqlite:") else None
+    if database and database != ":memory:" and not Path(database).is_file():
+        raise UserError(f"tracking_uri={uri}: no store file {Path(database).resolve()} (give the store the runs "
+                        "logged to, e.g. tracking_uri=sqlite:///path/to/mlflow.db)")
+
+
 def report(cfg: DictConfig) -> list[Path]:
     """Every table and figure of cfg.study (or of every registered study with runs), logged as one MLflow run."""
     os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")  # keep the printed report readable
@@ -61,6 +74,7 @@ def report(cfg: DictConfig) -> list[Path]:
     if cfg.study != "all" and cfg.study not in studies:
         raise UserError(f"unknown study {cfg.study!r}; choose one of {', '.join(studies)} or all")
     cfg.tracking_uri = cfg.tracking_uri or mlflow.get_tracking_uri()
+    existing_store(cfg.tracking_uri)
     mlflow.set_tracking_uri(cfg.tracking_uri)
     chosen = list(studies.values()) if cfg.study == "all" else [studies[cfg.study]]
     files, texts, sweeps = [], [], {}

@@ -29,6 +29,27 @@ def find_runs(study: str, cfg: DictConfig) -> pd.DataFrame:
     return runs[runs["tags.sweep_id"] == str(cfg.sweep)]
 
 
+def broken_off(study: str, sweeps: set[str], cfg: DictConfig) -> str:
+    """What in the sweeps `sweeps` of `study` did not finish: the sweep itself (its parent run KILLED or FAILED,
+    and why) and its jobs by status; '' when everything did."""
+    runs = mlflow.search_runs(experiment_names=[cfg.experiment_name], max_results=50000,
+                              filter_string=f"tags.study = '{study}' and attributes.status != 'FINISHED'")
+    if runs.empty or "tags.sweep_id" not in runs:
+        return ""
+    runs = runs[runs["tags.sweep_id"].isin(sweeps - {""})]
+    role = runs.get("tags.role", pd.Series(None, index=runs.index))
+    parents, jobs = runs[role == "sweep"], runs[role != "sweep"]
+    said = []
+    for _, parent in parents.iterrows():
+        why = parent.get("tags.killed_reason")
+        said.append(f"sweep {parent['tags.sweep_id']} ended {parent['status']}"
+                    + (f" ({why})" if isinstance(why, str) and why else ""))
+    if not jobs.empty:
+        counts = jobs["status"].value_counts()
+        said.append("jobs not FINISHED (left out): " + ", ".join(f"{n} {status}" for status, n in counts.items()))
+    return "; ".join(said)
+
+
 def trained(runs: pd.DataFrame) -> pd.Series:
     """Whether each run trained (it logged a training loss): a model-based estimator has nothing to train."""
     return runs["metrics.train/loss"].notna() if "metrics.train/loss" in runs else pd.Series(False, runs.index)
