@@ -11,6 +11,7 @@ from __future__ import annotations
 import errno
 import logging
 import os
+import re
 import socket
 import sqlite3
 import urllib.error
@@ -38,8 +39,15 @@ HTTP_BOUNDS = {"MLFLOW_HTTP_REQUEST_TIMEOUT": "10", "MLFLOW_HTTP_REQUEST_MAX_RET
 ENDING_BOUNDS = {"MLFLOW_HTTP_REQUEST_TIMEOUT": "3", "MLFLOW_HTTP_REQUEST_MAX_RETRIES": "0"}
 for _name, _value in HTTP_BOUNDS.items():
     os.environ.setdefault(_name, _value)
-# MLflow logs a traceback for every failed SQLite statement before it raises; the entry point says it in a line.
-logging.getLogger("mlflow.store.db.utils").setLevel(logging.CRITICAL)
+
+
+def _not_sqlite_tracebacks(record: logging.LogRecord) -> bool:
+    """False for MLflow's log of a failed SQLite statement (with its traceback): the entry point says it in a line.
+    A filter, not a level: a logging.config.dictConfig of the `mlflow` logger resets its children's levels."""
+    return not str(record.msg).startswith("SQLAlchemy database error")
+
+
+logging.getLogger("mlflow.store.db.utils").addFilter(_not_sqlite_tracebacks)
 KILLED_REASON = "killed_reason"  # tag: why a run ended KILLED
 # MLflow 3's UI opens an experiment of this kind on its training runs (else on its GenAI tracing pages).
 KIND = {"mlflow.experimentKind": "custom_model_development"}
@@ -78,11 +86,13 @@ ADVICE = (
      "it is not an intact MLflow SQLite store: give another tracking_uri, or restore the file from a copy"),
     (("readonly", "read-only", "unable to open", "permission denied"),
      "the store file or its folder cannot be written: make them writable, or log to another store"),
-    (("disk is full", "no space left", "file too large", "disk quota"),
-     "the disk under the store is full: free space, or log to another store"),
+    (("disk is full", "no space left", "file too large", "disk quota", "disk i/o error"),
+     "the disk under the store is full (or failing): free space, or log to another store"),
     (("api request to",), "check that the tracking server runs and answers (on a slow network raise "
                           "MLFLOW_HTTP_REQUEST_TIMEOUT and MLFLOW_HTTP_REQUEST_MAX_RETRIES)"),
 )
+# MLflow's messages of a store call that failed (the cause is inside the text, not chained: its writer thread)
+STORE_MESSAGES = ("API request to", "The following failures occurred while performing one or more async logging")
 FULL_DISK = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT, errno.EROFS)
 
 
@@ -100,7 +110,7 @@ def fault(err: BaseException) -> str | None:
     from sqlalchemy.exc import SQLAlchemyError
 
     chain = list(causes(err))
-    stored = any(isinstance(e, (SQLAlchemyError, sqlite3.Error)) or str(e).startswith("API request to")
+    stored = any(isinstance(e, (SQLAlchemyError, sqlite3.Error)) or str(e).startswith(STORE_MESSAGES)
                  or (isinstance(e, OSError) and e.errno in FULL_DISK) for e in chain)
     if not stored:
         return None
@@ -112,6 +122,7 @@ def reason(err: BaseException) -> str:
     """The first line of the innermost message of err: SQLite's or the HTTP client's own words."""
     *_, inner = causes(err)
     text = str(inner).strip() or type(inner).__name__
+    text = re.sub(r"^The following failures occurred.*?\[\w+\(['\"]", "", text)  # an async write: its own words
     return text.splitlines()[0][:300]
 
 

@@ -525,3 +525,29 @@ def test_a_study_module_dropped_into_the_registry_is_reported(store, tmp_path, m
     table = pd.read_csv(tmp_path / "reports" / "extra" / "table.csv")
     assert table.loc[0, "vrmse_mean"] == run.data.metrics["test/vrmse"] and table.loc[0, "setup"] == "paper"
     assert "## Extra. A study the registry finds" in (tmp_path / "reports" / "extra" / "table.md").read_text()
+
+
+def test_a_sweep_broken_off_is_said_beside_its_table(store, tmp_path):
+    """A KILLED sweep (its parent run, and a job it took down) is a warning and a note, not a silent table."""
+    import shutil
+
+    copy = dict(store, uri=f"sqlite:///{tmp_path}/mlflow.db")
+    shutil.copyfile(store["tmp"] / "mlflow.db", tmp_path / "mlflow.db")
+    client = MlflowClient(copy["uri"])
+    runs = client.search_runs([client.get_experiment_by_name("dvl-deeponet").experiment_id],
+                              "tags.study = 'window_ablation'")
+    [parent] = [r for r in runs if r.data.tags.get("role") == "sweep"]
+    job = next(r for r in runs if r.data.tags.get("role") != "sweep")
+    for run in (parent, job):
+        client.set_tag(run.info.run_id, "killed_reason", "SIGTERM")
+        client.set_terminated(run.info.run_id, "KILLED")
+    code, stdout, _ = run_report(copy, "study=window_ablation", f"out_dir={tmp_path}/out")
+    [warned] = [line for line in stdout.splitlines() if line.startswith("warning: window_ablation:")]
+    assert code == 0 and "ended KILLED (SIGTERM)" in warned and "1 KILLED" in warned, stdout
+    assert f"holds its {len(runs) - 2} FINISHED runs only" in warned
+    assert "Not finished: sweep" in (tmp_path / "out" / "window_ablation" / "table.md").read_text()
+
+
+def test_a_report_of_a_sweep_that_finished_says_nothing_of_it(report_all):
+    _, stdout = report_all
+    assert "FINISHED runs only" not in stdout and "Not finished" not in stdout
