@@ -86,6 +86,7 @@ def finish(proc: subprocess.Popen, what: str, bound: float = BOUND_S) -> tuple[i
 
 def assert_one_line_or_result(what: str, kind: str, code: int, out: str, err: str) -> None:
     """One `error:` line and exit 2, or (a run) exit 0; never a traceback."""
+    print(f"{what}: exit {code}", *[line for line in err.splitlines() if line.startswith("error: ")])  # with -rP
     assert "Traceback" not in out + err, f"{what}: a traceback\n{err[-4000:]}"
     if code == 0 and kind == "run":
         return
@@ -203,7 +204,8 @@ def test_a_sqlite_store_fault_is_one_line_or_a_correct_result(case, fault, kind,
     uri, what = f"sqlite:///{path}", f"case {case}: {fault} store, {kind}"
     try:
         proc = start(entry(kind, uri, tmp_path, akit_root, parse_cache), tmp_path, limit=limit)
-        code, out, err, _ = finish(proc, what)
+        code, out, err, took = finish(proc, what)
+        print(f"{what}: {took:.1f} s")
     finally:
         undo()
     assert_one_line_or_result(what, kind, code, out, err)
@@ -304,14 +306,14 @@ class ProxyHandler(http.server.BaseHTTPRequestHandler):
 
 def server_cases() -> list[tuple[int, str, int, str]]:
     """(case, mode, healthy requests, entry point): each mode on a run, then random ones; seeded. Request 1
-    is the probe of /health; a 1-epoch run makes some 40 more, a report a few."""
+    is the probe of /health; a 1-epoch run makes some dozens more, a report a few."""
     rng = random.Random(f"{SEED}-server")
     modes = ["hang", "500", "die"]
     cases = []
     for i in range(SERVER_CASES):
         kind = "run" if i < len(modes) else rng.choice(["run", "report"])
         cases.append((i, modes[i] if i < len(modes) else rng.choice(modes),
-                      rng.randint(1, 40 if kind == "run" else 4), kind))
+                      rng.randint(1, 80 if kind == "run" else 4), kind))
     return cases
 
 
@@ -326,7 +328,8 @@ def test_a_tracking_server_fault_is_one_line_or_a_correct_result(case, mode, hea
     try:
         proc = start(entry(kind, proxy.uri, tmp_path, akit_root, parse_cache, experiment), tmp_path,
                      env=HANG_ENV if mode == "hang" else None)
-        code, out, err, _ = finish(proc, what)
+        code, out, err, took = finish(proc, what)
+        print(f"{what}: {took:.1f} s")
     finally:
         proxy.close()
     assert_one_line_or_result(what, kind, code, out, err)
