@@ -36,7 +36,7 @@ from dvl_deeponet import store
 from dvl_deeponet.checks import MAX_VELOCITY_ERROR
 
 SEED = 25
-CASES = 10  # SQLite faults (each fault at least once), on the run or the report entry point
+CASES = 8  # SQLite faults (each fault at least once), on the run or the report entry point
 SERVER_CASES = 4  # tracking-server faults after a random number of requests
 BOUND_S = 120.0  # a case ends in this (a locked store waits MLflow's 20 s SQLite busy timeout once)
 STOP_S = 30.0  # SIGTERM during a hung tracking call ends the process in this

@@ -542,7 +542,7 @@ def test_a_sweep_broken_off_is_said_beside_its_table(store, tmp_path):
         client.set_tag(run.info.run_id, "killed_reason", "SIGTERM")
         client.set_terminated(run.info.run_id, "KILLED")
     code, stdout, _ = run_report(copy, "study=window_ablation", f"out_dir={tmp_path}/out")
-    [warned] = [line for line in stdout.splitlines() if line.startswith("warning: window_ablation:")]
+    [warned] = [line for line in stdout.splitlines() if line.startswith("warning: window_ablation: sweep ")]
     assert code == 0 and "ended KILLED (SIGTERM)" in warned and "1 KILLED" in warned, stdout
     assert f"holds its {len(runs) - 2} FINISHED runs only" in warned
     assert "Not finished: sweep" in (tmp_path / "out" / "window_ablation" / "table.md").read_text()
