@@ -6,6 +6,7 @@ import atexit
 import logging
 import os
 import signal
+import sys
 import tempfile
 import time
 import warnings
@@ -32,6 +33,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from . import lifecycle, store
 from .checks import check_metrics, check_tracking_uri
+from .errors import UserError
 from .plots import plt, vae_over_time  # plots selects the Agg backend before pyplot loads
 from .store import check_tracking_server, git_commit, prepare_store, tracking_uri
 
@@ -86,6 +88,16 @@ class SweepRun(Callback):
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
         # The launcher's own process: a stop signal ends the sweep at once (joblib then kills its workers).
         self.handlers = lifecycle.catch_stop_signals()
+        try:
+            with store.faults(tracking_uri(config)):
+                self.start(config)
+        except UserError as err:  # before any job: one line and exit 2, as a single run says it (run.py)
+            lifecycle.restore_signals(self.handlers)
+            print(f"error: {err}", file=sys.stderr)
+            raise SystemExit(2) from None
+
+    def start(self, config: DictConfig) -> None:
+        """Check the store, create it and the experiment, and open the sweep's parent run."""
         uri = tracking_uri(config)
         check_tracking_uri(config.logger.mlflow.tracking_uri)  # as every job does: no store folder created silently
         check_tracking_server(uri)  # once for the sweep: a server that does not answer fails before any job

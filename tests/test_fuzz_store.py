@@ -36,7 +36,7 @@ from dvl_deeponet import store
 from dvl_deeponet.checks import MAX_VELOCITY_ERROR
 
 SEED = 25
-CASES = 8  # SQLite faults (each fault at least once), on the run or the report entry point
+CASES = 10  # SQLite faults: each once on a run, then random ones on a run or a report
 SERVER_CASES = 4  # tracking-server faults after a random number of requests
 BOUND_S = 120.0  # a case ends in this (a locked store waits MLflow's 20 s SQLite busy timeout once)
 STOP_S = 30.0  # SIGTERM during a hung tracking call ends the process in this
@@ -177,18 +177,19 @@ def full_disk(rng: random.Random, path: Path, real: Path):
     """A new store, or a copy of the real one, on a 'disk' that fills at a random size (RLIMIT_FSIZE)."""
     if rng.random() < 0.5:
         shutil.copyfile(real, path)
-    return rng.choice([16_384, 262_144, 1_048_576, 4_194_304, real.stat().st_size + rng.randint(0, 65536)])
+    return rng.choice([16_384, 262_144, real.stat().st_size + rng.randint(0, 262_144)])
 
 
 FAULTS = [garbage, empty, directory, truncated, locked, read_only, full_disk]
 
 
 def sqlite_cases() -> list[tuple[int, str, str]]:
-    """(case, fault, entry point): every fault at least once, then random ones; seeded."""
+    """(case, fault, entry point): every fault once on a run, then random ones on either; seeded."""
     rng = random.Random(SEED)
     names = [f.__name__ for f in FAULTS]
-    faults = names + [rng.choice(names) for _ in range(CASES - len(names))]
-    return [(i, fault, rng.choice(["run", "report"])) for i, fault in enumerate(faults[:CASES])]
+    cases = [(fault, "run") for fault in names]
+    cases += [(rng.choice(names), rng.choice(["run", "report"])) for _ in range(CASES - len(names))]
+    return [(i, fault, kind) for i, (fault, kind) in enumerate(cases[:CASES])]
 
 
 @pytest.mark.parametrize(("case", "fault", "kind"), sqlite_cases())
@@ -202,6 +203,7 @@ def test_a_sqlite_store_fault_is_one_line_or_a_correct_result(case, fault, kind,
     limit = made if isinstance(made, int) else None
     undo = made if callable(made) else (lambda: None)
     uri, what = f"sqlite:///{path}", f"case {case}: {fault} store, {kind}"
+    what += f", files up to {limit} B" if limit else ""
     try:
         proc = start(entry(kind, uri, tmp_path, akit_root, parse_cache), tmp_path, limit=limit)
         code, out, err, took = finish(proc, what)
@@ -227,7 +229,7 @@ def test_the_report_on_a_missing_store_creates_none(akit_root, parse_cache, tmp_
     code, out, err, _ = finish(start(entry("report", f"sqlite:///{path}", tmp_path, akit_root, parse_cache),
                                      tmp_path), "report on a missing store")
     assert_one_line_or_result("report on a missing store", "report", code, out, err)
-    assert code == 2 and f"no store file {path}" in err
+    assert code == 2 and f"{path} does not exist" in err
     assert not path.exists()
 
 
@@ -374,3 +376,14 @@ def test_the_framework_bounds_mlflow_http_calls_a_user_can_raise_them():
     user = subprocess.run([sys.executable, "-c", code], env=clean | {"MLFLOW_HTTP_REQUEST_TIMEOUT": "300"},
                           capture_output=True, text=True, check=True)
     assert user.stdout.split()[0] == "300"
+
+
+@pytest.mark.parametrize("fault", ["garbage", "truncated"])
+def test_a_multirun_on_a_broken_store_is_one_line_before_any_job(fault, real_store, akit_root, parse_cache, tmp_path):
+    path = tmp_path / "mlflow.db"
+    next(f for f in FAULTS if f.__name__ == fault)(random.Random(SEED), path, real_store)
+    python, module, run, *overrides = entry("run", f"sqlite:///{path}", tmp_path, akit_root, parse_cache)
+    command = [python, module, run, "-m", *overrides, "seed=0,1", f"hydra.sweep.dir={tmp_path}/multirun"]
+    code, out, err, _ = finish(start(command, tmp_path), f"multirun on a {fault} store")
+    assert_one_line_or_result(f"multirun on a {fault} store", "report", code, out, err)  # no run: the line
+    assert f"MLflow store sqlite:///{path}" in err and not (tmp_path / "multirun").exists()

@@ -63,8 +63,9 @@ def existing_store(uri: str) -> None:
     """Stop unless a SQLite store file is there: MLflow would create an empty one, and report it has no runs."""
     database = make_url(uri).database if uri.startswith("sqlite:") else None
     if database and database != ":memory:" and not Path(database).is_file():
-        raise UserError(f"tracking_uri={uri}: no store file {Path(database).resolve()} (give the store the runs "
-                        "logged to, e.g. tracking_uri=sqlite:///path/to/mlflow.db)")
+        what = "is a folder, not a store file" if Path(database).is_dir() else "does not exist"
+        raise UserError(f"tracking_uri={uri}: {Path(database).resolve()} {what} (give the store the runs "
+                        "were logged to, e.g. tracking_uri=sqlite:///path/to/mlflow.db)")
 
 
 def report(cfg: DictConfig) -> list[Path]:
