@@ -31,9 +31,10 @@ from .errors import ConfigError, UserError
 
 log = logging.getLogger(__name__)
 PROBE_TIMEOUT_S = 3.0
-# MLflow's own bounds on a call to a tracking server (its defaults: 120 s a try, 7 retries with backoff 2, some
-# 4 minutes before a dead server fails a call). A user on a slow network raises them by setting these variables.
-HTTP_BOUNDS = {"MLFLOW_HTTP_REQUEST_TIMEOUT": "10", "MLFLOW_HTTP_REQUEST_MAX_RETRIES": "1",
+# MLflow's own bounds on a call to a tracking server. Its defaults (120 s a try, 7 retries with backoff 2) make
+# a dead server fail a call in ~4 min and a hung one in ~16: here ~41 s at most (20 s, twice, 1 s between).
+# A user on a slow network raises them by setting these variables, which MLflow reads at each call.
+HTTP_BOUNDS = {"MLFLOW_HTTP_REQUEST_TIMEOUT": "20", "MLFLOW_HTTP_REQUEST_MAX_RETRIES": "1",
                "MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR": "1"}
 # While a broken-off run is being ended: one short try, then the next run marks it (end_dead_runs).
 ENDING_BOUNDS = {"MLFLOW_HTTP_REQUEST_TIMEOUT": "3", "MLFLOW_HTTP_REQUEST_MAX_RETRIES": "0"}

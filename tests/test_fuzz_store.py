@@ -308,14 +308,14 @@ class ProxyHandler(http.server.BaseHTTPRequestHandler):
 
 def server_cases() -> list[tuple[int, str, int, str]]:
     """(case, mode, healthy requests, entry point): each mode on a run, then random ones; seeded. Request 1
-    is the probe of /health; a 1-epoch run makes some dozens more, a report a few."""
+    is the probe of /health (0: the probe meets the fault); a 1-epoch run makes dozens more, a report a few."""
     rng = random.Random(f"{SEED}-server")
     modes = ["hang", "500", "die"]
     cases = []
     for i in range(SERVER_CASES):
         kind = "run" if i < len(modes) else rng.choice(["run", "report"])
         cases.append((i, modes[i] if i < len(modes) else rng.choice(modes),
-                      rng.randint(1, 80 if kind == "run" else 4), kind))
+                      rng.randint(0, 80 if kind == "run" else 4), kind))
     return cases
 
 
@@ -346,13 +346,14 @@ def test_sigterm_during_a_hung_tracking_call_exits_143_and_the_run_is_marked(tra
     uri, _ = tracking_server
     proxy = FaultyProxy(uri, 12, "hang")  # past the probe, the store's set-up and the run's start
     try:
-        # MLflow's own bounds on a call as the framework sets them (10 s): SIGTERM must not wait for them.
+        # MLflow's own bounds on a call as the framework sets them (20 s, twice): SIGTERM must not wait for them.
         proc = start(entry("run", proxy.uri, tmp_path, akit_root, parse_cache, "fuzz-sigterm"), tmp_path)
         assert proxy.hanging.wait(BOUND_S), "the run made no 13th request"
         sent = time.monotonic()
         os.killpg(proc.pid, signal.SIGTERM)
         code, out, err, _ = finish(proc, "SIGTERM during a hung call", STOP_S)
         took = time.monotonic() - sent
+        print(f"SIGTERM during a hung call: exit {code} {took:.1f} s after it")
     finally:
         proxy.close()
     assert code == 143, f"exit {code} after SIGTERM:\n{err[-3000:]}"
@@ -372,7 +373,7 @@ def test_the_framework_bounds_mlflow_http_calls_a_user_can_raise_them():
     framework = subprocess.run([sys.executable, "-c", code], env=clean, capture_output=True, text=True, check=True)
     assert framework.stdout.split() == [store.HTTP_BOUNDS["MLFLOW_HTTP_REQUEST_TIMEOUT"],
                                         store.HTTP_BOUNDS["MLFLOW_HTTP_REQUEST_MAX_RETRIES"]]
-    assert int(framework.stdout.split()[0]) * (int(framework.stdout.split()[1]) + 1) <= 30  # not MLflow's 4 min
+    assert int(framework.stdout.split()[0]) * (int(framework.stdout.split()[1]) + 1) <= 60  # not MLflow's 16 min
     user = subprocess.run([sys.executable, "-c", code], env=clean | {"MLFLOW_HTTP_REQUEST_TIMEOUT": "300"},
                           capture_output=True, text=True, check=True)
     assert user.stdout.split()[0] == "300"
