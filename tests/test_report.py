@@ -551,3 +551,19 @@ def test_a_sweep_broken_off_is_said_beside_its_table(store, tmp_path):
 def test_a_report_of_a_sweep_that_finished_says_nothing_of_it(report_all):
     _, stdout = report_all
     assert "FINISHED runs only" not in stdout and "Not finished" not in stdout
+
+
+def test_a_sweep_killed_before_any_job_finished_is_said_in_the_error(store, tmp_path):
+    import shutil
+
+    copy = dict(store, uri=f"sqlite:///{tmp_path}/mlflow.db")
+    shutil.copyfile(store["tmp"] / "mlflow.db", tmp_path / "mlflow.db")
+    client = MlflowClient(copy["uri"])
+    runs = client.search_runs([client.get_experiment_by_name("dvl-deeponet").experiment_id],
+                              "tags.study = 'window_ablation'")
+    for run in runs:
+        client.set_terminated(run.info.run_id, "KILLED")
+    code, _, stderr = run_report(copy, "study=window_ablation", f"out_dir={tmp_path}/out")
+    [line] = [line for line in stderr.splitlines() if line.startswith("error:")]
+    assert code == 2 and "no FINISHED runs with tag study=window_ablation" in line, stderr
+    assert "ended KILLED" in line and f"{len(runs) - 1} KILLED" in line, line

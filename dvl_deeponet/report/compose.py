@@ -83,8 +83,10 @@ def report(cfg: DictConfig) -> list[Path]:
         runs = find_runs(study.name, cfg)
         if runs.empty:
             if cfg.study != "all":
+                unfinished = broken_off(study.name, None, cfg)  # e.g. a sweep KILLED before any job ended
                 raise UserError(f"no FINISHED runs with tag study={study.name} (sweep={cfg.sweep}) in experiment "
-                                f"{cfg.experiment_name!r} of {cfg.tracking_uri}; run `python -m dvl_deeponet.run -m "
+                                f"{cfg.experiment_name!r} of {cfg.tracking_uri}"
+                                + (f" ({unfinished})" if unfinished else "") + "; run `python -m dvl_deeponet.run -m "
                                 f"experiment={study.name}` first, or pass tracking_uri=...")
             print(f"note: no runs of {study.name} in {cfg.tracking_uri}; left out of the report")
             continue

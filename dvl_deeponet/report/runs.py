@@ -29,14 +29,15 @@ def find_runs(study: str, cfg: DictConfig) -> pd.DataFrame:
     return runs[runs["tags.sweep_id"] == str(cfg.sweep)]
 
 
-def broken_off(study: str, sweeps: set[str], cfg: DictConfig) -> str:
-    """What in the sweeps `sweeps` of `study` did not finish: the sweep itself (its parent run KILLED or FAILED,
-    and why) and its jobs by status; '' when everything did."""
+def broken_off(study: str, sweeps: set[str] | None, cfg: DictConfig) -> str:
+    """What in the sweeps `sweeps` (None: any) of `study` did not finish: the sweep itself (its parent run KILLED
+    or FAILED, and why) and its jobs by status; '' when everything did."""
     runs = mlflow.search_runs(experiment_names=[cfg.experiment_name], max_results=50000,
                               filter_string=f"tags.study = '{study}' and attributes.status != 'FINISHED'")
-    if runs.empty or "tags.sweep_id" not in runs:
+    if runs.empty:
         return ""
-    runs = runs[runs["tags.sweep_id"].isin(sweeps - {""})]
+    if sweeps is not None:
+        runs = runs[runs.get("tags.sweep_id", pd.Series("", index=runs.index)).isin(sweeps - {""})]
     role = runs.get("tags.role", pd.Series(None, index=runs.index))
     parents, jobs = runs[role == "sweep"], runs[role != "sweep"]
     said = []
