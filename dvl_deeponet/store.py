@@ -4,6 +4,10 @@ and the runs whose process died. No torch or Lightning here: the report command 
 A run whose process died without ending it (kill -9, out of memory, a reboot) stays RUNNING in the store;
 each run records which process runs it (host, pid, the pid's start time), and the next run or sweep on the
 same host marks such runs KILLED. Runs of other hosts are left alone: their processes cannot be seen from here.
+
+A store that fails (a tracking server that hangs, answers 5xx or is gone, a locked, broken or read-only SQLite
+file, a full disk) ends the entry point with one line (StoreError, from `faults`); every HTTP call to a server
+is bounded (HTTP_BOUNDS, MLflow's own variables, which a user can raise).
 """
 
 from __future__ import annotations
@@ -41,6 +45,10 @@ ENDING_BOUNDS = {"MLFLOW_HTTP_REQUEST_TIMEOUT": "3", "MLFLOW_HTTP_REQUEST_MAX_RE
 for _name, _value in HTTP_BOUNDS.items():
     os.environ.setdefault(_name, _value)
 
+KILLED_REASON = "killed_reason"  # tag: why a run ended KILLED
+# MLflow 3's UI opens an experiment of this kind on its training runs (else on its GenAI tracing pages).
+KIND = {"mlflow.experimentKind": "custom_model_development"}
+
 
 def _not_sqlite_tracebacks(record: logging.LogRecord) -> bool:
     """False for MLflow's log of a failed SQLite statement (with its traceback): the entry point says it in a line.
@@ -49,9 +57,6 @@ def _not_sqlite_tracebacks(record: logging.LogRecord) -> bool:
 
 
 logging.getLogger("mlflow.store.db.utils").addFilter(_not_sqlite_tracebacks)
-KILLED_REASON = "killed_reason"  # tag: why a run ended KILLED
-# MLflow 3's UI opens an experiment of this kind on its training runs (else on its GenAI tracing pages).
-KIND = {"mlflow.experimentKind": "custom_model_development"}
 
 
 def tracking_uri(cfg: DictConfig) -> str:
@@ -94,7 +99,7 @@ ADVICE = (
 )
 # MLflow's messages of a store call that failed (the cause is inside the text, not chained: its writer thread)
 STORE_MESSAGES = ("API request to", "The following failures occurred while performing one or more async logging")
-FULL_DISK = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT, errno.EROFS)
+STORE_OS_ERRORS = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT, errno.EROFS)  # a full disk, a read-only one
 
 
 def causes(err: BaseException) -> Iterator[BaseException]:
@@ -112,7 +117,7 @@ def fault(err: BaseException) -> str | None:
 
     chain = list(causes(err))
     stored = any(isinstance(e, (SQLAlchemyError, sqlite3.Error)) or str(e).startswith(STORE_MESSAGES)
-                 or (isinstance(e, OSError) and e.errno in FULL_DISK) for e in chain)
+                 or (isinstance(e, OSError) and e.errno in STORE_OS_ERRORS) for e in chain)
     if not stored:
         return None
     text = " ".join(str(e) for e in chain).lower()
@@ -128,7 +133,7 @@ def reason(err: BaseException) -> str:
 
 
 @contextmanager
-def faults(uri: str, doing: str = "") -> Iterator[None]:
+def faults(uri: str) -> Iterator[None]:
     """Within: a fault of the store at `uri` ends in a StoreError (one line: the store, the fault, what to do)."""
     try:
         yield
@@ -138,7 +143,7 @@ def faults(uri: str, doing: str = "") -> Iterator[None]:
         advice = fault(err)
         if advice is None:
             raise
-        raise StoreError(f"MLflow store {uri}{doing}: {reason(err)}; {advice}") from err
+        raise StoreError(f"MLflow store {uri}: {reason(err)}; {advice}") from err
 
 
 @contextmanager
