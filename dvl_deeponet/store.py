@@ -4,16 +4,24 @@ and the runs whose process died. No torch or Lightning here: the report command 
 A run whose process died without ending it (kill -9, out of memory, a reboot) stays RUNNING in the store;
 each run records which process runs it (host, pid, the pid's start time), and the next run or sweep on the
 same host marks such runs KILLED. Runs of other hosts are left alone: their processes cannot be seen from here.
+
+A store that fails (a tracking server that hangs, answers 5xx or is gone, a locked, broken or read-only SQLite
+file, a full disk) ends the entry point with one line (StoreError, from `faults`); every HTTP call to a server
+is bounded (HTTP_BOUNDS, MLflow's own variables, which a user can raise).
 """
 
 from __future__ import annotations
 
+import errno
 import logging
 import os
+import re
 import socket
+import sqlite3
 import urllib.error
 import urllib.request
-from contextlib import nullcontext
+from collections.abc import Iterator
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 import mlflow
@@ -23,13 +31,32 @@ from mlflow.utils.git_utils import get_git_commit
 from omegaconf import DictConfig
 from sqlalchemy.engine import make_url
 
-from .errors import ConfigError
+from .errors import ConfigError, UserError
 
 log = logging.getLogger(__name__)
 PROBE_TIMEOUT_S = 3.0
+# MLflow's own bounds on a call to a tracking server. Its defaults (120 s a try, 7 retries with backoff 2) make
+# a dead server fail a call in ~4 min and a hung one in ~16: here ~41 s at most (20 s, twice, 1 s between).
+# A user on a slow network raises them by setting these variables, which MLflow reads at each call.
+HTTP_BOUNDS = {"MLFLOW_HTTP_REQUEST_TIMEOUT": "20", "MLFLOW_HTTP_REQUEST_MAX_RETRIES": "1",
+               "MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR": "1"}
+# While a broken-off run is being ended: one short try, then the next run marks it (end_dead_runs).
+ENDING_BOUNDS = {"MLFLOW_HTTP_REQUEST_TIMEOUT": "3", "MLFLOW_HTTP_REQUEST_MAX_RETRIES": "0"}
+for _name, _value in HTTP_BOUNDS.items():
+    os.environ.setdefault(_name, _value)
+
 KILLED_REASON = "killed_reason"  # tag: why a run ended KILLED
 # MLflow 3's UI opens an experiment of this kind on its training runs (else on its GenAI tracing pages).
 KIND = {"mlflow.experimentKind": "custom_model_development"}
+
+
+def _not_sqlite_tracebacks(record: logging.LogRecord) -> bool:
+    """False for MLflow's log of a failed SQLite statement (with its traceback): the entry point says it in a line.
+    A filter, not a level: a logging.config.dictConfig of the `mlflow` logger resets its children's levels."""
+    return not str(record.msg).startswith("SQLAlchemy database error")
+
+
+logging.getLogger("mlflow.store.db.utils").addFilter(_not_sqlite_tracebacks)
 
 
 def tracking_uri(cfg: DictConfig) -> str:
@@ -43,11 +70,95 @@ def check_tracking_server(uri: str, timeout_s: float = PROBE_TIMEOUT_S) -> None:
         return
     try:
         urllib.request.urlopen(f"{uri.rstrip('/')}/health", timeout=timeout_s).close()
-    except urllib.error.HTTPError:
-        pass  # a server answered (e.g. 401 before authentication): MLflow takes it from here
+    except urllib.error.HTTPError as err:
+        if err.code >= 500:  # MLflow would retry it for minutes
+            raise ConfigError(f"logger.mlflow.tracking_uri={uri}: the tracking server answers {err.code} "
+                              f"{err.reason} (see its log)") from None
+        # else a server answered (e.g. 401 before authentication): MLflow takes it from here
     except (urllib.error.URLError, OSError, ValueError) as err:
         reason = getattr(err, "reason", err)
         raise ConfigError(f"logger.mlflow.tracking_uri={uri}: no MLflow tracking server answers ({reason})") from None
+
+
+class StoreError(UserError):
+    """The MLflow store cannot be used: a tracking server that does not answer, a locked or broken SQLite file,
+    a full disk. The message names the store, what went wrong and what to do."""
+
+
+# What to do about a fault, by words of its message (SQLite's, or the HTTP client's through MLflow).
+ADVICE = (
+    (("database is locked",), "another process holds the store's lock: wait for it to end, or log to another store"),
+    (("file is not a database", "malformed", "no such table", "not a database"),
+     "it is not an intact MLflow SQLite store: give another tracking_uri, or restore the file from a copy"),
+    (("readonly", "read-only", "unable to open", "permission denied"),
+     "the store file or its folder cannot be written: make them writable, or log to another store"),
+    (("disk is full", "no space left", "file too large", "disk quota", "disk i/o error"),
+     "the disk under the store is full (or failing): free space, or log to another store"),
+    (("api request to",), "check that the tracking server runs and answers (on a slow network raise "
+                          "MLFLOW_HTTP_REQUEST_TIMEOUT and MLFLOW_HTTP_REQUEST_MAX_RETRIES)"),
+)
+# MLflow's messages of a store call that failed (the cause is inside the text, not chained: its writer thread)
+STORE_MESSAGES = ("API request to", "The following failures occurred while performing one or more async logging")
+STORE_OS_ERRORS = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT, errno.EROFS)  # a full disk, a read-only one
+
+
+def causes(err: BaseException) -> Iterator[BaseException]:
+    """err and the exceptions it was raised from, outermost first."""
+    seen = set()
+    while err is not None and id(err) not in seen:
+        seen.add(id(err))
+        yield err
+        err = err.__cause__ or err.__context__
+
+
+def fault(err: BaseException) -> str | None:
+    """What to do about err when it is a fault of the store (see ADVICE), else None (a bug: its traceback)."""
+    from sqlalchemy.exc import SQLAlchemyError
+
+    chain = list(causes(err))
+    stored = any(isinstance(e, (SQLAlchemyError, sqlite3.Error)) or str(e).startswith(STORE_MESSAGES)
+                 or (isinstance(e, OSError) and e.errno in STORE_OS_ERRORS) for e in chain)
+    if not stored:
+        return None
+    text = " ".join(str(e) for e in chain).lower()
+    return next((advice for words, advice in ADVICE if any(w in text for w in words)), "check the store")
+
+
+def reason(err: BaseException) -> str:
+    """The first line of the innermost message of err: SQLite's or the HTTP client's own words."""
+    *_, inner = causes(err)
+    text = str(inner).strip() or type(inner).__name__
+    text = re.sub(r"^The following failures occurred.*?\[\w+\(['\"]", "", text)  # an async write: its own words
+    return text.splitlines()[0][:300]
+
+
+@contextmanager
+def faults(uri: str) -> Iterator[None]:
+    """Within: a fault of the store at `uri` ends in a StoreError (one line: the store, the fault, what to do)."""
+    try:
+        yield
+    except UserError:
+        raise
+    except Exception as err:
+        advice = fault(err)
+        if advice is None:
+            raise
+        raise StoreError(f"MLflow store {uri}: {reason(err)}; {advice}") from err
+
+
+@contextmanager
+def ending() -> Iterator[None]:
+    """Within: MLflow's calls to a tracking server get one short try (ENDING_BOUNDS), while a run breaks off."""
+    before = {name: os.environ.get(name) for name in ENDING_BOUNDS}
+    os.environ.update(ENDING_BOUNDS)
+    try:
+        yield
+    finally:
+        for name, value in before.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
 
 
 def git_commit() -> str:
@@ -57,7 +168,7 @@ def git_commit() -> str:
 
 def prepare_store(uri: str, experiment_name: str) -> str:
     """Create the store and the experiment (if new) before any run; the experiment's id."""
-    with store_lock(uri):
+    with faults(uri), store_lock(uri):
         client = MlflowClient(uri)
         experiment = client.get_experiment_by_name(experiment_name)  # the first use creates a new store
         return experiment.experiment_id if experiment else client.create_experiment(experiment_name, tags=KIND)
