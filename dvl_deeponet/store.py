@@ -117,11 +117,22 @@ def fault(err: BaseException) -> str | None:
 
     chain = list(causes(err))
     stored = any(isinstance(e, (SQLAlchemyError, sqlite3.Error)) or str(e).startswith(STORE_MESSAGES)
-                 or (isinstance(e, OSError) and e.errno in STORE_OS_ERRORS) for e in chain)
+                 or (isinstance(e, OSError) and e.errno in STORE_OS_ERRORS and raised_in_mlflow(e)) for e in chain)
     if not stored:
         return None
     text = " ".join(str(e) for e in chain).lower()
     return next((advice for words, advice in ADVICE if any(w in text for w in words)), "check the store")
+
+
+def raised_in_mlflow(err: BaseException) -> bool:
+    """Whether `err` passed through MLflow's code (its store or artifact writes), not only through this package's
+    own writes (a checkpoint on a full disk under the outputs is entry.write_message's, not the store's)."""
+    tb = err.__traceback__
+    while tb is not None:
+        if tb.tb_frame.f_globals.get("__name__", "").split(".")[0] in ("mlflow", "sqlalchemy"):
+            return True
+        tb = tb.tb_next
+    return False
 
 
 def reason(err: BaseException) -> str:

@@ -6,7 +6,6 @@ import atexit
 import logging
 import os
 import signal
-import sys
 import tempfile
 import time
 import warnings
@@ -33,7 +32,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from . import lifecycle, store
 from .checks import check_metrics, check_tracking_uri
-from .errors import UserError
+from .entry import refusing
 from .plots import plt, vae_over_time  # plots selects the Agg backend before pyplot loads
 from .store import check_tracking_server, git_commit, prepare_store, tracking_uri
 
@@ -89,12 +88,11 @@ class SweepRun(Callback):
         # The launcher's own process: a stop signal ends the sweep at once (joblib then kills its workers).
         self.handlers = lifecycle.catch_stop_signals()
         try:
-            with store.faults(tracking_uri(config)):
+            with refusing(), store.faults(tracking_uri(config)):  # before any job: one line and exit 2
                 self.start(config)
-        except UserError as err:  # before any job: one line and exit 2, as a single run says it (run.py)
+        except SystemExit:
             lifecycle.restore_signals(self.handlers)
-            print(f"error: {err}", file=sys.stderr)
-            raise SystemExit(2) from None
+            raise
 
     def start(self, config: DictConfig) -> None:
         """Check the store, create it and the experiment, and open the sweep's parent run."""

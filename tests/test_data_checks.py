@@ -595,11 +595,11 @@ def gt_runs(akit_root: Path, parse_cache: Path, tmp: Path, capsys, edit, *overri
     linked_with_gt(akit_root, root, 4, edit)
     uri = f"sqlite:///{tmp}/mlflow.db"
     message = gt_coverage_message(root, 4)
-    for extra in ([], *[[o] for o in overrides]):
+    for k, extra in enumerate(([], *[[o] for o in overrides])):
         with pytest.MonkeyPatch.context() as mp:
             mp.chdir(tmp)
             code = call_main(["dvl_deeponet.run", f"data.root={root}", f"data.cache_dir={parse_cache}",
-                              f"logger.mlflow.tracking_uri={uri}", f"hydra.run.dir={tmp}/outputs",
+                              f"logger.mlflow.tracking_uri={uri}", f"hydra.run.dir={tmp}/outputs-{k}",  # a run each
                               "trainer.max_epochs=1", "trainer.enable_progress_bar=false", *extra])
         assert_clean_failure(code, uri, capsys, message)
     return message, root

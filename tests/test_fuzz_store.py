@@ -387,4 +387,5 @@ def test_a_multirun_on_a_broken_store_is_one_line_before_any_job(fault, real_sto
     command = [python, module, run, "-m", *overrides, "seed=0,1", f"hydra.sweep.dir={tmp_path}/multirun"]
     code, out, err, _ = finish(start(command, tmp_path), f"multirun on a {fault} store")
     assert_one_line_or_result(f"multirun on a {fault} store", "report", code, out, err)  # no run: the line
-    assert f"MLflow store sqlite:///{path}" in err and not (tmp_path / "multirun").exists()
+    # no job began: the sweep folder (made by the output folder's check, which comes first) holds nothing
+    assert f"MLflow store sqlite:///{path}" in err and not any((tmp_path / "multirun").glob("*"))

@@ -28,7 +28,7 @@ with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.St
         code = stop.code
 print(code, *sorted(m for m in {heavy} if m in sys.modules))
 """
-BAD_OVERRIDE = {"dvl_deeponet.run": 2, "dvl_deeponet.report": 1}  # report: not yet through run_entry
+BAD_OVERRIDE = {"dvl_deeponet.run": 2, "dvl_deeponet.report": 2}
 
 
 def probe(code: str, *argv: str) -> list[str]:

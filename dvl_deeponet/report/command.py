@@ -2,18 +2,16 @@
 
 from __future__ import annotations
 
-import sys
-
 import hydra
 from omegaconf import DictConfig
 
 from ..conf import CONFIG_DIR  # pkg://dvl_deeponet.conf: the top-level conf/, packaged
-from ..errors import UserError
+from ..entry import run_entry
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="report")
-def main(cfg: DictConfig) -> None:
-    """The report of cfg.study; a user error is one line on stderr and exit status 2."""
+def task(cfg: DictConfig) -> None:
+    """The report of cfg.study; a store fault is a StoreError (one line, run_entry)."""
     # Imported here, not above: --help and --cfg only compose the config, and MLflow, pandas and the
     # figures take seconds to import.
     from mlflow import get_tracking_uri
@@ -21,9 +19,11 @@ def main(cfg: DictConfig) -> None:
     from ..store import faults
     from .compose import report
 
-    try:
-        with faults(cfg.tracking_uri or get_tracking_uri()):
-            report(cfg)
-    except UserError as err:
-        print(f"error: {err}", file=sys.stderr)
-        sys.exit(2)
+    with faults(cfg.tracking_uri or get_tracking_uri()):
+        report(cfg)
+
+
+def main() -> None:
+    """`python -m dvl_deeponet.report [OVERRIDES]`: a user error, a store fault or Hydra's own error (a bad
+    override) is one `error:` line and exit status 2 (entry.run_entry)."""
+    run_entry(task)
