@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import mlflow
 import numpy as np
 import pandas as pd
 import pytest
@@ -22,6 +21,7 @@ from dvl_deeponet.data.akit import DEFAULT_CHECKS, load_trajectory
 from dvl_deeponet.errors import UserError
 from dvl_deeponet.export import ExportedEstimator, as_tensors
 from dvl_deeponet.inference import IMU_COLUMNS, TrainedEstimator
+from dvl_deeponet.mlflow_model import load_model
 from dvl_deeponet.predictions import BEAMS, PRED
 
 SEED = 25
@@ -294,12 +294,16 @@ def test_fuzz_predict_table(trained, traj, name):
     assert outcomes["refused"] > TABLE_CASES // 2 and outcomes["served"] > 0, outcomes
 
 
-def test_fuzz_mlflow_pyfunc_model(store, trained, traj, monkeypatch):
-    """The logged model (runs:/<id>/model): MLflow's schema check or predict_table's refuses, or it serves."""
+@pytest.fixture(scope="module")
+def pyfunc(store):
+    """The logged MLflow model of run III (runs:/<id>/model), loaded through the checked loader."""
     uri, runs, _ = store
-    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    return load_model(f"runs:/{runs['III']}/model", uri)
+
+
+def test_fuzz_mlflow_pyfunc_model(trained, pyfunc, traj):
+    """The logged model (runs:/<id>/model): MLflow's schema check or predict_table's refuses, or it serves."""
     model = trained["III"]
-    pyfunc = mlflow.pyfunc.load_model(f"runs:/{runs['III']}/model")
     base = model.model_input(traj).iloc[:EPOCHS]
     outcomes = fuzz_table(model, pyfunc.predict, base, PYFUNC_CASES, SEED + 7)
     assert outcomes["refused"] > 0 and outcomes["served"] > 0, outcomes
@@ -342,12 +346,9 @@ def test_fuzz_export_wrapper(trained, traj, name):
         np.testing.assert_allclose(v, expected, rtol=1e-5, atol=1e-5)
 
 
-def test_the_mlflow_model_on_unix_time_gives_the_recorded_velocities(store, trained, traj, monkeypatch):
+def test_the_mlflow_model_on_unix_time_gives_the_recorded_velocities(trained, pyfunc, traj):
     """Class 4 through the logged model: a table stamped with UNIX time, two trajectories on different clocks."""
-    uri, runs, _ = store
-    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
     model = trained["III"]
-    pyfunc = mlflow.pyfunc.load_model(f"runs:/{runs['III']}/model")
     table = model.model_input(traj).iloc[:EPOCHS]
     reference = pyfunc.predict(table)[PRED].to_numpy()
     later = table.assign(t=table.t + SHIFTS[0])

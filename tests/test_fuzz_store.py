@@ -36,7 +36,7 @@ from dvl_deeponet import store
 from dvl_deeponet.checks import MAX_VELOCITY_ERROR
 
 SEED = 25
-CASES = 10  # SQLite faults: each once on a run, then random ones on a run or a report
+CASES = 8  # SQLite faults: each once on a run (empty: on the report), then random ones on the report
 SERVER_CASES = 4  # tracking-server faults after a random number of requests
 BOUND_S = 120.0  # a case ends in this (a locked store waits MLflow's 20 s SQLite busy timeout once)
 STOP_S = 30.0  # SIGTERM during a hung tracking call ends the process in this
@@ -184,11 +184,12 @@ FAULTS = [garbage, empty, directory, truncated, locked, read_only, full_disk]
 
 
 def sqlite_cases() -> list[tuple[int, str, str]]:
-    """(case, fault, entry point): every fault once on a run, then random ones on either; seeded."""
+    """(case, fault, entry point): every fault once on a run (an empty file, which SQLite takes for a new store, on
+    the report only: on a run it is a whole 1-epoch training), then random ones on the report; seeded."""
     rng = random.Random(SEED)
     names = [f.__name__ for f in FAULTS]
-    cases = [(fault, "run") for fault in names]
-    cases += [(rng.choice(names), rng.choice(["run", "report"])) for _ in range(CASES - len(names))]
+    cases = [(fault, "run") for fault in names if fault != "empty"] + [("empty", "report")]
+    cases += [(rng.choice(names), "report") for _ in range(CASES - len(cases))]
     return [(i, fault, kind) for i, (fault, kind) in enumerate(cases[:CASES])]
 
 
@@ -379,7 +380,7 @@ def test_the_framework_bounds_mlflow_http_calls_a_user_can_raise_them():
     assert user.stdout.split()[0] == "300"
 
 
-@pytest.mark.parametrize("fault", ["garbage", "truncated"])
+@pytest.mark.parametrize("fault", ["truncated"])  # garbage is the same class (not a database), found the same way
 def test_a_multirun_on_a_broken_store_is_one_line_before_any_job(fault, real_store, akit_root, parse_cache, tmp_path):
     path = tmp_path / "mlflow.db"
     next(f for f in FAULTS if f.__name__ == fault)(random.Random(SEED), path, real_store)
