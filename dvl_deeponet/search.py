@@ -7,11 +7,6 @@ import json
 import math
 import os
 import tempfile
-
-try:
-    import fcntl
-except ImportError:  # Windows: no lock, the digest check below still refuses a file another search wrote
-    fcntl = None
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -27,6 +22,11 @@ from optuna.study import StudyDirection
 from optuna.trial import FrozenTrial, TrialState
 
 from .errors import ConfigError
+
+try:
+    import fcntl
+except ImportError:  # Windows: no lock, JsonStorage's digest check still refuses a file another search wrote
+    fcntl = None
 
 FORMAT = 1  # version of the JSON layout below
 OPTION = "hparams_search.storage"
@@ -121,7 +121,6 @@ class JsonStorage(InMemoryStorage):
             Path(tmp).unlink(missing_ok=True)
             raise
         self._digest = hashlib.sha1(text.encode()).hexdigest()
-
 
     def _check_unchanged(self) -> None:
         """Stop if another search wrote the file since this one read or wrote it (where locks do not hold)."""
