@@ -20,7 +20,6 @@ import re
 import tempfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from urllib.parse import urlparse
 
 import numpy as np
 import pandas as pd
@@ -102,17 +101,6 @@ def config_difference(a: DictConfig, b: DictConfig) -> str:
                  if str(flat[0].get(k)) != str(flat[1].get(k))), "")
 
 
-def check_store(uri: str) -> None:
-    """A local store that does not exist is an error: MlflowClient would silently create an empty one."""
-    parsed = urlparse(uri)
-    if parsed.scheme == "sqlite":
-        path = uri.removeprefix("sqlite:///")
-        if path != ":memory:" and not Path(path).is_file():
-            raise ConfigError(f"tracking_uri={uri}: no MLflow store there (the file {path} does not exist)")
-    elif parsed.scheme in ("", "file") and not Path(parsed.path or uri).exists():
-        raise ConfigError(f"tracking_uri={uri}: no MLflow store there (no such folder)")
-
-
 class TrainedEstimator:
     """A run's estimator (eval mode) with everything its inputs need: normalizer, beam geometry, window, noise."""
 
@@ -150,8 +138,10 @@ class TrainedEstimator:
         from mlflow.exceptions import MlflowException
         from mlflow.tracking import MlflowClient
 
+        from .store import check_existing_store
+
         uri = tracking_uri or mlflow.get_tracking_uri()
-        check_store(uri)
+        check_existing_store(uri)
         client = MlflowClient(uri)
         try:
             status = client.get_run(run_id).info.status

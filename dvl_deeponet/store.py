@@ -23,6 +23,7 @@ import urllib.request
 from collections.abc import Iterator
 from contextlib import contextmanager, nullcontext
 from pathlib import Path
+from urllib.parse import urlparse
 
 import mlflow
 from filelock import FileLock
@@ -62,6 +63,19 @@ logging.getLogger("mlflow.store.db.utils").addFilter(_not_sqlite_tracebacks)
 def tracking_uri(cfg: DictConfig) -> str:
     """The store a run logs to: logger.mlflow.tracking_uri, else MLflow's default."""
     return cfg.logger.mlflow.tracking_uri or mlflow.get_tracking_uri()
+
+
+def check_existing_store(uri: str) -> None:
+    """A store to read runs from must exist: MLflow would silently create an empty one there (and find no runs)."""
+    parsed = urlparse(uri)
+    if parsed.scheme == "sqlite":
+        database = make_url(uri).database
+        if database and database != ":memory:" and not Path(database).is_file():
+            what = "is a folder, not a store file" if Path(database).is_dir() else "does not exist"
+            raise ConfigError(f"tracking_uri={uri}: no MLflow store there ({Path(database).resolve()} {what}; give "
+                              "the store the runs were logged to, e.g. tracking_uri=sqlite:///path/to/mlflow.db)")
+    elif parsed.scheme in ("", "file") and not Path(parsed.path or uri).exists():
+        raise ConfigError(f"tracking_uri={uri}: no MLflow store there (no such folder)")
 
 
 def check_tracking_server(uri: str, timeout_s: float = PROBE_TIMEOUT_S) -> None:

@@ -9,10 +9,9 @@ import mlflow
 import pandas as pd
 from mlflow.utils.mlflow_tags import MLFLOW_GIT_COMMIT
 from omegaconf import DictConfig
-from sqlalchemy.engine import make_url
 
 from ..errors import UserError
-from ..store import git_commit, prepare_store, process_tags
+from ..store import check_existing_store, git_commit, prepare_store, process_tags
 from .departures import departures, warning
 from .departures import note as setup_note
 from .maps import trajectory_maps
@@ -59,15 +58,6 @@ def log_report(study: str, files: list[Path], sweeps: dict[str, str], cfg: DictC
         return run.info.run_id
 
 
-def existing_store(uri: str) -> None:
-    """Stop unless a SQLite store file is there: MLflow would create an empty one, and report it has no runs."""
-    database = make_url(uri).database if uri.startswith("sqlite:") else None
-    if database and database != ":memory:" and not Path(database).is_file():
-        what = "is a folder, not a store file" if Path(database).is_dir() else "does not exist"
-        raise UserError(f"tracking_uri={uri}: {Path(database).resolve()} {what} (give the store the runs "
-                        "were logged to, e.g. tracking_uri=sqlite:///path/to/mlflow.db)")
-
-
 def report(cfg: DictConfig) -> list[Path]:
     """Every table and figure of cfg.study (or of every registered study with runs), logged as one MLflow run."""
     os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")  # keep the printed report readable
@@ -75,7 +65,7 @@ def report(cfg: DictConfig) -> list[Path]:
     if cfg.study != "all" and cfg.study not in studies:
         raise UserError(f"unknown study {cfg.study!r}; choose one of {', '.join(studies)} or all")
     cfg.tracking_uri = cfg.tracking_uri or mlflow.get_tracking_uri()
-    existing_store(cfg.tracking_uri)
+    check_existing_store(cfg.tracking_uri)
     mlflow.set_tracking_uri(cfg.tracking_uri)
     chosen = list(studies.values()) if cfg.study == "all" else [studies[cfg.study]]
     files, texts, sweeps = [], [], {}
