@@ -22,7 +22,7 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from .errors import ConfigError, UserError
+from .errors import ConfigError, UserError, causes
 
 FULL_ERROR = "HYDRA_FULL_ERROR"  # set: Hydra raises instead of printing its own traceback and exiting 1
 # A write refused by the system: a full disk or quota, a read-only or unsuitable folder, a name too long.
@@ -80,11 +80,9 @@ def close_file_logs(folder: Path) -> None:
 
 def user_message(err: BaseException) -> str | None:
     """The one line that tells the user what to fix, or None for an error that is no user's (a bug)."""
-    seen = err
-    while seen is not None:  # a UserError anywhere in the chain (e.g. inside Hydra's instantiate) is the cause
-        if isinstance(seen, UserError):
-            return str(seen)
-        seen = seen.__cause__ or seen.__context__
+    # a UserError anywhere in the chain (e.g. inside Hydra's instantiate) is the cause
+    if user := next((e for e in causes(err) if isinstance(e, UserError)), None):
+        return str(user)
     if isinstance(err, (HydraException, OmegaConfBaseException)):
         return hydra_message(err)
     if isinstance(err, OSError) and err.errno in WRITE_ERRNOS:

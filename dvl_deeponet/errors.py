@@ -1,5 +1,9 @@
 """The user errors: bad input data, bad configuration, a run whose numbers are not numbers; one clear message each."""
 
+from __future__ import annotations
+
+from collections.abc import Iterator
+
 
 class UserError(Exception):
     """An error the user can fix; the entry points print its message alone and exit non-zero."""
@@ -25,3 +29,12 @@ class InputError(ConfigError, ValueError):
     """An inference input the estimator cannot serve (the message names the field and what was expected).
 
     A UserError, so the entry points print it as one line, and a ValueError, what a stream step raised before."""
+
+
+def causes(err: BaseException | None) -> Iterator[BaseException]:
+    """err and the exceptions it was raised from or while handling, outermost first (each once)."""
+    seen = set()
+    while err is not None and id(err) not in seen:
+        seen.add(id(err))
+        yield err
+        err = err.__cause__ or err.__context__

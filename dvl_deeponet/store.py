@@ -32,7 +32,7 @@ from mlflow.utils.git_utils import get_git_commit
 from omegaconf import DictConfig
 from sqlalchemy.engine import make_url
 
-from .errors import ConfigError, UserError
+from .errors import ConfigError, UserError, causes
 
 log = logging.getLogger(__name__)
 PROBE_TIMEOUT_S = 3.0
@@ -114,15 +114,6 @@ ADVICE = (
 # MLflow's messages of a store call that failed (the cause is inside the text, not chained: its writer thread)
 STORE_MESSAGES = ("API request to", "The following failures occurred while performing one or more async logging")
 STORE_OS_ERRORS = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT, errno.EROFS)  # a full disk, a read-only one
-
-
-def causes(err: BaseException) -> Iterator[BaseException]:
-    """err and the exceptions it was raised from, outermost first."""
-    seen = set()
-    while err is not None and id(err) not in seen:
-        seen.add(id(err))
-        yield err
-        err = err.__cause__ or err.__context__
 
 
 def fault(err: BaseException) -> str | None:

@@ -313,13 +313,13 @@ def open_run(cfg: DictConfig, members: list[int] | None = None) -> Iterator[RunL
                     yield logger  # ending the run (FINISHED, KILLED or FAILED) first writes every queued metric
                 finally:
                     logger.write_unwritten()
-            except BaseException as err:
-                end_broken(client, run.info.run_id, err)
+            except BaseException:
+                end_broken(client, run.info.run_id)
                 raise
 
 
-def end_broken(client: MlflowClient, run_id: str, err: BaseException) -> None:
-    """End the active run that `err` broke off: KILLED after a stop signal, else FAILED. One short try (a store
+def end_broken(client: MlflowClient, run_id: str) -> None:
+    """End the active run an exception broke off: KILLED after a stop signal, else FAILED. One short try (a store
     that failed may fail again): a run it cannot end stays RUNNING until the next run marks it (end_dead_runs)."""
     with store.ending():
         try:
