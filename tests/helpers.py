@@ -61,3 +61,11 @@ def vrmse_of_mean(frames: list[pd.DataFrame]) -> float:
                for f in frames)
     error = np.mean([f[pred].to_numpy() for f in frames], axis=0) - first[true].to_numpy()
     return float(np.sqrt(np.mean(np.sum(error**2, axis=1))))
+
+
+def epoch_inputs(n: int = 30, seed: int = 0) -> dict[str, np.ndarray]:
+    """Random epoch inputs of one trajectory (as datamodule.epoch_inputs returns them), DVL epochs 1.0025 s apart."""
+    rng = np.random.default_rng(seed)
+    return {"t": np.arange(n) * 1.0025, "v": rng.normal(size=(n, 3)), "y_full": rng.normal(size=(n, 4)),
+            "beams": rng.normal(size=(n, 4)), "mask": np.ones((n, 4)), "imu": rng.normal(size=(n, 6)),
+            "imu_raw": rng.normal(size=(n, 100, 6))}

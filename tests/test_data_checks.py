@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from helpers import epoch_inputs
 from omegaconf import OmegaConf
 
 from dvl_deeponet.data import akit
@@ -385,10 +386,7 @@ def test_cache_folder_that_cannot_be_created_goes_on_with_one_warning(short5, tm
 
 def test_non_finite_model_input_names_trajectory_and_key():
     n = 30
-    rng = np.random.default_rng(0)
-    x = {"t": np.arange(n) * 1.0025, "v": rng.normal(size=(n, 3)), "y_full": rng.normal(size=(n, 4)),
-         "beams": rng.normal(size=(n, 4)), "mask": np.ones((n, 4)), "imu": rng.normal(size=(n, 6)),
-         "imu_raw": rng.normal(size=(n, 100, 6))}
+    x = epoch_inputs(n)
     norm = Normalizer(np.zeros(10), np.ones(10), 0.0, 1.0)
     assert len(make_samples({7: x}, norm, 2, 1, True)["v"]) == n - 1
     x["imu_raw"][12, 40, 2] = np.nan

@@ -12,6 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
+from helpers import epoch_inputs
 from omegaconf import open_dict
 
 from dvl_deeponet.build import build_estimator
@@ -62,10 +63,7 @@ def shifted(traj, shift: float):
 
 def test_training_windows_see_the_time_since_the_first_epoch():
     n = 30
-    rng = np.random.default_rng(0)
-    x = {"t": np.arange(n) * 1.0025, "v": rng.normal(size=(n, 3)), "y_full": rng.normal(size=(n, 4)),
-         "beams": rng.normal(size=(n, 4)), "mask": np.ones((n, 4)), "imu": rng.normal(size=(n, 6)),
-         "imu_raw": rng.normal(size=(n, 100, 6))}
+    x = epoch_inputs(n)
     norm = Normalizer(np.zeros(10), np.ones(10), 15.0, 8.0)
     recorded = make_samples({1: x}, norm, 2, 1, True)
     unix = make_samples({1: x | {"t": x["t"] + UNIX}}, norm, 2, 1, True)

@@ -527,8 +527,9 @@ def test_a_study_module_dropped_into_the_registry_is_reported(store, tmp_path, m
     assert "## Extra. A study the registry finds" in (tmp_path / "reports" / "extra" / "table.md").read_text()
 
 
-def test_a_sweep_broken_off_is_said_beside_its_table(store, tmp_path):
-    """A KILLED sweep (its parent run, and a job it took down) is a warning and a note, not a silent table."""
+def window_ablation_copy(store, tmp_path):
+    """A copy of the study store in tmp_path (the store fixture's, {"uri": ...}), its client, and the runs of the
+    window_ablation study in it, to end differently."""
     import shutil
 
     copy = dict(store, uri=f"sqlite:///{tmp_path}/mlflow.db")
@@ -536,6 +537,12 @@ def test_a_sweep_broken_off_is_said_beside_its_table(store, tmp_path):
     client = MlflowClient(copy["uri"])
     runs = client.search_runs([client.get_experiment_by_name("dvl-deeponet").experiment_id],
                               "tags.study = 'window_ablation'")
+    return copy, client, runs
+
+
+def test_a_sweep_broken_off_is_said_beside_its_table(store, tmp_path):
+    """A KILLED sweep (its parent run, and a job it took down) is a warning and a note, not a silent table."""
+    copy, client, runs = window_ablation_copy(store, tmp_path)
     [parent] = [r for r in runs if r.data.tags.get("role") == "sweep"]
     job = next(r for r in runs if r.data.tags.get("role") != "sweep")
     for run in (parent, job):
@@ -554,13 +561,7 @@ def test_a_report_of_a_sweep_that_finished_says_nothing_of_it(report_all):
 
 
 def test_a_sweep_killed_before_any_job_finished_is_said_in_the_error(store, tmp_path):
-    import shutil
-
-    copy = dict(store, uri=f"sqlite:///{tmp_path}/mlflow.db")
-    shutil.copyfile(store["tmp"] / "mlflow.db", tmp_path / "mlflow.db")
-    client = MlflowClient(copy["uri"])
-    runs = client.search_runs([client.get_experiment_by_name("dvl-deeponet").experiment_id],
-                              "tags.study = 'window_ablation'")
+    copy, client, runs = window_ablation_copy(store, tmp_path)
     for run in runs:
         client.set_terminated(run.info.run_id, "KILLED")
     code, _, stderr = run_report(copy, "study=window_ablation", f"out_dir={tmp_path}/out")
