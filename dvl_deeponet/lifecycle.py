@@ -4,13 +4,17 @@ A SIGTERM (what SLURM sends at a time limit) or SIGINT (Ctrl+C) stops a run clea
 at the end of the current batch (Lightning's own SIGTERM handling, so no checkpoint of a part epoch is
 written and last.ckpt stays the last whole epoch), elsewhere at once. The MLflow run then ends KILLED (its
 queued metrics written first) and the process exits with 128+signal (143, 130), as a shell reports a
-killed process. A run whose process died without a signal it could catch: store.end_dead_runs.
+killed process, within EXIT_BOUND_S of the signal even when the store hangs (a scheduler's grace before its
+SIGKILL, SLURM's KillWait, is 30 s by default). A run whose process died without a signal it could catch, or
+that the store could not be told of in time: store.end_dead_runs.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import signal
+import sys
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -22,6 +26,9 @@ from .physics import epoch_seed
 
 log = logging.getLogger(__name__)
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
+# After a stop signal, ending the run in the store gets this long; MLflow's in-flight calls (its background
+# metric writer's among them) keep their own bounds, up to 20 s twice (store.HTTP_BOUNDS), so it cannot wait them.
+EXIT_BOUND_S = 10.0
 
 
 class Stopped(SystemExit):
@@ -55,6 +62,29 @@ def _on_signal(signum: int, frame) -> None:
         _Stop.trainer._signal_connector.received_sigterm = True
         return
     raise stop_now()
+
+
+@contextmanager
+def bounded_ending(what: str) -> Iterator[None]:
+    """Within, after a stop signal: what takes longer than EXIT_BOUND_S is cut short, and the process exits at
+    once with 128+signal (os._exit: interpreter exit would join the threads still waiting on the store)."""
+    timer = threading.Timer(EXIT_BOUND_S, _exit_now, args=(what,))
+    timer.daemon = True
+    timer.start()
+    try:
+        yield
+    finally:
+        timer.cancel()
+
+
+def _exit_now(what: str) -> None:
+    log.warning("%s took longer than %.0f s after the stop signal: the process exits now; the next run on this "
+                "host marks the run KILLED", what, EXIT_BOUND_S)
+    for handler in logging.getLogger().handlers:
+        handler.flush()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(128 + _Stop.signal)
 
 
 def catch_stop_signals() -> dict:

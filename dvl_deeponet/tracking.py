@@ -337,10 +337,11 @@ def end_stopped(client: MlflowClient, run_id: str) -> None:
     name = signal.Signals(lifecycle.received()).name
     log.info("Stopped by %s: MLflow run %s ends KILLED; its last whole epoch is in checkpoints/last.ckpt: resume "
              "with the same overrides and ckpt_path=.../checkpoints/last.ckpt", name, run_id)
-    try:
-        client.set_tag(run_id, store.KILLED_REASON, name)
-    finally:
-        mlflow.end_run("KILLED")  # writes the queued metrics first; start_run's exit leaves an ended run alone
+    with lifecycle.bounded_ending(f"Ending MLflow run {run_id}"):
+        try:
+            client.set_tag(run_id, store.KILLED_REASON, name)
+        finally:
+            mlflow.end_run("KILLED")  # writes the queued metrics first; start_run's exit leaves an ended run alone
 
 
 def log_inputs(datamodule, cfg: DictConfig) -> None:

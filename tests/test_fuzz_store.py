@@ -238,14 +238,16 @@ def test_the_report_on_a_missing_store_creates_none(akit_root, parse_cache, tmp_
 
 
 class FaultyProxy(http.server.ThreadingHTTPServer):
-    """An HTTP proxy on 127.0.0.1 in front of a real tracking server that, after `healthy` requests, hangs
-    (accepts and never answers), answers 500, or dies (stops listening and drops its connections)."""
+    """An HTTP proxy on 127.0.0.1 in front of a real tracking server that, after `healthy` requests (counting
+    those whose path holds `only`, if given), hangs every request (accepts and never answers), answers 500, or
+    dies (stops listening and drops its connections)."""
 
     daemon_threads = True
 
-    def __init__(self, target: str, healthy: int, mode: str):
+    def __init__(self, target: str, healthy: int, mode: str, only: str = ""):
         super().__init__(("127.0.0.1", 0), ProxyHandler)
-        self.target, self.healthy, self.mode = target.removeprefix("http://"), healthy, mode
+        self.target, self.healthy, self.mode, self.only = target.removeprefix("http://"), healthy, mode, only
+        self.paths: list[str] = []
         self.count, self.lock = 0, threading.Lock()
         self.hanging, self.release = threading.Event(), threading.Event()
         self.thread = threading.Thread(target=self.serve_forever, daemon=True)
@@ -255,10 +257,13 @@ class FaultyProxy(http.server.ThreadingHTTPServer):
     def uri(self) -> str:
         return f"http://127.0.0.1:{self.server_address[1]}"
 
-    def turn(self) -> int:
+    def faulty(self, path: str) -> bool:
+        """Whether this request meets the fault."""
         with self.lock:
-            self.count += 1
-            return self.count
+            self.paths.append(path)
+            if self.count <= self.healthy:
+                self.count += self.only in path
+            return self.count > self.healthy
 
     def close(self) -> None:
         self.release.set()
@@ -272,7 +277,7 @@ class ProxyHandler(http.server.BaseHTTPRequestHandler):
     def handle_one(self) -> None:
         proxy: FaultyProxy = self.server
         body = self.rfile.read(int(self.headers.get("Content-Length") or 0))
-        if proxy.turn() > proxy.healthy:
+        if proxy.faulty(self.path):
             if proxy.mode == "hang":
                 proxy.hanging.set()
                 proxy.release.wait(HANG_S)
@@ -345,11 +350,13 @@ def test_a_tracking_server_fault_is_one_line_or_a_correct_result(case, mode, hea
 def test_sigterm_during_a_hung_tracking_call_exits_143_and_the_run_is_marked(tracking_server,  # noqa: F811
                                                                               akit_root, parse_cache, tmp_path):
     uri, _ = tracking_server
-    proxy = FaultyProxy(uri, 12, "hang")  # past the probe, the store's set-up and the run's start
+    # From the run's second batch of values on, every request hangs: past the hyperparameters, the first call of
+    # MLflow's background metric writer, whose bounds (20 s, twice: store.HTTP_BOUNDS) the run's end would wait
+    # for. SIGTERM must not wait for them.
+    proxy = FaultyProxy(uri, 1, "hang", only="/runs/log-batch")
     try:
-        # MLflow's own bounds on a call as the framework sets them (20 s, twice): SIGTERM must not wait for them.
         proc = start(entry("run", proxy.uri, tmp_path, akit_root, parse_cache, "fuzz-sigterm"), tmp_path)
-        assert proxy.hanging.wait(BOUND_S), "the run made no 13th request"
+        assert proxy.hanging.wait(BOUND_S), "the run logged no second batch"
         sent = time.monotonic()
         os.killpg(proc.pid, signal.SIGTERM)
         code, out, err, _ = finish(proc, "SIGTERM during a hung call", STOP_S)
