@@ -1,0 +1,77 @@
+"""Snapshot a small study's results, to show that a refactoring changed no number.
+
+    python experiments/behaviour_snapshot.py run OUT_DIR        # train the study into OUT_DIR, write snapshot.json
+    python experiments/behaviour_snapshot.py compare A.json B.json   # exit 1 unless both are identical
+
+The study: every estimator family (learned, model-based, residual, gated), splits S1 and S2, seeds 0 and 1, two
+epochs each, into a SQLite store of its own. The snapshot keys each run by its tags (model, variant, split, seed, ...) and keeps
+every metric and the SHA-256 of its predictions CSVs: two snapshots are equal only if every byte is.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from mlflow.tracking import MlflowClient
+
+MODELS = "ls,kf,cnn,beamsnet_v1,beamsnet_v2,elc,deeponet,deeponet_ls,deeponet_kf_aug,deeponet_gate"
+# Tags that differ between two runs of the same job (MLflow's own, with a dot, are left out too).
+VOLATILE = {"sweep_id", "host", "pid", "pid_start", "members"}
+MISSING = "missbeamnet"  # serves variant III only
+OVERRIDES = ["split=S1,S2", "seed=0,1", "trainer.max_epochs=2", "trainer.enable_progress_bar=false", "study=snapshot",
+             "hydra/launcher=basic"]
+
+
+def run(out: Path) -> None:
+    """Train the study into `out` and write out/snapshot.json."""
+    out.mkdir(parents=True, exist_ok=True)
+    uri = f"sqlite:///{out.resolve()}/mlflow.db"
+    for models, variant in ((MODELS, "I"), (MISSING, "III")):
+        subprocess.run([sys.executable, "-m", "dvl_deeponet.run", "-m", f"model={models}", f"variant={variant}",
+                        *OVERRIDES, f"logger.mlflow.tracking_uri={uri}", f"hydra.sweep.dir={out}/multirun-{variant}"],
+                       check=True, env=os.environ | {"PYTHONHASHSEED": "0"})
+    (out / "snapshot.json").write_text(json.dumps(snapshot(uri), indent=1, sort_keys=True))
+
+
+def snapshot(uri: str) -> dict[str, dict]:
+    """Every trained run of the store: its metrics and the SHA-256 of each CSV artifact, keyed by model/split/seed."""
+    client = MlflowClient(uri)
+    runs = client.search_runs([e.experiment_id for e in client.search_experiments()], "tags.study = 'snapshot'",
+                              max_results=1000)
+    result = {}
+    for r in runs:
+        key = ",".join(f"{k}={v}" for k, v in sorted(r.data.tags.items()) if k not in VOLATILE and "." not in k)
+        metrics = {k: v for k, v in r.data.metrics.items() if not k.startswith("time/")}  # wall clock differs
+        folder = Path(client.download_artifacts(r.info.run_id, ""))
+        digests = {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+                   for p in sorted(folder.rglob("*.csv"))}
+        result[key] = {"status": r.info.status, "metrics": metrics, "csv": digests}
+    return result
+
+
+def compare(a: Path, b: Path) -> int:
+    """0 when both snapshots hold the same runs with the same metrics and CSV bytes; else 1, each difference."""
+    first, second = json.loads(a.read_text()), json.loads(b.read_text())
+    differences = [f"only in {a}: {k}" for k in first.keys() - second.keys()]
+    differences += [f"only in {b}: {k}" for k in second.keys() - first.keys()]
+    for key in sorted(first.keys() & second.keys()):
+        for part in ("status", "metrics", "csv"):
+            x, y = first[key][part], second[key][part]
+            if x != y:
+                changed = sorted(k for k in x.keys() | y.keys() if x.get(k) != y.get(k)) if isinstance(x, dict) else ""
+                differences.append(f"{key}: {part} differ {changed}")
+    print("\n".join(differences) or f"identical: {len(first)} runs, every metric and CSV byte")
+    return 1 if differences else 0
+
+
+if __name__ == "__main__":
+    command, *paths = sys.argv[1:]
+    if command == "run":
+        run(Path(paths[0]))
+    else:
+        sys.exit(compare(Path(paths[0]), Path(paths[1])))
