@@ -3,9 +3,10 @@
     python experiments/behaviour_snapshot.py run OUT_DIR        # train the study into OUT_DIR, write snapshot.json
     python experiments/behaviour_snapshot.py compare A.json B.json   # exit 1 unless both are identical
 
-The study: every estimator family (learned, model-based, residual, gated), splits S1 and S2, seeds 0 and 1, two
-epochs each, into a SQLite store of its own. The snapshot keys each run by its tags (model, variant, split, seed, ...) and keeps
-every metric and the SHA-256 of its predictions CSVs: two snapshots are equal only if every byte is.
+The study: every estimator family (learned, model-based, residual, gated, DVL-only, missing beams, a
+vectorized seed pair), splits S1 and S2, seeds 0 and 1, two epochs each, into a SQLite store of its own. The
+snapshot keys each run by its tags (model, variant, split, seed, ...) and keeps every metric and the SHA-256 of
+its predictions CSVs: two snapshots are equal only if every byte is.
 """
 
 from __future__ import annotations
@@ -19,21 +20,26 @@ from pathlib import Path
 
 from mlflow.tracking import MlflowClient
 
-MODELS = "ls,kf,cnn,beamsnet_v1,beamsnet_v2,elc,deeponet,deeponet_ls,deeponet_kf_aug,deeponet_gate"
+# (models, variant, overrides): each family where it serves; members=2 trains seeds 0 and 1 as one vectorized model.
+GROUPS = [
+    ("ls,kf,cnn,beamsnet_v1,deeponet,deeponet_ls,deeponet_kf_aug,deeponet_gate", "I", ["seed=0,1", "study=snapshot"]),
+    ("beamsnet_v2,deeponet", "II", ["seed=0,1", "study=snapshot"]),
+    ("elc,missbeamnet,deeponet_beam_gate", "III", ["seed=0,1", "study=snapshot"]),
+    ("deeponet,cnn", "I", ["seed=0", "members=2", "study=snapshot-members"]),
+]
 # Tags that differ between two runs of the same job (MLflow's own, with a dot, are left out too).
 VOLATILE = {"sweep_id", "host", "pid", "pid_start", "members"}
-MISSING = "missbeamnet"  # serves variant III only
-OVERRIDES = ["split=S1,S2", "seed=0,1", "trainer.max_epochs=2", "trainer.enable_progress_bar=false", "study=snapshot",
-             "hydra/launcher=basic"]
+COMMON = ["split=S1,S2", "trainer.max_epochs=2", "trainer.enable_progress_bar=false", "hydra/launcher=basic"]
 
 
 def run(out: Path) -> None:
     """Train the study into `out` and write out/snapshot.json."""
     out.mkdir(parents=True, exist_ok=True)
     uri = f"sqlite:///{out.resolve()}/mlflow.db"
-    for models, variant in ((MODELS, "I"), (MISSING, "III")):
+    for i, (models, variant, overrides) in enumerate(GROUPS):
         subprocess.run([sys.executable, "-m", "dvl_deeponet.run", "-m", f"model={models}", f"variant={variant}",
-                        *OVERRIDES, f"logger.mlflow.tracking_uri={uri}", f"hydra.sweep.dir={out}/multirun-{variant}"],
+                        *COMMON, *overrides, f"logger.mlflow.tracking_uri={uri}",
+                        f"hydra.sweep.dir={out}/multirun-{i}"],
                        check=True, env=os.environ | {"PYTHONHASHSEED": "0"})
     (out / "snapshot.json").write_text(json.dumps(snapshot(uri), indent=1, sort_keys=True))
 
@@ -41,7 +47,7 @@ def run(out: Path) -> None:
 def snapshot(uri: str) -> dict[str, dict]:
     """Every trained run of the store: its metrics and the SHA-256 of each CSV artifact, keyed by model/split/seed."""
     client = MlflowClient(uri)
-    runs = client.search_runs([e.experiment_id for e in client.search_experiments()], "tags.study = 'snapshot'",
+    runs = client.search_runs([e.experiment_id for e in client.search_experiments()], "tags.study LIKE 'snapshot%'",
                               max_results=1000)
     result = {}
     for r in runs:
