@@ -19,6 +19,7 @@ from torch.func import functional_call, stack_module_state, vmap
 
 from .build import checkpoint_dir
 from .data.datamodule import Batch, TensorBatches
+from .epochs import BestScore, EpochSums
 from .metrics import VRMSE
 from .module import EpochSteps, VelocityModule
 
@@ -77,10 +78,10 @@ class MemberStack(EpochSteps):
             self.register_buffer(f"best{i}", p.detach().clone())
         self.optimizer_factory = first.optimizer_factory
         size = len(members)
-        self.register_buffer("val_best", torch.full((size,), float("inf")))
+        self.val_best = BestScore((size,))
         self.register_buffer("best_epoch", torch.zeros(size, dtype=torch.long))
         self.val_vrmse = nn.ModuleList(VRMSE() for _ in members)
-        self.sums: dict[str, torch.Tensor] = {}
+        self.sums = {"train": EpochSums(), "val": EpochSums()}  # their means per member (K,), as VelocityModule's
         self.history: list[list[dict[str, float]]] = [[] for _ in members]  # per member: a dict per epoch, in order
 
     def state(self) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
@@ -99,18 +100,12 @@ class MemberStack(EpochSteps):
         return vmap(self.member_losses, in_dims=(0, 0, None if shared else 0))(*self.state(), batch)
 
     def accumulate(self, prefix: str, terms: dict[str, torch.Tensor], n: int) -> None:
-        """Sample-weighted sums of the members' terms: their epoch means, as VelocityModule logs them."""
-        for name, value in terms.items():
-            if name != "v_hat":
-                key = f"{prefix}/{name}"
-                self.sums[key] = self.sums.get(key, 0.0) + value.detach() * n
-        self.sums[f"{prefix}/n"] = self.sums.get(f"{prefix}/n", 0) + n
+        """The members' loss terms (K,) of a batch of `n` samples into `prefix`'s epoch sums."""
+        self.sums[prefix].add({name: value for name, value in terms.items() if name != "v_hat"}, n)
 
     def epoch_means(self, prefix: str) -> dict[str, torch.Tensor]:
-        """The epoch's means of `prefix`'s terms, per member (K,); its sums start over."""
-        n = self.sums.pop(f"{prefix}/n")
-        keys = [k for k in self.sums if k.startswith(f"{prefix}/")]
-        return {k: self.sums.pop(k) / n for k in keys}
+        """The epoch's means of `prefix`'s terms, per member (K,), keyed `prefix/term`; its sums start over."""
+        return {f"{prefix}/{name}": mean for name, mean in self.sums[prefix].means().items()}
 
     def step_loss(self, batch: Batch) -> torch.Tensor:
         terms = self.losses(batch, shared=False)
@@ -129,20 +124,17 @@ class MemberStack(EpochSteps):
             metric.update(v_hat, batch["v"])
 
     def on_validation_epoch_end(self) -> None:
-        epoch = self.current_epoch
         vrmse = torch.stack([metric.compute().float() for metric in self.val_vrmse])
         for metric in self.val_vrmse:
             metric.reset()
-        better = vrmse < self.val_best  # strictly, as ModelCheckpoint(mode=min) keeps a checkpoint
-        self.val_best = torch.where(better, vrmse, self.val_best)
-        self.best_epoch = torch.where(better, epoch, self.best_epoch)
+        better = self.val_best.keep(vrmse, self.current_epoch, self.best_epoch)
         for i, p in enumerate(self.stacked):
             best = getattr(self, f"best{i}")
             best[better] = p.detach()[better]
         means = self.epoch_means("val")
         for k, history in enumerate(self.history):
-            history.append({"val/vrmse": float(vrmse[k]),
-                            "val/vrmse_best": float(self.val_best[k]), "val/best_epoch": float(self.best_epoch[k])}
+            history.append({"val/vrmse": float(vrmse[k]), "val/vrmse_best": float(self.val_best.min_value[k]),
+                            "val/best_epoch": float(self.best_epoch[k])}
                            | {name: float(value[k]) for name, value in means.items()})
 
     def unstack(self, k: int, module: VelocityModule) -> VelocityModule:
@@ -151,8 +143,7 @@ class MemberStack(EpochSteps):
         state |= {name: getattr(self, f"best{i}")[k] for i, name in enumerate(self.names)}
         module.estimator.load_state_dict(state)
         module.best_epoch.fill_(int(self.best_epoch[k]))
-        module.val_vrmse_best.reset()
-        module.val_vrmse_best.update(self.val_best[k])
+        module.val_vrmse_best.min_value.fill_(self.val_best.min_value[k])
         return module
 
     def configure_optimizers(self):

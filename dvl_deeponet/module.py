@@ -8,8 +8,8 @@ import lightning as L
 import pandas as pd
 import torch
 from torch import nn
-from torchmetrics import MinMetric
 
+from .epochs import BestScore, EpochSums
 from .metrics import VRMSE, velocity_metrics
 from .models.base import Estimator
 from .physics import beam_matrix
@@ -79,12 +79,11 @@ class VelocityModule(EpochSteps):
         self.lambda_ls = lambda_ls
         self.optimizer_factory = optimizer
         self.register_buffer("beam_matrix", beam_matrix(beam_angle_deg, azimuths_deg).float(), persistent=False)
-        self.train_sums: dict[str, torch.Tensor] = {}
+        self.train_sums = EpochSums()
         self.val_vrmse = VRMSE()  # model selection needs VRMSE alone; the full set is computed on test
         # The kept checkpoint's score and epoch (ModelCheckpoint keeps the same minimum); saved in every
         # checkpoint, so a resumed run goes on from its best so far.
-        self.val_vrmse_best = MinMetric()  # float32, as Lightning keeps a module's metrics: val/vrmse to 1e-7
-        self.val_vrmse_best.persistent(True)
+        self.val_vrmse_best = BestScore()
         self.register_buffer("best_epoch", torch.tensor(0))
         self.test_metrics = velocity_metrics("test/")
         self.per_trajectory = nn.ModuleDict({str(i): velocity_metrics(f"test/T{i}/") for i in test_trajectories})
@@ -107,20 +106,14 @@ class VelocityModule(EpochSteps):
 
     def step_loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         terms = self.losses(batch)
-        # Epoch means as sample-weighted sums: a self.log (or a Metric update) per step and term costs
-        # more than the step itself.
-        n = len(batch["v"])
-        for name, value in terms.items():
-            self.train_sums[name] = self.train_sums.get(name, 0.0) + value.detach() * n
-        self.train_sums["n"] = self.train_sums.get("n", 0) + n
+        self.train_sums.add(terms, len(batch["v"]))
         return terms["loss"]
 
     def on_train_epoch_end(self) -> None:
-        n = self.train_sums.pop("n")
+        n = self.train_sums.n
         # "step" is the x axis of the logged curves (Lightning takes it as the logger's step): the epoch
-        self.log_dict({f"train/{name}": total / n for name, total in self.train_sums.items()}
+        self.log_dict({f"train/{name}": mean for name, mean in self.train_sums.means().items()}
                       | {"step": float(self.current_epoch)}, batch_size=n)  # epoch means, logged once
-        self.train_sums = {}
 
     def validation_step(self, batch, batch_idx):
         bs, v_hat = len(batch["v"]), self(batch)
@@ -130,12 +123,10 @@ class VelocityModule(EpochSteps):
         self.log("val/vrmse", self.val_vrmse, batch_size=bs)
 
     def on_validation_epoch_end(self) -> None:
-        vrmse = self.val_vrmse.compute()
-        if vrmse < self.val_vrmse_best.min_value:
-            self.best_epoch.fill_(self.current_epoch)
-        self.val_vrmse_best.update(vrmse)
-        self.log_dict({"val/vrmse_best": self.val_vrmse_best.compute(), "val/best_epoch": self.best_epoch.float(),
-                       "step": float(self.current_epoch)})
+        # float64 VRMSE against the float32 best so far, as before (members.MemberStack compares float32)
+        self.val_vrmse_best.keep(self.val_vrmse.compute(), self.current_epoch, self.best_epoch)
+        self.log_dict({"val/vrmse_best": self.val_vrmse_best.min_value.clone(),
+                       "val/best_epoch": self.best_epoch.float(), "step": float(self.current_epoch)})
 
     def on_test_epoch_end(self) -> None:
         self.log("step", self.best_epoch.float())  # test scores are the kept epoch's

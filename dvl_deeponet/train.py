@@ -200,7 +200,7 @@ def test_and_log(cfg: DictConfig, trainer: L.Trainer, module, datamodule, logger
     # The dead-reckoning drift of the test velocity errors, in metres (drift.py; checked like every metric).
     drift = drift_metrics(drift_table(predictions, {i: t.gt for i, t in datamodule.trajectories.items()}))
     logger.log_metrics(drift)
-    scores = results[0] | drift | {"val/vrmse_best": float(module.val_vrmse_best.compute()),
+    scores = results[0] | drift | {"val/vrmse_best": float(module.val_vrmse_best.min_value),
                                    "best_epoch": int(module.best_epoch)}
     if gated is not None:  # the run's estimator is the gated one: so is its validation score
         scores |= log_safeguard(cfg, logger, gated, scores["val/vrmse_best"])
