@@ -197,7 +197,7 @@ def test_beyond_means_ratio_to_ls_and_validation_match_the_runs(store, report_al
         row = seeds.loc[variant, split, model]
         assert row["n"] == (1 if model in ("ls", "kf") else 2)
         assert row["vrmse_mean"] == pytest.approx(rows["vrmse"].mean(), rel=1e-9)
-        # val/vrmse_best is the kept checkpoint's val/vrmse as torchmetrics' MinMetric holds it (float32)
+        # val/vrmse_best is the kept checkpoint's val/vrmse as epochs.BestScore holds it (float32)
         assert row["val_vrmse_mean"] == pytest.approx(rows["val_min"].mean(), rel=1e-6)
         if variant == "I":
             ls = runs[(runs["variant"] == "I") & (runs["split"] == split) & (runs["model"] == "ls")]["vrmse"]
