@@ -31,6 +31,7 @@ from torch import nn
 
 from .checks import writable_folder
 from .data.akit import IMU_RAW_SAMPLES
+from .data.batch import BatchBuilder, measured
 from .errors import ConfigError, UserError
 from .inference import TrainedEstimator
 
@@ -48,30 +49,14 @@ class ExportedEstimator(nn.Module):
     """Raw sensor window -> v_hat (1, 3): masking y^p = M y (eq. 7), the run's normalization, the estimator."""
 
     def __init__(self, trained: TrainedEstimator):
-        """Wrap trained.estimator with its normalizer as buffers (saved in the exported file)."""
+        """Wrap trained.estimator with the run's batch builder (its normalizer as buffers, saved in the file)."""
         super().__init__()
-        norm = trained.normalizer
         self.estimator = trained.estimator
-        self.use_imu = trained.use_imu
-        # float64 statistics: normalizing in float64 and rounding once, as the data module does
-        self.register_buffer("branch_mean", torch.as_tensor(norm.branch_mean, dtype=torch.float64))
-        self.register_buffer("branch_std", torch.as_tensor(norm.branch_std, dtype=torch.float64))
-        self.register_buffer("tau_mean", torch.tensor(norm.tau_mean, dtype=torch.float64))
-        self.register_buffer("tau_std", torch.tensor(norm.tau_std, dtype=torch.float64))
+        self.inputs = BatchBuilder(trained.normalizer, trained.use_imu)  # the data module's builder (data.batch)
 
     def forward(self, beams, mask, imu, t, imu_raw):
         """v_hat (1, 3) from the raw window; builds the batch contract the estimator reads."""
-        beams = torch.where(mask > 0, beams, torch.zeros_like(beams))  # a missing beam (even NaN) enters as 0
-        rows = torch.cat([beams, imu], dim=-1) if self.use_imu else beams
-        batch = {
-            "branch": ((rows.double() - self.branch_mean) / self.branch_std).float(),
-            "tau": ((t - self.tau_mean) / self.tau_std).float(),
-            "beams": beams,
-            "mask": mask,
-            "imu_raw": imu_raw,
-            "y": beams[:, -1],
-        }
-        return self.estimator(batch)
+        return self.estimator(self.inputs(measured(beams, mask), mask, imu, t, imu_raw))
 
 
 def example_inputs(trained: TrainedEstimator) -> dict[str, np.ndarray]:

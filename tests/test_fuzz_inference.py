@@ -152,7 +152,9 @@ def mutate_epoch(rng: np.random.Generator, model: TrainedEstimator, epoch: tuple
 
 def stream_state(stream) -> tuple:
     """Everything a step may change, copied."""
-    return tuple(None if x is None else np.copy(x) for x in (stream.rows, stream.imu_raw, stream.t, stream.t0))
+    rows = stream.rows or {}  # the window's beams, mask and IMU means
+    return tuple(None if x is None else np.copy(x)
+                 for x in (*(rows.get(k) for k in ("beams", "mask", "imu")), stream.imu_raw, stream.t, stream.t0))
 
 
 def assert_same_state(a: tuple, b: tuple) -> None:

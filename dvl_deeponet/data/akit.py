@@ -96,7 +96,7 @@ class Trajectory:
 
     def imu_mean(self) -> np.ndarray:
         """u_k: mean IMU sample over the DVL interval (t_{k-1}, t_k] (eq. 12), (N, 6)."""
-        start, end = self._intervals()
+        start, end = self.intervals()
         csum = np.concatenate([np.zeros((1, 6)), np.cumsum(self.imu[:, 1:], axis=0)])
         return (csum[end] - csum[start]) / (end - start)[:, None]
 
@@ -106,17 +106,17 @@ class Trajectory:
         Before the n-th IMU sample the window is padded with the first sample (only the first
         DVL epoch is affected at 100 Hz).
         """
-        _, end = self._intervals()
+        _, end = self.intervals()
         idx = np.clip(end[:, None] - n + np.arange(n)[None, :], 0, None)
         return self.imu[idx, 1:]
 
-    def _intervals(self) -> tuple[np.ndarray, np.ndarray]:
+    def intervals(self) -> tuple[np.ndarray, np.ndarray]:
         """Index range [start, end) of the IMU samples in each interval (t_{k-1}, t_k]."""
         return imu_intervals(self.t, self.imu[:, 0])
 
     def read_imu(self) -> Trajectory:
         """The trajectory with only the IMU samples imu_mean and imu_raw read (both give the same values on it)."""
-        start, end = self._intervals()
+        start, end = self.intervals()
         first = min(int(start[0]), max(int(end[0]) - IMU_RAW_SAMPLES, 0))
         return replace(self, imu=self.imu[first:int(end[-1])])
 

@@ -16,9 +16,9 @@ from ..errors import ConfigError, DataError
 from ..physics import NoiseModel, beam_matrix, epoch_seed, outage_mask, trajectory_rng
 from .akit import N_TRAJECTORIES, Trajectory, default_root, load_trajectories, resolve_checks
 from .attitude import Attitude
+from .batch import Batch, BatchBuilder, branch_rows, elapsed
 from .manifest import RELEASES
 
-Batch = dict[str, torch.Tensor]
 NO_ATTITUDE = Attitude()  # the IMU as recorded
 
 
@@ -51,16 +51,8 @@ def epoch_inputs(
 
 
 def branch_channels(inputs: dict[str, np.ndarray], use_imu: bool) -> np.ndarray:
-    """Branch input rows B_k = [y_k || u_k] (eq. 15), or y_k alone for the DVL-only variant."""
-    return np.concatenate([inputs["beams"], inputs["imu"]], axis=1) if use_imu else inputs["beams"]
-
-
-def elapsed(t: np.ndarray, first: float) -> np.ndarray:
-    """The time the estimator sees (tau's t, eq. 18): seconds since the trajectory's first epoch `first`.
-
-    Training, tables, streams and exports all use it, so a clock's origin (UNIX time, a mission clock) never
-    moves a velocity: A-KIT's files start at 0 s, where it is the recorded time itself."""
-    return np.asarray(t, dtype=np.float64) - float(first)
+    """The float64 branch rows B_k (eq. 15) of one trajectory's epoch inputs, as batch.branch_rows lays them out."""
+    return branch_rows(torch.from_numpy(inputs["beams"]), torch.from_numpy(inputs["imu"]), use_imu).numpy()
 
 
 def window_indices(n: int, window: int, start: int) -> np.ndarray:
@@ -83,50 +75,28 @@ class Normalizer:
         std = rows.std(axis=0)
         return cls(rows.mean(axis=0), np.where(std > 0, std, 1.0), t.mean(), t.std())
 
-    def branch(self, rows: np.ndarray) -> np.ndarray:
-        return (rows - self.branch_mean) / self.branch_std
-
-    def tau(self, t: np.ndarray) -> np.ndarray:
-        """Normalized temporal coordinate tau_k = (t_k - mu_t) / sigma_t (eq. 18) of `elapsed` times t_k."""
-        return (t - self.tau_mean) / self.tau_std
-
     def state_dict(self) -> dict:
         return {k: np.asarray(v).tolist() for k, v in vars(self).items()}
-
-
-def window_inputs(x: dict[str, np.ndarray], norm: Normalizer, idx: np.ndarray, use_imu: bool) -> dict[str, np.ndarray]:
-    """The inputs of the batch contract for the windows `idx` (S, W) of one trajectory's epoch inputs x."""
-    k = idx[:, -1]
-    return {
-        "branch": norm.branch(branch_channels(x, use_imu))[idx],
-        "tau": norm.tau(elapsed(x["t"], x["t"][0])[k])[:, None],
-        "beams": x["beams"][idx],
-        "mask": x["mask"][idx],
-        "imu_raw": x["imu_raw"][k],
-        "y": x["beams"][k],
-    }
 
 
 def make_samples(
     inputs: dict[int, dict[str, np.ndarray]], norm: Normalizer, window: int, start: int, use_imu: bool
 ) -> Batch:
     """Stack the windows of several trajectories into the tensors of the batch contract (docs/design.md)."""
-    parts: dict[str, list[np.ndarray]] = {}
+    builder = BatchBuilder(norm, use_imu)
+    parts: dict[str, list[torch.Tensor]] = {}
     for traj_id, x in inputs.items():
         idx = window_indices(len(x["t"]), window, start)
         k = idx[:, -1]
-        sample = window_inputs(x, norm, idx, use_imu) | {
-            "y_full": x["y_full"][k],
-            "v": x["v"][k],
-            "t": x["t"][k],
-            "traj": np.full(len(k), traj_id),
+        sample = builder.windows(x, idx) | {
+            "y_full": torch.as_tensor(x["y_full"][k], dtype=torch.float32),
+            "v": torch.as_tensor(x["v"][k], dtype=torch.float32),
+            "t": torch.as_tensor(x["t"][k], dtype=torch.float32),
+            "traj": torch.full((len(k),), traj_id, dtype=torch.long),
         }
         for name, value in sample.items():
             parts.setdefault(name, []).append(value)
-    out = {}
-    for name, values in parts.items():
-        value = np.concatenate(values)
-        out[name] = torch.as_tensor(value, dtype=torch.long if name == "traj" else torch.float32)
+    out = {name: torch.cat(values) for name, values in parts.items()}
     check_finite(out)
     return out
 

@@ -1,0 +1,80 @@
+"""The batch contract (docs/design.md), built in one place: data module, stream, export wrapper and tables call it.
+
+An epoch is its measured beams y^p = M y (4), their mask (4), its IMU mean u_k (6), its time and its raw IMU
+window (100 x 6). `BatchBuilder` turns a window of epochs into the dict every estimator reads, in torch, so
+that the exported graph (TorchScript, ONNX) holds the same operations as training: the branch rows
+[y_k || u_k] (eq. 15) and tau (eq. 18) are normalized in float64 and rounded once to float32.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+Batch = dict[str, torch.Tensor]
+BEAM_CHANNELS = 4  # y_k: the four Janus beams
+IMU_CHANNELS = 6  # u_k: acc xyz, gyro xyz
+
+
+def branch_dim(use_imu: bool) -> int:
+    """D of the branch rows B_k (eq. 15): 10 with the IMU, 4 for DVL only (variant.branch_dim)."""
+    return BEAM_CHANNELS + (IMU_CHANNELS if use_imu else 0)
+
+
+def branch_rows(beams: torch.Tensor, imu: torch.Tensor, use_imu: bool) -> torch.Tensor:
+    """Branch input rows B_k = [y_k || u_k] (eq. 15), or y_k alone for the DVL-only variant (last axis)."""
+    return torch.cat([beams, imu], dim=-1) if use_imu else beams
+
+
+def measured(beams: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """y^p = M y (eq. 7) of raw beams: a beam with mask 0 enters as 0 whatever it holds (NaN included)."""
+    return torch.where(mask > 0, beams, torch.zeros_like(beams))
+
+
+def elapsed(t: np.ndarray, first: float) -> np.ndarray:
+    """The time the estimator sees (tau's t, eq. 18): seconds since the trajectory's first epoch `first`.
+
+    Training, tables, streams and exports all use it, so a clock's origin (UNIX time, a mission clock) never
+    moves a velocity: A-KIT's files start at 0 s, where it is the recorded time itself."""
+    return np.asarray(t, dtype=np.float64) - float(first)
+
+
+class BatchBuilder(nn.Module):
+    """A window of epochs -> the batch contract, with the run's normalization statistics as float64 buffers."""
+
+    def __init__(self, normalizer, use_imu: bool):
+        """`normalizer` holds branch_mean, branch_std (D,), tau_mean, tau_std (data.datamodule.Normalizer)."""
+        super().__init__()
+        self.use_imu = bool(use_imu)
+        self.register_buffer("branch_mean", torch.as_tensor(normalizer.branch_mean, dtype=torch.float64))
+        self.register_buffer("branch_std", torch.as_tensor(normalizer.branch_std, dtype=torch.float64))
+        self.register_buffer("tau_mean", torch.tensor(normalizer.tau_mean, dtype=torch.float64))
+        self.register_buffer("tau_std", torch.tensor(normalizer.tau_std, dtype=torch.float64))
+
+    def forward(self, beams: torch.Tensor, mask: torch.Tensor, imu: torch.Tensor, t: torch.Tensor,
+                imu_raw: torch.Tensor | None = None) -> Batch:
+        """The batch of windows: beams y^p, mask (B, W, 4), imu (B, W, 6), t (B, 1) `elapsed` s, imu_raw (B, 100, 6).
+
+        Inputs may be float32 (the exported model's) or float64 (the data module's): normalization is float64
+        either way, (B - mean) / std and tau_k = (t_k - mu_t) / sigma_t (eq. 18), then rounded once to float32."""
+        rows = branch_rows(beams, imu, self.use_imu)
+        batch = {
+            "branch": ((rows.double() - self.branch_mean) / self.branch_std).float(),
+            "tau": ((t.double() - self.tau_mean) / self.tau_std).float(),
+            "beams": beams.float(),
+            "mask": mask.float(),
+        }
+        if imu_raw is not None:  # absent from a model-input table without the column: only BeamsNetV1 reads it
+            batch["imu_raw"] = imu_raw.float()
+        batch["y"] = beams[:, -1].float()
+        return batch
+
+    def windows(self, epochs: dict[str, np.ndarray], idx: np.ndarray) -> Batch:
+        """The batch of the windows `idx` (S, W) of one trajectory's epoch arrays (beams, mask, imu, t, imu_raw)."""
+        k = torch.from_numpy(idx[:, -1])
+        idx = torch.from_numpy(idx)
+        x = {name: torch.from_numpy(np.asarray(epochs[name])) for name in ("beams", "mask", "imu")}
+        t = torch.from_numpy(elapsed(epochs["t"], epochs["t"][0]))[k, None]
+        raw = torch.from_numpy(np.asarray(epochs["imu_raw"]))[k] if "imu_raw" in epochs else None
+        return self(x["beams"][idx], x["mask"][idx], x["imu"][idx], t, raw)

@@ -1,0 +1,131 @@
+"""The model-input table (what the MLflow model, mlflow_model.py, is fed): build it, check it, predict it.
+
+One row per DVL epoch: trajectory, t, the beams measured (m/s, NaN = missing; beam1..beam4 as in
+predictions.py, there the availability), the epoch's IMU mean u_k and, for estimators that read it, the raw
+IMU window. `ModelInputs` is a part of `inference.TrainedEstimator`; the rows become epoch inputs and then
+the batch of data.batch, so `predict_table(model_input(traj))` is `predict_trajectory(traj)` bit for bit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import torch
+
+from .data.akit import IMU_RAW_SAMPLES, Trajectory
+from .data.batch import measured as masked
+from .errors import ConfigError, InputError
+from .guards import IMU_GROUPS, check_values, check_velocity, numbers, shown, table_numbers
+from .predictions import BEAMS, PRED
+
+IMU_COLUMNS = ["acc_x", "acc_y", "acc_z", "gyro_x", "gyro_y", "gyro_z"]
+RAW_IMU_COLUMN = "imu_raw"  # per epoch the last 100 raw IMU samples (100 x 6), for estimators that read them
+
+
+def beam_values(measured: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """y^p = M y (eq. 7) of float64 beams (NaN = missing), masked as the stream and the exported model do."""
+    return masked(torch.from_numpy(measured), torch.from_numpy(mask)).numpy()
+
+
+class ModelInputs:
+    """The model-input table of a trajectory, its checks and its v_hat (a part of inference.TrainedEstimator)."""
+
+    def model_input(self, traj: Trajectory, raw_imu: bool | None = None) -> pd.DataFrame:
+        """The input table of a recorded trajectory: trajectory, t, beam1..4 (NaN = missing), acc_x..gyro_z.
+
+        Its rows are exactly what `predict_trajectory` feeds the estimator (same noise, outages, IMU means),
+        so `predict_table(model_input(traj))` gives its velocities. With `raw_imu` (None: when the estimator
+        reads them, as BeamsNetV1) it adds the column imu_raw, per epoch the last 100 raw IMU samples (100 x 6).
+        """
+        self.check_recorded_imu("a model-input table")
+        inputs = self.epoch_inputs(traj)
+        frame = pd.DataFrame({"trajectory": np.full(len(inputs["t"]), traj.id, dtype=np.int64), "t": inputs["t"]})
+        frame[BEAMS] = np.where(inputs["mask"] > 0, inputs["y_full"], np.nan)
+        frame[IMU_COLUMNS] = inputs["imu"]
+        if raw_imu is None:
+            raw_imu = self.reads_raw_imu(self.batch(inputs, slice(0, 1)))
+        if raw_imu:
+            frame[RAW_IMU_COLUMN] = list(inputs["imu_raw"])  # a (100, 6) array per cell: MLflow checks these fastest
+        return frame
+
+    def predict_table(self, frame: pd.DataFrame, batch_size: int = 4096) -> pd.DataFrame:
+        """v_hat for every row of a model-input table: trajectory, t, v_pred xyz (m/s), in the rows' order.
+
+        Rows are grouped by trajectory and ordered by t within each, and every epoch gets the padded window
+        of `predict_trajectory`, so a table holding whole trajectories gets that method's velocities. The
+        estimator sees t since each trajectory's first row (any clock: UNIX time gives the same velocities).
+        """
+        numeric = self.check_table(frame)  # positions 0..n-1 and float64 values, whatever the caller's table holds
+        v_hat = np.full((len(numeric), 3), np.nan)
+        for _, rows in numeric.groupby("trajectory", sort=False):
+            rows = rows.sort_values("t", kind="stable")  # the first row is the trajectory's first epoch (elapsed)
+            v_hat[rows.index] = self.predict_rows(self.table_inputs(rows), batch_size)
+        check_velocity(v_hat, self.ranges, where=lambda i: f"model input: row {i[0]}: ")
+        out = pd.DataFrame({"trajectory": frame["trajectory"].to_numpy(), "t": numeric["t"].to_numpy()})
+        out[PRED] = v_hat
+        return out
+
+    def check_table(self, frame: pd.DataFrame) -> pd.DataFrame:
+        """Stop on a table predict_table cannot serve: no rows, missing columns, cells that are not numbers,
+        non-finite or implausible values (the run's data.checks.ranges), repeated times."""
+        self.check_recorded_imu("a model-input table")
+        needed = ["trajectory", "t", *BEAMS, *(IMU_COLUMNS if self.use_imu else [])]
+        if missing := [c for c in needed if c not in frame.columns]:
+            raise InputError(f"model input: missing columns {', '.join(missing)} (expected {', '.join(needed)}"
+                             f"{'' if self.use_imu else ', the IMU columns optional'})")
+        if len(frame) == 0:
+            raise InputError("model input: the table has no rows (expected one row per DVL epoch)")
+        columns = ["trajectory", "t", *BEAMS, *(c for c in IMU_COLUMNS if c in frame)]
+        numeric = pd.DataFrame({c: table_numbers(frame, c) for c in columns})
+        for column, ok, expected in [("trajectory", lambda x: np.isfinite(x) & (x == np.round(x)), "a whole number"),
+                                     ("t", np.isfinite, "a finite time in s")]:
+            if not ok(numeric[column].to_numpy()).all():
+                row = int(np.argmax(~ok(numeric[column].to_numpy())))
+                raise InputError(f"model input: row {row}, column {column}: {shown(frame[column].iloc[row])}, "
+                                 f"expected {expected}")
+        check_values(numeric[columns[2:]].to_numpy(), columns[2:], ["beam"] * 4 + IMU_GROUPS[:len(columns) - 6],
+                     self.ranges, where=lambda i: f"model input: row {i[0]}, column ")
+        if (none := numeric[BEAMS].isna().all(axis=1).to_numpy()).any():
+            raise InputError(f"model input: row {int(np.argmax(none))}: all four beams are missing (expected at "
+                             "least one measured beam, as in every training epoch)")
+        if numeric.duplicated(["trajectory", "t"]).any():
+            raise InputError("model input: a trajectory has two rows with the same t (expected one per DVL epoch)")
+        if RAW_IMU_COLUMN in frame:
+            for row, window in enumerate(frame[RAW_IMU_COLUMN]):
+                field = f"model input: row {row}, column {RAW_IMU_COLUMN}"
+                window = numbers(window, field)
+                if window.shape != (IMU_RAW_SAMPLES, 6):
+                    raise InputError(f"{field}: shape {window.shape}, expected ({IMU_RAW_SAMPLES}, 6): the last "
+                                     f"{IMU_RAW_SAMPLES} IMU samples, acc xyz m/s^2, gyro xyz rad/s")
+                check_values(window, IMU_COLUMNS, IMU_GROUPS, self.ranges,
+                             where=lambda i, f=field: f"{f}, sample {i[0]}: ")
+            numeric[RAW_IMU_COLUMN] = list(frame[RAW_IMU_COLUMN])
+        return numeric
+
+    def table_inputs(self, rows: pd.DataFrame) -> dict[str, np.ndarray]:
+        """The epoch inputs (as `epoch_inputs`, without the target) of one trajectory's rows, ordered by t."""
+        measured = rows[BEAMS].to_numpy(dtype=np.float64)
+        available = np.isfinite(measured)
+        has_imu = set(IMU_COLUMNS) <= set(rows)  # optional for a DVL-only variant, whose branch never reads it
+        imu = rows[IMU_COLUMNS].to_numpy(dtype=np.float64) if has_imu else np.zeros((len(rows), 6))
+        mask = available.astype(np.float64)
+        inputs = {
+            "t": rows["t"].to_numpy(dtype=np.float64),
+            "beams": beam_values(measured, mask),  # y^p = M y (eq. 7): a missing beam enters as 0
+            "mask": mask,
+            "imu": imu,
+        }
+        if RAW_IMU_COLUMN in rows:
+            inputs["imu_raw"] = np.array([np.asarray(w, dtype=np.float64) for w in rows[RAW_IMU_COLUMN]])
+        return inputs
+
+    def predict_rows(self, inputs: dict[str, np.ndarray], batch_size: int) -> np.ndarray:
+        """v_hat of one trajectory's table rows; an estimator reading the raw IMU needs the column imu_raw."""
+        try:
+            return self.predict_inputs(inputs, batch_size)
+        except ConfigError:
+            if RAW_IMU_COLUMN not in inputs and self.reads_raw_imu(self.batch(inputs, slice(0, 1))):
+                raise ConfigError(f"model input: model={self.model} reads the raw IMU window of every epoch: "
+                                  f"give the column {RAW_IMU_COLUMN} (per epoch the last 100 IMU samples, "
+                                  "100 x 6: acc xyz m/s^2, gyro xyz rad/s)") from None
+            raise

@@ -1,0 +1,144 @@
+"""On the vehicle: one DVL epoch at a time (`StreamingEstimator`), and the epochs a recorded trajectory would feed it.
+
+The stream keeps the last W epochs and builds the batch with the run's builder (data.batch), so a stream fed a
+trajectory epoch by epoch returns the batch predictions; `push` gives the raw window the exported model reads.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+import torch
+
+from .data.akit import IMU_RAW_SAMPLES, Trajectory
+from .data.batch import Batch, elapsed
+from .errors import InputError
+from .guards import IMU_GROUPS, check_values, check_velocity, numbers
+from .model_input import IMU_COLUMNS, beam_values
+from .predicting import Predicting
+
+
+class Streaming:
+    """The stream of a trained run and the feed of a recorded trajectory (a part of inference.TrainedEstimator)."""
+
+    def replay(self, traj: Trajectory) -> Iterator[tuple[float, np.ndarray, np.ndarray]]:
+        """What a vehicle would feed `StreamingEstimator.step` for a recorded trajectory: (t, beams, imu) per epoch.
+
+        beams are the synthesised measured beams of `epoch_inputs` with NaN where a beam is missing;
+        imu are the raw samples of (t_{k-1}, t_k], the interval whose mean is the data module's u_k.
+        """
+        inputs = self.epoch_inputs(traj)
+        beams = np.where(inputs["mask"] > 0, inputs["y_full"], np.nan)
+        start, end = traj.intervals()  # the data module's intervals, so the IMU means agree exactly
+        for k, t in enumerate(inputs["t"]):
+            yield float(t), beams[k], traj.imu[start[k]:end[k], 1:]
+
+    def stream(self) -> StreamingEstimator:
+        """A fresh epoch-by-epoch estimator (its own window history) sharing this estimator's weights."""
+        self.check_recorded_imu("streaming")
+        return StreamingEstimator(self)
+
+
+class StreamingEstimator:
+    """One DVL epoch at a time, as on the vehicle: keeps the last W epochs and the last 100 raw IMU samples.
+
+    `step(t, beams, imu)` takes the epoch's time (s, any clock: the estimator sees the time since the stream's
+    first epoch, as training sees the time since a trajectory's first epoch), its four beams (m/s, NaN =
+    missing: mask 0 and value 0, the y^p = M y of eq. 7) and the raw IMU samples (n, 6) since the previous
+    epoch (acc xyz m/s^2, gyro xyz rad/s), whose mean is u_k. Until W epochs have been seen the window is padded by
+    repeating the first epoch, and until 100 IMU samples have been seen the raw IMU window by repeating
+    the first sample, as `predict_trajectory` (and the data module's imu_raw) do. An epoch whose inputs are not
+    finite, not of these shapes or beyond the run's data.checks.ranges is refused with an InputError.
+    """
+
+    def __init__(self, trained: Predicting):
+        """A stream over `trained` (weights shared, history its own); starts empty."""
+        self.trained = trained
+        self.window = trained.window
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the history: the next step is a first epoch again."""
+        self.rows: dict[str, np.ndarray] | None = None  # the window (W, .): beams y^p, mask, IMU mean (float64)
+        self.imu_raw: np.ndarray | None = None  # (100, 6) last raw IMU samples
+        self.t: float | None = None
+        self.t0: float | None = None  # the first epoch's time
+
+    def push(self, t: float, beams, imu=None, mask=None) -> dict[str, np.ndarray]:
+        """Add one epoch to the history; returns the raw window, the inputs of the exported model (export.py).
+
+        Every input is checked before the history changes, so a refused epoch leaves the stream as it was."""
+        t, beams, imu, available = self.checked(t, beams, imu, mask)
+        if self.t0 is None:
+            self.t0 = t  # the trajectory's first epoch: the estimator sees the time since it (datamodule.elapsed)
+        self.t = t
+        mask = available.astype(np.float64)
+        row = {"beams": beam_values(beams, mask), "mask": mask, "imu": imu.mean(axis=0)}
+        if self.rows is None:  # first epoch: a full window of it, as padded_window_indices clamps to epoch 0
+            self.rows = {name: np.repeat(value[None], self.window, axis=0) for name, value in row.items()}
+            self.imu_raw = np.repeat(imu[:1], IMU_RAW_SAMPLES, axis=0)
+        else:
+            self.rows = {name: np.concatenate([self.rows[name][1:], value[None]]) for name, value in row.items()}
+        self.imu_raw = np.concatenate([self.imu_raw, imu])[-IMU_RAW_SAMPLES:]
+        return {name: value[None].astype(np.float32) for name, value in self.rows.items()} | {
+            "t": elapsed(np.array([[t]]), self.t0),  # float64, seconds since the stream's first epoch
+            "imu_raw": self.imu_raw[None].astype(np.float32),
+        }
+
+    def checked(self, t, beams, imu, mask) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+        """(t, beams, imu samples, availability) of one epoch as float64, exact shapes, finite and plausible values
+        (the run's data.checks.ranges); an InputError naming the field otherwise. Nothing is reshaped or clipped."""
+        trained = self.trained
+        t = numbers(t, "t")
+        if t.shape != () or not np.isfinite(t):
+            raise InputError(f"t={t}: expected one finite time in s")
+        t = float(t)
+        if self.t is not None and not t > self.t:
+            raise InputError(f"t={t}: expected a time after the previous epoch's t={self.t}")
+        beams = numbers(beams, "beams")
+        if beams.shape != (4,):
+            raise InputError(f"beams: expected 4 values (m/s, NaN = missing), got shape {beams.shape}")
+        available = np.ones(4, bool)
+        if mask is not None:
+            mask = numbers(mask, "mask")
+            if mask.shape != (4,) or not np.isfinite(mask).all():
+                raise InputError(f"mask: expected 4 finite values (1 = measured, 0 = missing), got {mask.tolist()}")
+            available = mask > 0
+        # a beam the mask removes never enters (y^p = M y): whatever it holds is not checked
+        check_values(np.where(available, beams, np.nan), [f"beams[{i}]" for i in range(4)], ["beam"] * 4,
+                     trained.ranges)
+        available &= np.isfinite(beams)
+        if not available.any():
+            raise InputError("beams: all four beams are missing (expected at least one measured beam, as in every "
+                             "training epoch)")
+        imu = np.empty((0, 6)) if imu is None else numbers(imu, "imu")
+        if imu.ndim != 2 or imu.shape[1] != 6:
+            raise InputError(f"imu: shape {imu.shape}, expected (n, 6): the n raw IMU samples since the previous "
+                             "epoch, one per row (acc xyz m/s^2, gyro xyz rad/s)")
+        if len(imu) == 0:
+            if trained.use_imu:
+                raise InputError(f"imu: model={trained.model} (variant {trained.variant}) needs the IMU "
+                                 "samples since the previous epoch, got none")
+            imu = np.zeros((1, 6))  # DVL-only estimators never read it
+        check_values(imu, [f"{i}] ({c})" for i, c in enumerate(IMU_COLUMNS)], IMU_GROUPS, trained.ranges,
+                     where=lambda i: f"imu[{i[0]}, ")  # e.g. imu[12, 3] (gyro_x): sample 12, column 3
+        return t, beams, imu, available
+
+    def batch(self) -> Batch:
+        """The batch contract (B = 1) of the current window: the data module's builder (data.batch), in float64."""
+        window = {name: torch.from_numpy(value)[None] for name, value in self.rows.items()}
+        t = torch.from_numpy(elapsed(np.array([[self.t]]), self.t0))
+        return self.trained.builder(window["beams"], window["mask"], window["imu"], t,
+                                    torch.from_numpy(self.imu_raw)[None])
+
+    @torch.inference_mode()
+    def step(self, t: float, beams, imu=None, mask=None) -> np.ndarray:
+        """v_hat (3,) in m/s (body frame) at this epoch; `mask` optionally marks available beams (1) explicitly.
+
+        A v_hat that is not finite or beyond data.checks.ranges.dvl_velocity is refused (InputError); the epoch
+        stays in the history, as it was measured."""
+        self.push(t, beams, imu, mask)
+        v_hat = self.trained.forward(self.batch()).numpy().astype(np.float64)
+        check_velocity(v_hat, self.trained.ranges, where=lambda i: f"t={self.t}: ")
+        return v_hat[0]
