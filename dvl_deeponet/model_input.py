@@ -10,10 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
-import torch
 
 from .data.akit import IMU_RAW_SAMPLES, Trajectory
-from .data.batch import measured as masked
+from .data.batch import measured, tensor
 from .errors import ConfigError, InputError
 from .guards import IMU_GROUPS, check_values, check_velocity, numbers, shown, table_numbers
 from .predictions import BEAMS, PRED
@@ -22,9 +21,9 @@ IMU_COLUMNS = ["acc_x", "acc_y", "acc_z", "gyro_x", "gyro_y", "gyro_z"]
 RAW_IMU_COLUMN = "imu_raw"  # per epoch the last 100 raw IMU samples (100 x 6), for estimators that read them
 
 
-def beam_values(measured: np.ndarray, mask: np.ndarray) -> np.ndarray:
+def beam_values(beams: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """y^p = M y (eq. 7) of float64 beams (NaN = missing), masked as the stream and the exported model do."""
-    return masked(torch.from_numpy(measured), torch.from_numpy(mask)).numpy()
+    return measured(tensor(beams), tensor(mask)).numpy()
 
 
 class ModelInputs:
@@ -104,14 +103,14 @@ class ModelInputs:
 
     def table_inputs(self, rows: pd.DataFrame) -> dict[str, np.ndarray]:
         """The epoch inputs (as `epoch_inputs`, without the target) of one trajectory's rows, ordered by t."""
-        measured = rows[BEAMS].to_numpy(dtype=np.float64)
-        available = np.isfinite(measured)
+        values = rows[BEAMS].to_numpy(dtype=np.float64)
+        available = np.isfinite(values)
         has_imu = set(IMU_COLUMNS) <= set(rows)  # optional for a DVL-only variant, whose branch never reads it
         imu = rows[IMU_COLUMNS].to_numpy(dtype=np.float64) if has_imu else np.zeros((len(rows), 6))
         mask = available.astype(np.float64)
         inputs = {
             "t": rows["t"].to_numpy(dtype=np.float64),
-            "beams": beam_values(measured, mask),  # y^p = M y (eq. 7): a missing beam enters as 0
+            "beams": beam_values(values, mask),  # y^p = M y (eq. 7): a missing beam enters as 0
             "mask": mask,
             "imu": imu,
         }

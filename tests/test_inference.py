@@ -28,7 +28,9 @@ COLUMNS = ["trajectory", "t", "v_true_x", "v_true_y", "v_true_z", "v_pred_x", "v
            "beam1", "beam2", "beam3", "beam4"]
 V_PRED = ["v_pred_x", "v_pred_y", "v_pred_z"]
 RUNS = {"I": ["variant=I"], "III": ["variant=III"], "ls": ["model=ls"]}
-# One epoch alone and inside a batch of 400 go through different BLAS/oneDNN kernels: a few float32 ulps.
+# One epoch alone and inside a batch of 400 go through different BLAS/oneDNN kernels, and the stream's u_k is the
+# mean of the raw samples (the data module's a difference of cumulative sums): a few float32 ulps. What is equal bit
+# for bit (the batch builder's part) tests/test_batch.py pins.
 STREAM_TOL = dict(rtol=1e-6, atol=1e-6)
 
 

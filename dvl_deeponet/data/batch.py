@@ -74,7 +74,12 @@ class BatchBuilder(nn.Module):
         """The batch of the windows `idx` (S, W) of one trajectory's epoch arrays (beams, mask, imu, t, imu_raw)."""
         k = torch.from_numpy(idx[:, -1])
         idx = torch.from_numpy(idx)
-        x = {name: torch.from_numpy(np.asarray(epochs[name])) for name in ("beams", "mask", "imu")}
-        t = torch.from_numpy(elapsed(epochs["t"], epochs["t"][0]))[k, None]
-        raw = torch.from_numpy(np.asarray(epochs["imu_raw"]))[k] if "imu_raw" in epochs else None
+        x = {name: tensor(epochs[name]) for name in ("beams", "mask", "imu")}
+        t = tensor(elapsed(epochs["t"], epochs["t"][0]))[k, None]
+        raw = tensor(epochs["imu_raw"])[k] if "imu_raw" in epochs else None
         return self(x["beams"][idx], x["mask"][idx], x["imu"][idx], t, raw)
+
+
+def tensor(values: np.ndarray) -> torch.Tensor:
+    """The array as a tensor sharing its memory; a read-only array (a pandas column's) is copied first."""
+    return torch.from_numpy(np.require(values, requirements="W"))
