@@ -31,7 +31,7 @@ from torch import nn
 
 from .checks import writable_folder
 from .data.akit import IMU_RAW_SAMPLES
-from .data.batch import BatchBuilder, measured
+from .data.batch import BEAM_CHANNELS, BatchBuilder, measured
 from .errors import ConfigError, UserError
 from .inference import TrainedEstimator
 
@@ -63,8 +63,8 @@ def example_inputs(trained: TrainedEstimator) -> dict[str, np.ndarray]:
     """A plausible epoch for tracing and the self-check: the training means (a cruising vehicle), all beams."""
     norm, w = trained.normalizer, trained.window
     mean = np.asarray(norm.branch_mean)
-    beams = mean[:4] if np.abs(mean[:4]).sum() > 0 else trained.H @ np.array([1.0, 0.0, 0.1])
-    imu = mean[4:10] if trained.use_imu else np.array([0.0, 0.0, -9.81, 0.0, 0.0, 0.0])
+    beams = mean[:BEAM_CHANNELS] if np.abs(mean[:BEAM_CHANNELS]).sum() > 0 else trained.H @ np.array([1.0, 0.0, 0.1])
+    imu = mean[BEAM_CHANNELS:] if trained.use_imu else np.array([0.0, 0.0, -9.81, 0.0, 0.0, 0.0])
     ramp = np.linspace(0.98, 1.0, w)[:, None]  # epochs that differ a little, so the window matters
     return {
         "beams": (ramp * beams)[None].astype(np.float32),

@@ -6,7 +6,9 @@
     stream = trained.stream()                                         # on the vehicle, one epoch at a time
     v_hat = stream.step(t, beams, imu)                                # beams (4,) m/s, NaN = missing beam
 
-Both paths build the batch contract of docs/design.md exactly as `AkitDataModule` does: the same beam matrix,
+Loading is here; TrainedEstimator's other parts live beside: predicting.py (whole trajectories), model_input.py
+(the MLflow model's input table) and stream.py (one epoch at a time). Every path builds the batch contract of
+docs/design.md with data/batch.py's BatchBuilder, as `AkitDataModule` does: the same beam matrix,
 the same noise model seeded by (data.noise.seed, trajectory id), the same outage masks, the statistics
 saved with the checkpoint, so for epochs k >= data.eval_from `predict_trajectory` reproduces the run's
 `test_predictions.csv`. Epochs before the first full window (k < W - 1), which the run never scores,
