@@ -12,6 +12,7 @@ from urllib.parse import urlparse
 import torch
 from omegaconf import DictConfig, ListConfig
 
+from . import compat
 from .errors import ConfigError, DivergedError
 
 # What a run's config may instantiate under model.*: a logged config.yaml is instantiated when a run is loaded
@@ -123,16 +124,14 @@ def targets(node, path: str = "") -> list[tuple[str, str]]:
 def target_refusal(target) -> str:
     """Why `target` may not be instantiated from a logged config ('' if it may): it must resolve to a class derived
     from the base of ALLOWED_TARGETS whose package it is defined in (an estimator, a torch optimizer)."""
-    from hydra._internal.utils import _locate  # what hydra.utils.instantiate resolves with (get_object logs errors)
-
     if not isinstance(target, str) or not target.startswith(tuple(package for package, _ in ALLOWED_TARGETS)):
         return "names nothing under " + " or ".join(package + "*" for package, _ in ALLOWED_TARGETS)
     try:
-        found = _locate(target)
+        found = compat.locate(target)
     except Exception as err:  # noqa: BLE001  a name that does not resolve is refused like any other
         return f"does not resolve ({type(err).__name__})"
     for package, base in ALLOWED_TARGETS:
-        if (isinstance(found, type) and issubclass(found, _locate(base))
+        if (isinstance(found, type) and issubclass(found, compat.locate(base))
                 and found.__module__.startswith(package)):
             return ""
     if isinstance(found, ModuleType):

@@ -22,6 +22,7 @@ from contextlib import contextmanager
 import torch
 from lightning.pytorch.callbacks import Callback
 
+from . import compat
 from .physics import epoch_seed
 
 log = logging.getLogger(__name__)
@@ -58,8 +59,7 @@ def _on_signal(signum: int, frame) -> None:
         return  # already stopping: a second Ctrl+C must not cut short the flush and the KILLED status
     _Stop.signal = signum
     if _Stop.trainer is not None:
-        # Lightning stops its loops at the end of the batch when this is set (its SIGTERM handler sets it too)
-        _Stop.trainer._signal_connector.received_sigterm = True
+        compat.stop_at_batch_end(_Stop.trainer)  # as Lightning's own SIGTERM handler does
         return
     raise stop_now()
 

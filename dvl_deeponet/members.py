@@ -17,6 +17,7 @@ import torch
 from torch import nn
 from torch.func import functional_call, stack_module_state, vmap
 
+from . import compat
 from .build import checkpoint_dir
 from .data.datamodule import Batch, TensorBatches
 from .metrics import VRMSE
@@ -24,7 +25,7 @@ from .module import EpochSteps, VelocityModule
 
 # Modules whose forward draws random numbers or mixes the samples of a batch: a member's result would then
 # depend on what the other members draw, or on a batching rule vmap does not have (LSTM).
-UNSTACKABLE = (nn.Dropout, nn.modules.batchnorm._BatchNorm, nn.RNNBase)
+UNSTACKABLE = (nn.Dropout, compat.batch_norm_base(), nn.RNNBase)
 
 
 def not_vectorizable(estimator: nn.Module) -> str | None:

@@ -11,7 +11,6 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from hydra.core.utils import JobReturn, JobStatus
 from hydra.experimental.callback import Callback
 from optuna.distributions import distribution_to_json, json_to_distribution
@@ -21,6 +20,7 @@ from optuna.storages import InMemoryStorage
 from optuna.study import StudyDirection
 from optuna.trial import FrozenTrial, TrialState
 
+from . import compat
 from .errors import ConfigError
 
 try:
@@ -165,7 +165,7 @@ def check_trial(trial: FrozenTrial, directions: int) -> None:
         raise ValueError(f"trial {trial.number}: its params and distributions name different parameters")
     for name, value in trial.params.items():
         distribution = trial.distributions[name]
-        if not distribution._contains(distribution.to_internal_repr(value)):
+        if not compat.contains(distribution, value):
             raise ValueError(f"trial {trial.number}: {name}={value!r} outside its distribution {distribution}")
 
 
@@ -213,11 +213,9 @@ class ResumableTPESampler(TPESampler):
         self.seed = seed
 
     def infer_relative_search_space(self, study, trial):
-        # Called once per trial, before any of its parameters is sampled. TPESampler has no public way
-        # to seed its generators (reseed_rng takes no seed): its two private ones are replaced.
+        # Called once per trial, before any of its parameters is sampled.
         if self.seed is not None:
-            self._rng = np.random.RandomState([self.seed, trial.number])
-            self._random_sampler._rng = np.random.RandomState([self.seed, trial.number])
+            compat.reseed_tpe(self, [self.seed, trial.number])
         return super().infer_relative_search_space(study, trial)
 
 

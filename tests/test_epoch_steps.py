@@ -8,6 +8,7 @@ from hydra.utils import instantiate
 from lightning.pytorch.callbacks import Callback
 from lightning.pytorch.utilities.exceptions import SIGTERMException
 
+from dvl_deeponet import compat
 from dvl_deeponet.build import build
 
 
@@ -24,7 +25,7 @@ class Steps(Callback):
     def on_before_optimizer_step(self, trainer, *args) -> None:
         self.steps += 1
         if self.steps == self.stop_at:
-            trainer._signal_connector.received_sigterm = True
+            compat.stop_at_batch_end(trainer)
 
 
 def fit(compose_cfg, steps: Steps, *overrides: str):

@@ -1,0 +1,64 @@
+"""The private library APIs this program needs, in one place: each has no public equivalent that behaves the same.
+
+Every item names the versions it was checked against; tests/test_compat.py fails when a library changes under it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+# ---------------------------------------------------------------- Lightning (checked: lightning 2.6.6)
+
+
+def stop_at_batch_end(trainer) -> None:
+    """Ask a running trainer stage to stop at the end of the current batch, as Lightning's own SIGTERM handler does.
+
+    The public `trainer.should_stop` is not the same: mid-epoch it still runs the epoch's validation and writes
+    its checkpoints (a part epoch's), and it does not stop a validation, test or predict loop. This flag makes
+    every loop raise SIGTERMException at its next batch end, before any epoch-end hook."""
+    trainer._signal_connector.received_sigterm = True  # read back by the public trainer.received_sigterm
+
+
+# ---------------------------------------------------------------- Optuna (checked: optuna 2.10.1)
+
+
+def reseed_tpe(sampler, seed: Any) -> None:
+    """Restart a TPESampler's two generators (its own and its start-up RandomSampler's) at `seed`.
+
+    TPESampler has no public way to seed them after construction (reseed_rng takes no seed)."""
+    import numpy as np
+
+    sampler._rng = np.random.RandomState(seed)
+    sampler._random_sampler._rng = np.random.RandomState(seed)
+
+
+def contains(distribution, value: Any) -> bool:
+    """Whether `value` (external form) is inside an Optuna distribution, as FrozenTrial's own validation asks it.
+
+    Optuna's only public check is of a whole trial (optuna.trial.create_trial), with a message of its own."""
+    return bool(distribution._contains(distribution.to_internal_repr(value)))
+
+
+# ---------------------------------------------------------------- Hydra (checked: hydra-core 1.3.8)
+
+
+def locate(path: str) -> Any:
+    """The object a dotted path names, exactly as hydra.utils.instantiate resolves a `_target_`.
+
+    The public hydra.utils.get_object resolves the same way but logs every failure at ERROR level, and a refused
+    target here is one `error:` line, not a log of Hydra's."""
+    from hydra._internal.utils import _locate
+
+    return _locate(path)
+
+
+# ---------------------------------------------------------------- torch (checked: torch 2.13.0)
+
+
+def batch_norm_base() -> type:
+    """The base class of every batch-norm layer (BatchNorm1d/2d/3d, their Lazy forms, SyncBatchNorm).
+
+    torch has no public common base for them (nn.modules.batchnorm._BatchNorm is private)."""
+    from torch import nn
+
+    return nn.modules.batchnorm._BatchNorm
