@@ -13,7 +13,12 @@ from typing import Any
 
 from hydra.core.utils import JobReturn, JobStatus
 from hydra.experimental.callback import Callback
-from optuna.distributions import distribution_to_json, json_to_distribution
+from optuna.distributions import (
+    BaseDistribution,
+    check_distribution_compatibility,
+    distribution_to_json,
+    json_to_distribution,
+)
 from optuna.exceptions import OptunaError
 from optuna.samplers import TPESampler
 from optuna.storages import InMemoryStorage
@@ -44,6 +49,7 @@ class JsonStorage(InMemoryStorage):
         self.path = Path(path).resolve()  # the launching directory's, whatever a job later changes to
         self._digest: str | None = None  # of the file as this process last read or wrote it
         self._loading = False
+        self._loaded: dict[int, dict[str, BaseDistribution]] = {}  # study id: the distributions of its loaded trials
         hold_lock(self.path)
         if self.path.exists():
             if not self.path.is_file():
@@ -60,6 +66,15 @@ class JsonStorage(InMemoryStorage):
         if changed and state.is_finished():
             self._save()
         return changed
+
+    def set_trial_param(self, trial_id: int, param_name: str, param_value_internal: float,
+                        distribution: BaseDistribution) -> None:
+        # As Optuna checks it against the study's earlier trials: a resumed search whose parameter changed its
+        # kind (or its choices) stops instead of mixing two search spaces.
+        loaded = self._loaded.get(self.get_study_id_from_trial_id(trial_id), {})
+        if param_name in loaded:
+            check_distribution_compatibility(loaded[param_name], distribution)
+        super().set_trial_param(trial_id, param_name, param_value_internal, distribution)
 
     def create_new_trial(self, study_id: int, template_trial: FrozenTrial | None = None) -> int:
         trial_id = super().create_new_trial(study_id, template_trial)
@@ -85,9 +100,7 @@ class JsonStorage(InMemoryStorage):
                     trial = trial_from_json(record)
                     check_trial(trial, len(study["directions"]))
                     self.create_new_trial(study_id, template_trial=trial)
-                    # As set_trial_param records it: a resumed search whose parameter changed its distribution
-                    # then stops (check_distribution_compatibility) instead of mixing two search spaces.
-                    self._studies[study_id].param_distribution.update(trial.distributions)
+                    self._loaded.setdefault(study_id, {}).update(trial.distributions)
         except (ValueError, KeyError, TypeError, AttributeError, IndexError, OptunaError) as err:
             raise ConfigError(f"{OPTION}={self.path}: not an Optuna study file of this program "
                               f"({type(err).__name__}: {str(err)[:200]}); move it away or point {OPTION} elsewhere"
@@ -101,14 +114,15 @@ class JsonStorage(InMemoryStorage):
         self._check_unchanged()
         data = {"format": FORMAT, "studies": [
             {
-                "name": study.name,
+                "name": study.study_name,
                 "directions": [d.name for d in study.directions],
                 "user_attrs": study.user_attrs,
                 "system_attrs": study.system_attrs,
                 # A running or waiting trial is not saved: no later process can finish it.
-                "trials": [trial_to_json(t) for t in study.trials if t.state.is_finished()],
+                "trials": [trial_to_json(t) for t in self.get_all_trials(self.get_study_id_from_name(study.study_name))
+                           if t.state.is_finished()],
             }
-            for study in self._studies.values()
+            for study in self.get_all_study_summaries()
         ]}
         text = json.dumps(data, indent=1)
         self.path.parent.mkdir(parents=True, exist_ok=True)

@@ -192,6 +192,19 @@ def test_storage_resumes_as_if_uninterrupted(tmp_path):
     assert reloaded.trials[3].distributions == SPACE
 
 
+@pytest.mark.filterwarnings("ignore::optuna.exceptions.ExperimentalWarning")
+def test_a_resumed_search_whose_parameter_changed_its_kind_stops(tmp_path):
+    """As within one process: a parameter loaded as a float may not come back as a choice (nor the choices change)."""
+    optimize(tmp_path / "s.json", 2)
+    study = optuna.load_study(study_name="s", storage=JsonStorage(tmp_path / "s.json"), sampler=ResumableTPESampler(0))
+    trial = study.ask()
+    trial.suggest_float("lambda_ls", 0.0, 2.0)  # a wider range of the same kind is the same parameter
+    with pytest.raises(ValueError, match="different distribution kind"):
+        trial.suggest_categorical("lr", [0.1, 0.2])
+    with pytest.raises(ValueError, match="dynamic value space"):
+        trial.suggest_categorical("widths", ["[8,8]"])
+
+
 def test_plain_tpe_repeats_itself_on_resume(tmp_path):
     """Why ResumableTPESampler: TPESampler(seed) restarts its generator, so start-up trials repeat."""
     optimize(tmp_path / "s.json", 2, optuna.samplers.TPESampler)
