@@ -155,7 +155,7 @@ class RunLogger(MLFlowLogger):
 
     def __init__(self, tracking_uri: str, **kwargs):
         super().__init__(tracking_uri=tracking_uri, **kwargs, synchronous=False)
-        self._mlflow_client = PendingWrites(tracking_uri)  # Lightning's client, keeping its write handles
+        self.writes = PendingWrites(tracking_uri)  # the client every write goes through, keeping their handles
         self.unwritten_step: int | None = None  # the step (epoch) of the metrics not yet written
         self.unwritten: dict[str, float] = {}
 
@@ -168,7 +168,14 @@ class RunLogger(MLFlowLogger):
     def wait_for_writes(self) -> None:
         """Return once every metric and parameter logged so far is in the store (raise if a write failed)."""
         self.write_unwritten()
-        self._mlflow_client.wait()
+        self.writes.wait()
+
+    @property
+    def experiment(self) -> PendingWrites:
+        """The client Lightning writes the run's metrics and parameters with (its `experiment`): `writes`, once
+        Lightning's own property has found or created the run."""
+        _ = super().experiment  # the run found or created, with Lightning's own client
+        return self.writes
 
     def callbacks(self) -> list[LightningCallback]:
         """What every trainer of the run needs for its record to hold: the metrics of an epoch in the store
