@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import re
 import sys
 import warnings
@@ -247,10 +246,12 @@ def main(argv: list[str] | None = None) -> int:
                           optional=("out", "tracking_uri", "formats"), usage=__doc__)
         if args is None:
             return 0
-        os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")  # keep stderr for errors
         import mlflow
         from mlflow.tracking import MlflowClient
 
+        from .store import configure_mlflow
+
+        configure_mlflow()
         torch.set_num_threads(1)
         uri = args.get("tracking_uri") or mlflow.get_tracking_uri()
         trained = TrainedEstimator.from_run(args["run_id"], uri)

@@ -50,6 +50,7 @@ from .data.akit import Trajectory
 from .errors import ConfigError
 from .inference import IMU_COLUMNS, RAW_IMU_COLUMN, TrainedEstimator
 from .predictions import BEAMS, PRED
+from .store import configure_mlflow
 
 MODEL_NAME = "model"  # runs:/<id>/model
 # The model's code (MLflow "models from code", no pickle): it names the class of the installed package.
@@ -70,6 +71,7 @@ class VelocityModel(mlflow.pyfunc.PythonModel):
 
     def load_context(self, context) -> None:
         """Rebuild the estimator from the artifacts config (resolved config.yaml) and checkpoint (if learnable)."""
+        configure_mlflow()
         self.trained = TrainedEstimator.from_config(context.artifacts["config"], context.artifacts.get("checkpoint"))
 
     def predict(self, context, model_input: pd.DataFrame, params=None) -> pd.DataFrame:

@@ -18,7 +18,6 @@ the run on epochs k >= data.eval_from. An error prints one line `error: ...` and
 
 from __future__ import annotations
 
-import os
 import re
 import sys
 from pathlib import Path
@@ -115,10 +114,12 @@ def main(argv: list[str] | None = None) -> int:
                           usage=__doc__)
         if args is None:
             return 0
-        os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")  # keep stderr for errors
         import torch
 
         from .data.akit import load_trajectory
+        from .store import configure_mlflow
+
+        configure_mlflow()
 
         torch.set_num_threads(1)  # one epoch per second of data: nothing to gain from more threads
         input_dir, output = Path(args["input"]), Path(args["output"])

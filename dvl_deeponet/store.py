@@ -43,8 +43,6 @@ HTTP_BOUNDS = {"MLFLOW_HTTP_REQUEST_TIMEOUT": "20", "MLFLOW_HTTP_REQUEST_MAX_RET
                "MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR": "1"}
 # While a broken-off run is being ended: one short try, then the next run marks it (end_dead_runs).
 ENDING_BOUNDS = {"MLFLOW_HTTP_REQUEST_TIMEOUT": "3", "MLFLOW_HTTP_REQUEST_MAX_RETRIES": "0"}
-for _name, _value in HTTP_BOUNDS.items():
-    os.environ.setdefault(_name, _value)
 
 KILLED_REASON = "killed_reason"  # tag: why a run ended KILLED
 # MLflow 3's UI opens an experiment of this kind on its training runs (else on its GenAI tracing pages).
@@ -57,7 +55,14 @@ def _not_sqlite_tracebacks(record: logging.LogRecord) -> bool:
     return not str(record.msg).startswith("SQLAlchemy database error")
 
 
-logging.getLogger("mlflow.store.db.utils").addFilter(_not_sqlite_tracebacks)
+def configure_mlflow() -> None:
+    """What every command (run, sweep, report, predict, export, the MLflow model) sets before its first MLflow
+    call: HTTP_BOUNDS where the user set none, no progress bar per artifact read (noise in a log; stderr kept for
+    errors), MLflow's SQLite tracebacks out of the log. Once or many times alike."""
+    for name, value in HTTP_BOUNDS.items():
+        os.environ.setdefault(name, value)
+    os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
+    logging.getLogger("mlflow.store.db.utils").addFilter(_not_sqlite_tracebacks)  # a filter is added once
 
 
 def tracking_uri(cfg: DictConfig) -> str:

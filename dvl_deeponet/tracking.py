@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import atexit
 import logging
-import os
 import signal
 import tempfile
 import time
@@ -37,7 +36,6 @@ from .plots import plt, vae_over_time  # plots selects the Agg backend before py
 from .store import check_tracking_server, git_commit, prepare_store, tracking_uri
 
 log = logging.getLogger(__name__)
-os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")  # a bar per artifact read is noise in a log
 SWEEP_ROLE = "sweep"  # tag role=sweep marks the parent run of a multirun; its jobs are its child runs
 # Overrides that do not change what a run computes, or that its name already says: left out of the name.
 UNNAMED = ("variant", "split", "model", "seed", "members", "data.window", "experiment", "hparams_search", "seeds",
@@ -86,6 +84,7 @@ class SweepRun(Callback):
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
         # The launcher's own process: a stop signal ends the sweep at once (joblib then kills its workers).
+        store.configure_mlflow()
         self.handlers = lifecycle.catch_stop_signals()
         try:
             with refusing(), store.faults(tracking_uri(config)):  # before any job: one line and exit 2

@@ -23,11 +23,10 @@ from .errors import VariantError
 from .lifecycle import StopAtBatchEnd
 from .members import MemberBatches, MemberStack, not_vectorizable, save_member_checkpoint
 from .mlflow_model import log_estimator_model
-from .store import check_tracking_server, tracking_uri
+from .store import check_tracking_server, configure_mlflow, tracking_uri
 from .tracking import log_inputs, log_safeguard, log_test_artifacts, open_run
 
 log = logging.getLogger(__name__)
-silence_dependency_warnings()
 
 
 def check_run(cfg: DictConfig) -> None:
@@ -38,6 +37,8 @@ def check_run(cfg: DictConfig) -> None:
 
 def train_and_test(cfg: DictConfig) -> list[dict[str, float]]:
     """Train, select and test the seeds this job trains (`members`, seed_block); one MLflow run and scores each."""
+    silence_dependency_warnings()
+    configure_mlflow()
     check_run(cfg)
     set_cpu(cfg)
     L.seed_everything(cfg.seed, workers=True, verbose=False)

@@ -375,16 +375,32 @@ def test_sigterm_during_a_hung_tracking_call_exits_143_and_the_run_is_marked(tra
 
 
 def test_the_framework_bounds_mlflow_http_calls_a_user_can_raise_them():
-    code = ("import os; import dvl_deeponet.store; "
-            "print(os.environ['MLFLOW_HTTP_REQUEST_TIMEOUT'], os.environ['MLFLOW_HTTP_REQUEST_MAX_RETRIES'])")
+    """What every entry point calls before MLflow (store.configure_mlflow) bounds its HTTP calls, unless the user
+    set them; importing the package changes nothing (no environment, no warning filter)."""
+    bounds = "print(os.environ.get('MLFLOW_HTTP_REQUEST_TIMEOUT'), os.environ.get('MLFLOW_HTTP_REQUEST_MAX_RETRIES'))"
+    silenced = ("print(sum(f[1] is not None and f[1].pattern in console.DEPENDENCY_WARNINGS "
+                "for f in warnings.filters))")
+    code = ("import os, warnings; from dvl_deeponet import console, mlflow_model, store, tracking, train; "
+            f"{bounds}; {silenced}; store.configure_mlflow(); {bounds}")
     clean = {k: v for k, v in os.environ.items() if not k.startswith("MLFLOW_")}
     framework = subprocess.run([sys.executable, "-c", code], env=clean, capture_output=True, text=True, check=True)
-    assert framework.stdout.split() == [store.HTTP_BOUNDS["MLFLOW_HTTP_REQUEST_TIMEOUT"],
-                                        store.HTTP_BOUNDS["MLFLOW_HTTP_REQUEST_MAX_RETRIES"]]
-    assert int(framework.stdout.split()[0]) * (int(framework.stdout.split()[1]) + 1) <= 60  # not MLflow's 16 min
-    user = subprocess.run([sys.executable, "-c", code], env=clean | {"MLFLOW_HTTP_REQUEST_TIMEOUT": "300"},
-                          capture_output=True, text=True, check=True)
+    imported, configured = framework.stdout.splitlines()[:2], framework.stdout.splitlines()[2]
+    assert imported == ["None None", "0"]  # importing train, tracking, store, the MLflow model: no side effect
+    assert configured.split() == [store.HTTP_BOUNDS["MLFLOW_HTTP_REQUEST_TIMEOUT"],
+                                  store.HTTP_BOUNDS["MLFLOW_HTTP_REQUEST_MAX_RETRIES"]]
+    assert int(configured.split()[0]) * (int(configured.split()[1]) + 1) <= 60  # not MLflow's 16 min
+    raised = clean | {"MLFLOW_HTTP_REQUEST_TIMEOUT": "300"}
+    code = f"import os; from dvl_deeponet import store; store.configure_mlflow(); {bounds}"
+    user = subprocess.run([sys.executable, "-c", code], env=raised, capture_output=True, text=True, check=True)
     assert user.stdout.split()[0] == "300"
+
+
+def test_a_run_breaking_off_gets_one_short_try_and_the_bounds_come_back(monkeypatch):
+    monkeypatch.setenv("MLFLOW_HTTP_REQUEST_TIMEOUT", "300")
+    monkeypatch.delenv("MLFLOW_HTTP_REQUEST_MAX_RETRIES", raising=False)
+    with store.ending():
+        assert {k: os.environ.get(k) for k in store.ENDING_BOUNDS} == store.ENDING_BOUNDS
+    assert os.environ["MLFLOW_HTTP_REQUEST_TIMEOUT"] == "300" and "MLFLOW_HTTP_REQUEST_MAX_RETRIES" not in os.environ
 
 
 @pytest.mark.parametrize("fault", ["truncated"])  # garbage is the same class (not a database), found the same way

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import mlflow
@@ -11,7 +10,7 @@ from mlflow.utils.mlflow_tags import MLFLOW_GIT_COMMIT
 from omegaconf import DictConfig
 
 from ..errors import UserError
-from ..store import check_existing_store, git_commit, prepare_store, process_tags
+from ..store import check_existing_store, configure_mlflow, git_commit, prepare_store, process_tags
 from .departures import departures, warning
 from .departures import note as setup_note
 from .maps import trajectory_maps
@@ -60,7 +59,7 @@ def log_report(study: str, files: list[Path], sweeps: dict[str, str], cfg: DictC
 
 def report(cfg: DictConfig) -> list[Path]:
     """Every table and figure of cfg.study (or of every registered study with runs), logged as one MLflow run."""
-    os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")  # keep the printed report readable
+    configure_mlflow()
     studies = registry()
     if cfg.study != "all" and cfg.study not in studies:
         raise UserError(f"unknown study {cfg.study!r}; choose one of {', '.join(studies)} or all")
