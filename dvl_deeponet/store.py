@@ -23,6 +23,7 @@ import urllib.request
 from collections.abc import Iterator
 from contextlib import contextmanager, nullcontext
 from pathlib import Path
+from unittest.mock import patch
 from urllib.parse import urlparse
 
 import mlflow
@@ -167,19 +168,9 @@ def faults(uri: str) -> Iterator[None]:
         raise StoreError(f"MLflow store {uri}: {reason(err)}; {advice}") from err
 
 
-@contextmanager
-def ending() -> Iterator[None]:
+def ending() -> patch.dict:
     """Within: MLflow's calls to a tracking server get one short try (ENDING_BOUNDS), while a run breaks off."""
-    before = {name: os.environ.get(name) for name in ENDING_BOUNDS}
-    os.environ.update(ENDING_BOUNDS)
-    try:
-        yield
-    finally:
-        for name, value in before.items():
-            if value is None:
-                os.environ.pop(name, None)
-            else:
-                os.environ[name] = value
+    return patch.dict(os.environ, ENDING_BOUNDS)
 
 
 def git_commit() -> str:
@@ -188,8 +179,9 @@ def git_commit() -> str:
 
 
 def prepare_store(uri: str, experiment_name: str) -> str:
-    """Create the store and the experiment (if new) before any run; the experiment's id."""
-    with faults(uri), store_lock(uri):
+    """Create the store and the experiment (if new) before any run; the experiment's id. Its callers turn a fault
+    of the store into a StoreError (`faults`)."""
+    with store_lock(uri):
         client = MlflowClient(uri)
         experiment = client.get_experiment_by_name(experiment_name)  # the first use creates a new store
         return experiment.experiment_id if experiment else client.create_experiment(experiment_name, tags=KIND)
