@@ -137,3 +137,22 @@ def test_the_batch_norm_base_covers_every_batch_norm_layer_of_torch():
         assert issubclass(layer, base)
     for layer in (nn.InstanceNorm1d, nn.LayerNorm, nn.GroupNorm, nn.Linear):
         assert not issubclass(layer, base)
+
+
+def test_lightnings_mlflow_logger_writes_through_its_experiment_property(tmp_path):
+    """tracking.RunLogger relies on it (public API, but what wait_for_writes waits for): every parameter and
+    metric Lightning writes goes through `experiment`, so the PendingWrites client holds its handle."""
+    from mlflow.tracking import MlflowClient
+
+    from dvl_deeponet.tracking import RunLogger
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    run_id = MlflowClient(uri).create_run(MlflowClient(uri).create_experiment("e")).info.run_id
+    logger = RunLogger(tracking_uri=uri, run_id=run_id)
+    logger.log_hyperparams({"lr": 0.1})
+    logger.log_metrics({"val/loss": 0.5}, step=0)
+    logger.write_unwritten()
+    assert len(logger.writes.pending) == 2  # the parameters' write and the epoch's metrics
+    logger.wait_for_writes()
+    data = MlflowClient(uri).get_run(run_id).data
+    assert (data.params, data.metrics) == ({"lr": "0.1"}, {"val/loss": 0.5})
