@@ -413,3 +413,29 @@ def test_a_multirun_on_a_broken_store_is_one_line_before_any_job(fault, real_sto
     assert_one_line_or_result(f"multirun on a {fault} store", "report", code, out, err)  # no run: the line
     # no job began: the sweep folder (made by the output folder's check, which comes first) holds nothing
     assert f"MLflow store sqlite:///{path}" in err and not any((tmp_path / "multirun").glob("*"))
+
+
+def test_predict_export_and_report_bound_mlflow_http_calls(tmp_path):
+    """Each of these entry points sets the bounds before its first MLflow call (here each fails soon after)."""
+    missing = f"sqlite:///{tmp_path / 'none.db'}"
+    code = f"""import os
+from omegaconf import OmegaConf
+from dvl_deeponet import export, predict
+from dvl_deeponet.report import compose
+
+def bounded(call):
+    os.environ.pop("MLFLOW_HTTP_REQUEST_TIMEOUT", None)
+    try:
+        call()
+    except Exception:
+        pass
+    print(os.environ.get("MLFLOW_HTTP_REQUEST_TIMEOUT"))
+
+bounded(lambda: predict.main(["input={tmp_path}/none", "output={tmp_path}/p.csv", "run_id=abc",
+                              "tracking_uri={missing}"]))
+bounded(lambda: export.main(["run_id=abc", "tracking_uri={missing}"]))
+bounded(lambda: compose.report(OmegaConf.create({{"study": "no-such-study", "tracking_uri": "{missing}"}})))
+"""
+    clean = {k: v for k, v in os.environ.items() if not k.startswith("MLFLOW_")}
+    done = subprocess.run([sys.executable, "-c", code], env=clean, capture_output=True, text=True, check=True)
+    assert done.stdout.split() == [store.HTTP_BOUNDS["MLFLOW_HTTP_REQUEST_TIMEOUT"]] * 3, done.stderr[-2000:]
