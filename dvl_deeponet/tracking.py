@@ -171,9 +171,8 @@ class RunLogger(MLFlowLogger):
 
     @property
     def experiment(self) -> PendingWrites:
-        """The client Lightning writes the run's metrics and parameters with (its `experiment`): `writes`, once
-        Lightning's own property has found or created the run."""
-        _ = super().experiment  # the run found or created, with Lightning's own client
+        """What Lightning writes metrics and parameters with: `writes`, once its own property found the run."""
+        _ = super().experiment
         return self.writes
 
     def callbacks(self) -> list[LightningCallback]:
