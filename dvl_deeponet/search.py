@@ -49,7 +49,8 @@ class JsonStorage(InMemoryStorage):
         self.path = Path(path).resolve()  # the launching directory's, whatever a job later changes to
         self._digest: str | None = None  # of the file as this process last read or wrote it
         self._loading = False
-        self._loaded: dict[int, dict[str, BaseDistribution]] = {}  # study id: the distributions of its loaded trials
+        # Every study by id, in the order made, with the distributions of the trials loaded into it
+        self.studies: dict[int, dict[str, BaseDistribution]] = {}
         hold_lock(self.path)
         if self.path.exists():
             if not self.path.is_file():
@@ -67,11 +68,20 @@ class JsonStorage(InMemoryStorage):
             self._save()
         return changed
 
+    def create_new_study(self, study_name: str | None = None) -> int:
+        study_id = super().create_new_study(study_name)
+        self.studies[study_id] = {}
+        return study_id
+
+    def delete_study(self, study_id: int) -> None:
+        super().delete_study(study_id)
+        del self.studies[study_id]
+
     def set_trial_param(self, trial_id: int, param_name: str, param_value_internal: float,
                         distribution: BaseDistribution) -> None:
         # As Optuna checks it against the study's earlier trials: a resumed search whose parameter changed its
         # kind (or its choices) stops instead of mixing two search spaces.
-        loaded = self._loaded.get(self.get_study_id_from_trial_id(trial_id), {})
+        loaded = self.studies[self.get_study_id_from_trial_id(trial_id)]
         if param_name in loaded:
             check_distribution_compatibility(loaded[param_name], distribution)
         super().set_trial_param(trial_id, param_name, param_value_internal, distribution)
@@ -100,7 +110,7 @@ class JsonStorage(InMemoryStorage):
                     trial = trial_from_json(record)
                     check_trial(trial, len(study["directions"]))
                     self.create_new_trial(study_id, template_trial=trial)
-                    self._loaded.setdefault(study_id, {}).update(trial.distributions)
+                    self.studies[study_id].update(trial.distributions)
         except (ValueError, KeyError, TypeError, AttributeError, IndexError, OptunaError) as err:
             raise ConfigError(f"{OPTION}={self.path}: not an Optuna study file of this program "
                               f"({type(err).__name__}: {str(err)[:200]}); move it away or point {OPTION} elsewhere"
@@ -114,15 +124,15 @@ class JsonStorage(InMemoryStorage):
         self._check_unchanged()
         data = {"format": FORMAT, "studies": [
             {
-                "name": study.study_name,
-                "directions": [d.name for d in study.directions],
-                "user_attrs": study.user_attrs,
-                "system_attrs": study.system_attrs,
+                "name": self.get_study_name_from_id(study_id),
+                "directions": [d.name for d in self.get_study_directions(study_id)],
+                "user_attrs": self.get_study_user_attrs(study_id),
+                "system_attrs": self.get_study_system_attrs(study_id),
                 # A running or waiting trial is not saved: no later process can finish it.
-                "trials": [trial_to_json(t) for t in self.get_all_trials(self.get_study_id_from_name(study.study_name))
+                "trials": [trial_to_json(t) for t in self.get_all_trials(study_id, deepcopy=False)
                            if t.state.is_finished()],
             }
-            for study in self.get_all_study_summaries()
+            for study_id in self.studies
         ]}
         text = json.dumps(data, indent=1)
         self.path.parent.mkdir(parents=True, exist_ok=True)
