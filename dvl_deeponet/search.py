@@ -11,16 +11,21 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from hydra.core.utils import JobReturn, JobStatus
 from hydra.experimental.callback import Callback
-from optuna.distributions import distribution_to_json, json_to_distribution
+from optuna.distributions import (
+    BaseDistribution,
+    check_distribution_compatibility,
+    distribution_to_json,
+    json_to_distribution,
+)
 from optuna.exceptions import OptunaError
 from optuna.samplers import TPESampler
 from optuna.storages import InMemoryStorage
 from optuna.study import StudyDirection
 from optuna.trial import FrozenTrial, TrialState
 
+from . import compat
 from .errors import ConfigError
 
 try:
@@ -44,6 +49,8 @@ class JsonStorage(InMemoryStorage):
         self.path = Path(path).resolve()  # the launching directory's, whatever a job later changes to
         self._digest: str | None = None  # of the file as this process last read or wrote it
         self._loading = False
+        # Every study by id, in the order made, with the distributions of the trials loaded into it
+        self.studies: dict[int, dict[str, BaseDistribution]] = {}
         hold_lock(self.path)
         if self.path.exists():
             if not self.path.is_file():
@@ -60,6 +67,24 @@ class JsonStorage(InMemoryStorage):
         if changed and state.is_finished():
             self._save()
         return changed
+
+    def create_new_study(self, study_name: str | None = None) -> int:
+        study_id = super().create_new_study(study_name)
+        self.studies[study_id] = {}
+        return study_id
+
+    def delete_study(self, study_id: int) -> None:
+        super().delete_study(study_id)
+        del self.studies[study_id]
+
+    def set_trial_param(self, trial_id: int, param_name: str, param_value_internal: float,
+                        distribution: BaseDistribution) -> None:
+        # As Optuna checks it against the study's earlier trials: a resumed search whose parameter changed its
+        # kind (or its choices) stops instead of mixing two search spaces.
+        loaded = self.studies[self.get_study_id_from_trial_id(trial_id)]
+        if param_name in loaded:
+            check_distribution_compatibility(loaded[param_name], distribution)
+        super().set_trial_param(trial_id, param_name, param_value_internal, distribution)
 
     def create_new_trial(self, study_id: int, template_trial: FrozenTrial | None = None) -> int:
         trial_id = super().create_new_trial(study_id, template_trial)
@@ -85,9 +110,7 @@ class JsonStorage(InMemoryStorage):
                     trial = trial_from_json(record)
                     check_trial(trial, len(study["directions"]))
                     self.create_new_trial(study_id, template_trial=trial)
-                    # As set_trial_param records it: a resumed search whose parameter changed its distribution
-                    # then stops (check_distribution_compatibility) instead of mixing two search spaces.
-                    self._studies[study_id].param_distribution.update(trial.distributions)
+                    self.studies[study_id].update(trial.distributions)
         except (ValueError, KeyError, TypeError, AttributeError, IndexError, OptunaError) as err:
             raise ConfigError(f"{OPTION}={self.path}: not an Optuna study file of this program "
                               f"({type(err).__name__}: {str(err)[:200]}); move it away or point {OPTION} elsewhere"
@@ -101,14 +124,15 @@ class JsonStorage(InMemoryStorage):
         self._check_unchanged()
         data = {"format": FORMAT, "studies": [
             {
-                "name": study.name,
-                "directions": [d.name for d in study.directions],
-                "user_attrs": study.user_attrs,
-                "system_attrs": study.system_attrs,
+                "name": self.get_study_name_from_id(study_id),
+                "directions": [d.name for d in self.get_study_directions(study_id)],
+                "user_attrs": self.get_study_user_attrs(study_id),
+                "system_attrs": self.get_study_system_attrs(study_id),
                 # A running or waiting trial is not saved: no later process can finish it.
-                "trials": [trial_to_json(t) for t in study.trials if t.state.is_finished()],
+                "trials": [trial_to_json(t) for t in self.get_all_trials(study_id, deepcopy=False)
+                           if t.state.is_finished()],
             }
-            for study in self._studies.values()
+            for study_id in self.studies
         ]}
         text = json.dumps(data, indent=1)
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -165,7 +189,7 @@ def check_trial(trial: FrozenTrial, directions: int) -> None:
         raise ValueError(f"trial {trial.number}: its params and distributions name different parameters")
     for name, value in trial.params.items():
         distribution = trial.distributions[name]
-        if not distribution._contains(distribution.to_internal_repr(value)):
+        if not compat.contains(distribution, value):
             raise ValueError(f"trial {trial.number}: {name}={value!r} outside its distribution {distribution}")
 
 
@@ -213,11 +237,9 @@ class ResumableTPESampler(TPESampler):
         self.seed = seed
 
     def infer_relative_search_space(self, study, trial):
-        # Called once per trial, before any of its parameters is sampled. TPESampler has no public way
-        # to seed its generators (reseed_rng takes no seed): its two private ones are replaced.
+        # Called once per trial, before any of its parameters is sampled.
         if self.seed is not None:
-            self._rng = np.random.RandomState([self.seed, trial.number])
-            self._random_sampler._rng = np.random.RandomState([self.seed, trial.number])
+            compat.reseed_tpe(self, [self.seed, trial.number])
         return super().infer_relative_search_space(study, trial)
 
 

@@ -23,6 +23,7 @@ import urllib.request
 from collections.abc import Iterator
 from contextlib import contextmanager, nullcontext
 from pathlib import Path
+from unittest.mock import patch
 from urllib.parse import urlparse
 
 import mlflow
@@ -43,8 +44,6 @@ HTTP_BOUNDS = {"MLFLOW_HTTP_REQUEST_TIMEOUT": "20", "MLFLOW_HTTP_REQUEST_MAX_RET
                "MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR": "1"}
 # While a broken-off run is being ended: one short try, then the next run marks it (end_dead_runs).
 ENDING_BOUNDS = {"MLFLOW_HTTP_REQUEST_TIMEOUT": "3", "MLFLOW_HTTP_REQUEST_MAX_RETRIES": "0"}
-for _name, _value in HTTP_BOUNDS.items():
-    os.environ.setdefault(_name, _value)
 
 KILLED_REASON = "killed_reason"  # tag: why a run ended KILLED
 # MLflow 3's UI opens an experiment of this kind on its training runs (else on its GenAI tracing pages).
@@ -57,7 +56,14 @@ def _not_sqlite_tracebacks(record: logging.LogRecord) -> bool:
     return not str(record.msg).startswith("SQLAlchemy database error")
 
 
-logging.getLogger("mlflow.store.db.utils").addFilter(_not_sqlite_tracebacks)
+def configure_mlflow() -> None:
+    """What every command (run, sweep, report, predict, export, the MLflow model) sets before its first MLflow
+    call: HTTP_BOUNDS where the user set none, no progress bar per artifact read (noise in a log; stderr kept for
+    errors), MLflow's SQLite tracebacks out of the log. Once or many times alike."""
+    for name, value in HTTP_BOUNDS.items():
+        os.environ.setdefault(name, value)
+    os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
+    logging.getLogger("mlflow.store.db.utils").addFilter(_not_sqlite_tracebacks)  # a filter is added once
 
 
 def tracking_uri(cfg: DictConfig) -> str:
@@ -162,19 +168,9 @@ def faults(uri: str) -> Iterator[None]:
         raise StoreError(f"MLflow store {uri}: {reason(err)}; {advice}") from err
 
 
-@contextmanager
-def ending() -> Iterator[None]:
+def ending() -> patch.dict:
     """Within: MLflow's calls to a tracking server get one short try (ENDING_BOUNDS), while a run breaks off."""
-    before = {name: os.environ.get(name) for name in ENDING_BOUNDS}
-    os.environ.update(ENDING_BOUNDS)
-    try:
-        yield
-    finally:
-        for name, value in before.items():
-            if value is None:
-                os.environ.pop(name, None)
-            else:
-                os.environ[name] = value
+    return patch.dict(os.environ, ENDING_BOUNDS)
 
 
 def git_commit() -> str:
@@ -183,8 +179,9 @@ def git_commit() -> str:
 
 
 def prepare_store(uri: str, experiment_name: str) -> str:
-    """Create the store and the experiment (if new) before any run; the experiment's id."""
-    with faults(uri), store_lock(uri):
+    """Create the store and the experiment (if new) before any run; the experiment's id. Its callers turn a fault
+    of the store into a StoreError (`faults`)."""
+    with store_lock(uri):
         client = MlflowClient(uri)
         experiment = client.get_experiment_by_name(experiment_name)  # the first use creates a new store
         return experiment.experiment_id if experiment else client.create_experiment(experiment_name, tags=KIND)

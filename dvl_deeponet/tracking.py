@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import atexit
 import logging
-import os
 import signal
 import tempfile
 import time
@@ -37,7 +36,6 @@ from .plots import plt, vae_over_time  # plots selects the Agg backend before py
 from .store import check_tracking_server, git_commit, prepare_store, tracking_uri
 
 log = logging.getLogger(__name__)
-os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")  # a bar per artifact read is noise in a log
 SWEEP_ROLE = "sweep"  # tag role=sweep marks the parent run of a multirun; its jobs are its child runs
 # Overrides that do not change what a run computes, or that its name already says: left out of the name.
 UNNAMED = ("variant", "split", "model", "seed", "members", "data.window", "experiment", "hparams_search", "seeds",
@@ -86,6 +84,7 @@ class SweepRun(Callback):
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
         # The launcher's own process: a stop signal ends the sweep at once (joblib then kills its workers).
+        store.configure_mlflow()
         self.handlers = lifecycle.catch_stop_signals()
         try:
             with refusing(), store.faults(tracking_uri(config)):  # before any job: one line and exit 2
@@ -155,7 +154,7 @@ class RunLogger(MLFlowLogger):
 
     def __init__(self, tracking_uri: str, **kwargs):
         super().__init__(tracking_uri=tracking_uri, **kwargs, synchronous=False)
-        self._mlflow_client = PendingWrites(tracking_uri)  # Lightning's client, keeping its write handles
+        self.writes = PendingWrites(tracking_uri)  # the client every write goes through, keeping their handles
         self.unwritten_step: int | None = None  # the step (epoch) of the metrics not yet written
         self.unwritten: dict[str, float] = {}
 
@@ -168,7 +167,13 @@ class RunLogger(MLFlowLogger):
     def wait_for_writes(self) -> None:
         """Return once every metric and parameter logged so far is in the store (raise if a write failed)."""
         self.write_unwritten()
-        self._mlflow_client.wait()
+        self.writes.wait()
+
+    @property
+    def experiment(self) -> PendingWrites:
+        """What Lightning writes metrics and parameters with: `writes`, once its own property found the run."""
+        _ = super().experiment
+        return self.writes
 
     def callbacks(self) -> list[LightningCallback]:
         """What every trainer of the run needs for its record to hold: the metrics of an epoch in the store
