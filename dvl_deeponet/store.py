@@ -23,7 +23,6 @@ import urllib.request
 from collections.abc import Iterator
 from contextlib import contextmanager, nullcontext
 from pathlib import Path
-from unittest.mock import patch
 from urllib.parse import urlparse
 
 import mlflow
@@ -168,9 +167,21 @@ def faults(uri: str) -> Iterator[None]:
         raise StoreError(f"MLflow store {uri}: {reason(err)}; {advice}") from err
 
 
-def ending() -> patch.dict:
+@contextmanager
+def ending() -> Iterator[None]:
     """Within: MLflow's calls to a tracking server get one short try (ENDING_BOUNDS), while a run breaks off."""
-    return patch.dict(os.environ, ENDING_BOUNDS)
+    # Only these variables are set back: unittest.mock.patch.dict would clear the whole environment and refill
+    # it on exit, while MLflow's background writer thread may be reading it.
+    before = {name: os.environ.get(name) for name in ENDING_BOUNDS}
+    os.environ.update(ENDING_BOUNDS)
+    try:
+        yield
+    finally:
+        for name, value in before.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
 
 
 def git_commit() -> str:
