@@ -13,6 +13,7 @@ import torch
 from omegaconf import DictConfig, ListConfig
 
 from .errors import ConfigError, DivergedError
+from .runspec import learnable
 
 # What a run's config may instantiate under model.*: a logged config.yaml is instantiated when a run is loaded
 # (predict, export, the MLflow model), so anyone who can write to a store could otherwise have a reader call any
@@ -66,7 +67,7 @@ def check_config(cfg: DictConfig) -> None:
                               "epoch that steps the optimizer per mini-batch itself (module.EpochSteps)")
     for name, weight in cfg.model.get("loss", {}).items():
         finite(weight, f"model.loss.{name}", 0.0, what="weight")  # eq. 34
-    if "optimizer" in cfg.model:
+    if learnable(cfg):  # a model-based estimator has no optimizer to check
         check_optimizer(cfg.model.optimizer)
     check_targets(cfg, "config")
     if cfg.ckpt_path is not None:

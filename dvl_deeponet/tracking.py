@@ -30,7 +30,7 @@ from mlflow.utils.async_logging.run_operations import RunOperations
 from mlflow.utils.mlflow_tags import MLFLOW_GIT_COMMIT, MLFLOW_PARENT_RUN_ID
 from omegaconf import DictConfig, OmegaConf
 
-from . import lifecycle, store
+from . import lifecycle, runspec, store
 from .checks import check_metrics, check_tracking_uri
 from .entry import refusing
 from .plots import plt, vae_over_time  # plots selects the Agg backend before pyplot loads
@@ -39,11 +39,6 @@ from .store import check_tracking_server, git_commit, prepare_store, tracking_ur
 log = logging.getLogger(__name__)
 os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")  # a bar per artifact read is noise in a log
 SWEEP_ROLE = "sweep"  # tag role=sweep marks the parent run of a multirun; its jobs are its child runs
-# Overrides that do not change what a run computes, or that its name already says: left out of the name.
-UNNAMED = ("variant", "split", "model", "seed", "members", "data.window", "experiment", "hparams_search", "seeds",
-           "study", "search", "data.root", "data.cache_dir", "data.download", "ckpt_path", "threads", "logger",
-           "logger.", "hydra.", "trainer.enable_progress_bar", "split.fold")  # split.fold: the split name says it (L9)
-SHOWN = {"data.attitude.source": "attitude"}  # a name shows an override by its last key, or by this
 MAX_NAME = 120
 
 
@@ -230,54 +225,21 @@ class MetricsStored(LightningCallback):
 
 
 def run_name(cfg: DictConfig, client: MlflowClient, experiment_id: str) -> str:
-    """logger.mlflow.run_name, then every override that changes the result (e.g. max_epochs=10); -r2, -r3 on a rerun."""
+    """The run spec's name (runspec.name_parts of the command's overrides), cut to MAX_NAME; -r2, -r3 on a rerun."""
     overrides = HydraConfig.get().overrides.task if HydraConfig.initialized() else []
-    said = [o.lstrip("+~").split("=", 1) for o in overrides if "=" in o]
-    unnamed = UNNAMED if "optimizer" in cfg.model else (*UNNAMED, "trainer.")  # model-based: nothing trains
-    base = str(cfg.logger.mlflow.run_name)
-    extra = [f"{SHOWN.get(key, key.rsplit('.', 1)[-1])}={short(value)}" for key, value in said
-             if not any(key == u or (u.endswith(".") and key.startswith(u)) for u in unnamed)
-             and value not in base.split("-")]  # e.g. elc.assumption=last_velocity: the name says it already
-    name = "-".join([base, *extra])[:MAX_NAME]
+    name = "-".join(runspec.name_parts(cfg, list(overrides)))[:MAX_NAME]
     taken = {r.info.run_name for r in client.search_runs(
         [experiment_id], filter_string=f"attributes.run_name LIKE '{name.replace(chr(39), '_')}%'", max_results=5000)}
     return next(n for n in (name, *(f"{name}-r{i}" for i in range(2, len(taken) + 3))) if n not in taken)
 
 
-def short(value: str) -> str:
-    """An override's value as a name shows it: real numbers to 3 significant digits (lr=0.00136)."""
-    try:
-        return value if float(value).is_integer() else f"{float(value):.3g}"
-    except ValueError:
-        return value
-
-
-def description(cfg: DictConfig) -> str:
-    """One line: what was trained on what, scored on what (the run's note in the UI)."""
-    split, epochs = cfg.split, cfg.trainer.max_epochs
-    training = f"{epochs} epochs, window {cfg.data.window}, seed {cfg.seed}" if "optimizer" in cfg.model else \
-        "model-based (no training)"
-    return (f"{cfg.model.name} in scenario {cfg.variant.name} on split {split.name}: train T{list(split.train)}, "
-            f"select on validation T{list(split.val)}, test T{list(split.test)}; {training}; "
-            f"noise seed {cfg.data.noise.seed}")
+description = runspec.description  # one line: what was trained on what, scored on what (the run's note in the UI)
 
 
 def run_tags(cfg: DictConfig) -> dict[str, str]:
-    """The tags a study is filtered by; a model config adds its own under `model.tags` (null ones are left out)."""
-    extra = {k: str(v) for k, v in cfg.model.get("tags", {}).items() if v is not None}
-    if cfg.get("ckpt_path"):
-        extra["resumed_from"] = str(Path(cfg.ckpt_path).resolve())
-    attitude = OmegaConf.select(cfg, "data.attitude.source", default="none")
-    if attitude != "none":  # gravity-compensated inputs: a scenario of its own, never one of the paper's rows
-        extra["attitude"] = str(attitude)
-    return extra | {
-        "variant": cfg.variant.name,
-        "model": cfg.model.name,
-        "split": cfg.split.name,
-        "window": str(cfg.data.window),
-        "seed": str(cfg.seed),
-        "study": str(cfg.study),
-        **({"search": str(cfg.search)} if cfg.get("search") else {}),
+    """The run spec's tags (runspec.tags), the checkpoint resumed from, and where and from what code the run ran."""
+    extra = {"resumed_from": str(Path(cfg.ckpt_path).resolve())} if cfg.get("ckpt_path") else {}
+    return runspec.tags(cfg) | extra | {
         "sweep_id": sweep_id(),
         MLFLOW_GIT_COMMIT: git_commit(),
         **store.process_tags(),  # a run left RUNNING by a dead process is recognised by them

@@ -1,5 +1,7 @@
 # BeamsNetV1 (Cohen & Klein 2022), the inertial + DVL baseline of Table 4: raw IMU window + current beams.
 name: beamsnet_v1
+display: BeamsNetV1
+order: {paper: 3}
 pretrained: null              # path to the authors' released weights (e.g. ../shared/beamsnet/BeamsNetV1.pkl)
 frozen: false                 # true (with pretrained): score the released weights as they are, no training
 tags:

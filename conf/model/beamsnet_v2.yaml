@@ -4,6 +4,8 @@
 # command line still overrides it.
 model:
   name: beamsnet_v2
+  display: BeamsNetV2
+  order: {paper: 4}
   pretrained: null            # path to the authors' released weights (e.g. ../shared/beamsnet/BeamsNetV2.pkl)
   frozen: false               # true (with pretrained): score the released weights as they are, no training
   tags:

@@ -1,5 +1,7 @@
 # Vanilla-CNN (Tables 4-5): DeepONet's branch CNN and head on the same window, no trunk, no physics loss.
 name: cnn
+display: Vanilla-CNN
+order: {paper: 2}
 estimator:
   _target_: dvl_deeponet.models.cnn.VanillaCNN
   in_channels: ${variant.branch_dim}

@@ -13,5 +13,7 @@ data:
     resample_train: true
 model:
   name: cnn-kf-aug
+  display: Vanilla-CNN on KF (residual), fresh noise
+  order: {paper: 8, beyond: 8}
   estimator:
     variants: [I, II, III]

@@ -8,3 +8,5 @@ defaults:
 
 model:
   name: cnn-kf-aug-beam-gate
+  display: Vanilla-CNN on KF (residual), fresh noise, behind the beam gate
+  order: {paper: 8, beyond: 10}

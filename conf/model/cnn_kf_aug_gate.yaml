@@ -8,3 +8,5 @@ defaults:
 
 model:
   name: cnn-kf-aug-gate
+  display: Vanilla-CNN on KF (residual), fresh noise, behind the KF gate
+  order: {paper: 8, beyond: 9}

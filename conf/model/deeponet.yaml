@@ -1,5 +1,9 @@
 # DVL-DeepONet (section 3, Table 2); the variant picks the branch input.
 name: deeponet
+# display: the report's name of the estimator; order.<table>: its rank among the rows of the paper's tables
+# (paper) and of the beyond/LOTO tables (beyond); no rank: after the ranked ones (dvl_deeponet/runspec.py)
+display: DVL-DeepONet-${variant.name}
+order: {paper: 9, beyond: 2}  # last in the paper's tables
 estimator:
   _target_: dvl_deeponet.models.deeponet.DeepONet
   in_channels: ${variant.branch_dim}

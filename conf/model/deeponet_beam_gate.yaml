@@ -8,3 +8,5 @@ defaults:
 
 model:
   name: deeponet-beam-gate
+  display: DVL-DeepONet behind the beam gate
+  order: {paper: 8, beyond: 4}

@@ -8,3 +8,5 @@ defaults:
 
 model:
   name: deeponet-gate
+  display: DVL-DeepONet behind the KF gate
+  order: {paper: 8, beyond: 3}

@@ -10,3 +10,5 @@ data:
   window: 10
 model:
   name: deeponet-kf
+  display: DeepONet on KF (residual)
+  order: {paper: 8, beyond: 6}

@@ -10,3 +10,5 @@ data:
     resample_train: true
 model:
   name: deeponet-kf-aug
+  display: DeepONet on KF (residual), fresh noise
+  order: {paper: 8, beyond: 7}

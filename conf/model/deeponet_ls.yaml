@@ -4,6 +4,8 @@ defaults:
   - _self_
 
 name: deeponet-ls
+display: DeepONet on LS (residual)
+order: {paper: 8, beyond: 5}
 physics:
   _target_: dvl_deeponet.models.least_squares.LeastSquares
   beam_angle_deg: ${data.beam_angle_deg}

@@ -7,6 +7,12 @@ elc:
   clip: null                 # null, or [lo, hi] in m/s (scalars or 3-element per-axis lists) to bound the output
 model:
   name: elc-${elc.assumption}
+  assumptions:                 # the report's name and paper-table rank of each elc.assumption (none: ELC's own error)
+    zero_sway: {display: ELC (zero sway), paper: 5}
+    last_velocity: {display: ELC (last velocity), paper: 6}
+  display: ${oc.select:model.assumptions.${elc.assumption}.display,${model.name}}
+  order:
+    paper: ${oc.select:model.assumptions.${elc.assumption}.paper,8}
   tags:
     clip: ${elc.clip}          # a run that clips says so in its tags
   estimator:

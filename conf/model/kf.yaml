@@ -5,6 +5,8 @@ data:
   window: 20                 # the longest window eval_from = 19 allows: the filter's history
 model:
   name: kf
+  display: Kalman filter
+  order: {paper: 1, beyond: 1}  # not in the paper: after LS
   estimator:
     _target_: dvl_deeponet.models.kalman.KalmanFilter
     process_noise: 0.05      # q, m/s per epoch; replaced by the best of `grid` on validation

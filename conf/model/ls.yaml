@@ -1,5 +1,7 @@
 # Classical least squares on the current four beams (eq. 4): model-based, no training.
 name: ls
+display: Classical LS
+order: {paper: 0, beyond: 0}
 estimator:
   _target_: dvl_deeponet.models.least_squares.LeastSquares
   beam_angle_deg: ${data.beam_angle_deg}

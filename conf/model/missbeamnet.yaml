@@ -5,6 +5,8 @@ data:
   window: 6                  # the authors' window; wins over data/akit.yaml, a command-line data.window= still wins
 model:
   name: missbeamnet
+  display: MissBeamNet
+  order: {paper: 7}
   estimator:
     _target_: dvl_deeponet.models.missbeamnet.MissBeamNet
     window: ${data.window}
