@@ -6,21 +6,8 @@ import numpy as np
 import pandas as pd
 
 from .departures import describe
+from .specs import DISPLAY_TAG, display, estimator_keys, rank_of, ranks, with_display
 
-NAMES = {
-    "ls": "Classical LS", "cnn": "Vanilla-CNN", "beamsnet_v1": "BeamsNetV1", "beamsnet_v2": "BeamsNetV2",
-    "elc-zero_sway": "ELC (zero sway)", "elc-last_velocity": "ELC (last velocity)", "missbeamnet": "MissBeamNet",
-    "kf": "Kalman filter", "deeponet-ls": "DeepONet on LS (residual)", "deeponet-kf": "DeepONet on KF (residual)",
-    "deeponet-kf-aug": "DeepONet on KF (residual), fresh noise",
-    "cnn-kf-aug": "Vanilla-CNN on KF (residual), fresh noise",
-    "deeponet-gate": "DVL-DeepONet behind the KF gate",
-    "cnn-kf-aug-gate": "Vanilla-CNN on KF (residual), fresh noise, behind the KF gate",
-    "deeponet-beam-gate": "DVL-DeepONet behind the beam gate",
-    "cnn-kf-aug-beam-gate": "Vanilla-CNN on KF (residual), fresh noise, behind the beam gate",
-}
-# Row order of the paper's tables (the Kalman filter, not in the paper, after LS); DVL-DeepONet last.
-ORDER = ["ls", "kf", "cnn", "beamsnet_v1", "beamsnet_v2", "elc-zero_sway", "elc-last_velocity", "missbeamnet",
-         "deeponet"]
 DIGITS = {"vrmse": 3, "vmae": 3, "r2": 3, "vaf": 1, "rmse_x": 3, "rmse_y": 3, "rmse_z": 3, "val_vrmse": 3,
           "drift_pct": 2}
 # The run metric test/drift_pct (drift.py) and its column beside VRMSE in every table.
@@ -30,9 +17,6 @@ DRIFT_NOTE = ("Drift (% of distance): the horizontal dead-reckoning drift that t
               "|∫ R (v̂ − v) dt| with R the GT attitude, at the end of the scored epochs of each test trajectory, "
               "summed over the test trajectories and divided by the distance they travelled (GT horizontal speed "
               "integrated), × 100; mean ± std over seeds. '--': runs logged before the metric existed.")
-# Tags that make two runs of one model different estimators (besides model, variant, split, window).
-# attitude: gravity-compensated IMU, never a paper row; safeguard: behind the filter gate (safeguard=gate)
-CONFIG_TAGS = ["pretrained", "frozen", "clip", "attitude", "safeguard"]
 LS_UNDEFINED = ("fewer than three beams at outage epochs: rank(H_p) < 3 (eq. 10), so LS (eq. 4) on the "
                 "available beams has no unique solution")
 MEAN_STD_NOTE = ("Mean ± std over seeds (std 0 when n = 1: the model-based estimators have one run); "
@@ -40,9 +24,10 @@ MEAN_STD_NOTE = ("Mean ± std over seeds (std 0 when n = 1: the model-based esti
 
 
 def estimators(runs: pd.DataFrame) -> tuple[pd.DataFrame, list[str]]:
-    """The runs with plain column names (tags and test metrics unprefixed) and the keys of one estimator."""
-    keys = ["model", "variant", "split", "window"] + [k for k in CONFIG_TAGS if f"tags.{k}" in runs]
-    frame = runs.rename(columns=lambda c: c.removeprefix("tags.").removeprefix("metrics.test/"))
+    """The runs with plain column names (tags and test metrics unprefixed), a display name each, and the keys of
+    one estimator (specs.estimator_keys)."""
+    keys = estimator_keys(runs)
+    frame = with_display(runs.rename(columns=lambda c: c.removeprefix("tags.").removeprefix("metrics.test/")))
     frame["window"] = frame["window"].astype(int)
     return frame, keys
 
@@ -59,18 +44,18 @@ def aggregate(runs: pd.DataFrame, metrics: list[str], named: bool = True, varies
     grouped = frame.groupby(keys, dropna=False)
     table = grouped[metrics].mean().add_suffix("_mean").join(grouped[metrics].std().fillna(0.0).add_suffix("_std"))
     table["n"] = grouped.size()
+    table[DISPLAY_TAG] = grouped[DISPLAY_TAG].first()  # one per estimator; specs.display reads it
     table["setup"] = [describe(group, varies) for _, group in grouped]  # groups come in the table's order
     table = table.reset_index()
     told_apart = [k for k in keys[1:] if k != "split" and (named or k != "window")]
     table["estimator"] = [label(row, table, told_apart) for _, row in table.iterrows()]
-    rank = {m: i for i, m in enumerate(ORDER)}
-    table["_order"] = table["model"].map(lambda m: rank.get(m, len(ORDER) - 1.5))  # unknown ones before DeepONet
+    table["_order"] = rank_of(table["model"], ranks(runs, "paper"))  # model.order.paper
     return table.sort_values(["split", "_order", "window"]).drop(columns="_order").reset_index(drop=True)
 
 
 def label(row: pd.Series, table: pd.DataFrame, keys: list[str]) -> str:
-    """The paper's name of an estimator, plus the keys that tell apart two rows of the same model."""
-    name = f"DVL-DeepONet-{row['variant']}" if row["model"] == "deeponet" else NAMES.get(row["model"], row["model"])
+    """The estimator's display name (model.display), plus the keys that tell apart two rows of the same model."""
+    name = display(table, row["model"], row["variant"])
     same = table[table["model"] == row["model"]]
     differing = [k for k in keys if same[k].nunique(dropna=False) > 1]
     return name + "".join(f" {k}={row[k]}" for k in differing if not pd.isna(row[k]))  # untagged: the plain name

@@ -16,6 +16,7 @@ from .departures import departures, warning
 from .departures import note as setup_note
 from .maps import trajectory_maps
 from .runs import broken_off, find_runs
+from .specs import estimator_keys
 from .study import Study, registry
 from .writers import save, write_table
 
@@ -39,7 +40,7 @@ def report_study(study: Study, runs: pd.DataFrame, cfg: DictConfig) -> tuple[lis
     notes = [*tables.notes, *([setup_note()] if setups.notna().any() else []), source]
     notes += [f"![{f.stem}]({f.name})" for f in figures]
     files, text = write_table(folder, study.name, study.title, tables.numbers, tables.cells, notes,
-                              [warning(flags)] if flags else [], tables.more)
+                              [warning(flags)] if flags else [], tables.more, estimator_keys(runs))
     return files + figures, text
 
 

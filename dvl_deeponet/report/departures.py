@@ -5,7 +5,7 @@ from __future__ import annotations
 import pandas as pd
 
 from .paper import setup
-from .runs import trained
+from .specs import trained
 
 PAPER = "paper"  # the Setup cell of a row whose runs used the paper's setup
 

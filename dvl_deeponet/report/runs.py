@@ -51,11 +51,6 @@ def broken_off(study: str, sweeps: set[str] | None, cfg: DictConfig) -> str:
     return "; ".join(said)
 
 
-def trained(runs: pd.DataFrame) -> pd.Series:
-    """Whether each run trained (it logged a training loss): a model-based estimator has nothing to train."""
-    return runs["metrics.train/loss"].notna() if "metrics.train/loss" in runs else pd.Series(False, runs.index)
-
-
 def validation_minimum(runs: pd.DataFrame, cfg: DictConfig) -> pd.Series:
     """val/vrmse_best of each run (the kept checkpoint's score); for runs logged before it, their least val/vrmse."""
     logged = runs.get("metrics.val/vrmse_best", pd.Series(np.nan, index=runs.index))

@@ -11,12 +11,13 @@ from omegaconf import DictConfig
 
 from ..drift import drifts
 from ..plots import plt
-from .aggregate import NAMES, estimators, label
+from .aggregate import estimators, label
 from .maps import report_trajectories
-from .runs import logged_predictions, trained, validation_minimum
+from .runs import logged_predictions, validation_minimum
+from .specs import display, trained
 
 REFERENCES = ("ls", "kf")  # drawn beside the learned pick wherever the study ran them
-COLOURS = {NAMES["ls"]: "C0", NAMES["kf"]: "C1"}  # the same in every figure; other estimators C2, C3, ...
+COLOURS = {"ls": "C0", "kf": "C1"}  # by model, the same in every figure; other estimators C2, C3, ...
 
 
 def best_per_split(runs: pd.DataFrame, cfg: DictConfig) -> pd.DataFrame:
@@ -46,10 +47,15 @@ def validation_pick(runs: pd.DataFrame, cfg: DictConfig) -> tuple[str, pd.DataFr
     return name, learned.loc[index]
 
 
+def reference_names(runs: pd.DataFrame) -> dict[str, str]:
+    """{model: display name} of the references (REFERENCES) among the runs."""
+    frame, _ = estimators(runs)
+    return {m: display(frame, m) for m in REFERENCES if (frame["model"] == m).any()}
+
+
 def track_runs(runs: pd.DataFrame, cfg: DictConfig) -> dict[str, pd.DataFrame]:
     """{name: one run per split} of least squares and the Kalman filter (where run) and the learned validation pick."""
-    chosen = {NAMES[m]: best_per_split(runs[runs["tags.model"] == m], cfg) for m in REFERENCES
-              if (runs["tags.model"] == m).any()}
+    chosen = {name: best_per_split(runs[runs["tags.model"] == m], cfg) for m, name in reference_names(runs).items()}
     pick = validation_pick(runs, cfg)
     if pick is not None:
         chosen[f"{pick[0]} (validation pick)"] = best_per_split(pick[1], cfg)
@@ -75,9 +81,9 @@ def report_gts(cfg: DictConfig, ids: list[int]) -> dict[int, np.ndarray] | None:
 
 
 def drift_tracks_figure(predictions: Mapping[str, pd.DataFrame], gts: Mapping[int, np.ndarray], title: str,
-                        ids: list[int] | None = None) -> plt.Figure:
+                        ids: list[int] | None = None, colours: Mapping[str, str] | None = None) -> plt.Figure:
     """Per test trajectory (ids: these only): east vs north (m) of GT and of each estimator (GT + its drift), and
-    |drift| over time."""
+    |drift| over time; colours: {name: colour} of those drawn alike in every figure (COLOURS)."""
     tracks = {name: drifts(frame, gts) for name, frame in predictions.items()}
     ids = ids or sorted({i for found in tracks.values() for i in found})
     fig, axes = plt.subplots(2, len(ids), figsize=(max(3.6 * len(ids), 9.0), 7.6), layout="constrained",
@@ -87,7 +93,7 @@ def drift_tracks_figure(predictions: Mapping[str, pd.DataFrame], gts: Mapping[in
         top.plot(reference.gt_track[:, 1], reference.gt_track[:, 0], color="k", lw=2.0, alpha=0.5, label="GT")
         others = iter(f"C{n}" for n in range(2, 10))
         for name, found in tracks.items():
-            colour = COLOURS.get(name) or next(others)
+            colour = (colours or {}).get(name) or next(others)
             if i in found:
                 track = found[i].gt_track + found[i].drift
                 top.plot(track[:, 1], track[:, 0], color=colour, lw=0.9, label=name)
@@ -113,4 +119,5 @@ def tracks_figure(runs: pd.DataFrame, cfg: DictConfig, title: str) -> plt.Figure
         return None
     ids = sorted({int(i) for frame in predictions.values() for i in frame["trajectory"].unique()})
     gts = report_gts(cfg, ids)
-    return None if gts is None else drift_tracks_figure(predictions, gts, title)
+    colours = {name: COLOURS[m] for m, name in reference_names(runs).items()}
+    return None if gts is None else drift_tracks_figure(predictions, gts, title, colours=colours)

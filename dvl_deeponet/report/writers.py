@@ -7,7 +7,7 @@ from pathlib import Path
 import pandas as pd
 
 from ..plots import plt  # plots selects the Agg backend
-from .aggregate import CONFIG_TAGS
+from .specs import DISPLAY_TAG
 
 
 def markdown(frame: pd.DataFrame) -> str:
@@ -35,13 +35,17 @@ def latex(frame: pd.DataFrame, caption: str, label: str) -> str:
     ])
 
 
-def tidy(table: pd.DataFrame) -> pd.DataFrame:
-    """CSV columns: who (split, estimator, tags, n), then per quantity its mean, std, value, paper; Setup, note last."""
+def tidy(table: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
+    """CSV columns: who (split, estimator, tags, n), then per quantity its mean, std, value, paper; Setup, note last.
+
+    keys: the runs' estimator keys (specs.estimator_keys); the display name is in the estimator's, no column of its own.
+    """
     def part(column: str) -> tuple[str, str]:
         suffix = next((s for s in ("_mean", "_std", "_paper") if column.endswith(s)), "")
         return column.removesuffix(suffix), suffix
 
-    first = [c for c in ["split", "estimator", "model", "variant", "window", *CONFIG_TAGS, "kind", "n"] if c in table]
+    table = table.drop(columns=DISPLAY_TAG, errors="ignore")
+    first = [c for c in dict.fromkeys(["split", "estimator", *keys, "kind", "n"]) if c in table]
     last = [c for c in ["setup", "note"] if c in table]
     rest = [c for c in table if c not in first and c not in last]
     quantities = list(dict.fromkeys(part(c)[0] for c in rest))
@@ -51,14 +55,15 @@ def tidy(table: pd.DataFrame) -> pd.DataFrame:
 
 
 def write_table(folder: Path, study: str, title: str, numbers: pd.DataFrame, cells: pd.DataFrame,
-                notes: list[str], lead: list[str] = (), more: list[tuple[str, pd.DataFrame]] = ()
-                ) -> tuple[list[Path], str]:
+                notes: list[str], lead: list[str] = (), more: list[tuple[str, pd.DataFrame]] = (),
+                keys: list[str] = ()) -> tuple[list[Path], str]:
     """table.csv (numbers), table.md and table.tex (text cells) in folder; returns the files and the Markdown.
 
-    lead: lines above the table (table.md); more: further (title, text cells) tables of the same numbers.
+    lead: lines above the table (table.md); more: further (title, text cells) tables of the same numbers;
+    keys: the runs' estimator keys, the CSV's first columns (tidy).
     """
     folder.mkdir(parents=True, exist_ok=True)
-    tidy(numbers).to_csv(folder / "table.csv", index=False)
+    tidy(numbers, keys).to_csv(folder / "table.csv", index=False)
     tables = [f"### {name}\n\n{markdown(extra)}" for name, extra in more]
     text = "\n\n".join([f"## {title}", *lead, markdown(cells), *tables, *notes]) + "\n"
     (folder / "table.md").write_text(text)

@@ -9,15 +9,14 @@ import pandas as pd
 from omegaconf import DictConfig
 
 from ...plots import plt
-from ..aggregate import CONFIG_TAGS, DRIFT, DRIFT_NOTE, LS_UNDEFINED, NAMES, aggregate, label, mean_std, number
+from ..aggregate import DRIFT, DRIFT_NOTE, LS_UNDEFINED, aggregate, label, mean_std, number
 from ..departures import PAPER, cell, departures
 from ..ensemble import ensemble_rows
-from ..runs import trained, validation_minimum
+from ..runs import validation_minimum
+from ..specs import UNRANKED, display, estimator_keys, rank_of, ranks, trained
 from ..study import Study, Tables
 from ..tracks import tracks_figure
 
-ORDER = ["ls", "kf", "deeponet", "deeponet-gate", "deeponet-beam-gate", "deeponet-ls", "deeponet-kf", "deeponet-kf-aug",
-         "cnn-kf-aug", "cnn-kf-aug-gate", "cnn-kf-aug-beam-gate"]
 SCENARIOS = ["I", "II", "III"]
 SPLITS = ["S1", "S2", "S3"]
 # The issue's targets per scenario: the test VRMSE against the LS of the same variant and split, or in m/s
@@ -26,10 +25,11 @@ TARGETS = {"I": ("ratio", 0.55), "II": ("ratio", 0.60), "III": ("vrmse", 0.085)}
 NEEDS_LS = {"ls": LS_UNDEFINED, "deeponet-ls": f"a residual on LS, which is undefined here: {LS_UNDEFINED}"}
 
 
-def beyond_label(row: pd.Series, table: pd.DataFrame) -> str:
-    """label() told apart within the row's scenario only: the variant is a column of its own here."""
-    keys = [k for k in ["window", *CONFIG_TAGS] if k in table]
-    return label(row, table[table["variant"] == row["variant"]], keys)
+def beyond_label(row: pd.Series, table: pd.DataFrame, keys: list[str]) -> str:
+    """label() told apart within the row's scenario only: the variant is a column of its own here (keys: the runs'
+    estimator keys)."""
+    told_apart = [k for k in keys if k not in ("model", "variant", "split") and k in table]
+    return label(row, table[table["variant"] == row["variant"]], told_apart)
 
 
 def beyond_table(runs: pd.DataFrame, cfg: DictConfig) -> tuple[pd.DataFrame, list[str]]:
@@ -37,10 +37,11 @@ def beyond_table(runs: pd.DataFrame, cfg: DictConfig) -> tuple[pd.DataFrame, lis
     of the same variant and split, and whether the issue's target is met. Returns the rows and notes."""
     runs = runs.assign(val_vrmse=validation_minimum(runs, cfg))
     table = aggregate(runs, ["vrmse", "val_vrmse", DRIFT, *trajectory_metrics(runs)])
-    table["estimator"] = [beyond_label(row, table) for _, row in table.iterrows()]
+    keys = estimator_keys(runs)
+    table["estimator"] = [beyond_label(row, table, keys) for _, row in table.iterrows()]
     table["kind"] = "seeds"
-    ensembles, notes = ensemble_rows(runs[trained(runs)], lambda row: beyond_label(row, table), cfg)
-    undefined = [{"model": model, "variant": "III", "split": split, "estimator": NAMES[model], "kind": "seeds",
+    ensembles, notes = ensemble_rows(runs[trained(runs)], lambda row: beyond_label(row, table, keys), cfg)
+    undefined = [{"model": model, "variant": "III", "split": split, "estimator": display(table, model), "kind": "seeds",
                   "n": 0, "note": f"undefined: {why}"}
                  for split in sorted(set(table.loc[table["variant"] == "III", "split"]))
                  for model, why in NEEDS_LS.items()
@@ -58,9 +59,8 @@ def beyond_table(runs: pd.DataFrame, cfg: DictConfig) -> tuple[pd.DataFrame, lis
     table[["worse_kf", "compared_kf"]] = worse_than_kf(table)
     table["target"] = [target_text(v, ascii=True) for v in table["variant"]]
     table["target_met"] = pd.Series(value <= threshold, dtype="boolean").mask(value.isna() | threshold.isna())
-    rank = {m: i for i, m in enumerate(ORDER)}
     order = pd.DataFrame({"v": table["variant"].map(lambda v: SCENARIOS.index(v) if v in SCENARIOS else 9),
-                          "m": table["model"].map(lambda m: rank.get(m, len(ORDER))),
+                          "m": rank_of(table["model"], ranks(runs, "beyond")),  # model.order.beyond
                           "k": table["kind"] == "ensemble", "e": table["estimator"], "s": table["split"]})
     table = table.loc[order.sort_values(["v", "m", "e", "k", "s"], kind="stable").index].reset_index(drop=True)
     return table, notes
@@ -252,14 +252,18 @@ def beyond_notes(table: pd.DataFrame) -> list[str]:
     return notes
 
 
-def beyond_figure(table: pd.DataFrame) -> plt.Figure:
-    """Test VRMSE per split and estimator (ensembles hollow), one panel per scenario, LS and the issue's target."""
+def beyond_figure(table: pd.DataFrame, ranked: dict[str, float]) -> plt.Figure:
+    """Test VRMSE per split and estimator (ensembles hollow), one panel per scenario, LS and the issue's target;
+    ranked: the models' ranks in these tables, C<rank> their colours (unranked ones: the next free)."""
     splits = beyond_splits(table)
     variants = [v for v in SCENARIOS if v in set(table["variant"])]
     x = np.arange(len(splits))
     fig, axes = plt.subplots(1, len(variants), figsize=(5.4 * len(variants), 5.2), layout="constrained",
                              squeeze=False)
-    colours = {m: f"C{i}" for i, m in enumerate(dict.fromkeys([*ORDER, *table["model"]]))}
+    models = dict.fromkeys(table["model"].dropna())
+    colours = {m: f"C{int(ranked[m])}" for m in models if ranked.get(m, UNRANKED) < UNRANKED}
+    free = max((int(r) + 1 for r in ranked.values() if r < UNRANKED), default=0)
+    colours |= {m: f"C{i}" for i, m in enumerate((m for m in models if m not in colours), free)}
     for ax, variant in zip(axes[0], variants, strict=True):
         shown = [(e, rows) for v, e, rows, undefined in beyond_rows(table)
                  if v == variant and not undefined and not (rows["model"] == "ls").all()]
@@ -276,7 +280,7 @@ def beyond_figure(table: pd.DataFrame) -> plt.Figure:
         ls = ls.dropna(subset=["vrmse_mean"]).set_index("split")["vrmse_mean"].reindex(splits)
         kind, threshold = TARGETS.get(variant, (None, np.nan))
         if ls.notna().any():
-            ax.hlines(ls, x - 0.45, x + 0.45, colors="k", linestyles="--", label=f"{NAMES['ls']} (reference)")
+            ax.hlines(ls, x - 0.45, x + 0.45, colors="k", linestyles="--", label=f"{display(table, 'ls')} (reference)")
         if kind == "ratio" and ls.notna().any():
             ax.hlines(ls * threshold, x - 0.45, x + 0.45, colors="C3", linestyles=":",
                       label=f"target {target_text(variant)}")
@@ -297,7 +301,7 @@ def build(runs: pd.DataFrame, cfg: DictConfig) -> Tables:
     """The test and validation tables, the notes on targets and the validation pick, the figures."""
     numbers, problems = beyond_table(runs, cfg)
     cells, validation = beyond_display(numbers)
-    figures = {"fig_beyond.png": beyond_figure(numbers)}
+    figures = {"fig_beyond.png": beyond_figure(numbers, ranks(runs, "beyond"))}
     for variant in [v for v in SCENARIOS if v in set(runs["tags.variant"])]:
         figures[f"fig_tracks_{variant}.png"] = tracks_figure(runs[runs["tags.variant"] == variant], cfg,
                                                              f"Scenario {variant}: dead-reckoned test tracks")

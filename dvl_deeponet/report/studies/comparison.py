@@ -16,7 +16,6 @@ from ..aggregate import (
     DRIFT_NOTE,
     LS_UNDEFINED,
     MEAN_STD_NOTE,
-    NAMES,
     aggregate,
     mean_std,
     number,
@@ -24,6 +23,7 @@ from ..aggregate import (
 from ..departures import cell
 from ..paper import attach, setting
 from ..runs import logged_predictions
+from ..specs import display
 from ..study import Study, Tables
 from ..tracks import tracks_figure
 
@@ -43,7 +43,7 @@ def comparison_table(runs: pd.DataFrame, paper_table: str) -> pd.DataFrame:
                              "the paper's single ELC row is set beside both assumptions", "")
     variant, split = setting(paper_table)
     if variant == "III" and not (table["model"] == "ls").any():  # partial beams: LS has no run to show
-        undefined = {"estimator": NAMES["ls"], "model": "ls", "variant": variant, "split": split, "n": 0,
+        undefined = {"estimator": display(table, "ls"), "model": "ls", "variant": variant, "split": split, "n": 0,
                      "note": f"undefined: {LS_UNDEFINED}"}
         table = pd.concat([pd.DataFrame([undefined]), table], ignore_index=True)
     return table

@@ -11,11 +11,12 @@ from omegaconf import DictConfig
 
 from ...conf import LOTO_TRAJECTORIES
 from ...plots import plt
-from ..aggregate import DRIFT, DRIFT_COLUMN, LS_UNDEFINED, NAMES, aggregate, mean_std, number, seeds_text
+from ..aggregate import DRIFT, DRIFT_COLUMN, LS_UNDEFINED, aggregate, mean_std, number, seeds_text
 from ..ensemble import ensemble_rows
-from ..runs import trained, validation_minimum
+from ..runs import validation_minimum
+from ..specs import display, estimator_keys, rank_of, ranks, trained
 from ..study import Study, Tables
-from .beyond import ORDER, SCENARIOS, beyond_label, setup_over_splits
+from .beyond import SCENARIOS, beyond_label, setup_over_splits
 
 TRAJECTORIES = list(range(1, LOTO_TRAJECTORIES + 1))
 REFERENCES = {"kf": "worse_kf", "ls": "worse_ls"}  # the reference estimators and the flag each one sets
@@ -38,8 +39,9 @@ def fold_rows(runs: pd.DataFrame, cfg: DictConfig) -> tuple[pd.DataFrame, list[s
     runs = runs[runs["tags.split"].isin(list(trajectory))]
     runs = runs.assign(val_vrmse=validation_minimum(runs, cfg))
     table = aggregate(runs, ["vrmse", "val_vrmse", DRIFT])  # runs logged before drift existed: NaN
-    table["estimator"] = [beyond_label(row, table) for _, row in table.iterrows()]
-    ensembles, problems = ensemble_rows(runs[trained(runs)], lambda row: beyond_label(row, table), cfg)
+    keys = estimator_keys(runs)
+    table["estimator"] = [beyond_label(row, table, keys) for _, row in table.iterrows()]
+    ensembles, problems = ensemble_rows(runs[trained(runs)], lambda row: beyond_label(row, table, keys), cfg)
     table = pd.concat([table.assign(ensemble=False), ensembles.assign(ensemble=True)], ignore_index=True)
     table["trajectory"] = table["split"].map(trajectory)
     table["kind"] = "fold"
@@ -55,9 +57,8 @@ def fold_rows(runs: pd.DataFrame, cfg: DictConfig) -> tuple[pd.DataFrame, list[s
                                                                      strict=True)], index=table.index)
     half = pd.Series(table[f"{DRIFT}_mean"] <= DRIFT_TARGET * reference, dtype="boolean")
     table["drift_half_ls"] = half.mask(reference.isna() | table[f"{DRIFT}_mean"].isna() | (table["model"] == "ls"))
-    rank = {m: i for i, m in enumerate(ORDER)}
     order = pd.DataFrame({"v": table["variant"].map(lambda v: SCENARIOS.index(v) if v in SCENARIOS else 9),
-                          "m": table["model"].map(lambda m: rank.get(m, len(ORDER))), "e": table["estimator"],
+                          "m": rank_of(table["model"], ranks(runs, "beyond")), "e": table["estimator"],
                           "t": table["trajectory"]})
     return table.loc[order.sort_values(["v", "m", "e", "t"], kind="stable").index].reset_index(drop=True), problems
 
@@ -90,7 +91,7 @@ def loto_table(runs: pd.DataFrame, cfg: DictConfig) -> tuple[pd.DataFrame, list[
         means += [summary(variant, estimator, rows, folds)
                   for estimator, rows in of_variant.groupby("estimator", sort=False)]
         if variant == "III":  # LS never runs there: say why instead of leaving it out
-            means.append({"variant": variant, "estimator": NAMES["ls"], "model": "ls", "split": "mean",
+            means.append({"variant": variant, "estimator": display(table, "ls"), "model": "ls", "split": "mean",
                           "kind": "mean", "ensemble": False, "n": 0, "note": f"undefined: {LS_UNDEFINED}"})
     means = pd.DataFrame(means)
     ls = means[means["model"] == "ls"].set_index("variant")["vrmse_mean"]
