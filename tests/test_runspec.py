@@ -1,0 +1,77 @@
+"""The run spec: a model config's metadata (display, order, tags) is all the report needs to name, group and order
+an estimator's rows; runs logged before the tags still report under their model's name, after the ranked rows."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from hydra import compose, initialize_config_dir
+
+from dvl_deeponet import runspec
+from dvl_deeponet.report.aggregate import aggregate
+from dvl_deeponet.report.specs import estimator_keys, merged, trained
+from dvl_deeponet.report.studies.beyond import beyond_label
+from dvl_deeponet.report.writers import tidy
+
+CONF = str(Path(__file__).resolve().parents[1] / "conf")
+# A toy estimator as a new model config would declare it: its name, display, ranks and a tag of its own.
+TOY = ["model=cnn", "model.name=toy", "model.display=Toy estimator", "+model.order.beyond=0.5",
+       "model.order.paper=0.5", "+model.tags.flavour=sweet"]
+
+
+def config(*overrides: str):
+    with initialize_config_dir(config_dir=CONF, version_base=None):
+        return compose("config", overrides=list(overrides))
+
+
+def run_row(cfg, vrmse: float) -> dict:
+    """One run as mlflow.search_runs returns it: its tags (runspec.tags) and a test metric."""
+    return {"run_id": f"{cfg.model.name}-{vrmse}", **{f"tags.{k}": v for k, v in runspec.tags(cfg).items()},
+            "metrics.test/vrmse": vrmse}
+
+
+@pytest.fixture(scope="module")
+def runs() -> pd.DataFrame:
+    cfgs = [(config("model=ls"), 0.2), (config("model=kf"), 0.15), (config("model=deeponet", "variant=I"), 0.1),
+            (config(*TOY), 0.12), (config(*TOY[:-1], "+model.tags.flavour=sour"), 0.13)]
+    return pd.DataFrame([run_row(cfg, v) for cfg, v in cfgs])
+
+
+def test_the_tags_carry_the_model_configs_metadata():
+    tags = runspec.tags(config(*TOY))
+    assert tags["display"] == "Toy estimator" and tags["order/paper"] == "0.5" and tags["order/beyond"] == "0.5"
+    assert tags["estimator_keys"] == "flavour,attitude,safeguard" and tags["learnable"] == "True"
+    deeponet = runspec.tags(config("model=deeponet", "variant=III"))
+    assert deeponet["display"] == "DVL-DeepONet-III" and "order/paper" in deeponet
+    assert runspec.tags(config("model=elc", "elc.assumption=last_velocity"))["display"] == "ELC (last velocity)"
+    assert runspec.tags(config("model=ls"))["learnable"] == "False"
+
+
+def test_a_new_model_config_is_named_grouped_and_ordered_without_a_code_edit(runs):
+    table = aggregate(runs, ["vrmse"])
+    # Paper order: LS (0), the toy (0.5), KF (1), DVL-DeepONet (9); its own tag tells its two runs apart.
+    assert list(table["estimator"]) == ["Classical LS", "Toy estimator flavour=sour", "Toy estimator flavour=sweet",
+                                        "Kalman filter", "DVL-DeepONet-I"]
+    keys = estimator_keys(runs)
+    assert keys == ["model", "variant", "split", "window", "flavour"]  # attitude, safeguard: no run has them
+    assert list(tidy(table, keys).columns[:6]) == ["split", "estimator", "model", "variant", "window", "flavour"]
+    assert "display" not in tidy(table, keys)
+    assert beyond_label(table.iloc[1], table, keys) == "Toy estimator flavour=sour"
+    assert list(trained(runs)) == [False, False, True, True, True]
+
+
+def test_runs_logged_before_the_tags_fall_back_to_the_model_name_and_the_end():
+    old = pd.DataFrame([{"tags.model": m, "tags.variant": "I", "tags.split": "S1", "tags.window": "2",
+                         "metrics.test/vrmse": 0.1, **extra} for m, extra in
+                        [("mystery", {}), ("ls", {}), ("deeponet", {"params.model/optimizer/_target_": "Adam"})]])
+    table = aggregate(old, ["vrmse"])
+    assert list(table["estimator"]) == ["Classical LS", "deeponet", "mystery"]  # LS from conf/model/ls.yaml
+    assert list(trained(old)) == [False, False, True]  # their logged config says which had an optimizer
+
+
+def test_the_estimator_keys_keep_every_runs_order():
+    lists = [["attitude", "safeguard"], ["pretrained", "frozen", "attitude", "safeguard"], ["clip", "attitude",
+             "safeguard"]]
+    assert merged(lists) == ["pretrained", "frozen", "clip", "attitude", "safeguard"]
