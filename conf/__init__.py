@@ -4,6 +4,8 @@ import os
 
 from omegaconf import ListConfig, OmegaConf
 
+from dvl_deeponet.schema import register
+
 CONFIG_MODULE = "dvl_deeponet.conf"
 CONFIG_DIR = f"pkg://{CONFIG_MODULE}"  # pkg://: found wherever the package is installed, not beside a source tree
 
@@ -32,3 +34,5 @@ def loto_split(fold, subset: str) -> ListConfig:
 
 
 OmegaConf.register_new_resolver("loto", loto_split, replace=True)
+
+register()  # the schemas of conf/config.yaml, data/, split/ and variant/ (dvl_deeponet/schema.py)

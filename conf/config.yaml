@@ -1,6 +1,7 @@
 # Defaults of one run: DVL-DeepONet-I on split S1, tracked in MLflow. Override any key on the command line,
 # e.g. `python -m dvl_deeponet.run variant=III split=S2 data.window=10`.
 defaults:
+  - /schema/run@_here_   # the run-level keys below and their types (dvl_deeponet/schema.py)
   - _self_           # first, so that the groups below (and an experiment) override these values
   - data: akit
   - variant: I

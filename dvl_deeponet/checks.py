@@ -48,11 +48,10 @@ def finite(value, name: str, minimum: float | None = None, what: str = "number")
 
 
 def check_config(cfg: DictConfig) -> None:
-    """Every run-level value a run reads, checked before any data is read (the data module checks data.*)."""
+    """Every run-level value a run reads, checked before any data is read (the data module checks data.*); their
+    types (and flush_denormal's, a bool) Hydra checked while composing (schema.RunConfig)."""
     whole(cfg.seed, "seed", 0, 2**32 - 1)
     whole(cfg.threads, "threads", 1, what="a number of CPU threads")
-    if not isinstance(cfg.flush_denormal, bool):
-        raise ConfigError(f"flush_denormal={cfg.flush_denormal!r}: expected true or false")
     whole(cfg.seeds, "seeds", 1, what="a number of seeds")
     whole(cfg.members, "members", 1, what="a number of seeds trained together")
     if cfg.members > 1 and cfg.ckpt_path is not None:

@@ -20,7 +20,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.errors import HydraException, InstantiationException, MissingConfigException, OverrideParseException
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
-from omegaconf.errors import OmegaConfBaseException
+from omegaconf.errors import OmegaConfBaseException, ValidationError
 
 from .errors import ConfigError, UserError, causes
 
@@ -29,6 +29,11 @@ FULL_ERROR = "HYDRA_FULL_ERROR"  # set: Hydra raises instead of printing its own
 WRITE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EACCES, errno.EPERM, errno.ENOTDIR,
                 errno.EEXIST, errno.ENAMETOOLONG, errno.EISDIR}
 OUTPUT_OPTIONS = "hydra.run.dir (hydra.sweep.dir with -m)"
+# OmegaConf's words for a value its schema's type refuses -> what the key expects (schema.py gives the types).
+TYPE_HINTS = (("converted to Integer", "a whole number"), ("converted to Float", "a number"),
+              ("not a valid bool", "true or false"), ("is not a ListConfig, list or tuple", "a list, e.g. [1,2]"),
+              ("is not a subclass of", "a group of options (set one of its keys, {key}.KEY=value)"),
+              ("is not Optional", "a value (it may not be null)"), ("converted to String", "a text"))
 SYNTAX = ("overrides are key=value (a new key: +key=value); quote a value with spaces or brackets, "
           "e.g. data.root='/my data'")
 
@@ -103,12 +108,22 @@ def hydra_message(err: BaseException) -> str:
     if isinstance(err, InstantiationException):
         return f"{lines(err)} (HYDRA_FULL_ERROR=1 shows where)"
     cause = err.__cause__
+    if (merging := re.match(r"Error merging override (\S+)", str(err))) and isinstance(cause, ValidationError):
+        return type_message(merging[1], cause)
     unknown = re.match(r"Could not override '(.+?)'", str(err))
-    if unknown and "not in struct" in str(cause):
+    if unknown and re.search(r"not in (struct|'\w+')", str(cause)):  # a plain node, or a schema's (schema.py)
         append = re.search(r"use (\+\S+)", str(err))
         return (f"{unknown[1]}: no such option; check its spelling (--cfg job lists every option)"
                 + (f", or add it as a new key with {append[1]}" if append else ""))
     return lines(err) + (f" ({first_line(cause)})" if cause is not None else "")
+
+
+def type_message(override: str, err: ValidationError) -> str:
+    """An override of the wrong type for its schema (dvl_deeponet/schema.py) in one line: what the key expects."""
+    said = first_line(err)
+    expected = next((what for hint, what in TYPE_HINTS if hint in said), None)
+    key = override.split("=", 1)[0]
+    return f"{override}: expected {expected.format(key=key)} ({said})" if expected else f"{override}: {said}"
 
 
 def write_message(err: OSError) -> str:

@@ -24,7 +24,7 @@ from dvl_deeponet.predict import main as predict_main
 
 @pytest.mark.parametrize(("override", "message"), [
     ("threads=0", "threads=0: expected a number of CPU threads >= 1"),
-    ("flush_denormal=1", "flush_denormal=1: expected true or false"),
+    ("flush_denormal=maybe", "flush_denormal=maybe: expected true or false"),  # 1, yes, on: true (OmegaConf's bool)
     ("seeds=0", "seeds=0: expected a number of seeds >= 1"),
     ("trainer.max_epochs=-1", "trainer.max_epochs=-1: expected a whole number of epochs >= 0"),
     ("trainer.max_epochs=2.5", "trainer.max_epochs=2.5: expected a whole number of epochs >= 0"),

@@ -1,4 +1,8 @@
 # The A-KIT AUV data set (13 trajectories) and the paper's synthetic beam errors (section 4.1).
+defaults:
+  - /schema/data/akit@_here_   # the keys and their types (dvl_deeponet/schema.py)
+  - _self_
+
 _target_: dvl_deeponet.data.datamodule.AkitDataModule
 root: ${oc.env:DVL_DEEPONET_DATA,null}   # null: a per-user cache folder, downloaded when missing
 split: ${split}

@@ -5,6 +5,10 @@
 # on S1's, S2's and S3's validation pairs. Every trajectory validates exactly two folds and trains ten.
 # The lists come from the `loto` resolver (conf/__init__.py); the logged config holds them resolved.
 #   python -m dvl_deeponet.run split=loto split.fold=9
+defaults:
+  - /schema/split/loto@_here_
+  - _self_
+
 fold: 1
 name: L${.fold}
 train: ${loto:${.fold},train}
