@@ -13,6 +13,7 @@ import torch
 from omegaconf import DictConfig, ListConfig
 
 from .errors import ConfigError, DivergedError
+from .schema import check_keys
 
 # What a run's config may instantiate under model.*: a logged config.yaml is instantiated when a run is loaded
 # (predict, export, the MLflow model), so anyone who can write to a store could otherwise have a reader call any
@@ -67,6 +68,7 @@ def check_config(cfg: DictConfig) -> None:
         finite(weight, f"model.loss.{name}", 0.0, what="weight")  # eq. 34
     if "optimizer" in cfg.model:
         check_optimizer(cfg.model.optimizer)
+    check_keys(cfg)  # a `+key=value` Hydra added to a schema's node (data.*, split, variant)
     check_targets(cfg, "config")
     if cfg.ckpt_path is not None:
         check_checkpoint(Path(cfg.ckpt_path))

@@ -1,6 +1,6 @@
 """The types of the config groups users override most (Hydra structured configs, registered in its ConfigStore).
 
-Each yaml names its schema first in its defaults list (e.g. conf/data/akit.yaml: `/schema/data@_here_`): Hydra
+Each yaml names its schema first in its defaults list (e.g. conf/data/akit.yaml: `/schema/data/akit@_here_`): Hydra
 then refuses an unknown key and converts or refuses a value of the wrong type while composing, and entry.py says
 so in one `error:` line. The values and their comments stay in the yaml (MISSING here: one source of defaults);
 what a value may be beyond its type (a range, a trajectory that exists) is checked by hand where it is used.
@@ -9,11 +9,13 @@ Light on purpose (dataclasses, Hydra and OmegaConf only): the configs load witho
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Any, Dict, List, Optional
+from dataclasses import dataclass, field, fields, is_dataclass
+from typing import Any
 
 from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING, OmegaConf
+from omegaconf import MISSING, DictConfig, OmegaConf
+
+from .errors import ConfigError
 
 SCHEMA_GROUP = "schema"  # outside the selectable groups: `split=S9` lists S1, S2, S3, loto, never a schema
 
@@ -24,10 +26,10 @@ class RunConfig:
 
     seed: int = MISSING
     study: str = MISSING
-    search: Optional[str] = MISSING
+    search: str | None = MISSING
     seeds: int = MISSING
     members: int = MISSING
-    ckpt_path: Optional[str] = MISSING
+    ckpt_path: str | None = MISSING
     threads: int = MISSING
     flush_denormal: bool = MISSING
 
@@ -37,9 +39,9 @@ class SplitConfig:
     """conf/split/S*.yaml: the train, validation and test trajectories (paper Table 7)."""
 
     name: str = MISSING
-    train: List[int] = MISSING
-    val: List[int] = MISSING
-    test: List[int] = MISSING
+    train: list[int] = MISSING
+    val: list[int] = MISSING
+    test: list[int] = MISSING
 
 
 @dataclass
@@ -48,9 +50,9 @@ class LotoSplitConfig:
 
     fold: int = MISSING  # first, as in the yaml: the logged config keeps its order
     name: str = MISSING
-    train: List[int] = MISSING
-    val: List[int] = MISSING
-    test: List[int] = MISSING
+    train: list[int] = MISSING
+    val: list[int] = MISSING
+    test: list[int] = MISSING
 
 
 @dataclass
@@ -90,8 +92,8 @@ class AttitudeConfig:
     ahrs_time_constant_s: float = MISSING
     align: bool = MISSING
     transport: bool = MISSING
-    rotation: Optional[List[List[float]]] = MISSING
-    bias: Optional[List[float]] = MISSING
+    rotation: list[list[float]] | None = MISSING
+    bias: list[float] | None = MISSING
 
 
 @dataclass
@@ -131,7 +133,7 @@ class AkitDataConfig:
     """conf/data/akit.yaml: the arguments of data.datamodule.AkitDataModule."""
 
     _target_: str = MISSING
-    root: Optional[str] = MISSING
+    root: str | None = MISSING
     split: Any = MISSING
     window: int = MISSING
     use_imu: bool = MISSING
@@ -143,8 +145,8 @@ class AkitDataConfig:
     outage: OutageConfig = field(default_factory=OutageConfig)
     attitude: AttitudeConfig = field(default_factory=AttitudeConfig)
     beam_angle_deg: float = MISSING
-    azimuths_deg: List[float] = MISSING
-    cache_dir: Optional[str] = MISSING
+    azimuths_deg: list[float] = MISSING
+    cache_dir: str | None = MISSING
     download: Any = MISSING  # auto, true or false (data.datamodule checks which)
     download_base_url: str = MISSING
     release: str = MISSING
@@ -164,3 +166,26 @@ def register() -> None:
     for name, node in SCHEMAS.items():
         group, _, leaf = f"{SCHEMA_GROUP}/{name}".rpartition("/")
         store.store(group=group, name=leaf, node=OmegaConf.structured(node, flags=FLAGS.get(name)))
+
+
+def check_keys(cfg: DictConfig) -> None:
+    """Every key of a node typed by a schema here is one of its fields, else a ConfigError naming the option:
+    Hydra adds a key given as `+data.noise.sigmaa=1` even to a typed node (the root's `+key=value` adds one)."""
+    for key, node in cfg.items_ex(resolve=False):
+        if typed(node):
+            check_fields(node, str(key))
+
+
+def typed(node) -> bool:
+    """Whether `node` is a config typed by one of the schemas of this module."""
+    schema = OmegaConf.get_type(node) if isinstance(node, DictConfig) else None
+    return is_dataclass(schema) and schema.__module__ == __name__
+
+
+def check_fields(node: DictConfig, path: str) -> None:
+    names = [f.name for f in fields(OmegaConf.get_type(node))]
+    for key, value in node.items_ex(resolve=False):
+        if key not in names:
+            raise ConfigError(f"{path}.{key}: unknown option, expected one of {', '.join(names)}")
+        if typed(value):
+            check_fields(value, f"{path}.{key}")

@@ -445,18 +445,13 @@ def test_checks_from_the_command_line(compose_cfg):
         instantiate_checked(compose_cfg("data.checks.ranges.gyro=-1").data, _convert_="all")
 
 
+# Values of the right type out of their range; a wrong type or an unknown key is refused by Hydra while composing
+# (dvl_deeponet/schema.py; tests/test_schema.py).
 BAD_OPTIONS = [
     ({"checks": {"ranges": {"acc": -1}}}, "data.checks.ranges.acc=-1: expected a positive finite number"),
     ({"checks": {"ranges": {"acc": 0}}}, "data.checks.ranges.acc=0: expected a positive finite number"),
     ({"checks": {"ranges": {"gyro": float("inf")}}}, "data.checks.ranges.gyro=inf: expected a positive finite"),
     ({"checks": {"max_gap_s": {"IMU": float("nan")}}}, "data.checks.max_gap_s.IMU=nan: expected a positive finite"),
-    ({"checks": {"max_gap_s": {"DVL": "2"}}}, "data.checks.max_gap_s.DVL='2': expected a positive finite number"),
-    ({"checks": {"ranges": {"yaw": True}}}, "data.checks.ranges.yaw=True: expected a positive finite number"),
-    ({"checks": {"ranges": {"accel": 5}}}, "data.checks.ranges.accel: unknown option, expected one of acc, gyro"),
-    ({"checks": {"max_gap_s": {"SONAR": 1}}}, "data.checks.max_gap_s.SONAR: unknown option, expected one of DVL"),
-    ({"checks": {"limits": {}}}, "data.checks.limits: unknown option, expected one of max_gap_s, ranges"),
-    ({"checks": {"ranges": 5}}, "data.checks.ranges=5: expected a mapping with the keys acc, gyro"),
-    ({"checks": [1]}, "data.checks=[1]: expected a mapping with the keys max_gap_s, ranges"),
     ({"noise": {"sigma": -0.1}}, "data.noise.sigma=-0.1: expected a finite standard deviation in m/s >= 0"),
     ({"noise": {"sigma": float("nan")}}, "data.noise.sigma=nan: expected a finite standard deviation"),
     ({"noise": {"scale": float("inf")}}, "data.noise.scale=inf: expected a finite number"),
@@ -464,8 +459,6 @@ BAD_OPTIONS = [
     ({"noise": {"bias": float("-inf")}}, "data.noise.bias=-inf: expected a finite number"),
     ({"noise": {"seed": -1}}, "data.noise.seed=-1: expected a whole number >= 0"),
     ({"noise": {"seed": 1.5}}, "data.noise.seed=1.5: expected a whole number >= 0"),
-    ({"noise": {"resample_train": "yes"}}, "data.noise.resample_train='yes': expected true or false"),
-    ({"noise": {"sigma_dvl": 0.1}}, "data.noise.sigma_dvl: unknown option, expected one of scale, bias, sigma"),
     ({"outage": {"every": 0}}, "data.outage.every=0: expected a whole number of epochs >= 1"),
     ({"outage": {"every": 2.5}}, "data.outage.every=2.5: expected a whole number of epochs >= 1"),
     ({"outage": {"max_missing": 0}}, "data.outage.max_missing=0: expected a whole number of beams from 1 to 3"),
@@ -473,11 +466,8 @@ BAD_OPTIONS = [
                                      "(physics.outage_mask removes 1..max_missing of the 4 beams"),
     ({"outage": {"max_missing": 5}}, "data.outage.max_missing=5: expected a whole number of beams from 1 to 3"),
     ({"outage": {"max_missing": 1.5}}, "data.outage.max_missing=1.5: expected a whole number of beams"),
-    ({"outage": {"evry": 2}}, "data.outage.evry: unknown option, expected one of every, max_missing"),
     ({"eval_from": -1}, "data.eval_from=-1: expected a whole number of epochs >= 0"),
     ({"eval_from": 19.5}, "data.eval_from=19.5: expected a whole number of epochs >= 0"),
-    ({"window": 2.5}, "data.window=2.5: expected a whole number of epochs"),
-    ({"window": "2"}, "data.window=2: expected a whole number of epochs"),
     ({"beam_angle_deg": 0.0}, "data.beam_angle_deg=0: expected an angle from the vertical in (0, 90) degrees"),
     ({"beam_angle_deg": 90}, "data.beam_angle_deg=90: expected an angle from the vertical in (0, 90) degrees"),
     ({"beam_angle_deg": -20.0}, "data.beam_angle_deg=-20: expected an angle from the vertical in (0, 90)"),

@@ -10,7 +10,6 @@ import os
 import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
-from numbers import Real
 from pathlib import Path
 
 import numpy as np
@@ -186,25 +185,16 @@ def csv_path(root: Path, traj: int, sensor: str) -> Path:
 
 
 def resolve_checks(checks: Mapping | None = None) -> dict[str, dict[str, float]]:
-    """data.checks over DEFAULT_CHECKS: known keys and positive finite numbers, else a ConfigError naming the option."""
+    """data.checks over DEFAULT_CHECKS: positive finite numbers, else a ConfigError naming the option (its keys and
+    types are schema.ChecksConfig's, checked by Hydra)."""
     checks = {} if checks is None else checks
-    if not isinstance(checks, Mapping):
-        raise ConfigError(f"data.checks={checks!r}: expected a mapping with the keys {', '.join(DEFAULT_CHECKS)}")
-    for block in checks:
-        if block not in DEFAULT_CHECKS:
-            raise ConfigError(f"data.checks.{block}: unknown option, expected one of {', '.join(DEFAULT_CHECKS)}")
     resolved = {}
     for block, defaults in DEFAULT_CHECKS.items():
         given = checks.get(block)
         given = {} if given is None else given
-        if not isinstance(given, Mapping):
-            raise ConfigError(f"data.checks.{block}={given!r}: expected a mapping with the keys {', '.join(defaults)}")
         for key, value in given.items():
-            name = f"data.checks.{block}.{key}"
-            if key not in defaults:
-                raise ConfigError(f"{name}: unknown option, expected one of {', '.join(defaults)}")
-            if not isinstance(value, Real) or isinstance(value, bool) or not math.isfinite(value) or value <= 0:
-                raise ConfigError(f"{name}={value!r}: expected a positive finite number")
+            if not math.isfinite(value) or value <= 0:
+                raise ConfigError(f"data.checks.{block}.{key}={value!r}: expected a positive finite number")
         resolved[block] = defaults | {key: float(value) for key, value in given.items()}
     return resolved
 

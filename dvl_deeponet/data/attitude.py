@@ -85,9 +85,6 @@ class Attitude:
         if self.source not in SOURCES:
             raise ConfigError(f"data.attitude.source={self.source}: expected one of {', '.join(SOURCES)}")
         finite(self.ahrs_time_constant_s, "data.attitude.ahrs_time_constant_s", 1e-3, what="time in seconds")
-        for key in ("align", "transport"):
-            if not isinstance(getattr(self, key), bool):
-                raise ConfigError(f"data.attitude.{key}={getattr(self, key)!r}: expected true or false")
         if self.transport and self.source == "none":
             raise ConfigError("data.attitude.transport=true: expected data.attitude.source=ins or ahrs (the "
                               "transport term corrects gravity-compensated inputs; none keeps the paper's)")

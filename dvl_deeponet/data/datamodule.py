@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Callable, Iterator, Mapping, Sequence
-from dataclasses import fields
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import lightning as L
@@ -248,8 +247,6 @@ class AkitDataModule(L.LightningDataModule):
             raise ConfigError(f"data.release={self.release}: expected one of {', '.join(RELEASES)}")
         self.check_inputs()
         whole(self.eval_from, "data.eval_from", 0, what="a whole number of epochs")
-        if not isinstance(self.window, int) or isinstance(self.window, bool):
-            raise ConfigError(f"data.window={self.window}: expected a whole number of epochs")
         if self.window < 1:
             raise ConfigError(f"data.window={self.window}: expected a window of at least 1 epoch")
         if self.window > self.eval_from + 1:
@@ -267,18 +264,9 @@ class AkitDataModule(L.LightningDataModule):
             raise ConfigError(f"split: train/val/test trajectories overlap: {self.split}")
 
     def check_inputs(self) -> None:
-        """data.noise, data.outage, data.attitude's keys and the beam geometry: values the input synthesis can serve
-        (Attitude checks its own values)."""
+        """data.noise, data.outage and the beam geometry: values the input synthesis can serve (their keys and
+        types are schema.AkitDataConfig's, checked by Hydra; Attitude checks its own values)."""
         noise, outage = self.noise_config, self.outage_config
-        known = {"data.noise": (noise, ("scale", "bias", "sigma", "seed", "resample_train")),
-                 "data.outage": (outage, ("every", "max_missing")),
-                 "data.attitude": (self.attitude_config, [f.name for f in fields(Attitude)])}
-        for option, (node, keys) in known.items():
-            if not isinstance(node, Mapping):
-                raise ConfigError(f"{option}={node!r}: expected a mapping with the keys {', '.join(keys)}")
-            for key in node:
-                if key not in keys:
-                    raise ConfigError(f"{option}.{key}: unknown option, expected one of {', '.join(keys)}")
         for key in ("scale", "bias"):
             if key in noise:
                 finite(noise[key], f"data.noise.{key}")
@@ -286,8 +274,6 @@ class AkitDataModule(L.LightningDataModule):
             finite(noise["sigma"], "data.noise.sigma", 0.0, what="standard deviation in m/s")
         if "seed" in noise:
             whole(noise["seed"], "data.noise.seed", 0)
-        if not isinstance(noise.get("resample_train", False), bool):
-            raise ConfigError(f"data.noise.resample_train={noise['resample_train']!r}: expected true or false")
         if "every" in outage:
             whole(outage["every"], "data.outage.every", 1, what="a whole number of epochs")
         if "max_missing" in outage:
