@@ -325,7 +325,7 @@ def test_a_study_file_written_meanwhile_is_refused_with_its_own_message(tmp_path
     (["data.window=[1,2"], ["no viable alternative at input '[1,2'", "key=value"]),
     (["=5"], ["the command line:", "key=value"]),
     (["~nothing"], ["Could not delete from config. 'nothing' does not exist."]),
-    (["+split=S1"], ["split appears more than once"]),
+    (["+split=S2"], ["Multiple values for split"]),  # +split=S1, the default again, composes the same config
     (["hydra.run.dir=${nothing}"], ["Interpolation key 'nothing' not found"]),
 ])
 def test_hydra_composition_errors_are_one_line(run_cli, capsys, argv, parts):

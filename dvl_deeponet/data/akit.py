@@ -194,7 +194,7 @@ def resolve_checks(checks: Mapping | None = None) -> dict[str, dict[str, float]]
         given = {} if given is None else given
         for key, value in given.items():
             if not math.isfinite(value) or value <= 0:
-                raise ConfigError(f"data.checks.{block}.{key}={value!r}: expected a positive finite number")
+                raise ConfigError(f"data.checks.{block}.{key}={value:g}: expected a positive finite number")
         resolved[block] = defaults | {key: float(value) for key, value in given.items()}
     return resolved
 
