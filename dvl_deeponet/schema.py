@@ -17,7 +17,7 @@ from omegaconf import MISSING, DictConfig, OmegaConf
 
 from .errors import ConfigError
 
-SCHEMA_GROUP = "schema"  # outside the selectable groups: `split=S9` lists S1, S2, S3, loto, never a schema
+SCHEMA_GROUP = "schema"  # a group of its own: `split=S9` lists S1, S2, S3, loto, never a schema (--help lists it)
 
 
 @dataclass
@@ -183,6 +183,7 @@ def typed(node) -> bool:
 
 
 def check_fields(node: DictConfig, path: str) -> None:
+    """The keys of the typed `node` (at the dotted `path`) and of its typed sub-nodes are its schema's fields."""
     names = [f.name for f in fields(OmegaConf.get_type(node))]
     for key, value in node.items_ex(resolve=False):
         if key not in names:
