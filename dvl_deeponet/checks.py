@@ -15,6 +15,7 @@ from omegaconf import DictConfig, ListConfig
 from . import compat
 from .errors import ConfigError, DivergedError
 from .runspec import learnable
+from .schema import check_keys
 
 # What a run's config may instantiate under model.*: a logged config.yaml is instantiated when a run is loaded
 # (predict, export, the MLflow model), so anyone who can write to a store could otherwise have a reader call any
@@ -50,11 +51,10 @@ def finite(value, name: str, minimum: float | None = None, what: str = "number")
 
 
 def check_config(cfg: DictConfig) -> None:
-    """Every run-level value a run reads, checked before any data is read (the data module checks data.*)."""
+    """Every run-level value a run reads, checked before any data is read (the data module checks data.*); their
+    types (and flush_denormal's, a bool) Hydra checked while composing (schema.RunConfig)."""
     whole(cfg.seed, "seed", 0, 2**32 - 1)
     whole(cfg.threads, "threads", 1, what="a number of CPU threads")
-    if not isinstance(cfg.flush_denormal, bool):
-        raise ConfigError(f"flush_denormal={cfg.flush_denormal!r}: expected true or false")
     whole(cfg.seeds, "seeds", 1, what="a number of seeds")
     whole(cfg.members, "members", 1, what="a number of seeds trained together")
     if cfg.members > 1 and cfg.ckpt_path is not None:
@@ -70,6 +70,7 @@ def check_config(cfg: DictConfig) -> None:
         finite(weight, f"model.loss.{name}", 0.0, what="weight")  # eq. 34
     if learnable(cfg):  # a model-based estimator has no optimizer to check
         check_optimizer(cfg.model.optimizer)
+    check_keys(cfg)  # a `+key=value` Hydra added to a schema's node (data.*, split, variant)
     check_targets(cfg, "config")
     if cfg.ckpt_path is not None:
         check_checkpoint(Path(cfg.ckpt_path))
