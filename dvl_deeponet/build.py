@@ -15,7 +15,6 @@ from .checks import load_checkpoint
 from .errors import ConfigError, UserError
 from .models.base import Estimator
 from .models.residual import Residual
-from .models.safeguard import FilterGate
 
 if TYPE_CHECKING:  # Lightning takes seconds to import: loading a trained run (predict, export) needs none of it
     import lightning as L
@@ -54,33 +53,30 @@ def build_estimator(cfg: DictConfig, **overrides) -> Estimator:
 
 
 def tune_on_validation(cfg: DictConfig, estimator: Estimator, datamodule) -> None:
-    """Model-based parts choose their few settings on the validation trajectories; `cfg` records the choice."""
-    if isinstance(estimator, FilterGate):  # the gate itself is tuned after training (tune_safeguard)
-        estimator = estimator.network
-    key, part = ("physics", estimator.physics) if "physics" in cfg.model else ("estimator", estimator)
-    if hasattr(part, "tune"):
-        chosen = part.tune(list(datamodule.val_dataloader()))
+    """Model-based parts choose their few settings on the validation trajectories (Estimator.tune, before
+    training); `cfg` records the choice."""
+    chosen = estimator.tune(list(datamodule.val_dataloader()), datamodule.train_dataloader())
+    if chosen:
         log.info("tuned on validation: %s", chosen)
+        key = "physics" if "physics" in cfg.model else "estimator"  # a residual's physics part, else the estimator
         with open_dict(cfg):
             cfg.model[key].update(chosen)  # the logged config.yaml rebuilds the tuned estimator
 
 
-def tune_safeguard(cfg: DictConfig, module: VelocityModule, datamodule, checkpoint: str | None) -> float | None:
-    """The filter gate (model.safeguard) chooses k and its input guard on the validation trajectories with the kept
-    checkpoint's weights (the guard's statistics from the training inputs); `cfg` records the choice. Returns the
-    gated estimator's validation VRMSE; None without a gate."""
-    gate = module.estimator
-    if not isinstance(gate, FilterGate):
+def tune_trained(cfg: DictConfig, module: VelocityModule, datamodule, checkpoint: str | None) -> float | None:
+    """What is chosen with the trained weights (Estimator.tune_trained: the filter gate's k and input guard) on the
+    validation trajectories with the kept checkpoint's weights (the guard's statistics from the training inputs);
+    `cfg` records the choice under model.safeguard. Returns the tuned estimator's validation VRMSE; None when
+    nothing is tuned after training."""
+    estimator = module.estimator
+    if not estimator.tuned_after_training:
         return None
     if checkpoint:
         module.load_state_dict(load_checkpoint(Path(checkpoint), "callbacks.best")["state_dict"])
-    chosen = gate.tune(list(datamodule.val_dataloader()), datamodule.train_dataloader())
-    log.info("safeguard tuned on validation: k=%s, guard quantile %s (validation VRMSE per k at that quantile: %s)",
-             gate.k, gate.guard_quantile,
-             {k: round(v, 4) for (q, k), v in gate.tuning_scores.items() if q == gate.guard_quantile})
-    for key, value in chosen.items():
+    tuned = estimator.tune_trained(list(datamodule.val_dataloader()), datamodule.train_dataloader())
+    for key, value in tuned.choice.items():
         OmegaConf.update(cfg, f"model.safeguard.{key}", value, force_add=True)  # the logged config rebuilds it
-    return gate.validation_vrmse
+    return tuned.validation_vrmse
 
 
 def record_alignment(cfg: DictConfig, datamodule) -> None:

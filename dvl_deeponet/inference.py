@@ -288,16 +288,10 @@ class TrainedEstimator:
             frame[RAW_IMU_COLUMN] = list(inputs["imu_raw"])  # a (100, 6) array per cell: MLflow checks these fastest
         return frame
 
-    @torch.inference_mode()
-    def reads_raw_imu(self, batch: Batch) -> bool:
-        """Whether the estimator reads batch['imu_raw'] (BeamsNetV1 does): tried on `batch` without it."""
-        try:
-            self.estimator({name: value for name, value in batch.items() if name != RAW_IMU_COLUMN})
-        except KeyError as err:
-            if err.args and err.args[0] == RAW_IMU_COLUMN:
-                return True
-            raise
-        return False
+    def reads_raw_imu(self, batch: Batch | None = None) -> bool:
+        """Whether the estimator reads batch['imu_raw'] (BeamsNetV1 does): its declared `inputs` (`batch`, which
+        callers still pass, is not needed)."""
+        return RAW_IMU_COLUMN in self.estimator.inputs
 
     def predict_table(self, frame: pd.DataFrame, batch_size: int = 4096) -> pd.DataFrame:
         """v_hat for every row of a model-input table: trajectory, t, v_pred xyz (m/s), in the rows' order.

@@ -20,6 +20,7 @@ from torch.func import functional_call, stack_module_state, vmap
 from .build import checkpoint_dir
 from .data.datamodule import Batch, TensorBatches
 from .metrics import VRMSE
+from .models.base import Estimator
 from .module import EpochSteps, VelocityModule
 
 # Modules whose forward draws random numbers or mixes the samples of a batch: a member's result would then
@@ -27,9 +28,9 @@ from .module import EpochSteps, VelocityModule
 UNSTACKABLE = (nn.Dropout, nn.modules.batchnorm._BatchNorm, nn.RNNBase)
 
 
-def not_vectorizable(estimator: nn.Module) -> str | None:
+def not_vectorizable(estimator: Estimator) -> str | None:
     """Why the members of `estimator` cannot be stacked, or None when they can."""
-    if hasattr(estimator, "loss"):
+    if estimator.own_loss:
         return f"{estimator.name} has its own training loss"
     for name, part in estimator.named_modules():
         if isinstance(part, UNSTACKABLE):

@@ -59,8 +59,8 @@ class EpochSteps(L.LightningModule):
 class VelocityModule(EpochSteps):
     """Loss lambda_vel L_vel + lambda_LS L_LS (eq. 34; eq. 42), metrics and predictions for any estimator.
 
-    An estimator may define its own `loss(batch) -> dict` (terms and a "loss" key), e.g. one that
-    is trained on beams rather than velocities; otherwise eq. 34 applies.
+    An estimator's own `Estimator.loss(batch) -> dict` (terms and a "loss" key), e.g. one that is trained on
+    beams rather than velocities, replaces eq. 34; the base estimator's (None) keeps it.
     """
 
     def __init__(
@@ -95,8 +95,9 @@ class VelocityModule(EpochSteps):
 
     def losses(self, batch: dict[str, torch.Tensor], v_hat: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Loss terms and their total; `v_hat` saves a forward pass where the caller has it."""
-        if hasattr(self.estimator, "loss"):
-            return self.estimator.loss(batch)
+        own = self.estimator.loss(batch)
+        if own is not None:
+            return own
         v_hat = self(batch) if v_hat is None else v_hat
         terms = {
             "loss_vel": velocity_loss(v_hat, batch["v"]),

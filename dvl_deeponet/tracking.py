@@ -370,7 +370,7 @@ def log_input(dataset: MetaDataset, context: str, tags: dict[str, str], attempts
 
 
 def log_safeguard(cfg: DictConfig, logger: RunLogger, gated: float, network: float) -> dict[str, float]:
-    """The gate chosen on validation (build.tune_safeguard): its k and guard quantile as tags, the config that
+    """The gate chosen on validation (build.tune_trained): its k and guard quantile as tags, the config that
     rebuilds it, and the gated validation VRMSE as the run's val/vrmse_best (the network's own: val/vrmse_network)."""
     scores = {"val/vrmse_best": gated, "val/vrmse_network": network}
     logger.log_metrics(scores, step=int(cfg.trainer.max_epochs))  # after every epoch's: the run's latest value

@@ -14,7 +14,7 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
-from .build import build, build_callbacks, build_estimator, build_loggers, build_module, checkpoint_dir, tune_safeguard
+from .build import build, build_callbacks, build_estimator, build_loggers, build_module, checkpoint_dir, tune_trained
 from .checks import check_config, check_monitors, check_resumes
 from .console import silence_dependency_warnings
 from .drift import COLUMNS as DRIFT_COLUMNS
@@ -192,7 +192,7 @@ def train_members(cfg: DictConfig, datamodule, first, seeds: list[int]) -> list[
 def test_and_log(cfg: DictConfig, trainer: L.Trainer, module, datamodule, logger, checkpoint: str | None,
                  start: float) -> dict[str, float]:
     """Test the kept checkpoint (behind its gate, if any, tuned on validation first); log scores and artifacts."""
-    gated = tune_safeguard(cfg, module, datamodule, checkpoint)  # with safeguard=gate, else None
+    gated = tune_trained(cfg, module, datamodule, checkpoint)  # with safeguard=gate, else None
     results = trainer.test(module, datamodule=datamodule, ckpt_path=checkpoint, verbose=False)
     # The kept checkpoint's validation predictions: what a seed ensemble is selected on (report).
     validation = trainer.predict(module, dataloaders=datamodule.val_dataloader())

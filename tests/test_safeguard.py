@@ -79,11 +79,11 @@ def vrmse(estimator, batches) -> float:
 def test_validation_opens_the_gate_for_a_good_network_and_closes_it_for_a_bad_one(validation):
     good = FilterGate(Fixed(0.0), KalmanFilter(grid=[0.02, 0.05, 0.1]))
     assert good.k is None and vrmse(good, validation) == pytest.approx(0.0, abs=1e-6)  # open while training
-    good.tune(validation)
+    good.tune_trained(validation)
     assert good.k >= 5 and good.validation_vrmse < 1e-6  # the oracle is inside every wide ellipsoid
 
     bad = FilterGate(Fixed(0.5), KalmanFilter(grid=[0.02, 0.05, 0.1]))
-    chosen = bad.tune(validation)
+    chosen = bad.tune_trained(validation).choice
     kf = KalmanFilter(process_noise=chosen["filter.process_noise"])
     assert chosen["k"] <= 1.0
     assert bad.validation_vrmse == pytest.approx(vrmse(bad, validation), rel=1e-6)  # what tune scored, forward gives
@@ -113,7 +113,7 @@ def test_the_input_guard_hands_unfamiliar_imu_inputs_to_the_filter(validation, t
     assert 0 < far.float().mean() < 0.5  # the validation trajectories hold some epochs unlike training
     gate = FilterGate(WrongOutside(mean, precision, threshold), KalmanFilter(grid=[0.02, 0.05, 0.1]),
                       guard_grid=[None, 1.0, 0.99, 0.95])
-    chosen = gate.tune(validation, training)
+    chosen = gate.tune_trained(validation, training).choice
     assert chosen["guard_quantile"] == 0.95 and chosen["guard_threshold"] == pytest.approx(threshold)
     assert gate.validation_vrmse < min(v for (q, _), v in gate.tuning_scores.items() if q is None)
     out = torch.cat([gate(b) for b in validation])
@@ -129,7 +129,7 @@ def test_a_dvl_only_branch_has_no_guard(akit_root, tmp_path):
     dm.setup()
     gate = FilterGate(Fixed(0.0), KalmanFilter(grid=[0.05]), guard_grid=[None, 0.95])
     assert gate.training_distances(dm.train_dataloader()) is None
-    assert gate.tune(list(dm.val_dataloader()), dm.train_dataloader())["guard_quantile"] is None
+    assert gate.tune_trained(list(dm.val_dataloader()), dm.train_dataloader()).choice["guard_quantile"] is None
 
 
 @pytest.mark.parametrize("safeguard", ["gate", "beam_gate"])

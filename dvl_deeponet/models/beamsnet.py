@@ -114,6 +114,7 @@ class BeamsNetV1(BeamsNet):
 
     variants = ("I",)
     name = "beamsnet_v1"
+    inputs = frozenset({"imu_raw", "y"})
     KEY_MAP = {"conv_layer.0.": "imu_conv.", "ConvToFc.": "imu_fc.", "FC_output.0.": "output."}
 
     def __init__(self, imu_samples: int = 100, conv_channels: int = 6, kernel_size: int = 2,
@@ -161,6 +162,7 @@ class BeamsNetV2(BeamsNet):
 
     variants = ("II",)
     name = "beamsnet_v2"
+    inputs = frozenset({"beams"})
     KEY_MAP = {"conv_layer.0.": "beam_conv.", "FC_ConvToFc.": "beam_fc.", "FC_output.0.": "output."}
 
     def __init__(self, window: int, past_epochs: int = 3, conv_channels: int = 6, kernel_size: int = 2,

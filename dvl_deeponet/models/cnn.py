@@ -20,6 +20,7 @@ class VanillaCNN(Estimator):
     """
 
     name = "cnn"
+    inputs = frozenset({"branch"})
 
     def __init__(
         self,

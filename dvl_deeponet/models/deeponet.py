@@ -46,6 +46,7 @@ class DeepONet(Estimator):
     """
 
     name = "deeponet"
+    inputs = frozenset({"branch", "tau"})
 
     def __init__(
         self,

@@ -74,6 +74,8 @@ class ELC(Estimator):
         if assumption not in ASSUMPTIONS:
             raise ConfigError(f"elc.assumption={assumption}: expected one of {', '.join(ASSUMPTIONS)}")
         self.assumption = assumption
+        # last_velocity runs ELC over the window's beams for v_hat_{k-1}; zero_sway needs the current epoch alone
+        self.inputs = frozenset({"mask", "y"} | ({"beams"} if assumption != "zero_sway" else set()))
         self.register_buffer("beam_matrix", beam_matrix(beam_angle_deg, azimuths_deg), persistent=False)
         self.clip = None if clip is None else self._bounds(clip)
 

@@ -22,6 +22,7 @@ class SeedEnsemble(Estimator):
         self.members = nn.ModuleList(members)
         self.variants = tuple(v for v in members[0].variants if all(v in m.variants for m in members))
         self.name = f"{members[0].name} ensemble of {len(members)}"
+        self.inputs = frozenset().union(*(m.inputs for m in members))
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         return torch.stack([member(batch) for member in self.members]).mean(dim=0)

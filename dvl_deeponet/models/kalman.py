@@ -27,6 +27,7 @@ class KalmanFilter(Estimator):
     """
 
     name = "kf"
+    inputs = frozenset({"beams", "mask", "y"})  # y: the output dtype
 
     def __init__(
         self,
@@ -69,15 +70,15 @@ class KalmanFilter(Estimator):
             v = (P @ rhs[..., None]).squeeze(-1)
         return v, P
 
-    def tune(self, batches: list[dict[str, torch.Tensor]]) -> dict[str, float]:
-        """Pick process_noise from `grid` by VRMSE on validation batches; returns the choice.
+    def tune(self, validation: list[dict[str, torch.Tensor]], training=()) -> dict[str, float]:
+        """Pick process_noise from `grid` by VRMSE on validation batches (before training); returns the choice.
 
         The VRMSE of every candidate stays in `tuning_scores`.
         """
         scores = {}
         for q in self.grid:
             sq, n = 0.0, 0
-            for batch in batches:
+            for batch in validation:
                 err = self.filter(batch["beams"].double(), batch["mask"].double(), q) - batch["v"].double()
                 sq, n = sq + (err**2).sum().item(), n + len(err)
             scores[q] = (sq / n) ** 0.5

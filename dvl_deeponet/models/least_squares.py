@@ -17,6 +17,7 @@ class LeastSquares(Estimator):
 
     variants = ("I", "II")
     name = "ls"
+    inputs = frozenset({"y", "mask"})
 
     def __init__(self, beam_angle_deg: float = 20.0, azimuths_deg=(45.0, 135.0, 225.0, 315.0)):
         super().__init__()

@@ -46,6 +46,7 @@ class MissBeamNet(Estimator):
 
     variants = ("III",)
     name = "missbeamnet"
+    inputs = frozenset({"beams", "mask", "y"})  # its loss also reads the target y_full
 
     def __init__(
         self,

@@ -20,6 +20,11 @@ class Residual(Estimator):
         self.physics = physics.requires_grad_(False)
         self.variants = tuple(v for v in network.variants if v in physics.variants)
         self.name = f"{network.name}+{physics.name}"
+        self.inputs = network.inputs | physics.inputs
+
+    def tune(self, validation, training=()) -> dict:
+        """The physics part's choice (e.g. the Kalman filter's process noise); the network is trained instead."""
+        return self.physics.tune(validation, training)
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         with torch.no_grad():

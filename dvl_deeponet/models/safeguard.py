@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Sequence
 
 import torch
 
-from .base import Estimator
+from .base import Estimator, Tuned
 from .kalman import KalmanFilter
 
 INF = math.inf
+log = logging.getLogger(__name__)
 
 
 def gated(v_net: torch.Tensor, v_filter: torch.Tensor, P: torch.Tensor, k: float) -> torch.Tensor:
@@ -42,9 +44,9 @@ class FilterGate(Estimator):
     The filter sees only this epoch's window of beams (reference=beams: the current epoch's beams alone, which
     cannot lag behind a manoeuvre the way a random-walk filter does), so the gate asks whether the beams can
     explain the network's answer; on inputs unlike the training data (a manoeuvre never seen, an IMU that reads gravity)
-    a network can be confidently wrong while the beams still say where the velocity is. `tune` chooses the
-    filter's process noise from its grid, then k from `grid`, by VRMSE on the validation trajectories with the
-    kept weights (build.tune_safeguard): every setting comes from validation data. While training, k is None
+    a network can be confidently wrong while the beams still say where the velocity is. `tune_trained` chooses
+    the filter's process noise from its grid, then k from `grid`, by VRMSE on the validation trajectories with
+    the kept weights (build.tune_trained): every setting comes from validation data. While training, k is None
     and the gate is open, so the network learns as it would without it.
 
     The input guard closes the gate (k = 0, the filter alone) on epochs whose IMU input u_k lies farther from
@@ -55,6 +57,7 @@ class FilterGate(Estimator):
     """
 
     REFERENCES = ("filter", "beams")
+    tuned_after_training = True
 
     def __init__(self, network: Estimator, filter: KalmanFilter, k: float | None = None, reference: str = "filter",
                  grid: Sequence[float] = (0.0, 0.5, 1.0, 2.0, 3.0, 5.0, 8.0, INF),
@@ -81,6 +84,12 @@ class FilterGate(Estimator):
                           torch.tensor(guard_precision, dtype=torch.float64), float(guard_threshold))
         self.variants = tuple(v for v in network.variants if v in filter.variants)
         self.name = f"{network.name}+gate"
+        self.inputs = network.inputs | {"beams", "mask", "branch"}  # branch: the guard's IMU input u_k
+
+    def tune(self, validation, training=()) -> dict:
+        """Before training only the network's parts choose (e.g. a residual's Kalman filter); the gate waits for the
+        trained weights (`tune_trained`)."""
+        return self.network.tune(validation, training)
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         v_net = self.network(batch)
@@ -128,9 +137,10 @@ class FilterGate(Estimator):
         mean, precision = x.mean(0), torch.linalg.pinv(torch.cov(x.T))
         return mean, precision, mahalanobis(x, mean, precision)
 
-    def tune(self, batches: list[dict[str, torch.Tensor]], train_batches=()) -> dict:
+    def tune_trained(self, batches: list[dict[str, torch.Tensor]], train_batches=()) -> Tuned:
         """Pick the filter's process noise, then (q, k) from `guard_grid` x `grid` by VRMSE on validation batches,
-        the guard's statistics from `train_batches`; returns the choice (what the logged config rebuilds).
+        the guard's statistics from `train_batches`; returns the choice (what the logged config rebuilds) and the
+        gated validation VRMSE.
 
         The VRMSE of every (q, k) stays in `tuning_scores`, the chosen one in `validation_vrmse`."""
         chosen = self.filter.tune(batches)  # the reference (or, reference=beams, the guard's fallback)
@@ -159,4 +169,7 @@ class FilterGate(Estimator):
         if self.guard is not None:
             mean, precision, threshold = self.guard
             choice |= {"guard_mean": mean.tolist(), "guard_precision": precision.tolist(), "guard_threshold": threshold}
-        return choice
+        log.info("safeguard tuned on validation: k=%s, guard quantile %s (validation VRMSE per k at that quantile: %s)",
+                 self.k, self.guard_quantile,
+                 {k: round(v, 4) for (q, k), v in self.tuning_scores.items() if q == self.guard_quantile})
+        return Tuned(choice, self.validation_vrmse)

@@ -1,0 +1,100 @@
+"""The estimator protocol (models/base.py): every registered estimator keeps what it declares."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from dvl_deeponet.build import build_estimator, build_module
+from dvl_deeponet.errors import VariantError
+from dvl_deeponet.members import not_vectorizable
+from dvl_deeponet.models.base import VARIANTS, Estimator
+
+MODELS = sorted(p.stem for p in (Path(__file__).resolve().parents[1] / "conf" / "model").glob("*.yaml"))
+# The batch contract's tensors (docs/design.md), model inputs and training targets alike
+TRAINING_ONLY = {"v", "y_full", "t", "traj"}
+
+
+def served(compose_cfg, model: str):
+    """The config of `model` in the first variant it serves, and its estimator."""
+    for variant in VARIANTS:
+        cfg = compose_cfg(f"model={model}", f"variant={variant}")
+        estimator = build_estimator(cfg)
+        try:
+            estimator.check_variant(variant)
+        except VariantError:
+            continue
+        return cfg, estimator.eval()
+    raise AssertionError(f"model={model} serves no variant")
+
+
+def contract_batch(cfg, b: int = 5) -> dict[str, torch.Tensor]:
+    """A batch of the batch contract with plausible values: every key an estimator might read."""
+    g = torch.Generator().manual_seed(0)
+    w, d = cfg.data.window, 10 if cfg.data.use_imu else 4
+    mask = torch.ones(b, w, 4)
+    mask[0, -1, 1] = 0.0  # one missing beam at the current epoch (variant III)
+    beams = 0.5 + 0.1 * torch.randn(b, w, 4, generator=g)
+    return {"branch": torch.randn(b, w, d, generator=g), "tau": torch.rand(b, 1, generator=g), "beams": beams * mask,
+            "mask": mask, "imu_raw": torch.randn(b, 100, 6, generator=g), "y": (beams * mask)[:, -1],
+            "y_full": beams[:, -1], "v": torch.randn(b, 3, generator=g), "t": torch.arange(b, dtype=torch.float32),
+            "traj": torch.ones(b, dtype=torch.long)}
+
+
+def is_leaf(estimator: Estimator) -> bool:
+    return not any(isinstance(m, Estimator) for m in estimator.modules() if m is not estimator)
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_an_estimator_reads_exactly_its_declared_inputs(compose_cfg, model):
+    cfg, estimator = served(compose_cfg, model)
+    batch = contract_batch(cfg)
+    assert estimator.inputs and not estimator.inputs & TRAINING_ONLY  # what a vehicle provides, no target
+    with torch.no_grad():
+        full = estimator(batch)
+        restricted = estimator({k: batch[k] for k in estimator.inputs})  # KeyError here: it reads more
+    torch.testing.assert_close(restricted, full, rtol=0, atol=0)
+    if is_leaf(estimator):  # a composite's parts are checked as leaves; a gate reads its guard's input only when on
+        for key in estimator.inputs:
+            with pytest.raises(KeyError), torch.no_grad():
+                estimator({k: batch[k] for k in estimator.inputs - {key}})
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_own_loss_replaces_eq_34_and_keeps_the_members_apart(compose_cfg, model):
+    cfg, estimator = served(compose_cfg, model)
+    batch = contract_batch(cfg)
+    module = build_module(cfg, estimator)
+    terms = module.losses(batch)
+    assert estimator.own_loss == (estimator.loss(batch) is not None)
+    if estimator.own_loss:
+        assert set(terms) == set(estimator.loss(batch)) and "loss_vel" not in terms
+        assert "own training loss" in not_vectorizable(estimator)
+    else:
+        assert {"loss", "loss_vel", "loss_ls"} == set(terms)
+        assert "own training loss" not in (not_vectorizable(estimator) or "")
+    assert model != "missbeamnet" or estimator.own_loss  # trained on its regressed beams (eq. in missbeamnet.py)
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_tuning_happens_in_its_stage(compose_cfg, model):
+    """Before training a Kalman filter part chooses q (a gate's filter waits); after training only a gate chooses."""
+    cfg, estimator = served(compose_cfg, model)
+    validation = [contract_batch(cfg, b=8)]
+    chosen = estimator.tune(validation)
+    has_kf = any(type(m).__name__ == "KalmanFilter" for m in estimator.modules())
+    gated = cfg.model.get("safeguard") is not None
+    physics_kf = cfg.model.get("physics", {}).get("_target_", "").endswith("KalmanFilter")
+    estimator_kf = cfg.model.estimator._target_.endswith("KalmanFilter")
+    assert bool(chosen) == (physics_kf or estimator_kf), chosen
+    if chosen:
+        assert set(chosen) == {"process_noise"} and chosen["process_noise"] in cfg.model[
+            "physics" if physics_kf else "estimator"].grid
+    assert estimator.tuned_after_training == gated and (has_kf or not gated)
+    tuned = estimator.tune_trained(validation, validation)
+    if gated:
+        assert tuned.choice["k"] in cfg.model.safeguard.grid and tuned.validation_vrmse >= 0
+    else:
+        assert tuned is None
