@@ -9,11 +9,11 @@ from typing import TYPE_CHECKING
 
 from hydra.errors import InstantiationException
 from hydra.utils import instantiate
-from omegaconf import DictConfig, OmegaConf, open_dict
+from omegaconf import DictConfig, open_dict
 
 from .checks import load_checkpoint
 from .errors import ConfigError, UserError
-from .models.base import Estimator
+from .models.base import Estimator, Tuned
 from .models.residual import Residual
 
 if TYPE_CHECKING:  # Lightning takes seconds to import: loading a trained run (predict, export) needs none of it
@@ -52,31 +52,31 @@ def build_estimator(cfg: DictConfig, **overrides) -> Estimator:
     return estimator
 
 
-def tune_on_validation(cfg: DictConfig, estimator: Estimator, datamodule) -> None:
+def tune_on_validation(estimator: Estimator, datamodule) -> None:
     """Model-based parts choose their few settings on the validation trajectories (Estimator.tune, before
-    training); `cfg` records the choice."""
+    training); the estimator keeps the choice as fitted state (its checkpoint), the config stays the input."""
     chosen = estimator.tune(list(datamodule.val_dataloader()), datamodule.train_dataloader())
     if chosen:
         log.info("tuned on validation: %s", chosen)
-        key = "physics" if "physics" in cfg.model else "estimator"  # a residual's physics part, else the estimator
-        with open_dict(cfg):
-            cfg.model[key].update(chosen)  # the logged config.yaml rebuilds the tuned estimator
 
 
-def tune_trained(cfg: DictConfig, module: VelocityModule, datamodule, checkpoint: str | None) -> float | None:
+def tune_trained(module: VelocityModule, datamodule, checkpoint: str | None) -> Tuned | None:
     """What is chosen with the trained weights (Estimator.tune_trained: the filter gate's k and input guard) on the
     validation trajectories with the kept checkpoint's weights (the guard's statistics from the training inputs);
-    `cfg` records the choice under model.safeguard. Returns the tuned estimator's validation VRMSE; None when
-    nothing is tuned after training."""
+    the checkpoint is rewritten with the choice, so testing and loading it use it. None when nothing is tuned
+    after training."""
     estimator = module.estimator
     if not estimator.tuned_after_training:
         return None
-    if checkpoint:
-        module.load_state_dict(load_checkpoint(Path(checkpoint), "callbacks.best")["state_dict"])
+    state = load_checkpoint(Path(checkpoint), "callbacks.best") if checkpoint else None
+    if state is not None:
+        module.load_state_dict(state["state_dict"])
     tuned = estimator.tune_trained(list(datamodule.val_dataloader()), datamodule.train_dataloader())
-    for key, value in tuned.choice.items():
-        OmegaConf.update(cfg, f"model.safeguard.{key}", value, force_add=True)  # the logged config rebuilds it
-    return tuned.validation_vrmse
+    if state is not None:
+        from .checkpoint_io import AtomicCheckpointIO  # Lightning: a training process has it loaded
+
+        AtomicCheckpointIO().save_checkpoint(state | {"state_dict": module.state_dict()}, checkpoint)
+    return tuned
 
 
 def record_alignment(cfg: DictConfig, datamodule) -> None:
@@ -95,7 +95,7 @@ def build(cfg: DictConfig) -> tuple[L.LightningDataModule, VelocityModule]:
     estimator.check_variant(cfg.variant.name)
     datamodule.setup()
     record_alignment(cfg, datamodule)
-    tune_on_validation(cfg, estimator, datamodule)
+    tune_on_validation(estimator, datamodule)
     return datamodule, build_module(cfg, estimator)
 
 

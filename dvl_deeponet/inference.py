@@ -223,7 +223,7 @@ class TrainedEstimator:
             weights = {k.removeprefix(CHECKPOINT_PREFIX): v for k, v in state["state_dict"].items()
                        if k.startswith(CHECKPOINT_PREFIX)}
             try:
-                estimator.load_state_dict(weights, strict=True)
+                estimator.load_weights(weights)  # with its fitted state (e.g. the gate's k, the filter's q)
             except RuntimeError as err:
                 raise ConfigError(f"ckpt={shown or checkpoint} does not match model={cfg.model.name} of its "
                                   f"config: {str(err).splitlines()[0]}") from None

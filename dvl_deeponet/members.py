@@ -70,6 +70,8 @@ class MemberStack(EpochSteps):
         # A list, not a registered submodule: its estimator's structure for functional_call, its loss (eq. 34)
         self.template = [first]
         params, buffers = stack_module_state([m.estimator for m in members])
+        shared = first.estimator.fitted_state()  # tuned once for all members: functional_call takes the template's
+        buffers = {name: value for name, value in buffers.items() if name not in shared}
         self.names, self.buffer_names = list(params), list(buffers)
         self.stacked = nn.ParameterList(nn.Parameter(p.detach()) for p in params.values())
         for i, value in enumerate(buffers.values()):

@@ -33,6 +33,7 @@ from omegaconf import DictConfig, OmegaConf
 from . import lifecycle, store
 from .checks import check_metrics, check_tracking_uri
 from .entry import refusing
+from .models.base import Estimator, Tuned
 from .plots import plt, vae_over_time  # plots selects the Agg backend before pyplot loads
 from .store import check_tracking_server, git_commit, prepare_store, tracking_uri
 
@@ -369,15 +370,20 @@ def log_input(dataset: MetaDataset, context: str, tags: dict[str, str], attempts
             time.sleep(0.2 * (attempt + 1))
 
 
-def log_safeguard(cfg: DictConfig, logger: RunLogger, gated: float, network: float) -> dict[str, float]:
-    """The gate chosen on validation (build.tune_trained): its k and guard quantile as tags, the config that
-    rebuilds it, and the gated validation VRMSE as the run's val/vrmse_best (the network's own: val/vrmse_network)."""
-    scores = {"val/vrmse_best": gated, "val/vrmse_network": network}
+def log_tuned(cfg: DictConfig, logger: RunLogger, tuned: Tuned, network: float) -> dict[str, float]:
+    """What was chosen after training (build.tune_trained, e.g. the gate's k and guard quantile): its tags, and its
+    validation VRMSE as the run's val/vrmse_best (the network's own: val/vrmse_network)."""
+    scores = {"val/vrmse_best": tuned.validation_vrmse, "val/vrmse_network": network}
     logger.log_metrics(scores, step=int(cfg.trainer.max_epochs))  # after every epoch's: the run's latest value
-    mlflow.set_tags({"safeguard_k": str(cfg.model.safeguard.k),  # inf: the network alone, 0: the filter alone
-                     "safeguard_guard": str(cfg.model.safeguard.guard_quantile)})  # None: no input guard
-    mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
+    mlflow.set_tags(tuned.tags)
     return scores
+
+
+def log_fitted(estimator: Estimator) -> None:
+    """The estimator's fitted scalars (Estimator.fitted_state: e.g. the Kalman filter's q, the gate's k) as params
+    fitted/<key>, once; the checkpoint holds all of it."""
+    mlflow.log_params({f"fitted/{key}": float(value) for key, value in estimator.fitted_state().items()
+                       if value.numel() == 1})
 
 
 def log_test_artifacts(predictions: pd.DataFrame, validation: pd.DataFrame, best_checkpoint: str | None) -> None:

@@ -24,7 +24,7 @@ from .lifecycle import StopAtBatchEnd
 from .members import MemberBatches, MemberStack, not_vectorizable, save_member_checkpoint
 from .mlflow_model import log_estimator_model
 from .store import check_tracking_server, tracking_uri
-from .tracking import log_inputs, log_safeguard, log_test_artifacts, open_run
+from .tracking import log_fitted, log_inputs, log_test_artifacts, log_tuned, open_run
 
 log = logging.getLogger(__name__)
 silence_dependency_warnings()
@@ -111,7 +111,7 @@ def seed_block(cfg: DictConfig, vectorizable: bool) -> list[int]:
 
 
 def member_config(cfg: DictConfig, seed: int) -> DictConfig:
-    """The config of seed `seed`'s run: the job's (with what it tuned on validation), another seed."""
+    """The config of seed `seed`'s run: the job's, another seed."""
     member = cfg.copy()
     member.seed = seed
     return member
@@ -139,6 +139,9 @@ def run_one(cfg: DictConfig, datamodule, module) -> dict[str, float]:
             checkpoint = None
             if module.estimator.learnable:  # the weights scored, as a checkpoint a trained run would keep
                 checkpoint = str(checkpoint_dir(cfg) / "best-epoch=0-untrained.ckpt")
+            elif module.estimator.fitted_state():  # what it tuned on validation (the Kalman filter's q)
+                checkpoint = str(checkpoint_dir(cfg) / "best-epoch=0-model-based.ckpt")
+            if checkpoint:
                 trainer.save_checkpoint(checkpoint)
         return test_and_log(cfg, trainer, module, datamodule, logger, checkpoint, start)
 
@@ -156,6 +159,7 @@ def member_modules(cfg: DictConfig, first, seeds: list[int]) -> tuple[list[DictC
         configs.append(member_config(cfg, seed))
         L.seed_everything(seed, workers=True, verbose=False)  # the initialization of that seed's run alone
         modules.append(build_module(configs[-1], build_estimator(configs[-1])))
+        modules[-1].estimator.load_fitted(first.estimator.fitted_state())  # what the job tuned on validation
     return configs, modules
 
 
@@ -192,7 +196,7 @@ def train_members(cfg: DictConfig, datamodule, first, seeds: list[int]) -> list[
 def test_and_log(cfg: DictConfig, trainer: L.Trainer, module, datamodule, logger, checkpoint: str | None,
                  start: float) -> dict[str, float]:
     """Test the kept checkpoint (behind its gate, if any, tuned on validation first); log scores and artifacts."""
-    gated = tune_trained(cfg, module, datamodule, checkpoint)  # with safeguard=gate, else None
+    tuned = tune_trained(module, datamodule, checkpoint)  # with safeguard=gate, else None
     results = trainer.test(module, datamodule=datamodule, ckpt_path=checkpoint, verbose=False)
     # The kept checkpoint's validation predictions: what a seed ensemble is selected on (report).
     validation = trainer.predict(module, dataloaders=datamodule.val_dataloader())
@@ -202,8 +206,9 @@ def test_and_log(cfg: DictConfig, trainer: L.Trainer, module, datamodule, logger
     logger.log_metrics(drift)
     scores = results[0] | drift | {"val/vrmse_best": float(module.val_vrmse_best.compute()),
                                    "best_epoch": int(module.best_epoch)}
-    if gated is not None:  # the run's estimator is the gated one: so is its validation score
-        scores |= log_safeguard(cfg, logger, gated, scores["val/vrmse_best"])
+    if tuned is not None:  # the run's estimator is the tuned (gated) one: so is its validation score
+        scores |= log_tuned(cfg, logger, tuned, scores["val/vrmse_best"])
+    log_fitted(module.estimator)
     logger.log_metrics({"time/run_s": time.perf_counter() - start})
     log_test_artifacts(predictions, module.predictions_frame(validation), checkpoint)
     log_estimator_model(cfg, checkpoint, datamodule.trajectories[cfg.split.test[0]])

@@ -24,6 +24,7 @@ class Tuned(NamedTuple):
 
     choice: dict[str, Any]
     validation_vrmse: float
+    tags: dict[str, str]  # what the run's MLflow tags say of the choice (the report reads them)
 
 
 class Estimator(nn.Module):
@@ -36,13 +37,16 @@ class Estimator(nn.Module):
     - `learnable`: whether it has parameters to train;
     - `tune(validation, training)`: model-based parts choose their settings before training;
     - `tune_trained(validation, training)`: parts chosen after training, with the kept weights
-      (`tuned_after_training` says whether there are any).
+      (`tuned_after_training` says whether there are any);
+    - `fitted_state()`: what tuning chose, as buffers of its state_dict (`register_fitted`), so a checkpoint holds
+      it and the config stays the run's input.
     """
 
     variants: tuple[str, ...] = VARIANTS
     name: str = "estimator"
     inputs: frozenset[str] = COMMON_INPUTS
     tuned_after_training: bool = False
+    fitted_names: tuple[str, ...] = ()  # its own fitted buffers (register_fitted); its parts keep theirs
 
     def check_variant(self, variant: str) -> None:
         """Stop before training when asked for a scenario the estimator cannot serve."""
@@ -80,3 +84,31 @@ class Estimator(nn.Module):
         """Choose the settings that depend on the trained weights (with the kept checkpoint loaded); None when
         there are none (`tuned_after_training` is False)."""
         return None
+
+    def register_fitted(self, name: str, value: torch.Tensor) -> None:
+        """A buffer of fitted state (chosen on validation or training data): saved with the weights."""
+        self.register_buffer(name, value)
+        self.fitted_names = (*self.fitted_names, name)
+
+    def fitted_state(self) -> dict[str, torch.Tensor]:
+        """Every fitted buffer of the estimator and its parts, by state_dict key."""
+        return {f"{prefix}.{name}" if prefix else name: getattr(part, name)
+                for prefix, part in self.named_modules() if isinstance(part, Estimator) for name in part.fitted_names}
+
+    def load_fitted(self, state: dict[str, torch.Tensor]) -> None:
+        """Take the fitted state of another estimator of the same config (`fitted_state()`), e.g. a seed's member."""
+        unexpected = set(state) - set(self.fitted_state())
+        if unexpected:
+            raise ValueError(f"{self.name}: no fitted state {sorted(unexpected)}")
+        self.load_state_dict(state, strict=False)
+
+    def load_weights(self, state: dict[str, torch.Tensor]) -> None:
+        """load_state_dict(strict); a checkpoint written before the fitted state was saved with the weights may lack
+        it (its run's config holds the tuned values, as built)."""
+        try:
+            self.load_state_dict(state, strict=True)
+        except RuntimeError:
+            missing = set(self.state_dict()) - set(state)
+            if not missing or not missing <= set(self.fitted_state()):
+                raise
+            self.load_state_dict(state, strict=False)  # shapes are still checked: a RuntimeError as before

@@ -23,7 +23,8 @@ class KalmanFilter(Estimator):
     started from a weak prior (v = 0, P = prior_std^2 I) at the first epoch of the window, so with four
     beams its first estimate is LS. It is causal: v_hat_k uses epochs k-W+1 .. k only; the window
     (`data.window`, 20 in conf/model/kf.yaml) bounds its memory. `process_noise` is tuned on the
-    validation trajectories (`tune`); `grid` holds the candidates.
+    validation trajectories (`tune`); `grid` holds the candidates. The choice is fitted state (the buffer
+    `fitted_q`, in the checkpoint): `process_noise` reads it as the float it was given.
     """
 
     name = "kf"
@@ -41,11 +42,20 @@ class KalmanFilter(Estimator):
         super().__init__()
         if process_noise <= 0 or sigma <= 0:
             raise ConfigError(f"model.estimator: process_noise={process_noise} and sigma={sigma} must be > 0")
-        self.process_noise = float(process_noise)
+        self.register_fitted("fitted_q", torch.tensor(float(process_noise), dtype=torch.float64))
         self.sigma = float(sigma)
         self.prior_std = float(prior_std)
         self.grid = [float(q) for q in grid]
         self.register_buffer("beam_matrix", beam_matrix(beam_angle_deg, azimuths_deg), persistent=False)
+
+    @property
+    def process_noise(self) -> float:
+        """q (m/s per epoch): as a Python float, so the filter's arithmetic is that of the float it was given."""
+        return float(self.fitted_q)
+
+    @process_noise.setter
+    def process_noise(self, q: float) -> None:
+        self.fitted_q.fill_(q)
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         return self.filter(batch["beams"].double(), batch["mask"].double(), self.process_noise).to(batch["y"].dtype)

@@ -15,6 +15,12 @@ INF = math.inf
 log = logging.getLogger(__name__)
 
 
+def none_if_nan(x: torch.Tensor) -> float | None:
+    """A fitted scalar as a float; NaN (not chosen) as None."""
+    value = float(x)
+    return None if math.isnan(value) else value
+
+
 def gated(v_net: torch.Tensor, v_filter: torch.Tensor, P: torch.Tensor, k: float) -> torch.Tensor:
     """v_f + d min(1, k / m), d = v_net - v_f, m^2 = d^T P^-1 d: v_net pulled onto the filter's k-sigma ellipsoid."""
     d = v_net.double() - v_filter
@@ -67,9 +73,14 @@ class FilterGate(Estimator):
         super().__init__()
         self.network = network
         self.filter = filter
+        # Fitted state (chosen on validation and training data), saved in the checkpoint; NaN: not chosen (None)
+        for name in ("fitted_k", "fitted_quantile", "fitted_threshold"):
+            self.register_fitted(name, torch.tensor(math.nan, dtype=torch.float64))
+        self.register_fitted("fitted_mean", torch.zeros(0, dtype=torch.float64))
+        self.register_fitted("fitted_precision", torch.zeros(0, 0, dtype=torch.float64))
         self.k = None if k is None else float(k)
         self.grid = [float(g) for g in grid]
-        if any(g < 0 or math.isnan(g) for g in self.grid) or (self.k is not None and not self.k >= 0):
+        if any(g < 0 or math.isnan(g) for g in self.grid) or (k is not None and not float(k) >= 0):
             raise ValueError(f"k={k} and grid={list(grid)} must be >= 0 (inf: the network alone)")
         if reference not in self.REFERENCES:
             raise ValueError(f"reference={reference!r}: expected one of {', '.join(self.REFERENCES)}")
@@ -78,13 +89,47 @@ class FilterGate(Estimator):
         if any(q is not None and not 0 < q <= 1 for q in self.guard_grid):
             raise ValueError(f"guard_grid={list(guard_grid)}: quantiles must be in (0, 1], or null (no guard)")
         self.guard_quantile = guard_quantile
-        self.guard = None  # (mean, precision, threshold) of the training IMU inputs, when the guard is on
-        if guard_quantile is not None and guard_threshold is not None:
+        if guard_quantile is not None and guard_threshold is not None:  # given (a run logged before issue 26)
             self.guard = (torch.tensor(guard_mean, dtype=torch.float64),
                           torch.tensor(guard_precision, dtype=torch.float64), float(guard_threshold))
         self.variants = tuple(v for v in network.variants if v in filter.variants)
         self.name = f"{network.name}+gate"
         self.inputs = network.inputs | {"beams", "mask", "branch"}  # branch: the guard's IMU input u_k
+
+    @property
+    def k(self) -> float | None:
+        return none_if_nan(self.fitted_k)
+
+    @k.setter
+    def k(self, k: float | None) -> None:
+        self.fitted_k.fill_(math.nan if k is None else k)
+
+    @property
+    def guard_quantile(self) -> float | None:
+        return none_if_nan(self.fitted_quantile)
+
+    @guard_quantile.setter
+    def guard_quantile(self, q: float | None) -> None:
+        self.fitted_quantile.fill_(math.nan if q is None else q)
+
+    @property
+    def guard(self) -> tuple[torch.Tensor, torch.Tensor, float] | None:
+        """(mean, precision, threshold) of the training IMU inputs when the guard is on, else None."""
+        threshold = none_if_nan(self.fitted_threshold)
+        return None if threshold is None else (self.fitted_mean, self.fitted_precision, threshold)
+
+    @guard.setter
+    def guard(self, guard: tuple[torch.Tensor, torch.Tensor, float] | None) -> None:
+        mean, precision, threshold = guard or (torch.zeros(0), torch.zeros(0, 0), math.nan)
+        self.fitted_mean, self.fitted_precision = mean.double().clone(), precision.double().clone()
+        self.fitted_threshold.fill_(threshold)
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # the guard's statistics have the size of the IMU input (0 until fitted): take the checkpoint's
+        for name in ("fitted_mean", "fitted_precision"):
+            if prefix + name in state_dict:
+                setattr(self, name, torch.empty_like(state_dict[prefix + name], dtype=torch.float64))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def tune(self, validation, training=()) -> dict:
         """Before training only the network's parts choose (e.g. a residual's Kalman filter); the gate waits for the
@@ -172,4 +217,6 @@ class FilterGate(Estimator):
         log.info("safeguard tuned on validation: k=%s, guard quantile %s (validation VRMSE per k at that quantile: %s)",
                  self.k, self.guard_quantile,
                  {k: round(v, 4) for (q, k), v in self.tuning_scores.items() if q == self.guard_quantile})
-        return Tuned(choice, self.validation_vrmse)
+        tags = {"safeguard_k": str(self.k),  # inf: the network alone, 0: the filter alone
+                "safeguard_guard": str(self.guard_quantile)}  # None: no input guard
+        return Tuned(choice, self.validation_vrmse, tags)
