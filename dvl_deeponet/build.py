@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 
 from hydra.errors import InstantiationException
 from hydra.utils import instantiate
-from omegaconf import DictConfig, open_dict
+from omegaconf import DictConfig
 
 from .checks import load_checkpoint
 from .errors import ConfigError, UserError
@@ -79,22 +79,12 @@ def tune_trained(module: VelocityModule, datamodule, checkpoint: str | None) -> 
     return tuned
 
 
-def record_alignment(cfg: DictConfig, datamodule) -> None:
-    """The IMU alignment the data module fitted on the training trajectories, into `cfg` (the logged config.yaml
-    then rebuilds the same inputs)."""
-    fitted = getattr(datamodule, "attitude", None)
-    if fitted is not None and fitted.rotation is not None and "attitude" in cfg.data:
-        with open_dict(cfg):
-            cfg.data.attitude.rotation, cfg.data.attitude.bias = fitted.rotation, fitted.bias
-
-
 def build(cfg: DictConfig) -> tuple[L.LightningDataModule, VelocityModule]:
     """Data module (set up) and module of a run; every config and data error surfaces here, before MLflow."""
     datamodule = instantiate_checked(cfg.data, "data", seed=cfg.seed, _convert_="all")  # the seed orders the batches
     estimator = build_estimator(cfg)
     estimator.check_variant(cfg.variant.name)
     datamodule.setup()
-    record_alignment(cfg, datamodule)
     tune_on_validation(estimator, datamodule)
     return datamodule, build_module(cfg, estimator)
 

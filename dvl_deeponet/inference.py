@@ -30,7 +30,7 @@ from .build import build_estimator  # the run's own construction (residual form 
 from .checks import check_targets, load_checkpoint
 from .data.akit import IMU_RAW_SAMPLES, Trajectory
 from .data.attitude import Attitude
-from .data.datamodule import Batch, Normalizer, elapsed, epoch_inputs, input_settings, window_inputs
+from .data.datamodule import INPUTS_KEY, Batch, Normalizer, elapsed, epoch_inputs, input_settings, window_inputs
 from .errors import ConfigError, InputError
 from .guards import IMU_GROUPS, check_values, check_velocity, numbers, plausible_ranges, shown, table_numbers
 from .models.base import Estimator
@@ -105,8 +105,9 @@ class TrainedEstimator:
     """A run's estimator (eval mode) with everything its inputs need: normalizer, beam geometry, window, noise."""
 
     def __init__(self, estimator: Estimator, normalizer: Normalizer, config: DictConfig,
-                 run_id: str | None = None):
-        """Hold `estimator` in eval mode and read the input settings (data.*, variant.*) of the resolved config."""
+                 run_id: str | None = None, alignment: dict | None = None):
+        """Hold `estimator` in eval mode and read the input settings (data.*, variant.*) of the resolved config;
+        `alignment`: the IMU alignment fitted in training (its checkpoint's), else the config's."""
         data = config.data
         self.estimator = estimator.eval()
         self.normalizer = normalizer
@@ -124,7 +125,8 @@ class TrainedEstimator:
         self.H = beam_matrix(data.beam_angle_deg, list(data.azimuths_deg)).numpy()
         self.ranges = plausible_ranges(data.get("checks"), self.H)
         # resample_train is training-only: the inputs of validation, test and inference never change.
-        self.attitude = Attitude(**(OmegaConf.to_container(data.attitude) if data.get("attitude") else {}))
+        attitude = OmegaConf.to_container(data.attitude) if data.get("attitude") else {}
+        self.attitude = Attitude(**(attitude | (alignment or {})))
         self.noise, self.noise_seed, _, self.outage = input_settings(
             OmegaConf.to_container(data.noise, resolve=True),
             OmegaConf.to_container(data.outage) if data.get("outage") else None)
@@ -182,12 +184,15 @@ class TrainedEstimator:
         first = members[0]
         for run_id, member in zip(run_ids[1:], members[1:], strict=True):
             differs = config_difference(first.config, member.config)
-            if differs or first.normalizer.state_dict() != member.normalizer.state_dict():
+            if differs or first.normalizer.state_dict() != member.normalizer.state_dict() or (
+                    first.attitude != member.attitude):
                 raise ConfigError(f"run_id={run_id}: cannot join an ensemble with run {run_ids[0]}: "
-                                  f"{differs or 'other normalization statistics'} (members may differ only "
-                                  "in the seed)")
+                                  f"{differs or 'other normalization statistics or IMU alignment'} (members may "
+                                  "differ only in the seed)")
         estimator = SeedEnsemble([m.estimator for m in members])
-        trained = cls(estimator, first.normalizer, first.config, run_id=",".join(run_ids))
+        aligned = first.attitude.rotation is not None
+        trained = cls(estimator, first.normalizer, first.config, run_id=",".join(run_ids),
+                      alignment={"rotation": first.attitude.rotation, "bias": first.attitude.bias} if aligned else None)
         trained.name = f"{first.name} + {len(members) - 1} more seeds (ensemble)"
         return trained
 
@@ -208,7 +213,7 @@ class TrainedEstimator:
         cfg = resolved(config) if isinstance(config, DictConfig) else load_config(config)
         check_targets(cfg, f"run_id={run_id}" if run_id else "config")
         node = cfg.model.estimator
-        state, overrides = None, {}
+        state, overrides, alignment = None, {}, None
         if checkpoint is not None:
             state = load_checkpoint(Path(checkpoint), shown=shown)
             if node.get("pretrained") and not node.get("frozen"):
@@ -227,12 +232,13 @@ class TrainedEstimator:
             except RuntimeError as err:
                 raise ConfigError(f"ckpt={shown or checkpoint} does not match model={cfg.model.name} of its "
                                   f"config: {str(err).splitlines()[0]}") from None
-            saved = (state.get("AkitDataModule") or {}).get("normalizer")
-            if not saved:
+            # "AkitDataModule": Lightning's key of it, what checkpoints held before issue 26 (alignment: in the config)
+            inputs = state.get(INPUTS_KEY) or state.get("AkitDataModule") or {}
+            if not inputs.get("normalizer"):
                 raise ConfigError(f"ckpt={shown or checkpoint}: holds no normalizer "
-                                  "(expected AkitDataModule.normalizer)")
-            normalizer = Normalizer(**saved)
-        return cls(estimator, normalizer, cfg, run_id=run_id)
+                                  f"(expected {INPUTS_KEY}.normalizer)")
+            normalizer, alignment = Normalizer(**inputs["normalizer"]), inputs.get("alignment")
+        return cls(estimator, normalizer, cfg, run_id=run_id, alignment=alignment)
 
     # --- inputs as the data module builds them -------------------------------------------------------
 

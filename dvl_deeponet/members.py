@@ -18,7 +18,7 @@ from torch import nn
 from torch.func import functional_call, stack_module_state, vmap
 
 from .build import checkpoint_dir
-from .data.datamodule import Batch, TensorBatches
+from .data.datamodule import Batch, TensorBatches, checkpoint_inputs
 from .metrics import VRMSE
 from .models.base import Estimator
 from .module import EpochSteps, VelocityModule
@@ -164,10 +164,10 @@ class MemberStack(EpochSteps):
 
 def save_member_checkpoint(cfg, module: VelocityModule, datamodule) -> str:
     """Member `cfg.seed`'s best epoch as the Lightning checkpoint a run of that seed alone keeps and tests
-    (weights, kept score and epoch, the data module's normalizer); trainer.test and predict load it alone."""
+    (weights, kept score and epoch, the data module's input state); trainer.test and predict load it alone."""
     folder = checkpoint_dir(cfg)
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"best-epoch={int(module.best_epoch)}-seed={cfg.seed}.ckpt"
     torch.save({"epoch": int(module.best_epoch), "global_step": 0, "pytorch-lightning_version": L.__version__,
-                "state_dict": module.state_dict(), type(datamodule).__qualname__: datamodule.state_dict()}, path)
+                "state_dict": module.state_dict()} | checkpoint_inputs(datamodule), path)
     return str(path)

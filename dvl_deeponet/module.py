@@ -10,6 +10,7 @@ import torch
 from torch import nn
 from torchmetrics import MinMetric
 
+from .data.datamodule import checkpoint_inputs
 from .metrics import VRMSE, velocity_metrics
 from .models.base import Estimator
 from .physics import beam_matrix
@@ -169,3 +170,8 @@ class VelocityModule(EpochSteps):
     def configure_optimizers(self):
         factory = self.optimizer_factory or torch.optim.AdamW
         return factory(self.parameters())
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        """Beside the weights (and fitted state), what the inputs need: the data module's input state."""
+        if self.trainer.datamodule is not None:
+            checkpoint.update(checkpoint_inputs(self.trainer.datamodule))

@@ -139,7 +139,7 @@ def run_one(cfg: DictConfig, datamodule, module) -> dict[str, float]:
             checkpoint = None
             if module.estimator.learnable:  # the weights scored, as a checkpoint a trained run would keep
                 checkpoint = str(checkpoint_dir(cfg) / "best-epoch=0-untrained.ckpt")
-            elif module.estimator.fitted_state():  # what it tuned on validation (the Kalman filter's q)
+            elif module.estimator.fitted_state() or datamodule.state_dict()["alignment"]:  # e.g. the filter's q
                 checkpoint = str(checkpoint_dir(cfg) / "best-epoch=0-model-based.ckpt")
             if checkpoint:
                 trainer.save_checkpoint(checkpoint)

@@ -6,9 +6,11 @@ from __future__ import annotations
 import re
 from dataclasses import replace
 
+import mlflow
 import numpy as np
 import pytest
 from helpers import assert_clean_failure, assert_reloads_its_test_predictions, only_run
+from omegaconf import OmegaConf
 
 from dvl_deeponet.data.akit import load_trajectories
 from dvl_deeponet.data.attitude import (
@@ -105,8 +107,10 @@ def test_a_run_with_ins_attitude_trains_logs_and_reloads(run_cli, akit_root):
     assert run.info.status == "FINISHED" and run.data.tags["attitude"] == "ins"
     assert "attitude=ins" in run.info.run_name  # a scenario of its own, never one of the paper's rows
     assert "not logged" in run.data.tags["mlflow_model"]  # its model input would need the attitude too
+    config = OmegaConf.create(mlflow.artifacts.load_text(f"runs:/{run.info.run_id}/config.yaml"))
+    assert config.data.attitude.rotation is None  # the config is the run's input
     trained = TrainedEstimator.from_run(run.info.run_id, uri)
-    assert trained.attitude.rotation is not None  # the alignment fitted on training travels in the config
+    assert trained.attitude.rotation is not None  # the alignment fitted on training travels in the checkpoint
     traj = assert_reloads_its_test_predictions(trained, run.info.run_id, uri, akit_root)
     with pytest.raises(ConfigError, match="gravity-compensated"):
         trained.model_input(traj)

@@ -109,6 +109,7 @@ def test_normalization_state_travels_with_the_checkpoint(akit_root, parse_cache)
     fresh.load_state_dict(state)
     assert fresh.normalizer.state_dict() == dm.normalizer.state_dict()
     assert len(state["normalizer"]["branch_mean"]) == 10
+    assert state["alignment"] is None  # data.attitude.source=none: the IMU as recorded
 
 
 @pytest.mark.parametrize(("kwargs", "message"), [

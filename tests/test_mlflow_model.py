@@ -83,7 +83,7 @@ def test_every_run_logs_its_model(store, name, tmp_path):
     files = {p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file()}
     assert {"MLmodel", "requirements.txt", "input_example.json", "serving_input_example.json",
             "artifacts/config.yaml"} <= files
-    assert any(f.endswith(".ckpt") for f in files) == (name == "deeponet")  # model-based: no checkpoint
+    assert any(f.endswith(".ckpt") for f in files)  # the weights, or what a model-based run fitted (the KF's q)
     assert (folder / "requirements.txt").read_text().split()[:3] == [
         "dvl-deeponet==0.1.0", f"mlflow=={mlflow.__version__}", f"torch=={torch.__version__.split('+')[0]}"]
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from dataclasses import fields
+from dataclasses import fields, replace
 from pathlib import Path
 
 import lightning as L
@@ -20,6 +20,7 @@ from .manifest import RELEASES
 
 Batch = dict[str, torch.Tensor]
 NO_ATTITUDE = Attitude()  # the IMU as recorded
+INPUTS_KEY = "dvl_deeponet.inputs"  # a checkpoint's input state (AkitDataModule.state_dict), a key of our own
 
 
 def epoch_inputs(
@@ -378,9 +379,20 @@ class AkitDataModule(L.LightningDataModule):
         return TensorBatches(lambda _: self.samples["test"], self.eval_batch_size, shuffle=False)
 
     def state_dict(self) -> dict:
-        """Saved into every checkpoint by Lightning: the normalization a trained estimator expects."""
-        return {"normalizer": self.normalizer.state_dict() if self.normalizer else None}
+        """What a trained estimator's inputs take from the training trajectories: the normalization and the IMU
+        alignment (None without one); every checkpoint holds it under INPUTS_KEY (`checkpoint_inputs`)."""
+        rotation, bias = self.attitude.rotation, self.attitude.bias
+        return {"normalizer": self.normalizer.state_dict() if self.normalizer else None,
+                "alignment": None if rotation is None else {"rotation": rotation, "bias": bias}}
 
     def load_state_dict(self, state: dict) -> None:
         if state.get("normalizer"):
             self.normalizer = Normalizer(**state["normalizer"])
+        if state.get("alignment"):
+            self.attitude = replace(self.attitude, **state["alignment"])
+
+
+def checkpoint_inputs(datamodule: AkitDataModule) -> dict:
+    """The checkpoint entry of the data module's input state; a Lightning checkpoint (VelocityModule) and a
+    member's (members.save_member_checkpoint) both add it."""
+    return {INPUTS_KEY: datamodule.state_dict()}
