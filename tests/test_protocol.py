@@ -98,3 +98,56 @@ def test_tuning_happens_in_its_stage(compose_cfg, model):
         assert tuned.choice["k"] in cfg.model.safeguard.grid and tuned.validation_vrmse >= 0
     else:
         assert tuned is None
+
+
+def same(a: torch.Tensor, b: torch.Tensor) -> bool:
+    """Equal shapes and values, NaN (a fitted value not chosen yet) equal to NaN."""
+    return a.shape == b.shape and torch.allclose(a, b, rtol=0, atol=0, equal_nan=True)
+
+
+def tuned_on(estimator: Estimator, cfg) -> list[dict[str, torch.Tensor]]:
+    """`estimator` tuned in both stages on a synthetic validation batch; that batch."""
+    validation = [contract_batch(cfg, b=8)]
+    estimator.tune(validation)
+    estimator.tune_trained(validation, validation)
+    return validation
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_fitted_state_round_trips_through_the_state_dict(compose_cfg, model):
+    """What tuning chose is in the state_dict: an estimator built from the (untouched) config and loaded from it
+    predicts bit-identically; a checkpoint without it (written before it was saved) keeps the config's values."""
+    cfg, estimator = served(compose_cfg, model)
+    before = {k: v.clone() for k, v in estimator.fitted_state().items()}
+    validation = tuned_on(estimator, cfg)
+    fitted = estimator.fitted_state()
+    assert set(fitted) <= set(estimator.state_dict()) and set(fitted) == set(before)
+    has_kf = any(type(m).__name__ == "KalmanFilter" for m in estimator.modules())
+    assert bool(fitted) == has_kf  # the filter's q (and a gate's k and guard) are fitted; nothing else is
+    loaded = build_estimator(cfg).eval()  # the config was not written to: it builds the untuned estimator
+    assert all(same(v, before[k]) for k, v in loaded.fitted_state().items())
+    loaded.load_weights(estimator.state_dict())
+    with torch.no_grad():
+        assert torch.equal(loaded(validation[0]), estimator(validation[0]))
+    old = build_estimator(cfg)
+    old.load_weights({k: v for k, v in estimator.state_dict().items() if k not in fitted})  # no error
+    assert all(same(v, before[k]) for k, v in old.fitted_state().items())
+    if fitted:
+        with pytest.raises(RuntimeError):  # anything else (unexpected, or missing weights) is still an error
+            build_estimator(cfg).load_weights({"unexpected": torch.zeros(1)})
+
+
+def test_the_gate_tuned_state_changes_its_output_and_travels(compose_cfg):
+    """The gate's k and guard are what its forward reads: loaded into a fresh gate they give its velocities."""
+    cfg, gate = served(compose_cfg, "deeponet_gate")
+    validation = [contract_batch(cfg, b=8)]
+    gate.tune_trained(validation, validation)
+    gate.k = 0.0  # the filter alone: the fitted k is what forward uses
+    fresh = build_estimator(cfg).eval()
+    with torch.no_grad():
+        assert not torch.equal(fresh(validation[0]), gate(validation[0]))  # untuned: the gate is open
+        fresh.load_fitted(gate.fitted_state())
+        fresh.network.load_state_dict(gate.network.state_dict())
+        assert torch.equal(fresh(validation[0]), gate(validation[0]))
+    with pytest.raises(ValueError, match="no fitted state"):
+        fresh.load_fitted({"network.weight": torch.zeros(1)})

@@ -22,7 +22,7 @@ attitude:                    # gravity-compensated IMU inputs (f_b + g_b); none:
   ahrs_time_constant_s: 10.0 # complementary filter: the gyro over shorter spans, the accelerometer tilt over longer
   align: true                # fit the IMU-to-body alignment (rotation, biases) on the training trajectories only
   transport: false           # also remove omega x v of the previous epoch's LS estimate from the IMU means u_k
-  rotation: null             # the fitted alignment, recorded in the run's config (loading the run reuses it)
+  rotation: null             # given C, or null: fitted on training (the checkpoint holds it, loading reuses it)
   bias: null
 beam_angle_deg: 20.0         # Janus DVL, eq. 1
 azimuths_deg: [45.0, 135.0, 225.0, 315.0]

@@ -7,7 +7,7 @@ model:
   name: kf
   estimator:
     _target_: dvl_deeponet.models.kalman.KalmanFilter
-    process_noise: 0.05      # q, m/s per epoch; replaced by the best of `grid` on validation
+    process_noise: 0.05      # q, m/s per epoch; the best of `grid` on validation replaces it (in the checkpoint)
     sigma: ${data.noise.sigma}
     prior_std: 10.0
     grid: [0.01, 0.02, 0.03, 0.05, 0.08, 0.12, 0.2]

@@ -78,7 +78,7 @@ class Attitude:
     ahrs_time_constant_s: float = 10.0
     align: bool = True  # fit the alignment on the training trajectories (when rotation is not given)
     transport: bool = False  # also remove omega x v of the previous epoch's estimate from u_k
-    rotation: list | None = None  # fitted C (3 x 3), recorded in the run's config so that loading reuses it
+    rotation: list | None = None  # C (3 x 3): given, or fitted (a run's checkpoint holds it)
     bias: list | None = None  # fitted b (3), m/s^2
 
     def __post_init__(self):

@@ -108,7 +108,8 @@ class Estimator(nn.Module):
         try:
             self.load_state_dict(state, strict=True)
         except RuntimeError:
-            missing = set(self.state_dict()) - set(state)
-            if not missing or not missing <= set(self.fitted_state()):
+            expected = set(self.state_dict())
+            missing = expected - set(state)
+            if not missing or not missing <= set(self.fitted_state()) or set(state) - expected:
                 raise
             self.load_state_dict(state, strict=False)  # shapes are still checked: a RuntimeError as before

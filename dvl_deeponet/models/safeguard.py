@@ -184,7 +184,7 @@ class FilterGate(Estimator):
 
     def tune_trained(self, batches: list[dict[str, torch.Tensor]], train_batches=()) -> Tuned:
         """Pick the filter's process noise, then (q, k) from `guard_grid` x `grid` by VRMSE on validation batches,
-        the guard's statistics from `train_batches`; returns the choice (what the logged config rebuilds) and the
+        the guard's statistics from `train_batches`; returns the choice (kept as fitted state) and the
         gated validation VRMSE.
 
         The VRMSE of every (q, k) stays in `tuning_scores`, the chosen one in `validation_vrmse`."""
