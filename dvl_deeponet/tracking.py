@@ -381,9 +381,9 @@ def log_tuned(cfg: DictConfig, logger: RunLogger, tuned: Tuned, network: float) 
 
 def log_fitted(estimator: Estimator) -> None:
     """The estimator's fitted scalars (Estimator.fitted_state: e.g. the Kalman filter's q, the gate's k) as params
-    fitted/<key>, once; the checkpoint holds all of it."""
-    mlflow.log_params({f"fitted/{key}": float(value) for key, value in estimator.fitted_state().items()
-                       if value.numel() == 1})
+    fitted/<part.name>, e.g. fitted/network.physics.q, once; the checkpoint holds all of it (NaN: not chosen)."""
+    mlflow.log_params({f"fitted/{key.replace('fitted_', '')}": float(value)
+                       for key, value in estimator.fitted_state().items() if value.numel() == 1})
 
 
 def log_test_artifacts(predictions: pd.DataFrame, validation: pd.DataFrame, best_checkpoint: str | None) -> None:

@@ -8,6 +8,7 @@ from helpers import only_run, runs_in
 from mlflow.artifacts import download_artifacts
 from test_models import fake_batch  # tests/ is on sys.path (pytest rootdir-less test modules)
 
+from dvl_deeponet.inference import TrainedEstimator
 from dvl_deeponet.models.deeponet import DeepONet
 from dvl_deeponet.models.least_squares import LeastSquares
 from dvl_deeponet.models.residual import Residual
@@ -29,8 +30,10 @@ def test_kalman_filter_run_is_tuned_on_validation_and_logs_its_choice(run_cli):
     assert run.info.run_name == "III-kf-S1-W20-s0" and run.info.status == "FINISHED"
     config = yaml.safe_load(open(download_artifacts(run_id=run.info.run_id, artifact_path="config.yaml",
                                                     tracking_uri=uri)))
-    q = config["model"]["estimator"]["process_noise"]
-    assert q in config["model"]["estimator"]["grid"] and run.data.params["model/estimator/process_noise"] == str(q)
+    assert config["model"]["estimator"]["process_noise"] == 0.05  # conf/model/kf.yaml: the config is the input
+    q = float(run.data.params["fitted/q"])  # what it chose, logged once; its checkpoint holds it
+    assert q in config["model"]["estimator"]["grid"]
+    assert TrainedEstimator.from_run(run.info.run_id, uri).estimator.process_noise == q
     assert run.data.metrics["test/vrmse"] < 0.2
 
 

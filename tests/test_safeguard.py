@@ -175,12 +175,12 @@ def test_a_gated_run_tunes_on_validation_logs_and_reloads(run_cli, akit_root):
     assert config.model.safeguard.k is None and config.model.safeguard.guard_threshold is None  # input only
     assert config.model.physics.process_noise == 0.08  # conf/model/physics/kf.yaml: the input, not the tuned q
     k = float(run.data.tags["safeguard_k"])  # chosen after training, logged
-    assert run.data.params["fitted/fitted_k"] == str(k)
+    assert run.data.params["fitted/k"] == str(k)
     assert run.data.metrics["val/vrmse_best"] <= run.data.metrics["val/vrmse_network"] * (1 + 1e-6)  # float32
     trained = TrainedEstimator.from_run(run.info.run_id, uri)  # the fitted state from the checkpoint alone
     assert isinstance(trained.estimator, FilterGate) and trained.estimator.k == k
     assert str(trained.estimator.guard_quantile) == run.data.tags["safeguard_guard"]
-    assert trained.estimator.network.physics.process_noise == float(run.data.params["fitted/network.physics.fitted_q"])
+    assert trained.estimator.network.physics.process_noise == float(run.data.params["fitted/network.physics.q"])
     traj = assert_reloads_its_test_predictions(trained, run.info.run_id, uri, akit_root)
     stream = trained.stream()  # on the vehicle, one epoch at a time: the same gated velocities
     streamed = np.array([stream.step(t, beams, imu) for t, beams, imu in trained.replay(traj)])
