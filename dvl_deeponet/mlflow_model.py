@@ -111,7 +111,7 @@ def log_estimator_model(cfg: DictConfig, checkpoint: str | None, example_traject
     example = trained.model_input(example_trajectory).iloc[:EXAMPLE_EPOCHS]
     with tempfile.TemporaryDirectory() as tmp:
         config = Path(tmp) / "config.yaml"
-        config.write_text(OmegaConf.to_yaml(cfg, resolve=True))  # with the choices tuned on validation
+        config.write_text(OmegaConf.to_yaml(cfg, resolve=True))  # the input; what was tuned is in the checkpoint
         code = Path(tmp) / "velocity_model.py"
         code.write_text(MODEL_CODE)
         artifacts = {"config": str(config)} | ({"checkpoint": str(checkpoint)} if checkpoint else {})
