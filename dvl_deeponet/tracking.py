@@ -380,8 +380,7 @@ def log_tuned(cfg: DictConfig, logger: RunLogger, tuned: Tuned, network: float) 
 
 
 def log_fitted(estimator: Estimator) -> None:
-    """The estimator's fitted scalars (Estimator.fitted_state: e.g. the Kalman filter's q, the gate's k) as params
-    fitted/<part.name>, e.g. fitted/network.physics.q, once; the checkpoint holds all of it (NaN: not chosen)."""
+    """The fitted scalars (Estimator.fitted_state) as params fitted/<part.name>, e.g. fitted/q, once (NaN: none)."""
     mlflow.log_params({f"fitted/{key.replace('fitted_', '')}": float(value)
                        for key, value in estimator.fitted_state().items() if value.numel() == 1})
 
