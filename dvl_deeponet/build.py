@@ -9,13 +9,12 @@ from typing import TYPE_CHECKING
 
 from hydra.errors import InstantiationException
 from hydra.utils import instantiate
-from omegaconf import DictConfig, OmegaConf, open_dict
+from omegaconf import DictConfig
 
 from .checks import load_checkpoint
 from .errors import ConfigError, UserError
-from .models.base import Estimator
+from .models.base import Estimator, Tuned
 from .models.residual import Residual
-from .models.safeguard import FilterGate
 
 if TYPE_CHECKING:  # Lightning takes seconds to import: loading a trained run (predict, export) needs none of it
     import lightning as L
@@ -53,43 +52,31 @@ def build_estimator(cfg: DictConfig, **overrides) -> Estimator:
     return estimator
 
 
-def tune_on_validation(cfg: DictConfig, estimator: Estimator, datamodule) -> None:
-    """Model-based parts choose their few settings on the validation trajectories; `cfg` records the choice."""
-    if isinstance(estimator, FilterGate):  # the gate itself is tuned after training (tune_safeguard)
-        estimator = estimator.network
-    key, part = ("physics", estimator.physics) if "physics" in cfg.model else ("estimator", estimator)
-    if hasattr(part, "tune"):
-        chosen = part.tune(list(datamodule.val_dataloader()))
+def tune_on_validation(estimator: Estimator, datamodule) -> None:
+    """Model-based parts choose their few settings on the validation trajectories (Estimator.tune, before
+    training); the estimator keeps the choice as fitted state (its checkpoint), the config stays the input."""
+    chosen = estimator.tune(list(datamodule.val_dataloader()), datamodule.train_dataloader())
+    if chosen:
         log.info("tuned on validation: %s", chosen)
-        with open_dict(cfg):
-            cfg.model[key].update(chosen)  # the logged config.yaml rebuilds the tuned estimator
 
 
-def tune_safeguard(cfg: DictConfig, module: VelocityModule, datamodule, checkpoint: str | None) -> float | None:
-    """The filter gate (model.safeguard) chooses k and its input guard on the validation trajectories with the kept
-    checkpoint's weights (the guard's statistics from the training inputs); `cfg` records the choice. Returns the
-    gated estimator's validation VRMSE; None without a gate."""
-    gate = module.estimator
-    if not isinstance(gate, FilterGate):
+def tune_trained(module: VelocityModule, datamodule, checkpoint: str | None) -> Tuned | None:
+    """What is chosen with the trained weights (Estimator.tune_trained: the filter gate's k and input guard) on the
+    validation trajectories with the kept checkpoint's weights (the guard's statistics from the training inputs);
+    the checkpoint is rewritten with the choice, so testing and loading it use it. None when nothing is tuned
+    after training."""
+    estimator = module.estimator
+    if not estimator.tuned_after_training:
         return None
-    if checkpoint:
-        module.load_state_dict(load_checkpoint(Path(checkpoint), "callbacks.best")["state_dict"])
-    chosen = gate.tune(list(datamodule.val_dataloader()), datamodule.train_dataloader())
-    log.info("safeguard tuned on validation: k=%s, guard quantile %s (validation VRMSE per k at that quantile: %s)",
-             gate.k, gate.guard_quantile,
-             {k: round(v, 4) for (q, k), v in gate.tuning_scores.items() if q == gate.guard_quantile})
-    for key, value in chosen.items():
-        OmegaConf.update(cfg, f"model.safeguard.{key}", value, force_add=True)  # the logged config rebuilds it
-    return gate.validation_vrmse
+    state = load_checkpoint(Path(checkpoint), "callbacks.best") if checkpoint else None
+    if state is not None:
+        module.load_state_dict(state["state_dict"])
+    tuned = estimator.tune_trained(list(datamodule.val_dataloader()), datamodule.train_dataloader())
+    if state is not None:
+        from .checkpoint_io import AtomicCheckpointIO  # Lightning: a training process has it loaded
 
-
-def record_alignment(cfg: DictConfig, datamodule) -> None:
-    """The IMU alignment the data module fitted on the training trajectories, into `cfg` (the logged config.yaml
-    then rebuilds the same inputs)."""
-    fitted = getattr(datamodule, "attitude", None)
-    if fitted is not None and fitted.rotation is not None and "attitude" in cfg.data:
-        with open_dict(cfg):
-            cfg.data.attitude.rotation, cfg.data.attitude.bias = fitted.rotation, fitted.bias
+        AtomicCheckpointIO().save_checkpoint(state | {"state_dict": module.state_dict()}, checkpoint)
+    return tuned
 
 
 def build(cfg: DictConfig) -> tuple[L.LightningDataModule, VelocityModule]:
@@ -98,8 +85,7 @@ def build(cfg: DictConfig) -> tuple[L.LightningDataModule, VelocityModule]:
     estimator = build_estimator(cfg)
     estimator.check_variant(cfg.variant.name)
     datamodule.setup()
-    record_alignment(cfg, datamodule)
-    tune_on_validation(cfg, estimator, datamodule)
+    tune_on_validation(estimator, datamodule)
     return datamodule, build_module(cfg, estimator)
 
 

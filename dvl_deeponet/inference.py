@@ -25,14 +25,13 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import torch
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from .build import build_estimator  # the run's own construction (residual form included)
 from .checks import check_targets, load_checkpoint
 from .data.attitude import Attitude
-from .data.batch import Batch
-from .data.datamodule import Normalizer, input_settings
+from .data.batch import branch_dim
+from .data.datamodule import INPUTS_KEY, Normalizer, input_settings
 from .errors import ConfigError
 from .guards import plausible_ranges
 from .model_input import IMU_COLUMNS, RAW_IMU_COLUMN, ModelInputs
@@ -105,8 +104,9 @@ class TrainedEstimator(Predicting, ModelInputs, Streaming):
     Loading is here; predicting trajectories, the model-input table and the stream are its parts beside."""
 
     def __init__(self, estimator: Estimator, normalizer: Normalizer, config: DictConfig,
-                 run_id: str | None = None):
-        """Hold `estimator` in eval mode and read the input settings (data.*, variant.*) of the resolved config."""
+                 run_id: str | None = None, alignment: dict | None = None):
+        """Hold `estimator` in eval mode and read the input settings (data.*, variant.*) of the resolved config;
+        `alignment`: the IMU alignment fitted in training (its checkpoint's), else the config's."""
         data = config.data
         self.estimator = estimator.eval()
         self.normalizer = normalizer
@@ -124,7 +124,8 @@ class TrainedEstimator(Predicting, ModelInputs, Streaming):
         self.H = beam_matrix(data.beam_angle_deg, list(data.azimuths_deg)).numpy()
         self.ranges = plausible_ranges(data.get("checks"), self.H)
         # resample_train is training-only: the inputs of validation, test and inference never change.
-        self.attitude = Attitude(**(OmegaConf.to_container(data.attitude) if data.get("attitude") else {}))
+        attitude = OmegaConf.to_container(data.attitude) if data.get("attitude") else {}
+        self.attitude = Attitude(**(attitude | (alignment or {})))
         self.noise, self.noise_seed, _, self.outage = input_settings(
             OmegaConf.to_container(data.noise, resolve=True),
             OmegaConf.to_container(data.outage) if data.get("outage") else None)
@@ -182,12 +183,15 @@ class TrainedEstimator(Predicting, ModelInputs, Streaming):
         first = members[0]
         for run_id, member in zip(run_ids[1:], members[1:], strict=True):
             differs = config_difference(first.config, member.config)
-            if differs or first.normalizer.state_dict() != member.normalizer.state_dict():
+            if differs or first.normalizer.state_dict() != member.normalizer.state_dict() or (
+                    first.attitude != member.attitude):
                 raise ConfigError(f"run_id={run_id}: cannot join an ensemble with run {run_ids[0]}: "
-                                  f"{differs or 'other normalization statistics'} (members may differ only "
-                                  "in the seed)")
+                                  f"{differs or 'other normalization statistics or IMU alignment'} (members may "
+                                  "differ only in the seed)")
         estimator = SeedEnsemble([m.estimator for m in members])
-        trained = cls(estimator, first.normalizer, first.config, run_id=",".join(run_ids))
+        aligned = first.attitude.rotation is not None
+        trained = cls(estimator, first.normalizer, first.config, run_id=",".join(run_ids),
+                      alignment={"rotation": first.attitude.rotation, "bias": first.attitude.bias} if aligned else None)
         trained.name = f"{first.name} + {len(members) - 1} more seeds (ensemble)"
         return trained
 
@@ -208,7 +212,7 @@ class TrainedEstimator(Predicting, ModelInputs, Streaming):
         cfg = resolved(config) if isinstance(config, DictConfig) else load_config(config)
         check_targets(cfg, f"run_id={run_id}" if run_id else "config")
         node = cfg.model.estimator
-        state, overrides = None, {}
+        state, overrides, alignment = None, {}, None
         if checkpoint is not None:
             state = load_checkpoint(Path(checkpoint), shown=shown)
             if node.get("pretrained") and not node.get("frozen"):
@@ -218,32 +222,26 @@ class TrainedEstimator(Predicting, ModelInputs, Streaming):
             if estimator.learnable:
                 raise ConfigError(f"model={cfg.model.name} is trained, but no checkpoint was given "
                                   "(a run of a learnable estimator logs checkpoints/best-epoch=N.ckpt)")
-            normalizer = identity_normalizer(10 if cfg.variant.use_imu else 4)  # model-based: branch/tau unused
+            normalizer = identity_normalizer(branch_dim(cfg.variant.use_imu))  # model-based: branch/tau unused
         else:
             weights = {k.removeprefix(CHECKPOINT_PREFIX): v for k, v in state["state_dict"].items()
                        if k.startswith(CHECKPOINT_PREFIX)}
             try:
-                estimator.load_state_dict(weights, strict=True)
+                estimator.load_weights(weights)  # with its fitted state (e.g. the gate's k, the filter's q)
             except RuntimeError as err:
                 raise ConfigError(f"ckpt={shown or checkpoint} does not match model={cfg.model.name} of its "
                                   f"config: {str(err).splitlines()[0]}") from None
-            saved = (state.get("AkitDataModule") or {}).get("normalizer")
-            if not saved:
+            # "AkitDataModule": Lightning's key of it, what checkpoints held before issue 26 (alignment: in the config)
+            inputs = state.get(INPUTS_KEY) or state.get("AkitDataModule") or {}
+            if not inputs.get("normalizer"):
                 raise ConfigError(f"ckpt={shown or checkpoint}: holds no normalizer "
-                                  "(expected AkitDataModule.normalizer)")
-            normalizer = Normalizer(**saved)
-        return cls(estimator, normalizer, cfg, run_id=run_id)
+                                  f"(expected {INPUTS_KEY}.normalizer)")
+            normalizer, alignment = Normalizer(**inputs["normalizer"]), inputs.get("alignment")
+        return cls(estimator, normalizer, cfg, run_id=run_id, alignment=alignment)
 
-    @torch.inference_mode()
-    def reads_raw_imu(self, batch: Batch) -> bool:
-        """Whether the estimator reads batch['imu_raw'] (BeamsNetV1 does): tried on `batch` without it."""
-        try:
-            self.estimator({name: value for name, value in batch.items() if name != RAW_IMU_COLUMN})
-        except KeyError as err:
-            if err.args and err.args[0] == RAW_IMU_COLUMN:
-                return True
-            raise
-        return False
+    def reads_raw_imu(self) -> bool:
+        """Whether the estimator reads batch['imu_raw'] (BeamsNetV1 does): its declared `inputs`."""
+        return RAW_IMU_COLUMN in self.estimator.inputs
 
 
 def identity_normalizer(dim: int) -> Normalizer:

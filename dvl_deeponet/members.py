@@ -19,9 +19,10 @@ from torch.func import functional_call, stack_module_state, vmap
 
 from . import compat
 from .build import checkpoint_dir
-from .data.datamodule import Batch, TensorBatches
+from .data.datamodule import Batch, TensorBatches, checkpoint_inputs
 from .epochs import BestScore, EpochSums
 from .metrics import VRMSE
+from .models.base import Estimator
 from .module import EpochSteps, VelocityModule
 
 # Modules whose forward draws random numbers or mixes the samples of a batch: a member's result would then
@@ -29,9 +30,9 @@ from .module import EpochSteps, VelocityModule
 UNSTACKABLE = (nn.Dropout, compat.batch_norm_base(), nn.RNNBase)
 
 
-def not_vectorizable(estimator: nn.Module) -> str | None:
+def not_vectorizable(estimator: Estimator) -> str | None:
     """Why the members of `estimator` cannot be stacked, or None when they can."""
-    if hasattr(estimator, "loss"):
+    if estimator.own_loss:
         return f"{estimator.name} has its own training loss"
     for name, part in estimator.named_modules():
         if isinstance(part, UNSTACKABLE):
@@ -71,6 +72,8 @@ class MemberStack(EpochSteps):
         # A list, not a registered submodule: its estimator's structure for functional_call, its loss (eq. 34)
         self.template = [first]
         params, buffers = stack_module_state([m.estimator for m in members])
+        shared = first.estimator.fitted_state()  # tuned once for all members: functional_call takes the template's
+        buffers = {name: value for name, value in buffers.items() if name not in shared}
         self.names, self.buffer_names = list(params), list(buffers)
         self.stacked = nn.ParameterList(nn.Parameter(p.detach()) for p in params.values())
         for i, value in enumerate(buffers.values()):
@@ -153,10 +156,10 @@ class MemberStack(EpochSteps):
 
 def save_member_checkpoint(cfg, module: VelocityModule, datamodule) -> str:
     """Member `cfg.seed`'s best epoch as the Lightning checkpoint a run of that seed alone keeps and tests
-    (weights, kept score and epoch, the data module's normalizer); trainer.test and predict load it alone."""
+    (weights, kept score and epoch, the data module's input state); trainer.test and predict load it alone."""
     folder = checkpoint_dir(cfg)
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"best-epoch={int(module.best_epoch)}-seed={cfg.seed}.ckpt"
     torch.save({"epoch": int(module.best_epoch), "global_step": 0, "pytorch-lightning_version": L.__version__,
-                "state_dict": module.state_dict(), type(datamodule).__qualname__: datamodule.state_dict()}, path)
+                "state_dict": module.state_dict()} | checkpoint_inputs(datamodule), path)
     return str(path)

@@ -42,7 +42,7 @@ class ModelInputs:
         frame[BEAMS] = np.where(inputs["mask"] > 0, inputs["y_full"], np.nan)
         frame[IMU_COLUMNS] = inputs["imu"]
         if raw_imu is None:
-            raw_imu = self.reads_raw_imu(self.batch(inputs, slice(0, 1)))
+            raw_imu = self.reads_raw_imu()
         if raw_imu:
             frame[RAW_IMU_COLUMN] = list(inputs["imu_raw"])  # a (100, 6) array per cell: MLflow checks these fastest
         return frame
@@ -120,11 +120,8 @@ class ModelInputs:
 
     def predict_rows(self, inputs: dict[str, np.ndarray], batch_size: int) -> np.ndarray:
         """v_hat of one trajectory's table rows; an estimator reading the raw IMU needs the column imu_raw."""
-        try:
-            return self.predict_inputs(inputs, batch_size)
-        except ConfigError:
-            if RAW_IMU_COLUMN not in inputs and self.reads_raw_imu(self.batch(inputs, slice(0, 1))):
-                raise ConfigError(f"model input: model={self.model} reads the raw IMU window of every epoch: "
-                                  f"give the column {RAW_IMU_COLUMN} (per epoch the last 100 IMU samples, "
-                                  "100 x 6: acc xyz m/s^2, gyro xyz rad/s)") from None
-            raise
+        if RAW_IMU_COLUMN not in inputs and self.reads_raw_imu():
+            raise ConfigError(f"model input: model={self.model} reads the raw IMU window of every epoch: "
+                              f"give the column {RAW_IMU_COLUMN} (per epoch the last 100 IMU samples, "
+                              "100 x 6: acc xyz m/s^2, gyro xyz rad/s)")
+        return self.predict_inputs(inputs, batch_size)

@@ -9,6 +9,7 @@ import pandas as pd
 import torch
 from torch import nn
 
+from .data.datamodule import checkpoint_inputs
 from .epochs import BestScore, EpochSums
 from .metrics import VRMSE, velocity_metrics
 from .models.base import Estimator
@@ -59,8 +60,8 @@ class EpochSteps(L.LightningModule):
 class VelocityModule(EpochSteps):
     """Loss lambda_vel L_vel + lambda_LS L_LS (eq. 34; eq. 42), metrics and predictions for any estimator.
 
-    An estimator may define its own `loss(batch) -> dict` (terms and a "loss" key), e.g. one that
-    is trained on beams rather than velocities; otherwise eq. 34 applies.
+    An estimator's own `Estimator.loss(batch) -> dict` (terms and a "loss" key), e.g. one that is trained on
+    beams rather than velocities, replaces eq. 34; the base estimator's (None) keeps it.
     """
 
     def __init__(
@@ -94,8 +95,9 @@ class VelocityModule(EpochSteps):
 
     def losses(self, batch: dict[str, torch.Tensor], v_hat: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Loss terms and their total; `v_hat` saves a forward pass where the caller has it."""
-        if hasattr(self.estimator, "loss"):
-            return self.estimator.loss(batch)
+        own = self.estimator.loss(batch)
+        if own is not None:
+            return own
         v_hat = self(batch) if v_hat is None else v_hat
         terms = {
             "loss_vel": velocity_loss(v_hat, batch["v"]),
@@ -159,3 +161,8 @@ class VelocityModule(EpochSteps):
     def configure_optimizers(self):
         factory = self.optimizer_factory or torch.optim.AdamW
         return factory(self.parameters())
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        """Beside the weights (and fitted state), what the inputs need: the data module's input state."""
+        if self.trainer.datamodule is not None:
+            checkpoint.update(checkpoint_inputs(self.trainer.datamodule))

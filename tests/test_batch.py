@@ -125,7 +125,7 @@ def test_the_stream_and_the_export_wrapper_give_the_trajectory_batch(case):
         branch, got = row["branch"].numpy(), a["branch"].numpy()
         assert np.array_equal(got[..., :4], branch[..., :4]), k  # the beams y^p
         assert (np.abs(got - branch) <= np.spacing(np.abs(branch))).all(), k
-    reads_raw = trained.reads_raw_imu(rows[0])
+    reads_raw = trained.reads_raw_imu()
     stepped, exported = (v_replay, exported_replay) if reads_raw else (v_means, exported_means)
     assert np.array_equal(stepped, expected[:STREAM_EPOCHS])
     assert np.array_equal(exported, stepped.astype(np.float32))

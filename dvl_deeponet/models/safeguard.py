@@ -2,15 +2,23 @@
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Sequence
 
 import torch
 
-from .base import Estimator
+from .base import Estimator, Tuned
 from .kalman import KalmanFilter
 
 INF = math.inf
+log = logging.getLogger(__name__)
+
+
+def none_if_nan(x: torch.Tensor) -> float | None:
+    """A fitted scalar as a float; NaN (not chosen) as None."""
+    value = float(x)
+    return None if math.isnan(value) else value
 
 
 def gated(v_net: torch.Tensor, v_filter: torch.Tensor, P: torch.Tensor, k: float) -> torch.Tensor:
@@ -42,9 +50,9 @@ class FilterGate(Estimator):
     The filter sees only this epoch's window of beams (reference=beams: the current epoch's beams alone, which
     cannot lag behind a manoeuvre the way a random-walk filter does), so the gate asks whether the beams can
     explain the network's answer; on inputs unlike the training data (a manoeuvre never seen, an IMU that reads gravity)
-    a network can be confidently wrong while the beams still say where the velocity is. `tune` chooses the
-    filter's process noise from its grid, then k from `grid`, by VRMSE on the validation trajectories with the
-    kept weights (build.tune_safeguard): every setting comes from validation data. While training, k is None
+    a network can be confidently wrong while the beams still say where the velocity is. `tune_trained` chooses
+    the filter's process noise from its grid, then k from `grid`, by VRMSE on the validation trajectories with
+    the kept weights (build.tune_trained): every setting comes from validation data. While training, k is None
     and the gate is open, so the network learns as it would without it.
 
     The input guard closes the gate (k = 0, the filter alone) on epochs whose IMU input u_k lies farther from
@@ -55,6 +63,7 @@ class FilterGate(Estimator):
     """
 
     REFERENCES = ("filter", "beams")
+    tuned_after_training = True
 
     def __init__(self, network: Estimator, filter: KalmanFilter, k: float | None = None, reference: str = "filter",
                  grid: Sequence[float] = (0.0, 0.5, 1.0, 2.0, 3.0, 5.0, 8.0, INF),
@@ -64,9 +73,14 @@ class FilterGate(Estimator):
         super().__init__()
         self.network = network
         self.filter = filter
+        # Fitted state (chosen on validation and training data), saved in the checkpoint; NaN: not chosen (None)
+        for name in ("fitted_k", "fitted_quantile", "fitted_threshold"):
+            self.register_fitted(name, torch.tensor(math.nan, dtype=torch.float64))
+        self.register_fitted("fitted_mean", torch.zeros(0, dtype=torch.float64))
+        self.register_fitted("fitted_precision", torch.zeros(0, 0, dtype=torch.float64))
         self.k = None if k is None else float(k)
         self.grid = [float(g) for g in grid]
-        if any(g < 0 or math.isnan(g) for g in self.grid) or (self.k is not None and not self.k >= 0):
+        if any(g < 0 or math.isnan(g) for g in self.grid) or (k is not None and not float(k) >= 0):
             raise ValueError(f"k={k} and grid={list(grid)} must be >= 0 (inf: the network alone)")
         if reference not in self.REFERENCES:
             raise ValueError(f"reference={reference!r}: expected one of {', '.join(self.REFERENCES)}")
@@ -75,12 +89,52 @@ class FilterGate(Estimator):
         if any(q is not None and not 0 < q <= 1 for q in self.guard_grid):
             raise ValueError(f"guard_grid={list(guard_grid)}: quantiles must be in (0, 1], or null (no guard)")
         self.guard_quantile = guard_quantile
-        self.guard = None  # (mean, precision, threshold) of the training IMU inputs, when the guard is on
-        if guard_quantile is not None and guard_threshold is not None:
+        if guard_quantile is not None and guard_threshold is not None:  # given (a run logged before issue 26)
             self.guard = (torch.tensor(guard_mean, dtype=torch.float64),
                           torch.tensor(guard_precision, dtype=torch.float64), float(guard_threshold))
         self.variants = tuple(v for v in network.variants if v in filter.variants)
         self.name = f"{network.name}+gate"
+        self.inputs = network.inputs | {"beams", "mask", "branch"}  # branch: the guard's IMU input u_k
+
+    @property
+    def k(self) -> float | None:
+        return none_if_nan(self.fitted_k)
+
+    @k.setter
+    def k(self, k: float | None) -> None:
+        self.fitted_k.fill_(math.nan if k is None else k)
+
+    @property
+    def guard_quantile(self) -> float | None:
+        return none_if_nan(self.fitted_quantile)
+
+    @guard_quantile.setter
+    def guard_quantile(self, q: float | None) -> None:
+        self.fitted_quantile.fill_(math.nan if q is None else q)
+
+    @property
+    def guard(self) -> tuple[torch.Tensor, torch.Tensor, float] | None:
+        """(mean, precision, threshold) of the training IMU inputs when the guard is on, else None."""
+        threshold = none_if_nan(self.fitted_threshold)
+        return None if threshold is None else (self.fitted_mean, self.fitted_precision, threshold)
+
+    @guard.setter
+    def guard(self, guard: tuple[torch.Tensor, torch.Tensor, float] | None) -> None:
+        mean, precision, threshold = guard or (torch.zeros(0), torch.zeros(0, 0), math.nan)
+        self.fitted_mean, self.fitted_precision = mean.double().clone(), precision.double().clone()
+        self.fitted_threshold.fill_(threshold)
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # the guard's statistics have the size of the IMU input (0 until fitted): take the checkpoint's
+        for name in ("fitted_mean", "fitted_precision"):
+            if prefix + name in state_dict:
+                setattr(self, name, torch.empty_like(state_dict[prefix + name], dtype=torch.float64))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    def tune(self, validation, training=()) -> dict:
+        """Before training only the network's parts choose (e.g. a residual's Kalman filter); the gate waits for the
+        trained weights (`tune_trained`)."""
+        return self.network.tune(validation, training)
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         v_net = self.network(batch)
@@ -128,9 +182,10 @@ class FilterGate(Estimator):
         mean, precision = x.mean(0), torch.linalg.pinv(torch.cov(x.T))
         return mean, precision, mahalanobis(x, mean, precision)
 
-    def tune(self, batches: list[dict[str, torch.Tensor]], train_batches=()) -> dict:
+    def tune_trained(self, batches: list[dict[str, torch.Tensor]], train_batches=()) -> Tuned:
         """Pick the filter's process noise, then (q, k) from `guard_grid` x `grid` by VRMSE on validation batches,
-        the guard's statistics from `train_batches`; returns the choice (what the logged config rebuilds).
+        the guard's statistics from `train_batches`; returns the choice (kept as fitted state) and the
+        gated validation VRMSE.
 
         The VRMSE of every (q, k) stays in `tuning_scores`, the chosen one in `validation_vrmse`."""
         chosen = self.filter.tune(batches)  # the reference (or, reference=beams, the guard's fallback)
@@ -159,4 +214,9 @@ class FilterGate(Estimator):
         if self.guard is not None:
             mean, precision, threshold = self.guard
             choice |= {"guard_mean": mean.tolist(), "guard_precision": precision.tolist(), "guard_threshold": threshold}
-        return choice
+        log.info("safeguard tuned on validation: k=%s, guard quantile %s (validation VRMSE per k at that quantile: %s)",
+                 self.k, self.guard_quantile,
+                 {k: round(v, 4) for (q, k), v in self.tuning_scores.items() if q == self.guard_quantile})
+        tags = {"safeguard_k": str(self.k),  # inf: the network alone, 0: the filter alone
+                "safeguard_guard": str(self.guard_quantile)}  # None: no input guard
+        return Tuned(choice, self.validation_vrmse, tags)
