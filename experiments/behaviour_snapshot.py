@@ -27,7 +27,9 @@ GROUPS = [
     ("elc,missbeamnet,deeponet_beam_gate", "III", ["seed=0,1", "study=snapshot"]),
     ("deeponet,cnn", "I", ["seed=0", "members=2", "study=snapshot-members"]),
 ]
-# Tags that differ between two runs of the same job (MLflow's own, with a dot, are left out too).
+# The tags that name a run of the study; its other tags are compared (MLflow's own, with a dot, and those that
+# differ between two runs of one job are left out), but a tag that was added or changed is reported, not failed.
+KEY = ("study", "model", "variant", "split", "window", "seed", "safeguard", "pretrained", "frozen", "clip", "attitude")
 VOLATILE = {"sweep_id", "host", "pid", "pid_start", "members"}
 COMMON = ["split=S1,S2", "trainer.max_epochs=2", "trainer.enable_progress_bar=false", "hydra/launcher=basic"]
 
@@ -51,17 +53,22 @@ def snapshot(uri: str) -> dict[str, dict]:
                               max_results=1000)
     result = {}
     for r in runs:
-        key = ",".join(f"{k}={v}" for k, v in sorted(r.data.tags.items()) if k not in VOLATILE and "." not in k)
+        if r.data.tags.get("role") == "sweep":  # a multirun's parent: no estimator, its jobs.csv holds wall times
+            continue
+        tags = r.data.tags
+        key = ",".join(f"{k}={tags[k]}" for k in KEY if k in tags)
+        other = {k: v for k, v in tags.items() if k not in (*KEY, *VOLATILE) and "." not in k}
         metrics = {k: v for k, v in r.data.metrics.items() if not k.startswith("time/")}  # wall clock differs
         folder = Path(client.download_artifacts(r.info.run_id, ""))
         digests = {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
                    for p in sorted(folder.rglob("*.csv"))}
-        result[key] = {"status": r.info.status, "metrics": metrics, "csv": digests}
+        result[key] = {"status": r.info.status, "metrics": metrics, "csv": digests, "tags": other}
     return result
 
 
 def compare(a: Path, b: Path) -> int:
-    """0 when both snapshots hold the same runs with the same metrics and CSV bytes; else 1, each difference."""
+    """0 when both snapshots hold the same runs with the same status, metrics and CSV bytes; else 1. Every
+    difference is printed, tags too (added tags are no failure)."""
     first, second = json.loads(a.read_text()), json.loads(b.read_text())
     differences = [f"only in {a}: {k}" for k in first.keys() - second.keys()]
     differences += [f"only in {b}: {k}" for k in second.keys() - first.keys()]
@@ -71,7 +78,11 @@ def compare(a: Path, b: Path) -> int:
             if x != y:
                 changed = sorted(k for k in x.keys() | y.keys() if x.get(k) != y.get(k)) if isinstance(x, dict) else ""
                 differences.append(f"{key}: {part} differ {changed}")
-    print("\n".join(differences) or f"identical: {len(first)} runs, every metric and CSV byte")
+    tags = sorted({f"{k}: {first[r]['tags'].get(k)} -> {second[r]['tags'].get(k)}"
+                   for r in first.keys() & second.keys() for k in first[r]["tags"].keys() | second[r]["tags"].keys()
+                   if first[r]["tags"].get(k) != second[r]["tags"].get(k)}, key=len)
+    print("\n".join(differences) or f"identical: {len(first)} runs, their status, every metric and CSV byte")
+    print(f"tags that differ ({len(tags)} values):", *tags[:40], sep="\n  ")
     return 1 if differences else 0
 
 
