@@ -9,8 +9,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from dvl_deeponet.data import akit
 from dvl_deeponet.data.akit import load_trajectories, load_trajectory
+from dvl_deeponet.data.csvfile import LOCALE_HINT
 from dvl_deeponet.errors import DataError
 
 
@@ -179,5 +179,5 @@ def test_a_locale_formatted_csv_is_named_with_row_column_and_text(trajectory_cop
     message = str(err.value)
     assert message.startswith(f"{path}: row {row}" + (f", column '{column}'" if column else "")), message
     assert repr(text if text is not None else line) in message and "\n" not in message
-    assert message.endswith(akit.LOCALE_HINT)
+    assert message.endswith(LOCALE_HINT)
     assert not (tmp_path / "cache").exists()

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import hashlib
 import logging
 import math
@@ -13,10 +12,10 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import platformdirs
 
 from ..errors import ConfigError, DataError
+from .csvfile import read_table
 from .manifest import file_blob_sha1, release_of_blob
 
 log = logging.getLogger(__name__)
@@ -66,8 +65,6 @@ PERIOD_TOLERANCE = 0.1
 COVERAGE_SLACK_S = PERIOD["DVL"] / 2
 # A CSV written by a decimal-comma locale (1,5 or "1,5"; ';' between columns; 1.234,5 or 1,234.5): the cell
 # text is named, never parsed as another number.
-LOCALE_HINT = ("(a decimal comma or a thousands separator? expected '.' as the decimal point, no thousands "
-               "separators and ',' between the columns)")
 IMU_RAW_SAMPLES = 100
 CACHE_VERSION = "2"  # 2: entries hold the arrays as in the files (before the original release's GT fix)
 _UNWRITABLE: set[Path] = set()  # cache folders already warned about, so a run warns once per folder
@@ -249,63 +246,8 @@ def corrected_gt(gt: np.ndarray, release: str) -> np.ndarray:
 
 
 def read_csv(path: Path, sensor: str) -> np.ndarray:
-    """Parse one sensor file: the expected header and a number in every cell; (rows, columns) float64."""
-    expected = COLUMNS[sensor]
-    rows = read_rows(path)
-    if not rows:
-        raise DataError(f"{path}: file is empty (expected the header {','.join(expected)})")
-    (_, text, header), body = rows[0], rows[1:]
-    if [c.strip() for c in header] != expected:
-        if ";" in text or "\t" in text:
-            raise DataError(f"{path}: row 1 (the header), column 1: got {text!r}, expected the columns "
-                            f"{','.join(expected)} {LOCALE_HINT}")
-        raise DataError(f"{path}: columns are {[c.strip() for c in header]}, expected {expected}")
-    short = next((i for i, (_, _, fields) in enumerate(body) if len(fields) != len(expected)), len(body))
-    cells = np.array([fields for _, _, fields in body[:short]], dtype=object).reshape(short, len(expected))
-    values = np.column_stack([pd.to_numeric(cells[:, j], errors="coerce") for j in range(len(expected))])
-    values = values.astype(np.float64).reshape(short, len(expected))
-    bad = ~np.isfinite(values)
-    if bad.any():  # reported here with the cell's text (validate would only see NaN)
-        i, col = np.argwhere(bad)[0]
-        raise DataError(f"{path}: row {body[i][0]}, column '{expected[col]}': expected a finite number, got "
-                        f"{cells[i, col]!r}{locale_note(cells[i, col])}")
-    if short < len(body):
-        line, text, fields = body[short]
-        raise DataError(field_count_message(path, line, text, fields, expected))
-    return values
-
-
-def read_rows(path: Path) -> list[tuple[int, str, list[str]]]:
-    """(line number, line text, fields) of every non-blank line of a CSV file."""
-    try:
-        lines = Path(path).read_text(encoding="utf-8-sig").splitlines()
-        reader = csv.reader(lines, skipinitialspace=True)
-        return [(reader.line_num, lines[reader.line_num - 1], fields) for fields in reader if fields]
-    except (UnicodeDecodeError, csv.Error) as err:
-        raise DataError(f"{path}: not a readable CSV file ({str(err).strip()})") from None
-
-
-def locale_note(cell: str) -> str:
-    """LOCALE_HINT for a cell that reads like a locale-formatted number (a ',' or ';' among digits)."""
-    return f" {LOCALE_HINT}" if any(sep in cell for sep in ",;") and any(c.isdigit() for c in cell) else ""
-
-
-def field_count_message(path: Path, line: int, text: str, fields: list[str], expected: list[str]) -> str:
-    """A row with another number of fields than the header: the column where it goes wrong, and the row's text."""
-    n, k = len(expected), len(fields)
-    bad = next((j for j, f in enumerate(fields[:n]) if not is_number(f)), k if k < n else None)
-    # More fields than columns: a ',' inside the numbers (a decimal comma, a thousands separator) split them.
-    hint = f" {LOCALE_HINT}" if k > n or ";" in text else ""
-    row = f"the row {text!r} has {k} fields, the header {n}"
-    if bad is None:
-        return f"{path}: row {line}: {row}{hint}"
-    got = repr(fields[bad]) if bad < k else "no value"
-    return f"{path}: row {line}, column '{expected[bad]}': expected a finite number, got {got} ({row}){hint}"
-
-
-def is_number(text: str) -> bool:
-    """Whether pandas reads the cell text as a finite number."""
-    return bool(np.isfinite(pd.to_numeric(pd.Series([text], dtype=object), errors="coerce").to_numpy(float))[0])
+    """Parse one sensor file (csvfile.read_table): its columns COLUMNS[sensor]; (rows, columns) float64."""
+    return read_table(path, COLUMNS[sensor])
 
 
 def read_cache(cache_file: Path, source: str, paths: dict[str, Path], checks: dict,
