@@ -17,7 +17,7 @@ OUTSIDE_KEYS = ("attitude", "safeguard")
 KEYS_TAG = "estimator_keys"  # the tag listing them, comma-separated
 DISPLAY_TAG = "display"  # model.display: the report's name of the estimator (default: model.name)
 ORDER_TAG = "order/{}"  # model.order.<table>: its rank among the rows of the report's tables of that kind
-LEARNABLE_TAG = "learnable"
+TRAINED_TAG = "trained"  # whether the run trained its estimator (train.trains), which the report asks
 
 
 def learnable(cfg: DictConfig) -> bool:
@@ -59,9 +59,9 @@ def estimator_keys(cfg: DictConfig) -> list[str]:
     return [*(k for k in cfg.model.get("tags", {}) if k not in OUTSIDE_KEYS), *OUTSIDE_KEYS]
 
 
-def tags(cfg: DictConfig) -> dict[str, str]:
+def tags(cfg: DictConfig, trained: bool) -> dict[str, str]:
     """The tags a study is filtered and reported by: the model config's `model.tags` (null ones left out), the
-    attitude, the run keys, and the model config's metadata (display, order) with the keys and learnable."""
+    attitude, the run keys, the model config's metadata (display, order) with the keys, and whether it `trained`."""
     found = {k: str(v) for k, v in cfg.model.get("tags", {}).items() if v is not None}
     attitude = OmegaConf.select(cfg, "data.attitude.source", default="none")
     if attitude != "none":  # gravity-compensated inputs: a scenario of its own, never one of the paper's rows
@@ -77,5 +77,5 @@ def tags(cfg: DictConfig) -> dict[str, str]:
         DISPLAY_TAG: str(cfg.model.get("display") or cfg.model.name),
         **{ORDER_TAG.format(table): str(rank) for table, rank in cfg.model.get("order", {}).items()},
         KEYS_TAG: ",".join(estimator_keys(cfg)),
-        LEARNABLE_TAG: str(learnable(cfg)),
+        TRAINED_TAG: str(trained),
     }

@@ -242,10 +242,10 @@ def run_name(cfg: DictConfig, client: MlflowClient, experiment_id: str) -> str:
 description = runspec.description  # one line: what was trained on what, scored on what (the run's note in the UI)
 
 
-def run_tags(cfg: DictConfig) -> dict[str, str]:
+def run_tags(cfg: DictConfig, trained: bool) -> dict[str, str]:
     """The run spec's tags (runspec.tags), the checkpoint resumed from, and where and from what code the run ran."""
     extra = {"resumed_from": str(Path(cfg.ckpt_path).resolve())} if cfg.get("ckpt_path") else {}
-    return runspec.tags(cfg) | extra | {
+    return runspec.tags(cfg, trained) | extra | {
         "sweep_id": sweep_id(),
         MLFLOW_GIT_COMMIT: git_commit(),
         **store.process_tags(),  # a run left RUNNING by a dead process is recognised by them
@@ -253,10 +253,11 @@ def run_tags(cfg: DictConfig) -> dict[str, str]:
 
 
 @contextmanager
-def open_run(cfg: DictConfig, members: list[int] | None = None) -> Iterator[RunLogger]:
+def open_run(cfg: DictConfig, trained: bool, members: list[int] | None = None) -> Iterator[RunLogger]:
     """Start the MLflow run of `cfg` (FINISHED on success, KILLED when a stop signal ends it, FAILED on any other
     error) and yield its logger; the tracking server was probed by the caller (train.check_run), before any data
-    was read. Runs of this host left RUNNING by a dead process are marked KILLED first. `members`: the seeds it
+    was read. Runs of this host left RUNNING by a dead process are marked KILLED first. `trained`: whether it trains
+    its estimator (train.trains). `members`: the seeds it
     was trained with as one vectorized model (tag `members`, in the description). A fault of the store (a server
     gone, a locked or full SQLite file) ends in store.StoreError, one line."""
     uri = tracking_uri(cfg)
@@ -265,7 +266,7 @@ def open_run(cfg: DictConfig, members: list[int] | None = None) -> Iterator[RunL
         experiment_id = prepare_store(uri, cfg.logger.mlflow.experiment_name)
         client = MlflowClient(uri)
         store.end_dead_runs(client)
-        tags, note = run_tags(cfg), description(cfg)
+        tags, note = run_tags(cfg, trained), description(cfg)
         if members:
             tags["members"] = ",".join(map(str, members))
             note += f"; trained as one vectorized model with seeds {members[0]}-{members[-1]} (members={len(members)})"

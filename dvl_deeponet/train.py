@@ -50,7 +50,7 @@ def train_and_test(cfg: DictConfig) -> list[dict[str, float]]:
         log.info("%s: skipped, %s", cfg.logger.mlflow.run_name, err)  # a study sweeping scenarios x estimators
         return []
     check_built(cfg, datamodule, module)
-    if not module.estimator.learnable or cfg.trainer.max_epochs == 0:
+    if not trains(cfg, module):
         if not module.estimator.learnable and cfg.study != "single" and cfg.seed != 0:
             # A model-based estimator has no training seed and the noise seed is the study's: one run is enough.
             log.info("%s: model-based, identical for every seed; its run is seed 0", cfg.logger.mlflow.run_name)
@@ -70,10 +70,16 @@ def train_and_test(cfg: DictConfig) -> list[dict[str, float]]:
     return train_members(cfg, datamodule, module, seeds)
 
 
+def trains(cfg: DictConfig, module) -> bool:
+    """Whether the run trains its estimator: it has parameters to train and trainer.max_epochs > 0 (else the
+    estimator as built, e.g. released weights or a model-based one, is what is scored)."""
+    return module.estimator.learnable and cfg.trainer.max_epochs > 0
+
+
 def check_built(cfg: DictConfig, datamodule, module) -> None:
     """What only the built module tells, checked before the MLflow run opens: each callback monitors a metric
     the validation logs, and ckpt_path is a checkpoint of this model and optimizer."""
-    if not module.estimator.learnable or cfg.trainer.max_epochs == 0:
+    if not trains(cfg, module):
         return  # nothing is fitted: no checkpoint is monitored or resumed
     check_monitors(cfg, validation_metrics(module, datamodule))
     if cfg.ckpt_path is not None:
@@ -128,11 +134,11 @@ def train_alone(cfg: DictConfig) -> dict[str, float]:
 def run_one(cfg: DictConfig, datamodule, module) -> dict[str, float]:
     """Fit on the training trajectories, keep the best validation epoch, test it once; log it all."""
     start = time.perf_counter()
-    with open_run(cfg) as logger:
+    with open_run(cfg, trains(cfg, module)) as logger:
         log_inputs(datamodule, cfg)
         callbacks = build_callbacks(cfg)
         trainer = run_trainer(cfg, logger, callbacks.values())
-        if module.estimator.learnable and cfg.trainer.max_epochs > 0:
+        if trains(cfg, module):
             trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
             checkpoint = callbacks["best"].best_model_path
         else:  # model-based, or max_epochs=0: the estimator as built (e.g. released weights) is what is scored
@@ -180,7 +186,7 @@ def train_members(cfg: DictConfig, datamodule, first, seeds: list[int]) -> list[
     for k, (member, module) in enumerate(zip(configs, modules, strict=True)):
         # Its run time (time/run_s): its share of the stack, then its own test and logging.
         begun = time.perf_counter() - fitted / len(seeds)
-        with open_run(member, members=seeds) as logger:
+        with open_run(member, True, members=seeds) as logger:
             log_inputs(datamodule, member)
             for epoch, row in enumerate(stack.history[k]):
                 logger.log_metrics(row, step=epoch)

@@ -200,9 +200,9 @@ def test_elc_assumption_composes_into_the_estimator(compose_cfg):
     estimator = instantiate(cfg.model.estimator, _convert_="all")
     assert isinstance(estimator, ELC) and estimator.assumption == "last_velocity" and estimator.clip is None
     assert compose_cfg("model=elc", "variant=III").model.estimator.assumption == "zero_sway"
-    assert "clip" not in run_tags(cfg)
+    assert "clip" not in run_tags(cfg, True)
     clipped = compose_cfg("model=elc", "elc.clip=[-3,3]", "variant=III")
-    assert clipped.model.estimator.clip == [-3, 3] and run_tags(clipped)["clip"] == "[-3, 3]"
+    assert clipped.model.estimator.clip == [-3, 3] and run_tags(clipped, True)["clip"] == "[-3, 3]"
 
 
 def test_missbeamnet_config_sets_its_window(compose_cfg):

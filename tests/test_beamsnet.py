@@ -142,7 +142,7 @@ def test_released_weights_scored_without_training(run_cli, released):
     assert code == 0
     run = only_run(uri)
     assert run.info.status == "FINISHED" and "test/vrmse" in run.data.metrics
-    assert "train/loss" not in run.data.metrics  # nothing was fitted
+    assert "train/loss" not in run.data.metrics and run.data.tags["trained"] == "False"  # nothing was fitted
 
 
 def test_v2_config_sets_window(compose_cfg):
@@ -161,5 +161,5 @@ def test_zero_epochs_scores_the_released_weights(released, run_cli):
     assert run.info.status == "FINISHED" and run.data.metrics["val/best_epoch"] == 0
     assert 0 < run.data.metrics["val/vrmse_best"] < 1 and 0 < run.data.metrics["test/vrmse"] < 1
     [ckpt] = client.list_artifacts(run.info.run_id, "checkpoints")
-    assert ckpt.path.endswith("untrained.ckpt")
+    assert ckpt.path.endswith("untrained.ckpt") and run.data.tags["trained"] == "False"  # scored, not trained
 

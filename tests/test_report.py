@@ -453,7 +453,7 @@ def test_every_learned_row_says_its_epochs_and_seeds(report_all):
 
 def runs_frame(**columns) -> pd.DataFrame:
     """Five runs of one estimator as aggregate() hands them to departures.describe: the paper's setup, 5 seeds."""
-    paper = {"model": "deeponet", "variant": "I", "seed": [0, 1, 2, 3, 4], "learnable": "True",
+    paper = {"model": "deeponet", "variant": "I", "seed": [0, 1, 2, 3, 4], "trained": "True",
              "params.trainer/max_epochs": "100", "params.data/window": "2", "params.data/noise/scale": "0.007",
              "params.data/noise/bias": "0.001", "params.data/noise/sigma": "0.042",
              "params.data/outage/every": "2", "params.data/outage/max_missing": "2"}
@@ -470,7 +470,7 @@ def runs_frame(**columns) -> pd.DataFrame:
     ({"params.data/noise/sigma": "0.1", "params.data/outage/every": "3"}, (), "noise sigma = 0.1 (paper 0.042)"),
     ({"params.data/outage/every": "3", "variant": "III"}, (), "outage every = 3 (paper 2)"),
     ({"params.callbacks/early_stopping/_target_": "lightning.pytorch.callbacks.EarlyStopping"}, (), "early stopping"),
-    ({"learnable": "False", "model": "ls", "seed": 0, "params.trainer/max_epochs": "1"}, (), "paper"),
+    ({"trained": "False", "model": "ls", "seed": 0, "params.trainer/max_epochs": "1"}, (), "paper"),
 ])
 def test_departures_from_the_paper_setup(columns, varies, setup):
     from dvl_deeponet.report.departures import describe

@@ -28,7 +28,8 @@ def config(*overrides: str):
 
 def run_row(cfg, vrmse: float) -> dict:
     """One run as mlflow.search_runs returns it: its tags (runspec.tags) and a test metric."""
-    return {"run_id": f"{cfg.model.name}-{vrmse}", **{f"tags.{k}": v for k, v in runspec.tags(cfg).items()},
+    tags = runspec.tags(cfg, trained=runspec.learnable(cfg))
+    return {"run_id": f"{cfg.model.name}-{vrmse}", **{f"tags.{k}": v for k, v in tags.items()},
             "metrics.test/vrmse": vrmse}
 
 
@@ -40,13 +41,13 @@ def runs() -> pd.DataFrame:
 
 
 def test_the_tags_carry_the_model_configs_metadata():
-    tags = runspec.tags(config(*TOY))
+    tags = runspec.tags(config(*TOY), trained=True)
     assert tags["display"] == "Toy estimator" and tags["order/paper"] == "0.5" and tags["order/beyond"] == "0.5"
-    assert tags["estimator_keys"] == "flavour,attitude,safeguard" and tags["learnable"] == "True"
-    deeponet = runspec.tags(config("model=deeponet", "variant=III"))
+    assert tags["estimator_keys"] == "flavour,attitude,safeguard" and tags["trained"] == "True"
+    deeponet = runspec.tags(config("model=deeponet", "variant=III"), trained=True)
     assert deeponet["display"] == "DVL-DeepONet-III" and "order/paper" in deeponet
-    assert runspec.tags(config("model=elc", "elc.assumption=last_velocity"))["display"] == "ELC (last velocity)"
-    assert runspec.tags(config("model=ls"))["learnable"] == "False"
+    assert runspec.tags(config("model=elc", "elc.assumption=last_velocity"), False)["display"] == "ELC (last velocity)"
+    assert not runspec.learnable(config("model=ls")) and runspec.learnable(config("model=cnn"))
 
 
 def test_a_new_model_config_is_named_grouped_and_ordered_without_a_code_edit(runs):
@@ -65,10 +66,10 @@ def test_a_new_model_config_is_named_grouped_and_ordered_without_a_code_edit(run
 def test_runs_logged_before_the_tags_fall_back_to_the_model_name_and_the_end():
     old = pd.DataFrame([{"tags.model": m, "tags.variant": "I", "tags.split": "S1", "tags.window": "2",
                          "metrics.test/vrmse": 0.1, **extra} for m, extra in
-                        [("mystery", {}), ("ls", {}), ("deeponet", {"params.model/optimizer/_target_": "Adam"})]])
+                        [("mystery", {}), ("ls", {}), ("deeponet", {"metrics.train/loss": 0.5})]])
     table = aggregate(old, ["vrmse"])
     assert list(table["estimator"]) == ["Classical LS", "deeponet", "mystery"]  # LS from conf/model/ls.yaml
-    assert list(trained(old)) == [False, False, True]  # their logged config says which had an optimizer
+    assert list(trained(old)) == [False, False, True]  # the one that trained logged a training loss
 
 
 def test_the_estimator_keys_keep_every_runs_order():

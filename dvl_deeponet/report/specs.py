@@ -11,10 +11,10 @@ import pandas as pd
 from omegaconf import DictConfig, OmegaConf
 
 from .. import conf
-from ..runspec import DISPLAY_TAG, KEYS_TAG, LEARNABLE_TAG, ORDER_TAG, OUTSIDE_KEYS, RUN_KEYS
+from ..runspec import DISPLAY_TAG, KEYS_TAG, ORDER_TAG, OUTSIDE_KEYS, RUN_KEYS, TRAINED_TAG
 
 UNRANKED = math.inf  # a model without a rank in a table, or a run logged before ranks: after the ranked ones
-OPTIMIZER = "params.model/optimizer/_target_"  # runs logged before the learnable tag: their config had model.optimizer
+TRAIN_LOSS = "metrics.train/loss"  # runs logged before the trained tag: a run that trained logged it
 
 
 @cache
@@ -24,9 +24,9 @@ def least_squares() -> DictConfig:
 
 
 def trained(runs: pd.DataFrame) -> pd.Series:
-    """Whether each run's estimator trains (runspec.learnable: its tag, read as logged or unprefixed)."""
-    logged = runs[OPTIMIZER].notna() if OPTIMIZER in runs else pd.Series(False, runs.index)
-    tag = next((runs[c] for c in (f"tags.{LEARNABLE_TAG}", LEARNABLE_TAG) if c in runs), None)
+    """Whether each run trained its estimator (the tag `trained`, read as logged or unprefixed)."""
+    logged = runs[TRAIN_LOSS].notna() if TRAIN_LOSS in runs else pd.Series(False, runs.index)
+    tag = next((runs[c] for c in (f"tags.{TRAINED_TAG}", TRAINED_TAG) if c in runs), None)
     return logged if tag is None else tag.map({"True": True, "False": False}).fillna(logged).astype(bool)
 
 
