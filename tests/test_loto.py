@@ -51,10 +51,11 @@ def test_the_study_sweeps_13_folds_of_one_scenario(compose_cfg):
     assert compose_cfg("experiment=loto", "variant=III").variant.name == "III"
 
 
-@pytest.mark.parametrize("fold", ["14", "nine"])  # past the last fold; not a number
-def test_a_fold_outside_1_to_13_is_one_clean_error(run_cli, capsys, fold):
+@pytest.mark.parametrize(("fold", "expected"), [("14", "a fold (the test trajectory) from 1 to 13"),  # past the last
+                                               ("nine", "a whole number")])  # not a number: the schema's type
+def test_a_fold_outside_1_to_13_is_one_clean_error(run_cli, capsys, fold, expected):
     code, uri = run_cli("split=loto", f"split.fold={fold}", "model=ls")
-    assert_clean_failure(code, uri, capsys, f"split.fold={fold}: expected a fold (the test trajectory) from 1 to 13")
+    assert_clean_failure(code, uri, capsys, f"split.fold={fold}: expected {expected}")
 
 
 # ---------------------------------------------------------------- the report on two folds

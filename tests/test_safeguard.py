@@ -8,7 +8,7 @@ import mlflow
 import numpy as np
 import pytest
 import torch
-from omegaconf import OmegaConf
+from omegaconf import OmegaConf, open_dict
 
 from dvl_deeponet.data.datamodule import AkitDataModule
 from dvl_deeponet.inference import TrainedEstimator
@@ -137,8 +137,11 @@ def test_gated_models_are_their_model_with_the_safeguard(compose_cfg, safeguard)
     for model in ("deeponet", "cnn_kf_aug"):
         a, b = compose_cfg(f"model={model}_{safeguard}"), compose_cfg(f"model={model}", f"safeguard={safeguard}")
         assert a.model.name == b.model.name + "-" + safeguard.replace("_", "-")
-        a.model.name = b.model.name
-        del a.hydra, b.hydra  # which overrides were given
+        for cfg in (a, b):
+            with open_dict(cfg):
+                del cfg.hydra  # which overrides were given
+                for key in ("name", "display", "order"):  # a row of its own in the report (runspec)
+                    del cfg.model[key]
         assert OmegaConf.to_yaml(a) == OmegaConf.to_yaml(b)
 
 
