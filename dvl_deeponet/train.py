@@ -56,12 +56,7 @@ def train_and_test(cfg: DictConfig) -> list[dict[str, float]]:
             log.info("%s: model-based, identical for every seed; its run is seed 0", cfg.logger.mlflow.run_name)
             return []
         return [run_one(cfg, datamodule, module)]
-    why_not = not_vectorizable(module.estimator)
-    seeds = seed_block(cfg, why_not is None)
-    if not seeds:
-        log.info("%s: trained as a member of the vectorized run of seed %d", cfg.logger.mlflow.run_name,
-                 cfg.seed - cfg.seed % cfg.members)
-        return []
+    seeds, why_not = seed_block(cfg), not_vectorizable(module.estimator)
     if len(seeds) == 1:
         return [run_one(cfg, datamodule, module)]
     if why_not:  # the fallback: one seed after another, each exactly the run it is alone
@@ -106,15 +101,13 @@ def set_cpu(cfg: DictConfig) -> None:
         log.info("flush_denormal=true: not supported by this CPU, denormal floats are computed as they are")
 
 
-def seed_block(cfg: DictConfig, vectorizable: bool) -> list[int]:
-    """The seeds a job trains: seed .. seed+members-1. In a study, whose jobs are the seeds 0..seeds-1, a
-    vectorizable estimator's block goes to the job of its first seed (the others train nothing); one that cannot
-    be vectorized trains its own seed alone, so that the launcher runs its seeds in parallel."""
-    if cfg.members == 1 or cfg.study == "single":
-        return list(range(cfg.seed, cfg.seed + cfg.members))
-    if not vectorizable:
-        return [cfg.seed]
-    return list(range(cfg.seed, cfg.seed + cfg.members)) if cfg.seed % cfg.members == 0 else []
+def seed_block(cfg: DictConfig) -> list[int]:
+    """The seeds a job trains: seed .. seed+members-1; in a study, whose sweep steps the seed by members
+    (conf/experiment/*: seed 0, members, 2 members, ... below seeds), no further than its last seed, seeds-1."""
+    end = cfg.seed + cfg.members
+    if cfg.study != "single":
+        end = max(min(end, cfg.seeds), cfg.seed + 1)  # the job's own seed at least
+    return list(range(cfg.seed, end))
 
 
 def member_config(cfg: DictConfig, seed: int) -> DictConfig:

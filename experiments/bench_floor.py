@@ -70,9 +70,9 @@ def sweep_jobs(study: str, overrides: list[str]) -> list[list[str]]:
 
 
 def training_unit(cfg):
-    """(module, batches of one epoch, validation batches) the job trains, or None when it trains nothing.
-
-    The module is the job's VelocityModule, or its seeds' MemberStack where train.train_and_test vectorizes them."""
+    """(module, batches of one epoch, validation batches, how many times) the job trains, or None when it trains
+    nothing. The module is the job's VelocityModule, trained once per seed of its block one after another where
+    the estimator cannot be vectorized, or its seeds' MemberStack where train.train_and_test vectorizes them."""
     estimator = build_estimator(cfg)
     try:
         estimator.check_variant(cfg.variant.name)
@@ -80,16 +80,14 @@ def training_unit(cfg):
         return None
     if not estimator.learnable or cfg.trainer.max_epochs == 0:
         return None
-    seeds = seed_block(cfg, not_vectorizable(estimator) is None)
-    if not seeds:
-        return None
+    seeds = seed_block(cfg)
     L.seed_everything(cfg.seed, verbose=False)
     datamodule, module = build(cfg)
-    if len(seeds) == 1:
-        return module, list(datamodule.train_batches(cfg.seed)), list(datamodule.val_dataloader())
+    if len(seeds) == 1 or not_vectorizable(estimator):
+        return module, list(datamodule.train_batches(cfg.seed)), list(datamodule.val_dataloader()), len(seeds)
     _, members = member_modules(cfg, module, seeds)
     batches = MemberBatches([datamodule.train_batches(s) for s in seeds], epoch=lambda: 0)
-    return MemberStack(members), list(batches), list(datamodule.val_dataloader())
+    return MemberStack(members), list(batches), list(datamodule.val_dataloader()), 1
 
 
 def validate(module, batches) -> None:
@@ -148,7 +146,7 @@ def probe_steps(job: list[str], probe_s: float) -> float:
     """One process of pair_throughput: seconds a step of `job`, stepping for `probe_s` seconds once told to."""
     cfg = compose("config", overrides=job)
     set_cpu(cfg)
-    module, batches, _ = training_unit(cfg)
+    module, batches, _, _ = training_unit(cfg)
     optimizer, cycle, steps = module.configure_optimizers(), itertools.cycle(batches), 0
     print("ready", flush=True)
     sys.stdin.readline()
@@ -181,7 +179,7 @@ def main() -> None:
                 unit = training_unit(cfg)
                 if unit is None:
                     continue
-                module, batches, val = unit
+                module, batches, val, runs = unit
                 members = len(module.val_vrmse) if isinstance(module, MemberStack) else 1
                 key = (cfg.model.name, cfg.variant.name, cfg.data.window, members)  # what a step's cost depends on
                 if key not in timed:
@@ -189,9 +187,9 @@ def main() -> None:
                     if members > 1:  # the same estimator's one-seed step, for the vectorized ratio
                         one = member_config(cfg, cfg.seed)
                         one.members = 1
-                        timed[key[:3] + (1,)] = seconds(*training_unit(one), args.steps)
+                        timed[key[:3] + (1,)] = seconds(*training_unit(one)[:3], args.steps)
                 step, validation = timed[key]
-                rows.append(Job(study, *key, cfg.trainer.max_epochs * (len(batches) * step + validation), job))
+                rows.append(Job(study, *key, runs * cfg.trainer.max_epochs * (len(batches) * step + validation), job))
         if not rows:
             print(f"no job of {args.studies} trains")
             return

@@ -40,7 +40,7 @@ def test_every_trajectory_is_tested_once_and_validates_the_two_folds_after_it(co
 
 
 def test_the_study_sweeps_13_folds_of_one_scenario(compose_cfg):
-    cfg = compose_cfg("experiment=loto", "seeds=3")
+    cfg = compose_cfg("experiment=loto", "seeds=3", "members=1")  # one job per seed
     assert cfg.study == "loto" and cfg.variant.name == "I" and cfg.split.name == "L1"
     jobs = sweep_jobs(cfg)
     assert len(jobs) == 13 * 9 * 3

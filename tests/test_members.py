@@ -98,16 +98,17 @@ def test_the_fallback_trains_the_seeds_one_after_another(run_cli):
     assert all(r.info.status == "FINISHED" and "members" not in r.data.tags for r in runs)
 
 
-@pytest.mark.parametrize(("study", "seed", "vectorizable", "expected"), [
-    ("single", 0, True, [0, 1, 2, 3, 4]),
-    ("single", 7, False, [7, 8, 9, 10, 11]),   # a single run: the fallback loop
-    ("noise_resilient", 0, True, [0, 1, 2, 3, 4]),
-    ("noise_resilient", 3, True, []),          # trained by the job of seed 0
-    ("noise_resilient", 3, False, [3]),        # its own job, in parallel with the others
+@pytest.mark.parametrize(("study", "seed", "members", "expected"), [
+    ("single", 0, 5, [0, 1, 2, 3, 4]),
+    ("single", 7, 5, [7, 8, 9, 10, 11]),       # a single run: seeds beyond the study's are fine
+    ("noise_resilient", 0, 5, [0, 1, 2, 3, 4]),  # a study's default: its one block
+    ("noise_resilient", 3, 2, [3, 4]),         # seeds=5 members=2: jobs 0, 2, 4 ... (here the sweep's 3)
+    ("noise_resilient", 4, 2, [4]),            # ... the last block ends at the study's last seed
+    ("noise_resilient", 3, 1, [3]),            # members=1: one job per seed
 ])
-def test_seed_blocks(study, seed, vectorizable, expected):
-    cfg = OmegaConf.create({"study": study, "seed": seed, "members": 5})
-    assert seed_block(cfg, vectorizable) == expected
+def test_seed_blocks(study, seed, members, expected):
+    cfg = OmegaConf.create({"study": study, "seed": seed, "members": members, "seeds": 5})
+    assert seed_block(cfg) == expected
 
 
 def test_a_vectorized_run_does_not_resume(run_cli, tmp_path, capsys):

@@ -30,14 +30,16 @@ def sweep_jobs(cfg) -> list[list[str]]:
 @pytest.mark.parametrize("study", list(STUDIES))
 def test_study_config_composes_and_expands(compose_cfg, study):
     n_jobs, variant, models = STUDIES[study]
-    cfg = compose_cfg(f"experiment={study}", "seeds=3")
+    cfg = compose_cfg(f"experiment={study}", "seeds=3", "members=1")  # one job per seed
     assert cfg.study == study and cfg.variant.name == variant
     jobs = sweep_jobs(cfg)
     assert len(jobs) == n_jobs
     swept_models = {o.split("=")[1] for job in jobs for o in job if o.startswith("model=")} or {cfg.model.name}
     assert swept_models == models
     assert {o for job in jobs for o in job if o.startswith("seed=")} == {"seed=0", "seed=1", "seed=2"}
-    assert len(sweep_jobs(compose_cfg(f"experiment={study}"))) == n_jobs // 3 * 5  # five seeds by default
+    # By default a job trains a block of members=seeds seeds (train.seed_block): one job per setting.
+    assert {o for job in sweep_jobs(compose_cfg(f"experiment={study}")) for o in job if "seed" in o} == {"seed=0"}
+    assert len(sweep_jobs(compose_cfg(f"experiment={study}", "seeds=5", "members=2"))) == n_jobs // 3 * 3
 
 
 def test_window_ablation_sweeps_windows(compose_cfg):

@@ -6,11 +6,11 @@
 # (LS or the LS residual under variant III's outages) are skipped.
 #   python -m dvl_deeponet.run -m experiment=beyond [seeds=5]
 study: beyond
-members: ${seeds}  # the seeds of a vectorizable estimator train as one model, in the job of seed 0 (train.seed_block)
+members: ${seeds}  # a job trains a block of seeds: as one model where the estimator allows it (members.py)
 hydra:
   sweeper:
     params:
       variant: I,II,III
       split: S1,S2,S3
       model: ls,kf,deeponet,deeponet_gate,deeponet_beam_gate,deeponet_ls,deeponet_kf,deeponet_kf_aug,cnn_kf_aug,cnn_kf_aug_gate,cnn_kf_aug_beam_gate
-      seed: range(0,${seeds})
+      seed: range(0,${seeds},${members})  # one job per block of `members` seeds (train.seed_block)

@@ -6,10 +6,10 @@ defaults:
   - override /variant: I
 
 study: cross_validation
-members: ${seeds}  # the seeds of a vectorizable estimator train as one model, in the job of seed 0 (train.seed_block)
+members: ${seeds}  # a job trains a block of seeds: as one model where the estimator allows it (members.py)
 hydra:
   sweeper:
     params:
       model: ls,kf,beamsnet_v1,deeponet
       split: S1,S2,S3
-      seed: range(0,${seeds})
+      seed: range(0,${seeds},${members})  # one job per block of `members` seeds (train.seed_block)

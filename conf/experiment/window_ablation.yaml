@@ -7,9 +7,9 @@ defaults:
   - override /model: deeponet
 
 study: window_ablation
-members: ${seeds}  # the seeds of a vectorizable estimator train as one model, in the job of seed 0 (train.seed_block)
+members: ${seeds}  # a job trains a block of seeds: as one model where the estimator allows it (members.py)
 hydra:
   sweeper:
     params:
       data.window: range(2,21,2)
-      seed: range(0,${seeds})
+      seed: range(0,${seeds},${members})  # one job per block of `members` seeds (train.seed_block)
