@@ -78,6 +78,7 @@ class FilterGate(Estimator):
             self.register_fitted(name, torch.tensor(math.nan, dtype=torch.float64))
         self.register_fitted("fitted_mean", torch.zeros(0, dtype=torch.float64))
         self.register_fitted("fitted_precision", torch.zeros(0, 0, dtype=torch.float64))
+        self.register_load_state_dict_pre_hook(take_guard_sizes)
         self.k = None if k is None else float(k)
         self.grid = [float(g) for g in grid]
         if any(g < 0 or math.isnan(g) for g in self.grid) or (k is not None and not float(k) >= 0):
@@ -123,13 +124,6 @@ class FilterGate(Estimator):
         mean, precision, threshold = guard or (torch.zeros(0), torch.zeros(0, 0), math.nan)
         self.fitted_mean, self.fitted_precision = mean.double().clone(), precision.double().clone()
         self.fitted_threshold.fill_(threshold)
-
-    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
-        # the guard's statistics have the size of the IMU input (0 until fitted): take the checkpoint's
-        for name in ("fitted_mean", "fitted_precision"):
-            if prefix + name in state_dict:
-                setattr(self, name, torch.empty_like(state_dict[prefix + name], dtype=torch.float64))
-        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def tune(self, validation, training=()) -> dict:
         """Before training only the network's parts choose (e.g. a residual's Kalman filter); the gate waits for the
@@ -220,3 +214,11 @@ class FilterGate(Estimator):
         tags = {"safeguard_k": str(self.k),  # inf: the network alone, 0: the filter alone
                 "safeguard_guard": str(self.guard_quantile)}  # None: no input guard
         return Tuned(choice, self.validation_vrmse, tags)
+
+
+def take_guard_sizes(gate: FilterGate, state_dict: dict, prefix: str, *args) -> None:
+    """Before a state_dict loads into `gate`: its guard's statistics take the checkpoint's sizes (the IMU input's,
+    0 until fitted), so that load_state_dict copies them instead of refusing a shape."""
+    for name in ("fitted_mean", "fitted_precision"):
+        if prefix + name in state_dict:
+            setattr(gate, name, torch.empty_like(state_dict[prefix + name], dtype=torch.float64))
