@@ -19,6 +19,7 @@ from torch.func import functional_call, stack_module_state, vmap
 
 from . import compat
 from .build import checkpoint_dir
+from .checkpoint_io import AtomicCheckpointIO
 from .data.datamodule import Batch, TensorBatches, checkpoint_inputs
 from .epochs import BestScore, EpochSums
 from .metrics import VRMSE
@@ -157,9 +158,9 @@ class MemberStack(EpochSteps):
 def save_member_checkpoint(cfg, module: VelocityModule, datamodule) -> str:
     """Member `cfg.seed`'s best epoch as the Lightning checkpoint a run of that seed alone keeps and tests
     (weights, kept score and epoch, the data module's input state); trainer.test and predict load it alone."""
-    folder = checkpoint_dir(cfg)
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"best-epoch={int(module.best_epoch)}-seed={cfg.seed}.ckpt"
-    torch.save({"epoch": int(module.best_epoch), "global_step": 0, "pytorch-lightning_version": L.__version__,
-                "state_dict": module.state_dict()} | checkpoint_inputs(datamodule), path)
+    path = checkpoint_dir(cfg) / f"best-epoch={int(module.best_epoch)}-seed={cfg.seed}.ckpt"
+    # Lightning's keys for a checkpoint it reads back, written by the runs' own writer (whole or not at all)
+    AtomicCheckpointIO().save_checkpoint({"epoch": int(module.best_epoch), "global_step": 0,
+                                          "pytorch-lightning_version": L.__version__,
+                                          "state_dict": module.state_dict()} | checkpoint_inputs(datamodule), path)
     return str(path)
