@@ -189,9 +189,8 @@ class TrainedEstimator(Predicting, ModelInputs, Streaming):
                                   f"{differs or 'other normalization statistics or IMU alignment'} (members may "
                                   "differ only in the seed)")
         estimator = SeedEnsemble([m.estimator for m in members])
-        aligned = first.attitude.rotation is not None
         trained = cls(estimator, first.normalizer, first.config, run_id=",".join(run_ids),
-                      alignment={"rotation": first.attitude.rotation, "bias": first.attitude.bias} if aligned else None)
+                      alignment=first.attitude.alignment)
         trained.name = f"{first.name} + {len(members) - 1} more seeds (ensemble)"
         return trained
 

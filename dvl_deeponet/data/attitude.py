@@ -98,6 +98,11 @@ class Attitude:
                 raise ConfigError(f"data.attitude.bias={self.bias}: expected three numbers (m/s^2)")
 
     @property
+    def alignment(self) -> dict | None:
+        """The IMU alignment (rotation C, bias b) as a checkpoint keeps it; None without one."""
+        return None if self.rotation is None else {"rotation": self.rotation, "bias": self.bias}
+
+    @property
     def fits(self) -> bool:
         """Whether the alignment is still to be fitted (on the training trajectories)."""
         return self.source != "none" and self.align and self.rotation is None

@@ -338,9 +338,8 @@ class AkitDataModule(L.LightningDataModule):
     def state_dict(self) -> dict:
         """What a trained estimator's inputs take from the training trajectories: the normalization and the IMU
         alignment (None without one); every checkpoint holds it under INPUTS_KEY (`checkpoint_inputs`)."""
-        rotation, bias = self.attitude.rotation, self.attitude.bias
         return {"normalizer": self.normalizer.state_dict() if self.normalizer else None,
-                "alignment": None if rotation is None else {"rotation": rotation, "bias": bias}}
+                "alignment": self.attitude.alignment}
 
     def load_state_dict(self, state: dict) -> None:
         if state.get("normalizer"):
