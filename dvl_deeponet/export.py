@@ -30,7 +30,7 @@ from torch import nn
 
 from .checks import writable_folder
 from .data.akit import IMU_RAW_SAMPLES
-from .data.batch import BEAM_CHANNELS, BatchBuilder, measured
+from .data.batch import BEAM_CHANNELS, measured
 from .errors import ConfigError, UserError
 from .inference import TrainedEstimator
 
@@ -51,11 +51,11 @@ class ExportedEstimator(nn.Module):
         """Wrap trained.estimator with the run's batch builder (its normalizer as buffers, saved in the file)."""
         super().__init__()
         self.estimator = trained.estimator
-        self.inputs = BatchBuilder(trained.normalizer, trained.use_imu)  # the data module's builder (data.batch)
+        self.builder = trained.builder  # the run's batch builder (data.batch), the data module's
 
     def forward(self, beams, mask, imu, t, imu_raw):
         """v_hat (1, 3) from the raw window; builds the batch contract the estimator reads."""
-        return self.estimator(self.inputs(measured(beams, mask), mask, imu, t, imu_raw))
+        return self.estimator(self.builder(measured(beams, mask), mask, imu, t, imu_raw))
 
 
 def example_inputs(trained: TrainedEstimator) -> dict[str, np.ndarray]:

@@ -239,9 +239,6 @@ def run_name(cfg: DictConfig, client: MlflowClient, experiment_id: str) -> str:
     return next(n for n in (name, *(f"{name}-r{i}" for i in range(2, len(taken) + 3))) if n not in taken)
 
 
-description = runspec.description  # one line: what was trained on what, scored on what (the run's note in the UI)
-
-
 def run_tags(cfg: DictConfig, trained: bool) -> dict[str, str]:
     """The run spec's tags (runspec.tags), the checkpoint resumed from, and where and from what code the run ran."""
     extra = {"resumed_from": str(Path(cfg.ckpt_path).resolve())} if cfg.get("ckpt_path") else {}
@@ -266,7 +263,7 @@ def open_run(cfg: DictConfig, trained: bool, members: list[int] | None = None) -
         experiment_id = prepare_store(uri, cfg.logger.mlflow.experiment_name)
         client = MlflowClient(uri)
         store.end_dead_runs(client)
-        tags, note = run_tags(cfg, trained), description(cfg)
+        tags, note = run_tags(cfg, trained), runspec.description(cfg)
         if members:
             tags["members"] = ",".join(map(str, members))
             note += f"; trained as one vectorized model with seeds {members[0]}-{members[-1]} (members={len(members)})"
