@@ -13,6 +13,9 @@ defaults:
   - callbacks: default     # best and last checkpoints, seeding; e.g. callbacks=early_stopping
   - logger: mlflow         # the MLflow run; more loggers beside it: logger=[mlflow,csv]
   - experiment: null
+  - protocol: ours         # protocol=authors: the released notebooks' protocol (conf/protocol/authors.yaml); after
+                           # the experiment, so that e.g. experiment=window_ablation protocol=authors trains theirs
+  - ablation: null         # ablation=<switch>: one of protocol=authors' settings back to this project's (conf/ablation/)
   - hparams_search: null   # a hyper-parameter search (conf/hparams_search/*), run with -m
   - override hydra/job_logging: dvl   # plain console, run.log in the run folder, no dependency tips
 

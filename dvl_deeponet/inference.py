@@ -210,6 +210,10 @@ class TrainedEstimator(Predicting, ModelInputs, Streaming):
         `shown` names the checkpoint in messages (a run's artifact rather than its downloaded copy)."""
         cfg = resolved(config) if isinstance(config, DictConfig) else load_config(config)
         check_targets(cfg, f"run_id={run_id}" if run_id else "config")
+        if cfg.data.get("clock", "local") != "local":
+            raise ConfigError(f"{f'run_id={run_id}' if run_id else 'config'}: data.clock={cfg.data.clock}, its trunk "
+                              "reads each epoch's time on one clock through A-KIT's thirteen trajectories "
+                              "(protocol=authors), which no other trajectory is on: it is scored by its own run only")
         node = cfg.model.estimator
         state, overrides, alignment = None, {}, None
         if checkpoint is not None:

@@ -31,8 +31,10 @@ from .module import EpochSteps, VelocityModule
 UNSTACKABLE = (nn.Dropout, compat.batch_norm_base(), nn.RNNBase)
 
 
-def not_vectorizable(estimator: Estimator) -> str | None:
-    """Why the members of `estimator` cannot be stacked, or None when they can."""
+def not_vectorizable(estimator: Estimator, module=None) -> str | None:
+    """Why the members of `estimator` (trained by the VelocityModule `module`) cannot be stacked, or None."""
+    if module is not None and (module.gradient_clip_norm or module.scheduler_factory is not None):
+        return "module.gradient_clip_norm and module.lr_scheduler act on one model's gradients and loss"
     if estimator.own_loss:
         return f"{estimator.name} has its own training loss"
     for name, part in estimator.named_modules():

@@ -105,6 +105,10 @@ def pip_requirements() -> list[str]:
 def log_estimator_model(cfg: DictConfig, checkpoint: str | None, example_trajectory: Trajectory) -> None:
     """Log the run's estimator as the MLflow model `model` of the active run (a LoggedModel of MLflow 3); its
     input example is the first epochs of `example_trajectory` (the run passes its first test trajectory)."""
+    if cfg.data.get("clock", "local") != "local":  # the trunk read a clock only A-KIT's thirteen files define
+        mlflow.set_tag("mlflow_model", f"not logged: data.clock={cfg.data.clock} places each trajectory on one clock "
+                       "through A-KIT's trajectories, which a new trajectory is not on")
+        return
     trained = TrainedEstimator.from_config(cfg, checkpoint)  # built as the model will load it
     if trained.attitude.source != "none":  # its input table carries the IMU as recorded, not the attitude
         mlflow.set_tag("mlflow_model", f"not logged: data.attitude.source={trained.attitude.source} needs the "

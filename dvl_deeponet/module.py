@@ -38,9 +38,10 @@ class EpochSteps(L.LightningModule):
     early stopping and resuming work per epoch as before.
     """
 
-    def __init__(self):
+    def __init__(self, gradient_clip_norm: float | None = None):
         super().__init__()
         self.automatic_optimization = False
+        self.gradient_clip_norm = gradient_clip_norm  # None: no clipping (Lightning's own is automatic-only)
 
     def step_loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """The loss of one mini-batch, to minimize (a subclass also keeps what it logs of it)."""
@@ -52,6 +53,9 @@ class EpochSteps(L.LightningModule):
             loss = self.step_loss(batch)
             optimizer.zero_grad()
             self.manual_backward(loss)
+            if self.gradient_clip_norm:  # the global norm of all gradients at most this (torch's clip_grad_norm_)
+                self.clip_gradients(optimizer, gradient_clip_val=self.gradient_clip_norm,
+                                    gradient_clip_algorithm="norm")
             optimizer.step()
             if trainer.received_sigterm or 0 <= trainer.max_steps <= trainer.global_step:
                 break  # Lightning ends the epoch here: a stop signal without a checkpoint of the part epoch
@@ -73,15 +77,19 @@ class VelocityModule(EpochSteps):
         beam_angle_deg: float = 20.0,
         azimuths_deg: Sequence[float] = (45.0, 135.0, 225.0, 315.0),
         test_trajectories: Sequence[int] = (),
+        gradient_clip_norm: float | None = None,
+        lr_scheduler: Callable | None = None,
     ):
-        super().__init__()
+        super().__init__(gradient_clip_norm)
         self.estimator = estimator
+        self.scheduler_factory = lr_scheduler  # e.g. ReduceLROnPlateau, stepped on val/loss after each validation
         self.lambda_vel = lambda_vel
         self.lambda_ls = lambda_ls
         self.optimizer_factory = optimizer
         self.register_buffer("beam_matrix", beam_matrix(beam_angle_deg, azimuths_deg).float(), persistent=False)
         self.train_sums = EpochSums()
         self.val_vrmse = VRMSE()  # model selection needs VRMSE alone; the full set is computed on test
+        self.val_sums = EpochSums()  # the validation loss terms' epoch means, for the scheduler
         # The kept checkpoint's score and epoch (ModelCheckpoint keeps the same minimum); saved in every
         # checkpoint, so a resumed run goes on from its best so far.
         self.val_vrmse_best = BestScore()
@@ -120,13 +128,19 @@ class VelocityModule(EpochSteps):
     def validation_step(self, batch, batch_idx):
         bs, v_hat = len(batch["v"]), self(batch)
         if self.estimator.learnable:
-            self.log_dict({f"val/{k}": v for k, v in self.losses(batch, v_hat).items()}, batch_size=bs)
+            terms = self.losses(batch, v_hat)
+            self.log_dict({f"val/{k}": v for k, v in terms.items()}, batch_size=bs)
+            self.val_sums.add(terms, bs)
         self.val_vrmse.update(v_hat, batch["v"])
         self.log("val/vrmse", self.val_vrmse, batch_size=bs)
 
     def on_validation_epoch_end(self) -> None:
         # float64 VRMSE against the float32 best so far, as before (members.MemberStack compares float32)
         self.val_vrmse_best.keep(self.val_vrmse.compute(), self.current_epoch, self.best_epoch)
+        if self.val_sums.n:
+            validation_loss = self.val_sums.means()["loss"]
+            if self.scheduler_factory is not None and not self.trainer.sanity_checking:
+                self.lr_schedulers().step(validation_loss)  # manual optimization: Lightning steps no scheduler
         self.log_dict({"val/vrmse_best": self.val_vrmse_best.min_value.clone(),
                        "val/best_epoch": self.best_epoch.float(), "step": float(self.current_epoch)})
 
@@ -160,7 +174,10 @@ class VelocityModule(EpochSteps):
 
     def configure_optimizers(self):
         factory = self.optimizer_factory or torch.optim.AdamW
-        return factory(self.parameters())
+        optimizer = factory(self.parameters())
+        if self.scheduler_factory is None:
+            return optimizer
+        return {"optimizer": optimizer, "lr_scheduler": self.scheduler_factory(optimizer)}
 
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         """Beside the weights (and fitted state), what the inputs need: the data module's input state."""

@@ -11,9 +11,10 @@ UNNAMED = ("variant", "split", "model", "seed", "members", "data.window", "exper
            "logger.", "hydra.", "trainer.enable_progress_bar", "split.fold")  # split.fold: the split name says it (L9)
 SHOWN = {"data.attitude.source": "attitude"}  # a name shows an override by its last key, or by this
 # The tags that tell two estimators apart: these four, then the model config's own `model.tags`, then those other
-# groups set: the data's attitude (gravity-compensated IMU) and the safeguard group's `model.tags.safeguard`.
+# groups set: the data's attitude (gravity-compensated IMU), the safeguard group's `model.tags.safeguard` and the
+# protocol group's protocol (protocol=authors).
 RUN_KEYS = ("model", "variant", "split", "window")
-OUTSIDE_KEYS = ("attitude", "safeguard")
+OUTSIDE_KEYS = ("attitude", "safeguard", "protocol")
 KEYS_TAG = "estimator_keys"  # the tag listing them, comma-separated
 DISPLAY_TAG = "display"  # model.display: the report's name of the estimator (default: model.name)
 ORDER_TAG = "order/{}"  # model.order.<table>: its rank among the rows of the report's tables of that kind
@@ -66,6 +67,8 @@ def tags(cfg: DictConfig, trained: bool) -> dict[str, str]:
     attitude = OmegaConf.select(cfg, "data.attitude.source", default="none")
     if attitude != "none":  # gravity-compensated inputs: a scenario of its own, never one of the paper's rows
         found["attitude"] = str(attitude)
+    if cfg.get("protocol", "ours") != "ours":  # another training and scoring protocol: rows of its own
+        found["protocol"] = str(cfg.protocol)
     return found | {
         "variant": cfg.variant.name,
         "model": cfg.model.name,

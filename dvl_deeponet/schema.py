@@ -32,6 +32,7 @@ class RunConfig:
     ckpt_path: str | None = MISSING
     threads: int = MISSING
     flush_denormal: bool = MISSING
+    protocol: str = MISSING
 
 
 @dataclass
@@ -82,6 +83,7 @@ class OutageConfig:
 
     every: int = MISSING
     max_missing: int = MISSING
+    subsets: list[str] = MISSING
 
 
 @dataclass
@@ -146,6 +148,8 @@ class AkitDataConfig:
     attitude: AttitudeConfig = field(default_factory=AttitudeConfig)
     beam_angle_deg: float = MISSING
     azimuths_deg: list[float] = MISSING
+    clock: str = MISSING
+    imu_interval: str = MISSING
     cache_dir: str | None = MISSING
     download: Any = MISSING  # auto, true or false (data.datamodule checks which)
     download_base_url: str = MISSING

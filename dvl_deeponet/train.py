@@ -56,7 +56,7 @@ def train_and_test(cfg: DictConfig) -> list[dict[str, float]]:
             log.info("%s: model-based, identical for every seed; its run is seed 0", cfg.logger.mlflow.run_name)
             return []
         return [run_one(cfg, datamodule, module)]
-    seeds, why_not = seed_block(cfg), not_vectorizable(module.estimator)
+    seeds, why_not = seed_block(cfg), not_vectorizable(module.estimator, module)
     if len(seeds) == 1:
         return [run_one(cfg, datamodule, module)]
     if why_not:  # the fallback: one seed after another, each exactly the run it is alone

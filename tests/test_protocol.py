@@ -123,7 +123,8 @@ def test_fitted_state_round_trips_through_the_state_dict(compose_cfg, model):
     fitted = estimator.fitted_state()
     assert set(fitted) <= set(estimator.state_dict()) and set(fitted) == set(before)
     has_kf = any(type(m).__name__ == "KalmanFilter" for m in estimator.modules())
-    assert bool(fitted) == has_kf  # the filter's q (and a gate's k and guard) are fitted; nothing else is
+    standardizes = cfg.model.estimator.get("normalized_target", False)  # the authors' DeepONet: target statistics
+    assert bool(fitted) == (has_kf or standardizes)  # the filter's q (a gate's k and guard) too; nothing else is
     loaded = build_estimator(cfg).eval()  # the config was not written to: it builds the untuned estimator
     assert all(same(v, before[k]) for k, v in loaded.fitted_state().items())
     loaded.load_weights(estimator.state_dict())

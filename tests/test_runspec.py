@@ -43,7 +43,7 @@ def runs() -> pd.DataFrame:
 def test_the_tags_carry_the_model_configs_metadata():
     tags = runspec.tags(config(*TOY), trained=True)
     assert tags["display"] == "Toy estimator" and tags["order/paper"] == "0.5" and tags["order/beyond"] == "0.5"
-    assert tags["estimator_keys"] == "flavour,attitude,safeguard" and tags["trained"] == "True"
+    assert tags["estimator_keys"] == "flavour,attitude,safeguard,protocol" and tags["trained"] == "True"
     deeponet = runspec.tags(config("model=deeponet", "variant=III"), trained=True)
     assert deeponet["display"] == "DVL-DeepONet-III" and "order/paper" in deeponet
     assert runspec.tags(config("model=elc", "elc.assumption=last_velocity"), False)["display"] == "ELC (last velocity)"

@@ -21,6 +21,7 @@ noise:
 outage:                      # variant III only: beams removed at every `every`-th epoch
   every: 2
   max_missing: 2             # 1..max_missing beams chosen at random
+  subsets: [train, val, test]  # the trajectories that have outages (protocol=authors: none, its model drops beams)
 attitude:                    # gravity-compensated IMU inputs (f_b + g_b); none: the IMU as recorded, as in the paper
   source: none               # none | ins (the navigation attitude: A-KIT GT roll, pitch) | ahrs (IMU only, causal)
   ahrs_time_constant_s: 10.0 # complementary filter: the gyro over shorter spans, the accelerometer tilt over longer
@@ -30,6 +31,9 @@ attitude:                    # gravity-compensated IMU inputs (f_b + g_b); none:
   bias: null
 beam_angle_deg: 20.0         # Janus DVL, eq. 1
 azimuths_deg: [45.0, 135.0, 225.0, 315.0]
+clock: local                 # tau's time: since each trajectory's first epoch (local), or one clock through all 13
+                             # trajectories in id order (global, the authors' notebooks: the trunk sees which one)
+imu_interval: previous       # u_k over (t_{k-1}, t_k] (eq. 12); authors: [t_{k-1}, t_k), k = 0: [t_0, t_1)
 cache_dir: null              # parse cache; null: a per-user cache folder
 download: auto               # auto: download only into the default folder; true: also into data.root
 download_base_url: https://raw.githubusercontent.com/ansfl/A-KIT

@@ -8,3 +8,5 @@ optimizer: ${oc.select:model.optimizer,null}   # null: a model-based estimator, 
 beam_angle_deg: ${data.beam_angle_deg}
 azimuths_deg: ${data.azimuths_deg}
 test_trajectories: ${split.test}
+gradient_clip_norm: null   # e.g. 5.0: each mini-batch's gradients clipped to this global norm (protocol=authors)
+lr_scheduler: null         # e.g. ReduceLROnPlateau (_partial_), stepped on val/loss after each validation epoch

@@ -90,9 +90,10 @@ class Trajectory:
     def velocity(self) -> np.ndarray:
         return self.dvl[:, 1:4]
 
-    def imu_mean(self) -> np.ndarray:
-        """u_k: mean IMU sample over the DVL interval (t_{k-1}, t_k] (eq. 12), (N, 6)."""
-        start, end = self.intervals()
+    def imu_mean(self, interval: str = "previous") -> np.ndarray:
+        """u_k: mean IMU sample over the DVL interval (t_{k-1}, t_k] (eq. 12), (N, 6); interval="authors": over
+        [t_{k-1}, t_k) and, for k = 0, [t_0, t_1), as the authors' released notebooks take it."""
+        start, end = self.intervals() if interval == "previous" else authors_intervals(self.t, self.imu[:, 0])
         csum = np.concatenate([np.zeros((1, 6)), np.cumsum(self.imu[:, 1:], axis=0)])
         return (csum[end] - csum[start]) / (end - start)[:, None]
 
@@ -125,6 +126,13 @@ def imu_intervals(dvl_t: np.ndarray, imu_t: np.ndarray) -> tuple[np.ndarray, np.
     """Index range [start, end) of the IMU samples in each DVL interval (t_{k-1}, t_k]; t_{-1} = t_0 - spacing."""
     previous = np.concatenate([[dvl_t[0] - np.median(np.diff(dvl_t))], dvl_t[:-1]])
     return np.searchsorted(imu_t, previous, side="right"), np.searchsorted(imu_t, dvl_t, side="right")
+
+
+def authors_intervals(dvl_t: np.ndarray, imu_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index range [start, end) of the IMU samples in [t_{k-1}, t_k), and in [t_0, t_1) for k = 0."""
+    lower = np.concatenate([dvl_t[:1], dvl_t[:-1]])
+    upper = np.concatenate([dvl_t[1:2], dvl_t[1:]])
+    return np.searchsorted(imu_t, lower, side="left"), np.searchsorted(imu_t, upper, side="left")
 
 
 def covers(span_t: np.ndarray, t: np.ndarray, slack: float) -> bool:

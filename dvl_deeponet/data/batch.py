@@ -71,11 +71,12 @@ class BatchBuilder(nn.Module):
         return batch
 
     def windows(self, epochs: dict[str, np.ndarray], idx: np.ndarray) -> Batch:
-        """The batch of the windows `idx` (S, W) of one trajectory's epoch arrays (beams, mask, imu, t, imu_raw)."""
+        """The batch of the windows `idx` (S, W) of one trajectory's epoch arrays (beams, mask, imu, t, imu_raw;
+        `origin`, its clock's time 0 s, default its first epoch's t)."""
         k = torch.from_numpy(idx[:, -1])
         idx = torch.from_numpy(idx)
         x = {name: tensor(epochs[name]) for name in ("beams", "mask", "imu")}
-        t = tensor(elapsed(epochs["t"], epochs["t"][0]))[k, None]
+        t = tensor(elapsed(epochs["t"], epochs.get("origin", epochs["t"][0])))[k, None]
         raw = tensor(epochs["imu_raw"])[k] if "imu_raw" in epochs else None
         return self(x["beams"][idx], x["mask"][idx], x["imu"][idx], t, raw)
 

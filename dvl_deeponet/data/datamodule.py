@@ -20,6 +20,10 @@ from .batch import Batch, BatchBuilder, branch_rows, elapsed
 from .manifest import RELEASES
 
 NO_ATTITUDE = Attitude()  # the IMU as recorded
+SUBSETS = ("train", "val", "test")
+OUTAGE_DEFAULTS = {"every": 2, "max_missing": 2, "subsets": list(SUBSETS)}
+CLOCKS = ("local", "global")
+IMU_INTERVALS = ("previous", "authors")
 INPUTS_KEY = "dvl_deeponet.inputs"  # a checkpoint's input state (AkitDataModule.state_dict), a key of our own
 
 
@@ -32,9 +36,13 @@ def epoch_inputs(
     outage_every: int = 2,
     outage_max_missing: int = 2,
     attitude: Attitude = NO_ATTITUDE,
+    origin: float | None = None,
+    imu_interval: str = "previous",
 ) -> dict[str, np.ndarray]:
     """Per-epoch sensor inputs of one trajectory: measured beams y^p = M y~ (eq. 8), mask, IMU, target; the IMU
-    gravity-compensated when data.attitude says so (the paper's inputs by default)."""
+    gravity-compensated when data.attitude says so (the paper's inputs by default). `origin`: the clock time of
+    its time 0 s (batch.elapsed; default its first epoch, data.clock=local)."""
+    origin = traj.t[0] if origin is None else origin
     traj = attitude.compensate(traj)
     v = traj.velocity
     y_full = noise(v @ H.T, rng)  # noise first, masks second: variants I/II/III share the same noise draw
@@ -46,8 +54,9 @@ def epoch_inputs(
         "y_full": y_full,
         "beams": y_full * mask,
         "mask": mask.astype(np.float64),
-        "imu": attitude.without_transport(traj.imu_mean(), y_full * mask, mask, H),
+        "imu": attitude.without_transport(traj.imu_mean(imu_interval), y_full * mask, mask, H),
         "imu_raw": traj.imu_raw(),
+        "origin": np.float64(origin),
     }
 
 
@@ -154,7 +163,7 @@ def input_settings(noise: dict | None, outage: dict | None) -> tuple[NoiseModel,
     noise = dict(noise or {})
     seed = int(noise.pop("seed", 0))
     resample_train = bool(noise.pop("resample_train", False))
-    return NoiseModel(**noise), seed, resample_train, dict(every=2, max_missing=2) | dict(outage or {})
+    return NoiseModel(**noise), seed, resample_train, OUTAGE_DEFAULTS | dict(outage or {})
 
 
 class AkitDataModule(L.LightningDataModule):
@@ -181,6 +190,8 @@ class AkitDataModule(L.LightningDataModule):
         seed: int = 0,
         checks: dict | None = None,
         attitude: dict | None = None,
+        clock: str = "local",
+        imu_interval: str = "previous",
     ):
         super().__init__()
         self.split = {name: [int(i) for i in split[name]] for name in ("train", "val", "test")}
@@ -203,11 +214,14 @@ class AkitDataModule(L.LightningDataModule):
         self.seed = seed
         self.checks = resolve_checks(checks)  # data.checks: gap limits and plausible ranges of the files
         self.attitude_config = {} if attitude is None else attitude
+        self.clock = clock
+        self.imu_interval = imu_interval
         self.check()
         self.attitude = Attitude(**self.attitude_config)  # data.attitude: gravity-compensated IMU inputs
         self.noise, self.noise_seed, self.resample_train, self.outage = input_settings(noise, outage)
         self.H = beam_matrix(beam_angle_deg, azimuths_deg).numpy()
         self.trajectories: dict[int, Trajectory] = {}
+        self.origins: dict[int, float] = {}  # each trajectory's clock time of t = 0 s (data.clock)
         self.samples: dict[str, Batch] = {}
         self.normalizer: Normalizer | None = None
 
@@ -215,6 +229,10 @@ class AkitDataModule(L.LightningDataModule):
         """Stop on a configuration that cannot be served, before any data is read."""
         for name in ("batch_size", "eval_batch_size"):
             whole(getattr(self, name), f"data.{name}", 1, what="a whole number of samples")
+        for name, value, allowed in (("clock", self.clock, CLOCKS), ("imu_interval", self.imu_interval,
+                                                                      IMU_INTERVALS)):
+            if value not in allowed:
+                raise ConfigError(f"data.{name}={value}: expected one of {', '.join(allowed)}")
         if self.release not in RELEASES:
             raise ConfigError(f"data.release={self.release}: expected one of {', '.join(RELEASES)}")
         self.check_inputs()
@@ -252,6 +270,9 @@ class AkitDataModule(L.LightningDataModule):
             whole(outage["max_missing"], "data.outage.max_missing", 1, 3, what="a whole number of beams",
                   note=" (physics.outage_mask removes 1..max_missing of the 4 beams at an outage epoch, "
                        "so that at least one beam remains)")
+        unknown = [name for name in outage.get("subsets", ()) if name not in SUBSETS]
+        if unknown or isinstance(outage.get("subsets"), str):
+            raise ConfigError(f"data.outage.subsets={outage['subsets']}: expected a list of {', '.join(SUBSETS)}")
         angle = finite(self.beam_angle_deg, "data.beam_angle_deg", what="angle in degrees")
         if not 0 < angle < 90:
             raise ConfigError(f"data.beam_angle_deg={angle:g}: expected an angle from the vertical in (0, 90) degrees")
@@ -288,6 +309,7 @@ class AkitDataModule(L.LightningDataModule):
             if len(traj.t) <= self.eval_from:
                 raise DataError(f"trajectory {i} has {len(traj.t)} DVL epochs, "
                                 f"expected more than data.eval_from={self.eval_from}")
+        self.origins = clock_origins(self.trajectories, self.clock)
         if self.attitude.fits:  # the IMU alignment, from the training trajectories only
             self.attitude = self.attitude.fitted([self.trajectories[i] for i in self.split["train"]])
         inputs = {i: self.epoch_inputs(i) for i in ids}
@@ -295,7 +317,7 @@ class AkitDataModule(L.LightningDataModule):
         # Statistics from the training trajectories only: validation and test never shape the inputs.
         self.normalizer = Normalizer.fit(
             np.concatenate([branch_channels(x, self.use_imu) for x in train]),
-            np.concatenate([elapsed(x["t"], x["t"][0]) for x in train]),
+            np.concatenate([elapsed(x["t"], x["origin"]) for x in train]),
         )
         for name, split_ids in self.split.items():
             start = self.window - 1 if name == "train" else self.eval_from
@@ -309,8 +331,11 @@ class AkitDataModule(L.LightningDataModule):
     def epoch_inputs(self, traj_id: int, epoch: int | None = None) -> dict[str, np.ndarray]:
         """Inputs of one trajectory; `epoch` draws fresh training noise (data.noise.resample_train)."""
         rng = trajectory_rng(self.noise_seed, traj_id, *([] if epoch is None else [epoch]))
-        return epoch_inputs(self.trajectories[traj_id], self.H, self.noise, rng, self.partial_beams,
-                            self.outage["every"], self.outage["max_missing"], self.attitude)
+        subset = next(name for name in SUBSETS if traj_id in self.split[name])
+        outages = self.partial_beams and subset in self.outage["subsets"]
+        return epoch_inputs(self.trajectories[traj_id], self.H, self.noise, rng, outages, self.outage["every"],
+                            self.outage["max_missing"], self.attitude, self.origins.get(traj_id),
+                            self.imu_interval)
 
     def train_samples(self, epoch: int) -> Batch:
         if not self.resample_train or epoch == 0:
@@ -346,6 +371,24 @@ class AkitDataModule(L.LightningDataModule):
             self.normalizer = Normalizer(**state["normalizer"])
         if state.get("alignment"):
             self.attitude = replace(self.attitude, **state["alignment"])
+
+
+def clock_origins(trajectories: dict[int, Trajectory], clock: str) -> dict[int, float]:
+    """Each trajectory's clock time of its 0 s: its first epoch (local), or on one global clock on which the
+    thirteen trajectories follow each other in id order, each starting one DVL interval after the previous one's
+    last epoch (the authors' notebooks; the trunk then reads where on that clock a trajectory lies)."""
+    if clock == "local":
+        return {i: float(traj.t[0]) for i, traj in trajectories.items()}
+    missing = sorted(set(range(1, N_TRAJECTORIES + 1)) - set(trajectories))
+    if missing:
+        raise ConfigError(f"data.clock=global: the global clock runs through all {N_TRAJECTORIES} trajectories, "
+                          f"the split leaves out {missing}")
+    origins, start = {}, 0.0
+    for i in range(1, N_TRAJECTORIES + 1):
+        t = trajectories[i].t
+        origins[i] = float(t[0]) - start
+        start += float(t[-1] - t[0]) + float(np.median(np.diff(t)))
+    return origins
 
 
 def checkpoint_inputs(datamodule: AkitDataModule) -> dict:

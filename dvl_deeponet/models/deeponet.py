@@ -23,16 +23,25 @@ class Branch(nn.Module):
     """Branch encoder B_theta_b: three Conv1d layers over time on B_k^T (D x W), flatten, Linear to p.
 
     The paper gives the channels (32, 64, 64) but not kernel or activation: kernel 3 with 'same'
-    padding (so any W >= 1 works) and ReLU are this implementation's choice.
+    padding (so any W >= 1 works) and ReLU are this implementation's choice. The authors' released code
+    (models/deeponet_authors.py) adds `batch_norm` after each convolution, `silu` (SiLU after each convolution
+    and after the projection) and, in its DVL-only network, `pool` (the mean over time before the projection).
     """
 
-    def __init__(self, in_channels: int, window: int, channels=(32, 64, 64), kernel_size: int = 3, p: int = 128):
+    def __init__(self, in_channels: int, window: int, channels=(32, 64, 64), kernel_size: int = 3, p: int = 128,
+                 batch_norm: bool = False, silu: bool = False, pool: bool = False):
         super().__init__()
         layers: list[nn.Module] = []
         for n_in, n_out in zip((in_channels, *channels[:-1]), channels, strict=True):
-            layers += [nn.Conv1d(n_in, n_out, kernel_size, padding="same"), nn.ReLU()]
+            layers.append(nn.Conv1d(n_in, n_out, kernel_size, padding="same"))
+            layers += [nn.BatchNorm1d(n_out)] if batch_norm else []
+            layers.append(nn.SiLU() if silu else nn.ReLU())
+        if pool:
+            layers.append(nn.AdaptiveAvgPool1d(1))
         self.conv = nn.Sequential(*layers)
-        self.project = nn.Linear(channels[-1] * window, p)  # phi_b: vec(h_b^(3)) -> z_b
+        self.project = nn.Linear(channels[-1] * (1 if pool else window), p)  # phi_b: vec(h_b^(3)) -> z_b
+        if silu:
+            self.project = nn.Sequential(self.project, nn.SiLU())
 
     def forward(self, branch: torch.Tensor) -> torch.Tensor:
         return self.project(self.conv(branch.transpose(1, 2)).flatten(1))
