@@ -80,6 +80,7 @@ def main() -> None:
     parser.add_argument("--variant", default=None)
     parser.add_argument("--split", default=None, help="e.g. S1, or a LOTO fold L4")
     parser.add_argument("--store", default=None, help="MLflow tracking URI (default: MLflow's)")
+    parser.add_argument("--ablations", action="store_true", help="also the runs of conf/ablation/ (tag ablation)")
     parser.add_argument("--out", default="reports/rescore.csv")
     args = parser.parse_args()
     uri = args.store or mlflow.get_tracking_uri()
@@ -95,6 +96,8 @@ def main() -> None:
     if args.protocol == "ours" and "tags.protocol" in runs:
         runs = runs[runs["tags.protocol"].isna()]
     runs = runs[runs["tags.trained"] == "True"]
+    if not args.ablations and "tags.ablation" in runs:
+        runs = runs[runs["tags.ablation"].isna()]
     rows = []
     for _, run in runs.iterrows():
         with tempfile.TemporaryDirectory() as tmp:

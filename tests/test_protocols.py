@@ -19,8 +19,9 @@ from mlflow.tracking import MlflowClient
 from omegaconf import open_dict
 
 from dvl_deeponet.build import build, build_callbacks, build_estimator
-from dvl_deeponet.data.akit import Trajectory, authors_intervals
+from dvl_deeponet.data.akit import Trajectory
 from dvl_deeponet.data.datamodule import clock_origins
+from dvl_deeponet.data.intervals import authors_intervals
 from dvl_deeponet.errors import ConfigError
 from dvl_deeponet.inference import TrainedEstimator
 from dvl_deeponet.members import not_vectorizable

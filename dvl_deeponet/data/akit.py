@@ -16,6 +16,7 @@ import platformdirs
 
 from ..errors import ConfigError, DataError
 from .csvfile import read_table
+from .intervals import authors_intervals, imu_intervals
 from .manifest import file_blob_sha1, release_of_blob
 
 log = logging.getLogger(__name__)
@@ -120,19 +121,6 @@ class Trajectory:
     def file(self, sensor: str) -> str:
         """The CSV file of `sensor` for a message (or what it is, for a trajectory not read from files)."""
         return str(self.files[sensor]) if self.files else f"the {sensor} data of trajectory {self.id}"
-
-
-def imu_intervals(dvl_t: np.ndarray, imu_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Index range [start, end) of the IMU samples in each DVL interval (t_{k-1}, t_k]; t_{-1} = t_0 - spacing."""
-    previous = np.concatenate([[dvl_t[0] - np.median(np.diff(dvl_t))], dvl_t[:-1]])
-    return np.searchsorted(imu_t, previous, side="right"), np.searchsorted(imu_t, dvl_t, side="right")
-
-
-def authors_intervals(dvl_t: np.ndarray, imu_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Index range [start, end) of the IMU samples in [t_{k-1}, t_k), and in [t_0, t_1) for k = 0."""
-    lower = np.concatenate([dvl_t[:1], dvl_t[:-1]])
-    upper = np.concatenate([dvl_t[1:2], dvl_t[1:]])
-    return np.searchsorted(imu_t, lower, side="left"), np.searchsorted(imu_t, upper, side="left")
 
 
 def covers(span_t: np.ndarray, t: np.ndarray, slack: float) -> bool:
