@@ -124,21 +124,27 @@ def rows_table(runs: pd.DataFrame) -> pd.DataFrame:
 
 
 def ablation_table(runs: pd.DataFrame) -> pd.DataFrame:
-    """Per scenario on S1: the authors' protocol, each of its settings switched back alone, and this project's."""
+    """Per setting ablated (scenario, split, window): the authors' protocol, each of its settings switched back alone,
+    and this project's protocol, with the change of the mean against the authors'."""
     rows = []
-    authors = runs[(runs["tags.protocol"] == "authors") & (runs["tags.split"] == "S1") & (runs["tags.window"] == 2)]
-    for (variant, switch), found in authors.groupby(["tags.variant", "tags.ablation"]):
-        base = select(runs, "authors", variant)[VRMSE].mean()
-        rows.append({"Scenario": variant, "Setting switched to this project's": switch or "(none: the authors')",
-                     "VRMSE (m/s)": spread(found[VRMSE]),
-                     "Change (m/s)": "" if not switch else f"{found[VRMSE].mean() - base:+.4f}"})
-    for variant in ("I", "II", "III"):
-        ours = select(runs, "ours", variant)[VRMSE]
-        if len(ours):
-            base = select(runs, "authors", variant)[VRMSE].mean()
-            rows.append({"Scenario": variant, "Setting switched to this project's": "(all: this project's protocol)",
-                         "VRMSE (m/s)": spread(ours), "Change (m/s)": f"{ours.mean() - base:+.4f}"})
-    return pd.DataFrame(rows).sort_values("Scenario", kind="stable") if rows else pd.DataFrame()
+    authors = runs[(runs["tags.protocol"] == "authors") & (runs["tags.model"] != "ls")]
+    ablated = authors[authors["tags.ablation"] != ""][["tags.variant", "tags.split", "tags.window"]].drop_duplicates()
+    for variant, split, window in ablated.itertuples(index=False):
+        setting = (authors["tags.variant"] == variant) & (authors["tags.split"] == split) & (
+            authors["tags.window"] == window)
+        base = select(runs, "authors", variant, split, window)[VRMSE].mean()
+        groups = [(switch or "(none: the authors')", found[VRMSE]) for switch, found in
+                  authors[setting].groupby("tags.ablation")]
+        outages = select(runs, "authors", variant, split, window).get(RESCORED["test outages"])
+        if outages is not None and outages.notna().any():  # III: the same weights on this project's test outages
+            groups.append(("test beams (the authors' weights, experiments/rescore.py)", outages))
+        groups.append(("(all: this project's protocol)", select(runs, "ours", variant, split, window)[VRMSE]))
+        for name, values in groups:
+            if len(values):
+                rows.append({"Scenario": variant, "Split": split, "W": str(window),
+                             "Setting switched to this project's": name, "VRMSE (m/s)": spread(values),
+                             "Change (m/s)": "" if name.startswith("(none") else f"{values.mean() - base:+.4f}"})
+    return pd.DataFrame(rows)
 
 
 def leakage_table(runs: pd.DataFrame) -> pd.DataFrame:
@@ -180,7 +186,7 @@ def build(runs: pd.DataFrame, cfg: DictConfig) -> Tables:
              "rebuilt by experiments/rescore.py (metrics rescore/*).",
              "Settings that differ: " + "; ".join(f"{name}: {what}" for name, what in SETTINGS.items()) + "."]
     more = [(title, table) for title, table in (
-        ("Ablation: one of the authors' settings switched back to this project's (S1, W = 2)", ablation_table(runs)),
+        ("Ablation: one of the authors' settings switched back to this project's", ablation_table(runs)),
         ("Clock leakage: the kept weights with the trunk's time replaced (experiments/rescore.py)",
          leakage_table(runs)),
         ("LOTO, DeepONet-I: 13 folds, each trajectory the test trajectory once", loto_table(runs)),
