@@ -151,7 +151,8 @@ def leakage_table(runs: pd.DataFrame) -> pd.DataFrame:
     """The kept weights scored with the trunk on each epoch's local time and on a constant (experiments/rescore.py)."""
     rows = []
     rescored = runs[runs["tags.ablation"] == ""]
-    for (protocol, variant, split), found in rescored.groupby(["tags.protocol", "tags.variant", "tags.split"]):
+    groups = rescored.groupby(["tags.protocol", "tags.variant", "tags.split"])
+    for (protocol, variant, split), found in sorted(groups, key=lambda g: (*g[0][:2], g[0][2][0], int(g[0][2][1:]))):
         found = found[(found["tags.model"] != "ls") & (found["tags.window"] == 2)]
         if found.empty or RESCORED["constant clock"] not in found or found[RESCORED["constant clock"]].isna().all():
             continue
