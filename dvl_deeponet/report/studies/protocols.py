@@ -47,12 +47,11 @@ def frame(runs: pd.DataFrame) -> pd.DataFrame:
     return out
 
 
-def select(runs: pd.DataFrame, protocol: str, variant: str, split: str = "S1", window: int = 2,
-           model: str | None = None) -> pd.DataFrame:
-    """The DeepONet runs (or `model`'s) of one protocol and setting, without ablation."""
+def select(runs: pd.DataFrame, protocol: str, variant: str, split: str = "S1", window: int = 2) -> pd.DataFrame:
+    """The DeepONet runs of one protocol and setting, without ablation (LS's runs are the reference, not a row)."""
     rows = runs[(runs["tags.protocol"] == protocol) & (runs["tags.variant"] == variant) & (runs["tags.split"] == split)
                 & (runs["tags.window"] == window) & (runs["tags.ablation"] == "")]
-    return rows[rows["tags.model"] == model] if model else rows[rows["tags.model"] != "ls"]
+    return rows[rows["tags.model"] != "ls"]
 
 
 def spread(values: pd.Series, digits: int = 3) -> str:
