@@ -130,16 +130,17 @@ class VelocityModule(EpochSteps):
         if self.estimator.learnable:
             terms = self.losses(batch, v_hat)
             self.log_dict({f"val/{k}": v for k, v in terms.items()}, batch_size=bs)
-            self.val_sums.add(terms, bs)
+            if self.scheduler_factory is not None:  # its only reader
+                self.val_sums.add(terms, bs)
         self.val_vrmse.update(v_hat, batch["v"])
         self.log("val/vrmse", self.val_vrmse, batch_size=bs)
 
     def on_validation_epoch_end(self) -> None:
         # float64 VRMSE against the float32 best so far, as before (members.MemberStack compares float32)
         self.val_vrmse_best.keep(self.val_vrmse.compute(), self.current_epoch, self.best_epoch)
-        if self.val_sums.n:
+        if self.val_sums.n:  # summed only with a scheduler (validation_step)
             validation_loss = self.val_sums.means()["loss"]
-            if self.scheduler_factory is not None and not self.trainer.sanity_checking:
+            if not self.trainer.sanity_checking:
                 self.lr_schedulers().step(validation_loss)  # manual optimization: Lightning steps no scheduler
         self.log_dict({"val/vrmse_best": self.val_vrmse_best.min_value.clone(),
                        "val/best_epoch": self.best_epoch.float(), "step": float(self.current_epoch)})
