@@ -43,10 +43,13 @@ def instantiate_checked(node, option: str = "config", **kwargs):
 
 def build_estimator(cfg: DictConfig, **overrides) -> Estimator:
     """The estimator of `cfg.model`; with `model.physics`, in residual form around that physics estimate; with
-    `model.safeguard` (safeguard=gate), behind the filter gate."""
+    `model.anchor`, on calibrated LS's low frequencies (models/anchor.py); with `model.safeguard` (safeguard=gate),
+    behind the filter gate."""
     estimator = instantiate_checked(cfg.model.estimator, "model.estimator", **overrides, _convert_="all")
     if "physics" in cfg.model:
         estimator = Residual(estimator, instantiate_checked(cfg.model.physics, "model.physics", _convert_="all"))
+    if cfg.model.get("anchor"):
+        estimator = instantiate_checked(cfg.model.anchor, "model.anchor", network=estimator, _convert_="all")
     if cfg.model.get("safeguard"):
         estimator = instantiate_checked(cfg.model.safeguard, "model.safeguard", network=estimator, _convert_="all")
     return estimator
@@ -71,7 +74,10 @@ def tune_trained(module: VelocityModule, datamodule, checkpoint: str | None) -> 
     state = load_checkpoint(Path(checkpoint), "callbacks.best") if checkpoint else None
     if state is not None:
         module.load_state_dict(state["state_dict"])
-    tuned = estimator.tune_trained(list(datamodule.val_dataloader()), datamodule.train_dataloader())
+    # An estimator that scores drift on validation gets the drift score's K redraws, one batch each (navigation.py).
+    validation = ([datamodule.draw_samples("val", d) for d in range(max(datamodule.drift_draws, 1))]
+                  if estimator.tunes_on_draws else list(datamodule.val_dataloader()))
+    tuned = estimator.tune_trained(validation, datamodule.train_dataloader())
     if state is not None:
         from .checkpoint_io import AtomicCheckpointIO  # Lightning: a training process has it loaded
 

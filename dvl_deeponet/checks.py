@@ -68,6 +68,10 @@ def check_config(cfg: DictConfig) -> None:
                               "epoch that steps the optimizer per mini-batch itself (module.EpochSteps)")
     for name, weight in cfg.model.get("loss", {}).items():
         finite(weight, f"model.loss.{name}", 0.0, what="weight")  # eq. 34
+    drift = finite(cfg.module.get("lambda_drift", 0.0), "module.lambda_drift", 0.0, what="weight")
+    if drift and cfg.data.chunk < 2:
+        raise ConfigError(f"module.lambda_drift={drift} with data.chunk={cfg.data.chunk}: the displacement loss "
+                          "sums runs of consecutive epochs, expected data.chunk of at least 2 (e.g. 32)")
     if learnable(cfg):  # a model-based estimator has no optimizer to check
         check_optimizer(cfg.model.optimizer)
     check_keys(cfg)  # a `+key=value` Hydra added to a schema's node (data.*, split, variant)

@@ -27,6 +27,15 @@ def velocity_loss(v_hat: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     return ((v_hat - v) ** 2).sum(dim=1).mean()
 
 
+def displacement_loss(v_hat: torch.Tensor, v: torch.Tensor, rotation: torch.Tensor, dt: torch.Tensor,
+                      chunk: int) -> torch.Tensor:
+    """L_d = mean_c ||sum_{k in c} R_k (v_hat_k - v_k) dt_k||^2 / L over the runs c of L = chunk consecutive epochs
+    (data.chunk): the position error a run's velocity errors integrate to. White errors give ~L_vel dt^2; an error
+    that persists over the run counts L times more, which is what dead reckoning integrates."""
+    error = torch.einsum("bij,bj->bi", rotation, v_hat - v) * dt[:, None]
+    return (error.reshape(-1, chunk, 3).sum(dim=1) ** 2).sum(dim=1).mean() / chunk
+
+
 class EpochSteps(L.LightningModule):
     """A LightningModule whose training_step is a whole epoch: an optimizer step per mini-batch of it.
 
@@ -62,7 +71,8 @@ class EpochSteps(L.LightningModule):
 
 
 class VelocityModule(EpochSteps):
-    """Loss lambda_vel L_vel + lambda_LS L_LS (eq. 34; eq. 42), metrics and predictions for any estimator.
+    """Loss lambda_vel L_vel + lambda_LS L_LS (eq. 34; eq. 42), with module.lambda_drift also + lambda_d L_d (the
+    displacement error of runs of consecutive epochs, `displacement_loss`), metrics and predictions for any estimator.
 
     An estimator's own `Estimator.loss(batch) -> dict` (terms and a "loss" key), e.g. one that is trained on
     beams rather than velocities, replaces eq. 34; the base estimator's (None) keeps it.
@@ -79,8 +89,12 @@ class VelocityModule(EpochSteps):
         test_trajectories: Sequence[int] = (),
         gradient_clip_norm: float | None = None,
         lr_scheduler: Callable | None = None,
+        lambda_drift: float = 0.0,
+        drift_chunk: int = 1,
     ):
         super().__init__(gradient_clip_norm)
+        self.lambda_drift = lambda_drift  # > 0: eq. 34 + lambda_d L_d on training batches of runs of drift_chunk epochs
+        self.drift_chunk = drift_chunk
         self.estimator = estimator
         self.scheduler_factory = lr_scheduler  # e.g. ReduceLROnPlateau, stepped on val/loss after each validation
         self.lambda_vel = lambda_vel
@@ -112,6 +126,9 @@ class VelocityModule(EpochSteps):
             "loss_ls": physics_loss(v_hat, batch["y"], batch["mask"][:, -1], self.beam_matrix),
         }
         terms["loss"] = self.lambda_vel * terms["loss_vel"] + self.lambda_ls * terms["loss_ls"]
+        if self.lambda_drift and "rotation" in batch:  # training batches only: runs of data.chunk epochs with R_k, dt_k
+            terms["loss_drift"] = displacement_loss(v_hat, batch["v"], batch["rotation"], batch["dt"], self.drift_chunk)
+            terms["loss"] = terms["loss"] + self.lambda_drift * terms["loss_drift"]
         return terms
 
     def step_loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:

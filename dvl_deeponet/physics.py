@@ -77,6 +77,15 @@ def trajectory_rng(seed: int, trajectory: int, *epoch: int) -> np.random.Generat
     return np.random.default_rng([seed, trajectory, *epoch])
 
 
+DRAW_STREAM = 999_999  # the test-noise draws' stream: [seed, trajectory, DRAW_STREAM, d] is no training epoch's seed
+
+
+def draw_rng(seed: int, trajectory: int, draw: int) -> np.random.Generator:
+    """Generator of the d-th redraw of eq. 44 on a validation or test trajectory (the drift score's draws): seeded by
+    (noise seed, trajectory, d) alone, so every estimator and split of a study scores the same K draws."""
+    return np.random.default_rng([seed, trajectory, DRAW_STREAM, draw])
+
+
 def epoch_seed(seed: int, epoch: int) -> int:
     """A torch seed derived from (seed, epoch), so an epoch draws the same whether or not training resumed."""
     return int(np.random.SeedSequence([seed, epoch]).generate_state(1)[0])

@@ -94,6 +94,7 @@ class AttitudeConfig:
     ahrs_time_constant_s: float = MISSING
     align: bool = MISSING
     transport: bool = MISSING
+    sync: bool = MISSING
     rotation: list[list[float]] | None = MISSING
     bias: list[float] | None = MISSING
 
@@ -150,6 +151,8 @@ class AkitDataConfig:
     azimuths_deg: list[float] = MISSING
     clock: str = MISSING
     imu_interval: str = MISSING
+    chunk: int = MISSING
+    drift_draws: int = MISSING
     cache_dir: str | None = MISSING
     download: Any = MISSING  # auto, true or false (data.datamodule checks which)
     download_base_url: str = MISSING

@@ -350,11 +350,19 @@ def log_fitted(estimator: Estimator) -> None:
                        for key, value in estimator.fitted_state().items() if value.numel() == 1})
 
 
-def log_test_artifacts(predictions: pd.DataFrame, validation: pd.DataFrame, best_checkpoint: str | None) -> None:
-    """Test and validation predictions CSV, a VAE-over-time figure per test trajectory and the best checkpoint."""
+DRAWS_ARTIFACT = "drift_draws.csv.gz"
+
+
+def log_test_artifacts(predictions: pd.DataFrame, validation: pd.DataFrame, best_checkpoint: str | None,
+                       draws: pd.DataFrame | None = None, navigation: pd.DataFrame | None = None) -> None:
+    """Test and validation predictions CSV, the drift score's draws and table (navigation.py), a VAE-over-time
+    figure per test trajectory and the best checkpoint."""
     with tempfile.TemporaryDirectory() as tmp:
         for name, frame in (("test", predictions), ("val", validation)):
             frame.to_csv(Path(tmp) / f"{name}_predictions.csv", index=False)
+        if draws is not None:  # what a seed ensemble's drift is computed from (report); gzip: ~10x smaller
+            draws.to_csv(Path(tmp) / DRAWS_ARTIFACT, index=False, float_format="%.7g")
+            navigation.to_csv(Path(tmp) / "navigation.csv", float_format="%.6g")
         mlflow.log_artifacts(tmp)
     for traj, rows in predictions.groupby("trajectory"):
         fig = vae_over_time(rows, f"Test trajectory {traj}: VAE over time ({mlflow.active_run().info.run_name})")

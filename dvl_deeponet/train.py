@@ -23,6 +23,7 @@ from .errors import VariantError
 from .lifecycle import StopAtBatchEnd
 from .members import MemberBatches, MemberStack, not_vectorizable, save_member_checkpoint
 from .mlflow_model import log_estimator_model
+from .navigation import draw_predictions, navigation_metrics, navigation_table
 from .store import check_tracking_server, configure_mlflow, tracking_uri
 from .tracking import log_fitted, log_inputs, log_test_artifacts, log_tuned, open_run
 
@@ -203,6 +204,10 @@ def test_and_log(cfg: DictConfig, trainer: L.Trainer, module, datamodule, logger
     predictions = module.predictions_frame()
     # The dead-reckoning drift of the test velocity errors, in metres (drift.py; checked like every metric).
     drift = drift_metrics(drift_table(predictions, {i: t.gt for i, t in datamodule.trajectories.items()}))
+    # The drift score over K redraws of the validation and test noise, beside LS on the same draws (navigation.py).
+    draws, navigation = navigation_score(module, datamodule)
+    if draws is not None:
+        drift |= navigation_metrics(navigation, draws)
     logger.log_metrics(drift)
     scores = results[0] | drift | {"val/vrmse_best": float(module.val_vrmse_best.min_value),
                                    "best_epoch": int(module.best_epoch)}
@@ -210,10 +215,20 @@ def test_and_log(cfg: DictConfig, trainer: L.Trainer, module, datamodule, logger
         scores |= log_tuned(cfg, logger, tuned, scores["val/vrmse_best"])
     log_fitted(module.estimator)
     logger.log_metrics({"time/run_s": time.perf_counter() - start})
-    log_test_artifacts(predictions, module.predictions_frame(validation), checkpoint)
+    log_test_artifacts(predictions, module.predictions_frame(validation), checkpoint, draws, navigation)
     log_estimator_model(cfg, checkpoint, datamodule.trajectories[cfg.split.test[0]])
     log_summary(scores, tracking_uri(cfg))
     return scores
+
+
+def navigation_score(module, datamodule):
+    """The drift score of the kept estimator over data.drift_draws redraws of the validation and test noise
+    (navigation.py): its draws and per-trajectory table; (None, None) with data.drift_draws=0."""
+    if not datamodule.drift_draws:
+        return None, None
+    module.eval()
+    draws = draw_predictions(module, datamodule)
+    return draws, navigation_table(draws)
 
 
 def show_progress(cfg: DictConfig) -> bool:
@@ -228,13 +243,14 @@ def log_summary(scores: dict[str, float], uri: str) -> None:
     for key, value in scores.items():
         if key.startswith("test/"):
             scope, _, name = key.removeprefix("test/").rpartition("/")
-            rows.setdefault(scope or "all", {})[name] = value
+            rows.setdefault({"": "all", "nav": "all, K draws"}.get(scope, scope), {})[name] = value
     # Overall there is no one distance (drift_pct is sum of finals / sum of distances): '-' in that cell.
     table = pd.DataFrame(rows).T.reindex(columns=["vrmse", "vmae", "rmse_x", "rmse_y", "rmse_z", "r2", "vaf",
-                                                  *DRIFT_COLUMNS])
+                                                  *DRIFT_COLUMNS, "drift_ratio"])
     run = mlflow.active_run()
     log.info("\nTest metrics (m/s; R2 mean over axes; VAF %% mean over axes; drift: dead-reckoning, horizontal, m; "
-             "distance travelled m; drift_pct: final drift %% of distance; all: mean final, largest max)\n%s\n\n"
+             "distance travelled m; drift_pct: final drift %% of distance; all: mean final, largest max; K draws: "
+             "means over data.drift_draws redraws of the test noise, drift_ratio: ÷ LS's on the same draws)\n%s\n\n"
              "Validation VRMSE of the kept epoch %d: %.4f\nMLflow run %s (%s) in %s\n  open the UI with: mlflow ui "
              "--backend-store-uri %s",
              table.to_string(float_format=lambda x: f"{x:.4f}", na_rep="-"), scores["best_epoch"],

@@ -12,10 +12,11 @@ import pytest
 from helpers import assert_clean_failure, assert_reloads_its_test_predictions, only_run
 from omegaconf import OmegaConf
 
-from dvl_deeponet.data.akit import load_trajectories
+from dvl_deeponet.data.akit import Trajectory, interpolate, load_trajectories
 from dvl_deeponet.data.attitude import (
     Attitude,
     ahrs_attitude,
+    attitude_offset,
     fit_alignment,
     gravity_body,
     ins_attitude,
@@ -167,3 +168,75 @@ def test_ins_attitude_never_holds_the_gt_ends(trajectories):
                 r"\(to within 0.5 s at either end\)$")):
             attitude.fitted([early]) if attitude.fits else attitude.compensate(early)
     assert np.isfinite(Attitude("ahrs").compensate(early).imu_mean()).all()  # the AHRS needs no GT
+
+
+def delayed_attitude(delay_s: float, seed: int = 0) -> Trajectory:
+    """A 400 s trajectory turning and rocking smoothly; its GT attitude (1 Hz) is that of delay_s seconds earlier."""
+    rng = np.random.default_rng(seed)
+    t_imu, t_gt = np.arange(0.0, 400.0, 0.01), np.arange(0.0, 401.0)
+    freqs, phases = rng.uniform(0.02, 0.2, 6), rng.uniform(0, 2 * np.pi, 6)
+
+    def yaw(t):
+        return sum(0.5 * np.sin(2 * np.pi * f * t + p) for f, p in zip(freqs, phases, strict=True))
+
+    def roll(t):
+        return 0.1 * np.sin(2 * np.pi * freqs[0] * t + phases[1])
+
+    yaw_rate = sum(np.pi * f * np.cos(2 * np.pi * f * t_imu + p) for f, p in zip(freqs, phases, strict=True))
+    imu = np.zeros((len(t_imu), 7))
+    imu[:, 0], imu[:, 3] = t_imu, -9.81
+    imu[:, 6] = yaw_rate + rng.normal(0.0, 0.01, len(t_imu))  # a gyro's white noise
+    gt = np.zeros((len(t_gt), 10))
+    gt[:, 0], gt[:, 7], gt[:, 9] = t_gt, roll(t_gt - delay_s), np.mod(yaw(t_gt - delay_s), 2 * np.pi)
+    dvl = np.column_stack([t_gt[1:-1], np.ones((len(t_gt) - 2, 3))])
+    return Trajectory(0, dvl, imu, gt)
+
+
+def test_attitude_offset_finds_a_known_delay():
+    for delay in (0.8, 0.0, -0.35, 1.7):
+        traj = delayed_attitude(delay, seed=int(10 * abs(delay)))
+        assert attitude_offset(traj) == pytest.approx(delay, abs=0.05), delay
+    # Compensated with the synchronized attitude, the IMU reads as with the undelayed one (up to the offset's error).
+    delayed, in_sync = delayed_attitude(0.8), Attitude("ins").compensate(delayed_attitude(0.0)).imu[:, 1:4]
+    synced = Attitude("ins", sync=True).compensate(delayed).imu[:, 1:4]
+    unsynced = Attitude("ins").compensate(delayed).imu[:, 1:4]
+    assert np.abs(synced - in_sync).mean() < 0.1 * np.abs(unsynced - in_sync).mean()
+
+def test_attitude_offset_on_the_real_trajectories(trajectories):
+    attitude = Attitude("ins", sync=True)
+    offsets = {i: attitude.offset(traj.read_imu()) for i, traj in trajectories.items()}
+    print("attitude offsets (s):", {i: round(d, 3) for i, d in offsets.items()})
+    assert all(abs(d) < 2.0 for d in offsets.values())
+    assert all(offsets[i] > 0.5 for i in (1, 2, 3, 4, 7, 8, 9, 10, 13))  # the GT attitude lags the IMU by 0.7-1 s
+    assert all(abs(offsets[i]) < 0.3 for i in (5, 6, 11, 12))
+    assert len(attitude.offsets) == 13  # estimated once per trajectory, then reused
+    assert {i: attitude.offset(traj.read_imu()) for i, traj in trajectories.items()} == offsets
+    assert len(attitude.offsets) == 13
+    assert attitude_offset(trajectories[1].read_imu()) == offsets[1]  # the estimate is deterministic
+    assert Attitude("ins", sync=True) == Attitude("ins", sync=True)  # the cache is no part of the setting
+
+
+def test_without_sync_the_attitude_is_as_before(trajectories):
+    training = [trajectories[i] for i in S1_TRAIN]
+    assert Attitude("ins") == Attitude("ins", sync=False) and not Attitude().sync  # the default
+    rotation, bias = fit_alignment(training)
+    plain = Attitude("ins").fitted(training)
+    assert plain.rotation == rotation.tolist() and plain.bias == bias.tolist()
+    traj = trajectories[4]
+    aligned = plain.aligned(traj.read_imu())
+    angles = interpolate(aligned.imu[:, 0], traj.gt[:, 0], traj.gt[:, 7:9], "GT", "the IMU")
+    expected = aligned.imu[:, 1:4] + gravity_body(angles[:, 0], angles[:, 1])
+    assert np.array_equal(plain.compensate(traj).imu[:, 1:4], expected)
+    assert not plain.offsets  # nothing estimated
+    synced = Attitude("ins", sync=True).fitted(training)
+    assert synced.rotation != plain.rotation  # fitted on the synchronized attitude
+    assert not np.allclose(synced.compensate(traj).imu[:, 1:4], expected)
+    # The AHRS runs on the IMU's own clock: sync changes nothing there.
+    ahrs = Attitude("ahrs").fitted(training)
+    assert np.array_equal(replace(ahrs, sync=True).compensate(traj).imu, ahrs.compensate(traj).imu)
+
+
+def test_synced_ins_attitude_still_needs_the_gt_to_cover_the_imu(trajectories):
+    early = with_imu_beyond(trajectories[6], 3.0, 0.0)
+    with pytest.raises(DataError, match="expected it to cover the IMU samples that data.attitude.source=ins"):
+        Attitude("ins", sync=True, rotation=np.eye(3).tolist(), bias=[0.0, 0.0, 0.0]).compensate(early)

@@ -33,7 +33,7 @@ CASES = {  # every variant; BeamsNetV1 reads the raw IMU window, variant III has
     "beamsnet_v1-I": ["model=beamsnet_v1", "variant=I"],
 }
 STREAM_EPOCHS = 120  # the padded first window, outages and enough history: the stream is the slow path
-KEYS = ("branch", "tau", "beams", "mask", "imu_raw", "y")
+KEYS = ("branch", "tau", "beams", "mask", "imu", "imu_raw", "y")
 
 
 def same_bits(a: torch.Tensor, b: torch.Tensor) -> bool:

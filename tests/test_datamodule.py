@@ -29,9 +29,13 @@ def test_shapes_of_every_variant(compose_cfg, variant, dim):
     dm.setup()
     batch = next(iter(dm.train_dataloader()))
     b = 128
-    shapes = {"branch": (b, 5, dim), "tau": (b, 1), "beams": (b, 5, 4), "mask": (b, 5, 4), "imu_raw": (b, 100, 6),
-              "y": (b, 4), "y_full": (b, 4), "v": (b, 3), "t": (b,), "traj": (b,)}
+    shapes = {"branch": (b, 5, dim), "tau": (b, 1), "beams": (b, 5, 4), "mask": (b, 5, 4), "imu": (b, 5, 6),
+              "imu_raw": (b, 100, 6), "y": (b, 4), "y_full": (b, 4), "v": (b, 3), "t": (b,), "traj": (b,)}
     assert {k: tuple(v.shape) for k, v in batch.items()} == shapes
+    draw = dm.draw_samples("val", 0)  # what a drift on validation is computed from: R_k, dt_k too
+    n = len(draw["v"])
+    assert {k: tuple(v.shape) for k, v in draw.items()} == {k: (n, *shape[1:]) for k, shape in shapes.items()} | {
+        "rotation": (n, 3, 3), "dt": (n,)}
     assert len(dm.train_dataloader()) == -(-9 * (400 - 4) // 128)
     [test] = list(dm.test_dataloader())
     assert len(test["v"]) == 2 * (400 - 19)

@@ -43,11 +43,11 @@ def test_the_study_sweeps_13_folds_of_one_scenario(compose_cfg):
     cfg = compose_cfg("experiment=loto", "seeds=3", "members=1")  # one job per seed
     assert cfg.study == "loto" and cfg.variant.name == "I" and cfg.split.name == "L1"
     jobs = sweep_jobs(cfg)
-    assert len(jobs) == 13 * 9 * 3
+    assert len(jobs) == 13 * 12 * 3
     assert {o for job in jobs for o in job if o.startswith("split.fold=")} == {f"split.fold={i}" for i in ALL}
     models = {o.removeprefix("model=") for job in jobs for o in job if o.startswith("model=")}
-    assert models == {"ls", "kf", "deeponet", "deeponet_gate", "deeponet_beam_gate", "deeponet_kf_aug", "cnn_kf_aug",
-                      "cnn_kf_aug_gate", "cnn_kf_aug_beam_gate"}
+    assert models == {"ls", "ls_calibrated", "kf", "ins", "deeponet", "deeponet_gate", "deeponet_beam_gate",
+                      "deeponet_kf_aug", "cnn_kf_aug", "cnn_kf_aug_gate", "cnn_kf_aug_beam_gate", "cnn_kf_aug_anchored"}
     assert compose_cfg("experiment=loto", "variant=III").variant.name == "III"
 
 

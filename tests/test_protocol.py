@@ -14,7 +14,10 @@ from dvl_deeponet.models.base import VARIANTS, Estimator
 
 MODELS = sorted(p.stem for p in (Path(__file__).resolve().parents[1] / "conf" / "model").glob("*.yaml"))
 # The batch contract's tensors (docs/design.md), model inputs and training targets alike
-TRAINING_ONLY = {"v", "y_full", "t", "traj"}
+TRAINING_ONLY = {"v", "y_full", "t", "traj", "rotation", "dt"}
+# What tune() chooses before training, by the model-based part that chooses it; the parts that hold fitted state.
+CHOOSES = {"KalmanFilter": {"process_noise"}, "InertialFilter": {"process_noise", "bias_noise"}}
+FITTED = {"KalmanFilter", "InertialFilter", "CalibratedLeastSquares", "Anchored"}
 
 
 def served(compose_cfg, model: str):
@@ -40,7 +43,8 @@ def contract_batch(cfg, b: int = 5) -> dict[str, torch.Tensor]:
     return {"branch": torch.randn(b, w, d, generator=g), "tau": torch.rand(b, 1, generator=g), "beams": beams * mask,
             "mask": mask, "imu_raw": torch.randn(b, 100, 6, generator=g), "y": (beams * mask)[:, -1],
             "y_full": beams[:, -1], "v": torch.randn(b, 3, generator=g), "t": torch.arange(b, dtype=torch.float32),
-            "traj": torch.ones(b, dtype=torch.long)}
+            "traj": torch.ones(b, dtype=torch.long), "imu": 0.1 * torch.randn(b, w, 6, generator=g),
+            "rotation": torch.eye(3).expand(b, 3, 3), "dt": torch.ones(b)}
 
 
 def is_leaf(estimator: Estimator) -> bool:
@@ -80,22 +84,25 @@ def test_own_loss_replaces_eq_34_and_keeps_the_members_apart(compose_cfg, model)
 
 @pytest.mark.parametrize("model", MODELS)
 def test_tuning_happens_in_its_stage(compose_cfg, model):
-    """Before training a Kalman filter part chooses q (a gate's filter waits); after training only a gate chooses."""
+    """Before training a filter part chooses its noise (a gate's filter waits); after training only a gate and an
+    anchor choose."""
     cfg, estimator = served(compose_cfg, model)
     validation = [contract_batch(cfg, b=8)]
     chosen = estimator.tune(validation)
     has_kf = any(type(m).__name__ == "KalmanFilter" for m in estimator.modules())
-    gated = cfg.model.get("safeguard") is not None
-    physics_kf = cfg.model.get("physics", {}).get("_target_", "").endswith("KalmanFilter")
-    estimator_kf = cfg.model.estimator._target_.endswith("KalmanFilter")
-    assert bool(chosen) == (physics_kf or estimator_kf), chosen
+    gated, anchored = cfg.model.get("safeguard") is not None, cfg.model.get("anchor") is not None
+    node = "physics" if "physics" in cfg.model else "estimator"  # the part that chooses before training
+    choosing = cfg.model[node]._target_.rpartition(".")[2]
+    assert set(chosen) == CHOOSES.get(choosing, set()), chosen
     if chosen:
-        assert set(chosen) == {"process_noise"} and chosen["process_noise"] in cfg.model[
-            "physics" if physics_kf else "estimator"].grid
-    assert estimator.tuned_after_training == gated and (has_kf or not gated)
+        grid = cfg.model[node].get("grid") or cfg.model[node].grid_q_v
+        assert chosen["process_noise"] in grid
+    assert estimator.tuned_after_training == (gated or anchored) and (has_kf or not gated)
     tuned = estimator.tune_trained(validation, validation)
     if gated:
         assert tuned.choice["k"] in cfg.model.safeguard.grid and tuned.validation_vrmse >= 0
+    elif anchored:
+        assert tuned.choice["span"] in [0, *cfg.model.anchor.spans] and tuned.validation_vrmse >= 0
     else:
         assert tuned is None
 
@@ -122,9 +129,9 @@ def test_fitted_state_round_trips_through_the_state_dict(compose_cfg, model):
     validation = tuned_on(estimator, cfg)
     fitted = estimator.fitted_state()
     assert set(fitted) <= set(estimator.state_dict()) and set(fitted) == set(before)
-    has_kf = any(type(m).__name__ == "KalmanFilter" for m in estimator.modules())
+    model_based = any(type(m).__name__ in FITTED for m in estimator.modules())
     standardizes = cfg.model.estimator.get("normalized_target", False)  # the authors' DeepONet: target statistics
-    assert bool(fitted) == (has_kf or standardizes)  # the filter's q (a gate's k and guard) too; nothing else is
+    assert bool(fitted) == (model_based or standardizes)  # a filter's noise, a calibration, a gate's k; nothing else
     loaded = build_estimator(cfg).eval()  # the config was not written to: it builds the untuned estimator
     assert all(same(v, before[k]) for k, v in loaded.fitted_state().items())
     loaded.load_weights(estimator.state_dict())

@@ -16,8 +16,9 @@ STUDIES = {  # study: (jobs for 3 seeds, variant, models)
     "beam_recovery": (15, "III", {"elc", "elc_last_velocity", "kf", "missbeamnet", "deeponet"}),
     "window_ablation": (30, "I", {"deeponet"}),
     "cross_validation": (36, "I", {"ls", "kf", "beamsnet_v1", "deeponet"}),
-    "beyond": (297, "I", {"ls", "kf", "deeponet", "deeponet_gate", "deeponet_beam_gate", "deeponet_ls", "deeponet_kf",
-                          "deeponet_kf_aug", "cnn_kf_aug", "cnn_kf_aug_gate", "cnn_kf_aug_beam_gate"}),
+    "beyond": (378, "I", {"ls", "ls_calibrated", "kf", "ins", "deeponet", "deeponet_gate", "deeponet_beam_gate",
+                          "deeponet_ls", "deeponet_kf", "deeponet_kf_aug", "cnn_kf_aug", "cnn_kf_aug_gate",
+                          "cnn_kf_aug_beam_gate", "cnn_kf_aug_anchored"}),
 }
 
 

@@ -27,6 +27,8 @@ attitude:                    # gravity-compensated IMU inputs (f_b + g_b); none:
   ahrs_time_constant_s: 10.0 # complementary filter: the gyro over shorter spans, the accelerometer tilt over longer
   align: true                # fit the IMU-to-body alignment (rotation, biases) on the training trajectories only
   transport: false           # also remove omega x v of the previous epoch's LS estimate from the IMU means u_k
+  sync: false                # ins: sample the attitude at t + delta, delta per trajectory from its gyro z vs GT yaw
+                             # rate (the INS/IMU clock offset: the A-KIT GT lags the IMU by up to ~1 s)
   rotation: null             # given C, or null: fitted on training (the checkpoint holds it, loading reuses it)
   bias: null
 beam_angle_deg: 20.0         # Janus DVL, eq. 1
@@ -34,6 +36,8 @@ azimuths_deg: [45.0, 135.0, 225.0, 315.0]
 clock: local                 # tau's time: since each trajectory's first epoch (local), or one clock through all 13
                              # trajectories in id order (global, the authors' notebooks: the trunk sees which one)
 imu_interval: previous       # u_k over (t_{k-1}, t_k] (eq. 12); authors: [t_{k-1}, t_k), k = 0: [t_0, t_1)
+chunk: 1                     # training mini-batches of runs of `chunk` consecutive epochs (module.lambda_drift needs > 1)
+drift_draws: 5               # K redraws of eq. 44 on the validation and test trajectories that the drift score averages
 cache_dir: null              # parse cache; null: a per-user cache folder
 download: auto               # auto: download only into the default folder; true: also into data.root
 download_base_url: https://raw.githubusercontent.com/ansfl/A-KIT

@@ -10,3 +10,6 @@ azimuths_deg: ${data.azimuths_deg}
 test_trajectories: ${split.test}
 gradient_clip_norm: null   # e.g. 5.0: each mini-batch's gradients clipped to this global norm (protocol=authors)
 lr_scheduler: null         # e.g. ReduceLROnPlateau (_partial_), stepped on val/loss after each validation epoch
+lambda_drift: ${oc.select:model.loss.lambda_drift,0.0}  # > 0: + lambda_d L_d, the displacement error over runs of
+                                                       # data.chunk consecutive epochs (module.displacement_loss)
+drift_chunk: ${data.chunk}

@@ -8,7 +8,7 @@ vehicle without an INS has). `none` leaves the IMU as recorded (the paper's scen
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -21,6 +21,7 @@ from .akit import Trajectory, interpolate
 
 GRAVITY = 9.81  # m/s^2
 SOURCES = ("none", "ins", "ahrs")
+MAX_OFFSET_S, OFFSET_STEP_S = 2.0, 0.01  # data.attitude.sync: the offsets searched, |delta| <= 2 s in 0.01 s steps
 
 
 def gravity_body(roll: np.ndarray, pitch: np.ndarray) -> np.ndarray:
@@ -28,12 +29,41 @@ def gravity_body(roll: np.ndarray, pitch: np.ndarray) -> np.ndarray:
     return GRAVITY * np.stack([-np.sin(pitch), np.sin(roll) * np.cos(pitch), np.cos(roll) * np.cos(pitch)], axis=1)
 
 
-def ins_attitude(traj: Trajectory) -> tuple[np.ndarray, np.ndarray]:
-    """Roll and pitch at the IMU times from the navigation attitude (GT, pitch in the corrected convention); a
-    DataError naming the GT file where it does not cover them (pass `read_imu()`: the samples the inputs read)."""
-    angles = interpolate(traj.imu[:, 0], traj.gt[:, 0], traj.gt[:, 7:9], f"{traj.file('GT')}: GT",
+def ins_attitude(traj: Trajectory, offset_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Roll and pitch at the IMU times t (at t + offset_s: data.attitude.sync) from the navigation attitude (GT, pitch
+    in the corrected convention); a DataError naming the GT file where it does not cover the IMU times (pass
+    `read_imu()`: the samples the inputs read)."""
+    t, gt_t = traj.imu[:, 0], traj.gt[:, 0]
+    angles = interpolate(t, gt_t, traj.gt[:, 7:9], f"{traj.file('GT')}: GT",
                          "the IMU samples that data.attitude.source=ins compensates with its attitude,")
+    if offset_s:  # covered as above; the shifted times hold the GT's end attitude for at most |offset_s| s more
+        angles = np.stack([np.interp(t + offset_s, gt_t, traj.gt[:, c]) for c in (7, 8)], axis=1)
     return angles[:, 0], angles[:, 1]
+
+
+def attitude_offset(traj: Trajectory) -> float:
+    """Lag delta (s) of the attitude behind the IMU: gyro z at t best correlates with the GT yaw rate at t + delta."""
+    # Why: A-KIT's GT attitude trails its IMU by 0.7-1 s on most trajectories (~0 on others), so gravity would be
+    # compensated with an earlier attitude. The IMU z is the body z: its rate is the yaw rate at A-KIT's small roll
+    # and pitch. Searched over |delta| <= 2 s in 0.01 s steps, the peak refined by a parabola. Only inputs enter
+    # (IMU, attitude): the INS/IMU time sync a vehicle can do, on any trajectory.
+    grid = np.arange(traj.imu[0, 0], traj.imu[-1, 0], OFFSET_STEP_S)
+    gyro = np.interp(grid, traj.imu[:, 0], traj.imu[:, 6])
+    yaw_rate = np.interp(grid, traj.gt[:, 0], np.gradient(np.unwrap(traj.gt[:, 9]), traj.gt[:, 0]))
+    n, lags = len(grid), np.arange(-round(MAX_OFFSET_S / OFFSET_STEP_S), round(MAX_OFFSET_S / OFFSET_STEP_S) + 1)
+    if n < 4 * len(lags):
+        return 0.0  # too short to tell an offset
+    with np.errstate(invalid="ignore", divide="ignore"):  # a constant yaw rate: no correlation, no offset
+        score = np.nan_to_num([np.corrcoef(gyro[max(0, -k):n - max(0, k)], yaw_rate[max(0, k):n - max(0, -k)])[0, 1]
+                               for k in lags], nan=-1.0)
+    best = int(np.argmax(score))
+    if score[best] <= 0:
+        return 0.0
+    if 0 < best < len(lags) - 1:  # the vertex of the parabola through the peak and its neighbours
+        y0, y1, y2 = score[best - 1:best + 2]
+        curvature = y0 - 2 * y1 + y2
+        return float((lags[best] + (0.5 * (y0 - y2) / curvature if curvature < 0 else 0.0)) * OFFSET_STEP_S)
+    return float(lags[best] * OFFSET_STEP_S)
 
 
 def ahrs_attitude(imu: np.ndarray, time_constant_s: float) -> tuple[np.ndarray, np.ndarray]:
@@ -58,13 +88,15 @@ def ahrs_attitude(imu: np.ndarray, time_constant_s: float) -> tuple[np.ndarray, 
     return blend(roll_rate, roll_acc), blend(pitch_rate, pitch_acc)
 
 
-def fit_alignment(trajectories: list[Trajectory]) -> tuple[np.ndarray, np.ndarray]:
+def fit_alignment(trajectories: list[Trajectory], sync: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """IMU-to-body alignment (C, b) with C orthogonal: C f + b ~ -g_b(navigation attitude) on the given
     (training) trajectories, by orthogonal Procrustes on every 10th sample. A reflection is allowed: the
-    recorded IMU y axis of A-KIT points opposite to the attitude's (C ~ diag(1, -1, 1) on every split)."""
+    recorded IMU y axis of A-KIT points opposite to the attitude's (C ~ diag(1, -1, 1) on every split).
+    sync: the attitude at each trajectory's attitude_offset (from its IMU as recorded: z is the body z)."""
     trajectories = [t.read_imu() for t in trajectories]  # the samples the inputs read: those the GT covers
     force = np.concatenate([t.imu[::10, 1:4] for t in trajectories])
-    gravity = np.concatenate([-gravity_body(*ins_attitude(t))[::10] for t in trajectories])
+    gravity = np.concatenate([-gravity_body(*ins_attitude(t, attitude_offset(t) if sync else 0.0))[::10]
+                              for t in trajectories])
     u, _, vt = np.linalg.svd((gravity - gravity.mean(0)).T @ (force - force.mean(0)))
     rotation = u @ vt
     return rotation, gravity.mean(0) - rotation @ force.mean(0)
@@ -80,6 +112,9 @@ class Attitude:
     transport: bool = False  # also remove omega x v of the previous epoch's estimate from u_k
     rotation: list | None = None  # C (3 x 3): given, or fitted (a run's checkpoint holds it)
     bias: list | None = None  # fitted b (3), m/s^2
+    sync: bool = False  # source=ins: the attitude at t + attitude_offset, per trajectory (the AHRS: IMU clock)
+    # attitude_offset per trajectory (keyed by a fingerprint of its data): estimated once, not a setting.
+    offsets: dict = field(default_factory=dict, init=False, compare=False, repr=False)
 
     def __post_init__(self):
         if self.source not in SOURCES:
@@ -109,7 +144,7 @@ class Attitude:
 
     def fitted(self, training: list[Trajectory]) -> Attitude:
         """This setting with the alignment fitted on the training trajectories."""
-        rotation, bias = fit_alignment(training)
+        rotation, bias = fit_alignment(training, self.sync and self.source == "ins")
         return replace(self, rotation=rotation.tolist(), bias=bias.tolist())
 
     def aligned(self, traj: Trajectory) -> Trajectory:
@@ -129,13 +164,21 @@ class Attitude:
             return traj
         if self.source == "ins":
             traj = self.aligned(traj.read_imu())  # the GT attitude is needed (and promised) over these samples only
-            roll, pitch = ins_attitude(traj)
+            roll, pitch = ins_attitude(traj, self.offset(traj) if self.sync else 0.0)
         else:
             traj = self.aligned(traj)  # every sample: the causal filter settles on the earlier ones
             roll, pitch = ahrs_attitude(traj.imu, self.ahrs_time_constant_s)
         imu = traj.imu.copy()
         imu[:, 1:4] += gravity_body(roll, pitch)
         return replace(traj, imu=imu)
+
+    def offset(self, traj: Trajectory) -> float:
+        """attitude_offset of the trajectory (its IMU as compensate reads it), estimated on the first call."""
+        key = (traj.id, traj.digest, traj.imu.shape, traj.gt.shape, float(traj.imu[:, 6].sum()),
+               float(traj.gt[:, 9].sum()), float(traj.imu[0, 0]), float(traj.gt[0, 0]))
+        if key not in self.offsets:
+            self.offsets[key] = attitude_offset(traj)
+        return self.offsets[key]
 
     def without_transport(self, imu_mean: np.ndarray, beams: np.ndarray, mask: np.ndarray,
                           H: np.ndarray) -> np.ndarray:

@@ -64,6 +64,7 @@ class BatchBuilder(nn.Module):
             "tau": ((t.double() - self.tau_mean) / self.tau_std).float(),
             "beams": beams.float(),
             "mask": mask.float(),
+            "imu": imu.float(),  # u_k in physical units (m/s^2, rad/s): what a model-based IMU filter propagates with
         }
         if imu_raw is not None:  # absent from a model-input table without the column: only BeamsNetV1 reads it
             batch["imu_raw"] = imu_raw.float()

@@ -12,8 +12,9 @@ import numpy as np
 import torch
 
 from ..checks import finite, whole
+from ..drift import gt_at
 from ..errors import ConfigError, DataError
-from ..physics import NoiseModel, beam_matrix, epoch_seed, outage_mask, trajectory_rng
+from ..physics import NoiseModel, beam_matrix, draw_rng, epoch_seed, outage_mask, trajectory_rng
 from .akit import N_TRAJECTORIES, Trajectory, default_root, load_trajectories, resolve_checks
 from .attitude import Attitude
 from .batch import Batch, BatchBuilder, branch_rows, elapsed
@@ -24,6 +25,7 @@ SUBSETS = ("train", "val", "test")
 OUTAGE_DEFAULTS = {"every": 2, "max_missing": 2, "subsets": list(SUBSETS)}
 CLOCKS = ("local", "global")
 IMU_INTERVALS = ("previous", "authors")
+NAVIGATION_KEYS = {"rotation", "dt"}  # R_k (3 x 3) and t_k - t_{k-1}: the drift draws, training under data.chunk > 1
 INPUTS_KEY = "dvl_deeponet.inputs"  # a checkpoint's input state (AkitDataModule.state_dict), a key of our own
 
 
@@ -104,6 +106,8 @@ def make_samples(
             "t": torch.as_tensor(x["t"][k], dtype=torch.float32),
             "traj": torch.full((len(k),), traj_id, dtype=torch.long),
         }
+        for name in NAVIGATION_KEYS & set(x):  # the drift loss's GT attitude and DVL intervals (data.chunk > 1)
+            sample[name] = torch.as_tensor(x[name][k], dtype=torch.float32)
         for name, value in sample.items():
             parts.setdefault(name, []).append(value)
     out = {name: torch.cat(values) for name, values in parts.items()}
@@ -133,29 +137,46 @@ class TensorBatches:
     """
 
     def __init__(self, make: Callable[[int], Batch], batch_size: int, shuffle: bool, seed: int = 0,
-                 epoch: Callable[[], int] = lambda: 0):
+                 epoch: Callable[[], int] = lambda: 0, chunk: int = 1):
         self.make = make
         self.batch_size = batch_size
         self.shuffle = shuffle
         self.seed = seed
         self.epoch = epoch
-        self.size = len(make(0)["v"])
+        self.chunk = chunk  # shuffled in runs of `chunk` consecutive epochs of one trajectory (data.chunk)
+        first = make(0)
+        self.size = len(first["v"])
+        self.runs = chunk_starts(first["traj"], chunk) if chunk > 1 else None
 
     def __len__(self) -> int:
-        return -(-self.size // self.batch_size)
+        return -(-(self.size if self.runs is None else len(self.runs) * self.chunk) // self.batch_size)
 
     def order(self, epoch: int) -> torch.Tensor:
         """Sample order of an epoch, from a generator seeded by (seed, epoch), not the global RNG state."""
         if not self.shuffle:
             return torch.arange(self.size)
-        return torch.randperm(self.size, generator=torch.Generator().manual_seed(epoch_seed(self.seed, epoch)))
+        generator = torch.Generator().manual_seed(epoch_seed(self.seed, epoch))
+        if self.runs is None:
+            return torch.randperm(self.size, generator=generator)
+        starts = self.runs[torch.randperm(len(self.runs), generator=generator)]
+        return (starts[:, None] + torch.arange(self.chunk)).reshape(-1)  # whole runs only: a rest is left out
 
     def __iter__(self) -> Iterator[Batch]:
         epoch = self.epoch()
         samples, order = self.make(epoch), self.order(epoch)
-        for i in range(0, self.size, self.batch_size):
+        for i in range(0, len(order), self.batch_size):
             rows = order[i : i + self.batch_size]
             yield {k: v[rows] for k, v in samples.items()}
+
+
+def chunk_starts(traj: torch.Tensor, chunk: int) -> torch.Tensor:
+    """The first sample of every run of `chunk` consecutive epochs that lies inside one trajectory (samples are
+    stacked per trajectory in time order, make_samples), back to back from each trajectory's first window."""
+    starts = []
+    for i in torch.unique_consecutive(traj):
+        rows = (traj == i).nonzero()[:, 0]
+        starts.append(rows[0] + torch.arange(0, len(rows) - chunk + 1, chunk))
+    return torch.cat(starts)
 
 
 def input_settings(noise: dict | None, outage: dict | None) -> tuple[NoiseModel, int, bool, dict]:
@@ -192,6 +213,8 @@ class AkitDataModule(L.LightningDataModule):
         attitude: dict | None = None,
         clock: str = "local",
         imu_interval: str = "previous",
+        chunk: int = 1,
+        drift_draws: int = 5,
     ):
         super().__init__()
         self.split = {name: [int(i) for i in split[name]] for name in ("train", "val", "test")}
@@ -216,6 +239,8 @@ class AkitDataModule(L.LightningDataModule):
         self.attitude_config = {} if attitude is None else attitude
         self.clock = clock
         self.imu_interval = imu_interval
+        self.chunk = chunk
+        self.drift_draws = drift_draws
         self.check()
         self.attitude = Attitude(**self.attitude_config)  # data.attitude: gravity-compensated IMU inputs
         self.noise, self.noise_seed, self.resample_train, self.outage = input_settings(noise, outage)
@@ -229,6 +254,11 @@ class AkitDataModule(L.LightningDataModule):
         """Stop on a configuration that cannot be served, before any data is read."""
         for name in ("batch_size", "eval_batch_size"):
             whole(getattr(self, name), f"data.{name}", 1, what="a whole number of samples")
+        whole(self.chunk, "data.chunk", 1, what="a whole number of consecutive epochs")
+        if self.batch_size % self.chunk:
+            raise ConfigError(f"data.chunk={self.chunk}: expected a divisor of data.batch_size={self.batch_size} "
+                              "(a mini-batch holds whole runs of consecutive epochs)")
+        whole(self.drift_draws, "data.drift_draws", 0, what="a whole number of noise draws")
         for name, value, allowed in (("clock", self.clock, CLOCKS), ("imu_interval", self.imu_interval,
                                                                       IMU_INTERVALS)):
             if value not in allowed:
@@ -328,14 +358,30 @@ class AkitDataModule(L.LightningDataModule):
         """What one subset (train/val/test) read, byte for byte: sha1 over its trajectories' file digests."""
         return hashlib.sha1("".join(self.trajectories[i].digest for i in self.split[subset]).encode()).hexdigest()
 
-    def epoch_inputs(self, traj_id: int, epoch: int | None = None) -> dict[str, np.ndarray]:
-        """Inputs of one trajectory; `epoch` draws fresh training noise (data.noise.resample_train)."""
-        rng = trajectory_rng(self.noise_seed, traj_id, *([] if epoch is None else [epoch]))
+    def epoch_inputs(self, traj_id: int, epoch: int | None = None,
+                     rng: np.random.Generator | None = None) -> dict[str, np.ndarray]:
+        """Inputs of one trajectory; `epoch` draws fresh training noise (data.noise.resample_train), `rng` another
+        draw of eq. 44 (draw_samples, which also carry the GT attitude R_k and the intervals t_k - t_{k-1}: what a
+        drift is computed from). A training trajectory carries them too under data.chunk > 1 (the drift loss)."""
+        redraw = rng is not None
+        if not redraw:
+            rng = trajectory_rng(self.noise_seed, traj_id, *([] if epoch is None else [epoch]))
         subset = next(name for name in SUBSETS if traj_id in self.split[name])
         outages = self.partial_beams and subset in self.outage["subsets"]
-        return epoch_inputs(self.trajectories[traj_id], self.H, self.noise, rng, outages, self.outage["every"],
-                            self.outage["max_missing"], self.attitude, self.origins.get(traj_id),
-                            self.imu_interval)
+        traj = self.trajectories[traj_id]
+        inputs = epoch_inputs(traj, self.H, self.noise, rng, outages, self.outage["every"],
+                              self.outage["max_missing"], self.attitude, self.origins.get(traj_id),
+                              self.imu_interval)
+        if redraw or (subset == "train" and self.chunk > 1):
+            inputs["rotation"] = gt_at(traj.gt, traj.t, f"{traj.file('GT')}: GT")[0]
+            inputs["dt"] = np.diff(traj.t, prepend=traj.t[0] - np.median(np.diff(traj.t)))
+        return inputs
+
+    def draw_samples(self, subset: str, draw: int) -> Batch:
+        """The samples of the validation or test trajectories under the d-th redraw of eq. 44 (noise and outages;
+        physics.draw_rng): the drift score's K draws, the same for every estimator of the study."""
+        inputs = {i: self.epoch_inputs(i, rng=draw_rng(self.noise_seed, i, draw)) for i in self.split[subset]}
+        return make_samples(inputs, self.normalizer, self.window, self.eval_from, self.use_imu)
 
     def train_samples(self, epoch: int) -> Batch:
         if not self.resample_train or epoch == 0:
@@ -349,7 +395,8 @@ class AkitDataModule(L.LightningDataModule):
 
     def train_batches(self, seed: int) -> TensorBatches:
         """The training batches of seed `seed`: its order of every epoch."""
-        return TensorBatches(self.train_samples, self.batch_size, shuffle=True, seed=seed, epoch=self.current_epoch)
+        return TensorBatches(self.train_samples, self.batch_size, shuffle=True, seed=seed, epoch=self.current_epoch,
+                             chunk=self.chunk)
 
     def train_dataloader(self) -> TensorBatches:
         return self.train_batches(self.seed)

@@ -37,7 +37,7 @@ class Estimator(nn.Module):
     - `learnable`: whether it has parameters to train;
     - `tune(validation, training)`: model-based parts choose their settings before training;
     - `tune_trained(validation, training)`: parts chosen after training, with the kept weights
-      (`tuned_after_training` says whether there are any);
+      (`tuned_after_training` says whether there are any; `tunes_on_draws`: on the drift score's K validation draws);
     - `fitted_state()`: what tuning chose, as buffers of its state_dict (`register_fitted`), so a checkpoint holds
       it and the config stays the run's input.
     """
@@ -46,6 +46,7 @@ class Estimator(nn.Module):
     name: str = "estimator"
     inputs: frozenset[str] = COMMON_INPUTS
     tuned_after_training: bool = False
+    tunes_on_draws: bool = False  # tune_trained gets the validation trajectories' K noise draws, a whole batch each
     fitted_names: tuple[str, ...] = ()  # its own fitted buffers (register_fitted); its parts keep theirs
 
     def check_variant(self, variant: str) -> None:

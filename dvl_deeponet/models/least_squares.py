@@ -30,3 +30,49 @@ class LeastSquares(Estimator):
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         v, _ = reduced_least_squares(batch["y"].double(), batch["mask"][:, -1], self.beam_matrix.double())
         return v.to(batch["y"].dtype)
+
+
+class CalibratedLeastSquares(LeastSquares):
+    """LS (eq. 4) on beams with eq. 44's scale factor and bias removed: (y~ - b) / (1 + s), s and b fitted.
+
+    s and b are common to the four beams (eq. 44) and fitted by least squares on the training trajectories' beams
+    against their true projections H v (`fit_beam_errors`; fitted state in the checkpoint). One beam's projection
+    barely varies along a track (std ~0.14 m/s), so a fit per beam confounds its scale with its bias (±0.004);
+    pooled, the four beams' different mean projections pin both. What a model fitted on the training data can
+    learn of eq. 44 without memory: its drift is the white noise's alone, the floor of issue 28.
+    """
+
+    name = "ls-calibrated"
+
+    def __init__(self, beam_angle_deg: float = 20.0, azimuths_deg=(45.0, 135.0, 225.0, 315.0)):
+        super().__init__(beam_angle_deg, azimuths_deg)
+        self.register_fitted("beam_scale", torch.tensor(1.0, dtype=torch.float64))  # 1 + s
+        self.register_fitted("beam_bias", torch.tensor(0.0, dtype=torch.float64))  # b, m/s
+
+    def tune(self, validation, training=()) -> dict:
+        """Fit 1 + s and b on the training batches (before training, as every model-based part is tuned)."""
+        fitted = fit_beam_errors(training, self.beam_matrix.double())
+        if fitted is not None:
+            self.beam_scale.fill_(fitted[0])
+            self.beam_bias.fill_(fitted[1])
+        return {}  # fitted state, no config value: the checkpoint holds it
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        calibrated = (batch["y"].double() - self.beam_bias) / self.beam_scale
+        v, _ = reduced_least_squares(calibrated, batch["mask"][:, -1], self.beam_matrix.double())
+        return v.to(batch["y"].dtype)
+
+
+def fit_beam_errors(training, H: torch.Tensor) -> tuple[float, float] | None:
+    """(1 + s, b) of eq. 44, y~_i = (1 + s)(H v)_i + b + noise, by least squares over the available beams of the last
+    epoch of every training window; None without training batches."""
+    y, projection = [], []
+    for batch in training:
+        available = batch["mask"][:, -1] > 0
+        y.append(batch["y"].double()[available])
+        projection.append((batch["v"].double() @ H.T)[available])
+    if not y:
+        return None
+    x = torch.cat(projection)
+    solution = torch.linalg.lstsq(torch.stack([x, torch.ones_like(x)], dim=1), torch.cat(y)[:, None]).solution
+    return float(solution[0, 0]), float(solution[1, 0])

@@ -1,0 +1,117 @@
+"""The drift score: dead-reckoning drift (drift.py) over K redraws of eq. 44, beside least squares on the same draws.
+
+One noise draw makes a trajectory's drift a random walk's single sample (±50 %); K draws with seeds shared by
+every estimator (physics.draw_rng) make it a score to rank by. Per draw d and epoch k a run logs the drift vector
+d_k (north, east) of its estimate and of full-beam LS (eq. 4 on y~ before the outage mask, the reference under
+variant III too), so a seed ensemble's drift is the mean of its members' (d_k is linear in v̂) without the GT.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+
+import numpy as np
+import pandas as pd
+import torch
+
+from .drift import gt_at, integrate
+from .physics import least_squares
+from .predictions import PRED, TRUE
+
+LS = [f"v_ls_{a}" for a in "xyz"]
+DRIFT_NE = ["drift_n", "drift_e"]
+LS_DRIFT_NE = ["ls_drift_n", "ls_drift_e"]
+KEYS = ["subset", "draw", "trajectory", "t"]
+DRAW_COLUMNS = [*KEYS, *TRUE, *PRED, *LS, *DRIFT_NE, *LS_DRIFT_NE, "distance_m"]
+# Per (subset, trajectory), means over the draws; drift_ratio = mean final drift / LS's mean final drift.
+TABLE_COLUMNS = ["drift_final_m", "drift_max_m", "distance_m", "drift_pct", "ls_drift_final_m", "ls_drift_max_m",
+                 "drift_ratio", "vrmse", "ls_vrmse"]
+# A run's metrics <subset>/nav/<name>: means over the subset's trajectories, the worst ratio, VRMSE pooled over draws.
+METRICS = ["drift_final_m", "drift_max_m", "drift_pct", "ls_drift_final_m", "drift_ratio", "drift_ratio_worst",
+           "vrmse", "ls_vrmse"]
+
+
+def draw_predictions(predict: Callable[[dict], torch.Tensor], datamodule, subsets=("val", "test")) -> pd.DataFrame:
+    """v̂, v, full-beam LS and their drift vectors at every scored epoch of each subset's trajectories, per draw."""
+    H = torch.as_tensor(datamodule.H)
+    gts = {i: traj.gt for i, traj in datamodule.trajectories.items()}
+    frames = []
+    for subset in subsets:
+        for draw in range(datamodule.drift_draws):
+            samples = datamodule.draw_samples(subset, draw)
+            with torch.no_grad():
+                v_hat = torch.cat([predict({k: v[i:i + datamodule.eval_batch_size] for k, v in samples.items()})
+                                   for i in range(0, len(samples["v"]), datamodule.eval_batch_size)])
+            frame = pd.DataFrame({"subset": subset, "draw": draw, "trajectory": samples["traj"].numpy(),
+                                  "t": samples["t"].numpy().astype(np.float64)})
+            for columns, values in ((TRUE, samples["v"]), (PRED, v_hat), (LS, least_squares(samples["y_full"].double(),
+                                                                                          H))):
+                frame[columns] = values.double().numpy()
+            frames.append(with_drift(frame, gts))
+    return pd.concat(frames, ignore_index=True)[DRAW_COLUMNS]
+
+
+def with_drift(frame: pd.DataFrame, gts: Mapping[int, np.ndarray]) -> pd.DataFrame:
+    """The frame (one subset and draw) with d_k of v̂ and of LS and the distance s_k per trajectory (drift.py)."""
+    parts = []
+    for traj, rows in frame.groupby("trajectory", sort=False):
+        rows = rows.sort_values("t").copy()
+        t, v = rows["t"].to_numpy(), rows[TRUE].to_numpy()
+        rotation, gt_velocity = gt_at(gts[int(traj)], t, f"the GT of trajectory {int(traj)}")
+        for columns, estimate in ((DRIFT_NE, PRED), (LS_DRIFT_NE, LS)):
+            error = np.einsum("kij,kj->ki", rotation, rows[estimate].to_numpy() - v)
+            rows[columns] = integrate(t, error[:, :2])
+        rows["distance_m"] = integrate(t, np.linalg.norm(gt_velocity[:, :2], axis=1))
+        parts.append(rows)
+    return pd.concat(parts)
+
+
+def navigation_table(draws: pd.DataFrame) -> pd.DataFrame:
+    """Per (subset, trajectory): final and largest |d| of v̂ and of LS (m, means over draws), the distance, the final
+    drift in % of it, drift_ratio (mean final ÷ LS's mean final, the same draws) and VRMSE of v̂ and LS over draws."""
+    def one_draw(rows: pd.DataFrame) -> pd.Series:
+        d, ls = np.hypot(*rows[DRIFT_NE].to_numpy().T), np.hypot(*rows[LS_DRIFT_NE].to_numpy().T)
+        return pd.Series({"drift_final_m": d[-1], "drift_max_m": d.max(), "distance_m": rows["distance_m"].iloc[-1],
+                          "ls_drift_final_m": ls[-1], "ls_drift_max_m": ls.max()})
+
+    ordered = draws.sort_values(KEYS)
+    per_draw = ordered.groupby(["subset", "trajectory", "draw"]).apply(one_draw, include_groups=False)
+    table = per_draw.groupby(["subset", "trajectory"]).mean()
+    table["drift_pct"] = 100.0 * table["drift_final_m"] / table["distance_m"]
+    table["drift_ratio"] = table["drift_final_m"] / table["ls_drift_final_m"]
+    squared = ordered.assign(e=squared_error(ordered, PRED), e_ls=squared_error(ordered, LS))
+    rms = squared.groupby(["subset", "trajectory"])[["e", "e_ls"]].mean() ** 0.5
+    table["vrmse"], table["ls_vrmse"] = rms["e"], rms["e_ls"]
+    return table[TABLE_COLUMNS]
+
+
+def squared_error(frame: pd.DataFrame, estimate: list[str]) -> np.ndarray:
+    """||v_est - v||^2 per row (VAE^2 of eq. 47)."""
+    return ((frame[estimate].to_numpy() - frame[TRUE].to_numpy()) ** 2).sum(axis=1)
+
+
+def navigation_metrics(table: pd.DataFrame, draws: pd.DataFrame) -> dict[str, float]:
+    """<subset>/nav/<name>: the subset's means over its trajectories, its worst drift ratio, VRMSE pooled."""
+    metrics = {}
+    for subset, rows in table.groupby(level="subset"):
+        scope = draws[draws["subset"] == subset]
+        values = {name: rows[name].mean() for name in ("drift_final_m", "drift_max_m", "drift_pct",
+                                                       "ls_drift_final_m", "drift_ratio")}
+        values |= {"drift_ratio_worst": rows["drift_ratio"].max(), "vrmse": squared_error(scope, PRED).mean() ** 0.5,
+                   "ls_vrmse": squared_error(scope, LS).mean() ** 0.5}
+        metrics |= {f"{subset}/nav/{name}": float(values[name]) for name in METRICS}
+    return metrics
+
+
+def ensemble_draws(members: list[pd.DataFrame]) -> pd.DataFrame:
+    """A seed ensemble's draws: its members' mean v̂ and mean d_k per (subset, draw, trajectory, t) (d is linear in v̂);
+    a ValueError unless every member scored the same epochs and draws."""
+    frames = [m.sort_values(KEYS).reset_index(drop=True) for m in members]
+    shared = [*KEYS, *TRUE, *LS, *LS_DRIFT_NE, "distance_m"]
+    for frame in frames[1:]:
+        if not frame[KEYS].equals(frames[0][KEYS]) or not np.allclose(frame[shared[4:]], frames[0][shared[4:]]):
+            raise ValueError("the members' drift draws differ (other epochs, draws or noise)")
+    mean = frames[0].copy()
+    for columns in (PRED, DRIFT_NE):
+        mean[columns] = np.mean([f[columns].to_numpy() for f in frames], axis=0)
+    return mean
