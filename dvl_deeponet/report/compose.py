@@ -14,6 +14,7 @@ from ..store import check_existing_store, configure_mlflow, git_commit, prepare_
 from .departures import departures, warning
 from .departures import note as setup_note
 from .maps import trajectory_maps
+from .nav import select_rule
 from .runs import broken_off, find_runs
 from .specs import estimator_keys
 from .study import Study, registry
@@ -64,6 +65,7 @@ def report(cfg: DictConfig) -> list[Path]:
     studies = registry()
     if cfg.study != "all" and cfg.study not in studies:
         raise UserError(f"unknown study {cfg.study!r}; choose one of {', '.join(studies)} or all")
+    select_rule(cfg)  # a bad select=... before any store is read or file written
     cfg.tracking_uri = cfg.tracking_uri or mlflow.get_tracking_uri()
     check_existing_store(cfg.tracking_uri)
     mlflow.set_tracking_uri(cfg.tracking_uri)

@@ -14,6 +14,7 @@ from ..metrics import VRMSE
 from ..predictions import PRED, TRUE
 from .aggregate import estimators, seeds_text
 from .departures import describe
+from .nav import ensemble_nav
 from .runs import logged_predictions
 
 
@@ -94,7 +95,11 @@ def ensemble_rows(runs: pd.DataFrame, name_of: Callable[[pd.Series], str], cfg: 
                     per_trajectory = {f"T{i}/vrmse_mean": vrmse(part) for i, part in mean.groupby("trajectory")}
             if np.isnan(scores["test"]):
                 continue
-            rows.append({**row, "base": name_of(row), "kind": "ensemble", "n": len(seeds), **per_trajectory,
+            # Its drift: of the mean prediction of the same members on their shared noise draws.
+            nav, why = ensemble_nav(list(members.loc[members["seed"].isin(seeds), "run_id"]), tmp, cfg)
+            if why:
+                notes.append(f"{name}: no drift score, {why}.")
+            rows.append({**row, "base": name_of(row), "kind": "ensemble", "n": len(seeds), **per_trajectory, **nav,
                          "vrmse_mean": scores["test"], "val_vrmse_mean": scores.get("val", np.nan),
                          "setup": describe(members, varies),
                          "note": f"mean v_pred of seeds {', '.join(map(str, seeds))}"})

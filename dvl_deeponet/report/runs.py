@@ -70,3 +70,15 @@ def logged_predictions(run_id: str, subset: str, tmp: str, cfg: DictConfig) -> p
     except (OSError, MlflowException):
         return None
     return pd.read_csv(local)
+
+
+def logged_draws(run_id: str, tmp: str, cfg: DictConfig) -> pd.DataFrame | None:
+    """A run's drift draws (navigation.DRAW_COLUMNS) read from MLflow; None for a run logged before them."""
+    from ..tracking import DRAWS_ARTIFACT  # here, not above: tracking imports Lightning, which takes a second
+
+    try:
+        local = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=DRAWS_ARTIFACT,
+                                                    dst_path=f"{tmp}/draws/{run_id}", tracking_uri=cfg.tracking_uri)
+    except (OSError, MlflowException):
+        return None
+    return pd.read_csv(local)

@@ -11,6 +11,7 @@ from omegaconf import DictConfig
 
 from ..drift import drifts
 from ..plots import plt
+from . import nav
 from .aggregate import estimators, label
 from .maps import report_trajectories
 from .runs import logged_predictions, validation_minimum
@@ -18,6 +19,8 @@ from .specs import display, trained
 
 REFERENCES = ("ls", "kf")  # drawn beside the learned pick wherever the study ran them
 COLOURS = {"ls": "C0", "kf": "C1"}  # by model, the same in every figure; other estimators C2, C3, ...
+# What nav.pick reads of each run: its validation VRMSE and validation drift score.
+PICK_COLUMNS = ["val_vrmse", "val_nav_drift_ratio", "val_nav_drift_final_m", "val_nav_ls_drift_final_m"]
 
 
 def best_per_split(runs: pd.DataFrame, cfg: DictConfig) -> pd.DataFrame:
@@ -27,22 +30,24 @@ def best_per_split(runs: pd.DataFrame, cfg: DictConfig) -> pd.DataFrame:
 
 
 def validation_pick(runs: pd.DataFrame, cfg: DictConfig) -> tuple[str, pd.DataFrame] | None:
-    """The learned estimator of the lowest validation VRMSE (mean over seeds, then over splits, every split scored)
-    and its runs; None without one. Test scores take no part."""
+    """The learned estimator validation picks under cfg.select (nav.pick: means over seeds, then over the splits,
+    every split scored) and its runs; None without one. Test scores take no part."""
     learned = runs[trained(runs)]
     if learned.empty:
         return None
-    frame, keys = estimators(learned.assign(val=validation_minimum(learned, cfg)))
+    frame, keys = estimators(nav.with_nav(learned.assign(val_vrmse=validation_minimum(learned, cfg))))
     others = [k for k in keys if k != "split"]
     splits = set(frame["split"])
-    scores = {}
-    for key, group in frame.groupby(others, dropna=False, sort=False):
-        per_split = group.groupby("split")["val"].mean()
-        if set(per_split.index) == splits and per_split.notna().all():
-            scores[key] = (float(per_split.mean()), group.index)
-    if not scores:
+    scores, groups = [], []
+    for _, group in frame.groupby(others, dropna=False, sort=False):
+        per_split = group.groupby("split")[PICK_COLUMNS].mean()
+        if set(per_split.index) == splits:
+            scores.append(per_split.mean(skipna=False).add_suffix("_mean"))  # NaN unless every split has it
+            groups.append(group.index)
+    chosen, _ = nav.pick(pd.DataFrame(scores), nav.select_rule(cfg)) if scores else (None, "")
+    if chosen is None:
         return None
-    _, index = min(scores.values(), key=lambda score: score[0])
+    index = groups[chosen]
     name = label(frame.loc[index[0]], frame, [k for k in others if k != "variant"])
     return name, learned.loc[index]
 

@@ -1,4 +1,5 @@
-"""Beyond the paper: every estimator per scenario and split against least squares, seed ensembles, the targets."""
+"""Beyond the paper: every estimator per scenario and split against least squares, seed ensembles, the targets, the
+drift against LS and the validation pick."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import pandas as pd
 from omegaconf import DictConfig
 
 from ...plots import plt
+from .. import nav
 from ..aggregate import DRIFT, DRIFT_NOTE, LS_UNDEFINED, aggregate, label, mean_std, number
 from ..departures import PAPER, cell, departures
 from ..ensemble import ensemble_rows
@@ -23,6 +25,8 @@ SPLITS = ["S1", "S2", "S3"]
 # where LS is undefined (variant III).
 TARGETS = {"I": ("ratio", 0.55), "II": ("ratio", 0.60), "III": ("vrmse", 0.085)}
 NEEDS_LS = {"ls": LS_UNDEFINED, "deeponet-ls": f"a residual on LS, which is undefined here: {LS_UNDEFINED}"}
+# One estimator's means over the splits: what the validation pick reads, and the drift score's test columns.
+SPLIT_MEANS = ["val_vrmse_mean", *(f"{column}_mean" for column in nav.COLUMNS)]
 
 
 def beyond_label(row: pd.Series, table: pd.DataFrame, keys: list[str]) -> str:
@@ -35,8 +39,8 @@ def beyond_label(row: pd.Series, table: pd.DataFrame, keys: list[str]) -> str:
 def beyond_table(runs: pd.DataFrame, cfg: DictConfig) -> tuple[pd.DataFrame, list[str]]:
     """Per scenario, estimator and split: test and validation VRMSE over seeds, seed ensembles, the ratio to the LS
     of the same variant and split, and whether the issue's target is met. Returns the rows and notes."""
-    runs = runs.assign(val_vrmse=validation_minimum(runs, cfg))
-    table = aggregate(runs, ["vrmse", "val_vrmse", DRIFT, *trajectory_metrics(runs)])
+    runs = nav.with_nav(runs.assign(val_vrmse=validation_minimum(runs, cfg)))
+    table = aggregate(runs, ["vrmse", "val_vrmse", DRIFT, *nav.COLUMNS, *trajectory_metrics(runs)])
     keys = estimator_keys(runs)
     table["estimator"] = [beyond_label(row, table, keys) for _, row in table.iterrows()]
     table["kind"] = "seeds"
@@ -63,7 +67,30 @@ def beyond_table(runs: pd.DataFrame, cfg: DictConfig) -> tuple[pd.DataFrame, lis
                           "m": rank_of(table["model"], ranks(runs, "beyond")),  # model.order.beyond
                           "k": table["kind"] == "ensemble", "e": table["estimator"], "s": table["split"]})
     table = table.loc[order.sort_values(["v", "m", "e", "k", "s"], kind="stable").index].reset_index(drop=True)
-    return table, notes
+    return with_picks(table, nav.select_rule(cfg)), notes
+
+
+def with_picks(table: pd.DataFrame, rule: str) -> pd.DataFrame:
+    """The table with `picked`: the rows of each scenario's validation pick under select=`rule` (nav.pick)."""
+    splits = beyond_splits(table)
+    table["picked"] = False
+    for variant in dict.fromkeys(table["variant"]):
+        chosen, _ = nav.pick(scenario_scores(table, variant, splits), rule)  # validation columns only
+        table.loc[(table["variant"] == variant) & (table["estimator"] == chosen), "picked"] = True
+    return table
+
+
+def split_means(rows: pd.DataFrame, splits: list[str]) -> dict[str, float]:
+    """One estimator's means over the splits (rows indexed by split): validation VRMSE and the nav columns, NaN
+    unless every split has them."""
+    return {"val_vrmse_mean": validation_score(rows, splits), **nav.over_rows(rows.reindex(splits), True)}
+
+
+def scenario_scores(table: pd.DataFrame, variant: str, splits: list[str]) -> pd.DataFrame:
+    """Each estimator of one scenario that has runs, by name: its split_means."""
+    scores = {estimator: split_means(rows, splits) for v, estimator, rows, undefined in beyond_rows(table)
+              if v == variant and not undefined}
+    return pd.DataFrame(list(scores.values()), index=list(scores), columns=SPLIT_MEANS, dtype=float)
 
 
 def trajectory_metrics(runs: pd.DataFrame) -> list[str]:
@@ -120,11 +147,9 @@ def beyond_display(table: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
         cells = {"Scenario": variant, "Estimator": estimator}
         for split in splits:
             row = rows.loc[split] if split in rows.index else None
-            if undefined:
-                cells[f"{split} test VRMSE"] = cells[f"{split} ÷ LS"] = cells[f"{split} drift %"] = "undefined"
-                continue
-            if row is None:
-                cells[f"{split} test VRMSE"] = cells[f"{split} ÷ LS"] = cells[f"{split} drift %"] = "--"
+            if undefined or row is None:
+                cells |= dict.fromkeys([f"{split} {c}" for c in ("test VRMSE", "÷ LS", "drift %", "drift ÷ LS")],
+                                       "undefined" if undefined else "--")
                 continue
             if row["kind"] == "ensemble":
                 cells[f"{split} test VRMSE"] = ensemble_cell(row, "vrmse")
@@ -133,6 +158,8 @@ def beyond_display(table: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
             cells[f"{split} ÷ LS"] = ("undefined (no LS)" if variant == "III" else
                                       "1 (reference)" if row["model"] == "ls" else number(row["ratio_ls"], 2))
             cells[f"{split} drift %"] = "--" if row["kind"] == "ensemble" else mean_std(row, DRIFT)
+            cells[f"{split} drift ÷ LS"] = drift_cell(row)
+        cells |= nav_cells(rows, splits, undefined)
         cells["Worse than KF"] = "undefined" if undefined else worse_cell(rows, splits)
         cells[f"Target {target_text(variant) or '--'}"] = verdict(rows, splits, undefined)
         cells["Setup"] = setup_over_splits(rows)
@@ -145,7 +172,7 @@ def beyond_display(table: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
                 ensemble_cell(row, "val_vrmse") if row["kind"] == "ensemble" else
                 f"{mean_std(row, 'val_vrmse')} ({int(row['n'])})")
         cells["Mean over splits"] = number(validation_score(rows, splits), 3)
-        validation.append(cells)
+        validation.append(cells | validation_drift_cells(rows, splits, undefined))
     # The target column's name differs per scenario: one column, its cells say the target.
     test = pd.DataFrame(test)
     target_columns = [c for c in test if c.startswith("Target ")]
@@ -155,6 +182,36 @@ def beyond_display(table: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
         for _, row in test.iterrows()]
     test["Setup"] = test.pop("Setup")  # last, as in every table
     return test.drop(columns=target_columns), pd.DataFrame(validation)
+
+
+def drift_cell(row: pd.Series) -> str:
+    """One split's test drift ÷ LS: mean ± std over seeds, an ensemble's one value, '--' for runs without it."""
+    if pd.isna(row.get("nav_drift_ratio_mean")):
+        return "--"
+    if row["kind"] == "ensemble" or row.get("n") == 1:
+        return f"{row['nav_drift_ratio_mean']:.2f}"
+    return f"{row['nav_drift_ratio_mean']:.2f} ± {row['nav_drift_ratio_std']:.2f}"
+
+
+def nav_cells(rows: pd.DataFrame, splits: list[str], undefined: bool) -> dict[str, str]:
+    """The worst test trajectory's drift ÷ LS over the splits (and its split), the mean final drift over the splits."""
+    if undefined:
+        return dict.fromkeys(["Worst drift ÷ LS", "Final drift (m)"], "undefined")
+    worst = rows.reindex(splits)["nav_drift_ratio_worst_mean"].astype(float)
+    means = split_means(rows, splits)
+    return {"Worst drift ÷ LS": "--" if worst.isna().any() else f"{worst.max():.2f} ({worst.idxmax()})",
+            "Final drift (m)": number(means["nav_drift_final_m_mean"], 1)}
+
+
+def validation_drift_cells(rows: pd.DataFrame, splits: list[str], undefined: bool) -> dict[str, str]:
+    """The validation table's drift cells: means over the splits of val drift ÷ LS, and of the final drift in m beside
+    LS's on the same draws (what select=both compares)."""
+    if undefined:
+        return dict.fromkeys(["Val drift ÷ LS", "Val drift m (LS m)"], "undefined")
+    means = split_means(rows, splits)
+    metres = ("--" if pd.isna(means["val_nav_drift_final_m_mean"]) else
+              f"{means['val_nav_drift_final_m_mean']:.1f} ({means['val_nav_ls_drift_final_m_mean']:.1f})")
+    return {"Val drift ÷ LS": number(means["val_nav_drift_ratio_mean"], 2), "Val drift m (LS m)": metres}
 
 
 def setup_over_splits(rows: pd.DataFrame) -> str:
@@ -203,8 +260,9 @@ def validation_score(rows: pd.DataFrame, splits: list[str]) -> float:
     return np.nan if values.isna().any() else float(values.mean())
 
 
-def beyond_notes(table: pd.DataFrame) -> list[str]:
-    """Definitions, then per scenario who meets the issue's target and which estimator validation picks."""
+def beyond_notes(table: pd.DataFrame, rule: str = "vrmse") -> list[str]:
+    """Definitions, then per scenario who meets the issue's target and which estimator validation picks
+    (select=`rule`)."""
     splits = beyond_splits(table)
     notes = [
         "Test VRMSE (m/s): mean ± std over seeds (n runs; std 0 when n = 1: LS and the Kalman filter are "
@@ -215,14 +273,20 @@ def beyond_notes(table: pd.DataFrame) -> list[str]:
         "(trajectory, t) on identical rows (same trajectory, t, v_true in every member), scored with the "
         "same VRMSE (sqrt of the mean squared vector-error norm), on test and on validation (each member's "
         "kept checkpoint). One value per split: no std.",
-        DRIFT_NOTE + " Drift % per split: of that split's test trajectories; not computed for ensembles (--).",
+        DRIFT_NOTE + " Drift % per split: of that split's test trajectories, one noise draw; not computed for "
+        "ensembles (--).",
+        nav.NOTE.format(how="per split the mean over its test trajectories, mean ± std over seeds")
+        + " Worst drift ÷ LS: the highest ratio of one test trajectory (test/nav/drift_ratio_worst, mean over "
+        "seeds) over the splits, and its split; Final drift (m): mean over the splits.",
         "Worse than KF: on how many of the test trajectories of all splits (two per split) the estimator's mean "
         "test VRMSE over seeds (test/T<i>/vrmse; an ensemble's from its mean v_pred on that trajectory) exceeds "
         "the Kalman filter's, and which; '--' for the filter itself.",
         "Validation VRMSE (m/s): val/vrmse at the checkpoint each learned run kept (the minimum over its "
         "epochs), the single value of a model-based run (the Kalman filter tunes its process noise on "
         "these same validation trajectories) and an ensemble's from its members' validation predictions. "
-        "Model selection uses only these numbers.",
+        "Val drift ÷ LS and Val drift m (LS m): the drift score on the validation trajectories (val/nav/drift_ratio; "
+        "val/nav/drift_final_m beside val/nav/ls_drift_final_m, full-beam LS on the same draws), means over the "
+        "splits. Model selection uses only these numbers. " + nav.rule_note(rule, "splits"),
     ]
     if splits != SPLITS:
         notes.append(f"These runs cover {', '.join(splits)}: 'every split' means these, not S1, S2, S3.")
@@ -232,24 +296,48 @@ def beyond_notes(table: pd.DataFrame) -> list[str]:
         meeting = [e for e, rows in scored if verdict(rows, splits, False) == "yes"]
         line = (f"Scenario {variant}, target {target_text(variant)} on every split: "
                 + (f"met by {', '.join(meeting)}." if meeting else "met by no estimator."))
-        candidates = {e: validation_score(rows, splits) for e, rows in scored}
-        candidates = {e: v for e, v in candidates.items() if pd.notna(v)}
-        if candidates:
-            best = min(candidates, key=candidates.get)
-            rows = dict(scored)[best]
-            tests = "; ".join(
-                f"{s} {rows.loc[s, 'vrmse_mean']:.3f}"
-                + ("" if variant == "III" or pd.isna(rows.loc[s, "ratio_ls"]) else
-                   f" ({rows.loc[s, 'ratio_ls']:.2f} × LS)") for s in splits)
-            line += (f" Chosen on validation: {best} (mean validation VRMSE over the splits "
-                     f"{candidates[best]:.3f}); its test VRMSE: {tests}; test trajectories where it is worse than KF: "
-                     f"{worse_cell(rows, splits)}; target met on every split: "
-                     f"{verdict(rows, splits, False)}.")
+        picked = [(e, rows) for e, rows in scored if rows["picked"].astype(bool).any()]
+        if picked:
+            line += " " + chosen_line(*picked[0], variant, splits)
+        else:
+            line += (f" No pick on validation (select={rule}): "
+                     f"{nav.pick(scenario_scores(table, variant, splits), rule)[1]}.")
         notes.append(line)
     notes.append("Reading the rows that meet a target off the test columns checks the issue's targets; it is "
                  "not model selection: picking the best row after seeing the test numbers fits the test set. "
                  "The estimator 'chosen on validation' is the honest pick, made from validation numbers alone.")
     return notes
+
+
+def chosen_line(best: str, rows: pd.DataFrame, variant: str, splits: list[str]) -> str:
+    """The notes' sentence on a scenario's validation pick: its validation scores, then its test scores."""
+    means = split_means(rows, splits)
+    tests = "; ".join(
+        f"{s} {rows.loc[s, 'vrmse_mean']:.3f}"
+        + ("" if variant == "III" or pd.isna(rows.loc[s, "ratio_ls"]) else
+           f" ({rows.loc[s, 'ratio_ls']:.2f} × LS)") for s in splits)
+    drift = ("" if pd.isna(means["nav_drift_ratio_mean"]) else
+             "; its test drift ÷ LS: " + "; ".join(f"{s} {rows.loc[s, 'nav_drift_ratio_mean']:.2f}" for s in splits))
+    return (f"Chosen on validation: {best} (mean validation VRMSE over the splits {means['val_vrmse_mean']:.3f})"
+            f"{nav.chosen_drift(means)}; its test VRMSE: {tests}; test trajectories where it is worse than KF: "
+            f"{worse_cell(rows, splits)}; target met on every split: {verdict(rows, splits, False)}{drift}.")
+
+
+def beyond_points(table: pd.DataFrame) -> pd.DataFrame:
+    """Each estimator's point of the Pareto figure (nav.point): test VRMSE ÷ LS (nav.XLABELS) and drift ÷ LS, means
+    over the splits, least to largest over them."""
+    splits = beyond_splits(table)
+    points = []
+    for variant, estimator, rows, undefined in beyond_rows(table):
+        if undefined:
+            continue
+        rows = rows.reindex(splits)
+        full_beam = variant == "III" or table.loc[table["variant"] == variant, "ratio_ls"].isna().all()
+        ratio = rows["nav_vrmse_mean"] / rows["nav_ls_vrmse_mean"] if full_beam else rows["ratio_ls"]
+        points.append(nav.point(variant, estimator, (rows["kind"] == "ensemble").any(), nav.spread(ratio),
+                                nav.spread(rows["nav_drift_ratio_mean"]), nav.XLABELS[bool(full_beam)]))
+    return pd.DataFrame(points, columns=["variant", "estimator", "ensemble", "xlabel", "x", "x_lo", "x_hi", "y",
+                                         "y_lo", "y_hi"])
 
 
 def beyond_figure(table: pd.DataFrame, ranked: dict[str, float]) -> plt.Figure:
@@ -299,13 +387,21 @@ def beyond_figure(table: pd.DataFrame, ranked: dict[str, float]) -> plt.Figure:
 
 def build(runs: pd.DataFrame, cfg: DictConfig) -> Tables:
     """The test and validation tables, the notes on targets and the validation pick, the figures."""
+    rule = nav.select_rule(cfg)
     numbers, problems = beyond_table(runs, cfg)
     cells, validation = beyond_display(numbers)
-    figures = {"fig_beyond.png": beyond_figure(numbers, ranks(runs, "beyond"))}
+    points = beyond_points(numbers)
+    figures = {"fig_beyond.png": beyond_figure(numbers, ranks(runs, "beyond")),
+               "fig_beyond_pareto.png": nav.pareto_figure(points, "Beyond the paper: test VRMSE against drift, both ÷ "
+                                                                  "LS (means over the splits; lower left is better)")}
     for variant in [v for v in SCENARIOS if v in set(runs["tags.variant"])]:
         figures[f"fig_tracks_{variant}.png"] = tracks_figure(runs[runs["tags.variant"] == variant], cfg,
                                                              f"Scenario {variant}: dead-reckoned test tracks")
-    return Tables(numbers, cells, [*beyond_notes(numbers), *problems], figures,
+    notes = [*beyond_notes(numbers, rule), *nav.front_notes(points)]
+    if figures["fig_beyond_pareto.png"] is not None:
+        notes.append(nav.FIGURE_NOTE.format(figure="fig_beyond_pareto.png", centre="mean over the splits",
+                                            over="splits"))
+    return Tables(numbers, cells, [*notes, *problems], figures,
                   [("Validation VRMSE per split (model selection uses these only)", validation)])
 
 

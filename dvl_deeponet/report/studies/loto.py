@@ -1,5 +1,5 @@
 """Leave-one-trajectory-out: each estimator's test VRMSE on every held-out trajectory, its mean and worst, how
-often it is worse than the Kalman filter and than LS, and the estimator validation picks."""
+often it is worse than the Kalman filter and than LS, its drift against LS, and the estimator validation picks."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from omegaconf import DictConfig
 
 from ...conf import LOTO_TRAJECTORIES
 from ...plots import plt
+from .. import nav
 from ..aggregate import DRIFT, DRIFT_COLUMN, LS_UNDEFINED, aggregate, mean_std, number, seeds_text
 from ..ensemble import ensemble_rows
 from ..runs import validation_minimum
@@ -23,6 +24,7 @@ REFERENCES = {"kf": "worse_kf", "ls": "worse_ls"}  # the reference estimators an
 DRIFT_TARGET = 0.5  # the issue's drift target: <= 0.5 x the drift of LS on every test trajectory
 FLAGS = [*REFERENCES.values(), "drift_half_ls"]
 DRIFT_HALF = "Drift ≤ ½ LS"
+NAV_CELLS = ["Drift ÷ LS", "Worst drift ÷ LS", "Final drift (m)"]  # the drift score's columns (nav.py)
 
 
 def held_out(runs: pd.DataFrame) -> dict[str, int]:
@@ -37,8 +39,8 @@ def fold_rows(runs: pd.DataFrame, cfg: DictConfig) -> tuple[pd.DataFrame, list[s
     left out."""
     trajectory = held_out(runs)
     runs = runs[runs["tags.split"].isin(list(trajectory))]
-    runs = runs.assign(val_vrmse=validation_minimum(runs, cfg))
-    table = aggregate(runs, ["vrmse", "val_vrmse", DRIFT])  # runs logged before drift existed: NaN
+    runs = nav.with_nav(runs.assign(val_vrmse=validation_minimum(runs, cfg)))
+    table = aggregate(runs, ["vrmse", "val_vrmse", DRIFT, *nav.COLUMNS])  # runs logged before drift existed: NaN
     keys = estimator_keys(runs)
     table["estimator"] = [beyond_label(row, table, keys) for _, row in table.iterrows()]
     ensembles, problems = ensemble_rows(runs[trained(runs)], lambda row: beyond_label(row, table, keys), cfg)
@@ -67,6 +69,9 @@ def summary(variant: str, estimator: str, rows: pd.DataFrame, folds: list[str]) 
     """One estimator of one scenario over its folds: LOTO mean, worst trajectory, counts, validation score."""
     worst = rows.loc[rows["vrmse_mean"].idxmax()]
     every_fold = set(folds) <= set(rows["split"])  # a validation score needs every fold the scenario ran
+    drift = nav.over_rows(rows, every_fold)
+    drifts = rows["nav_drift_ratio_mean"].astype(float)
+    drifted = drifts.idxmax() if pd.notna(drift["nav_drift_ratio_mean"]) else None  # the fold of the worst ratio
     return {
         "variant": variant, "estimator": estimator, "model": rows["model"].iloc[0], "window": rows["window"].iloc[0],
         "ensemble": bool(rows["ensemble"].iloc[0]),
@@ -77,6 +82,8 @@ def summary(variant: str, estimator: str, rows: pd.DataFrame, folds: list[str]) 
         **{f"{flag}_of": rows[flag].notna().sum() for flag in FLAGS},
         "val_vrmse_mean": rows["val_vrmse_mean"].mean() if every_fold else np.nan,
         f"{DRIFT}_mean": rows[f"{DRIFT}_mean"].mean(),
+        **drift, "worst_drift_trajectory": np.nan if drifted is None else int(rows.loc[drifted, "trajectory"]),
+        "worst_drift_ratio": np.nan if drifted is None else drifts[drifted],
         "setup": setup_over_splits(rows),
     }
 
@@ -96,10 +103,14 @@ def loto_table(runs: pd.DataFrame, cfg: DictConfig) -> tuple[pd.DataFrame, list[
     means = pd.DataFrame(means)
     ls = means[means["model"] == "ls"].set_index("variant")["vrmse_mean"]
     means["ratio_ls"] = means["vrmse_mean"] / means["variant"].map(ls)  # NaN under III: no LS there
-    scores = means.groupby("variant")["val_vrmse_mean"]
-    means["picked"] = means["val_vrmse_mean"].notna() & (means["val_vrmse_mean"] == scores.transform("min"))
+    means["picked"] = False
+    rule = nav.select_rule(cfg)
+    for _, of_variant in means.groupby("variant", sort=False):
+        chosen, _ = nav.pick(of_variant.set_index("estimator"), rule)  # validation columns only
+        means.loc[of_variant.index, "picked"] = of_variant["estimator"] == chosen
     table = pd.concat([table, means], ignore_index=True)
-    return table.astype({c: "Int64" for c in ("trajectory", "worst_trajectory") if c in table}), problems
+    integers = ("trajectory", "worst_trajectory", "worst_drift_trajectory")
+    return table.astype({c: "Int64" for c in integers if c in table}), problems
 
 
 def estimators_of(table: pd.DataFrame):
@@ -136,7 +147,7 @@ def loto_display(table: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
                               else "--")
         if undefined:
             test.append(cells | dict.fromkeys(["LOTO mean", "÷ LS", "Worst", "Worse than KF", "Worse than LS",
-                                               DRIFT_COLUMN, DRIFT_HALF], "undefined")
+                                               DRIFT_COLUMN, DRIFT_HALF, *NAV_CELLS], "undefined")
                         | {"Setup": "--"})
             continue
         cells["LOTO mean"] = number(mean["vrmse_mean"], 3)
@@ -147,18 +158,37 @@ def loto_display(table: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
         cells["Worse than LS"] = count(mean, "worse_ls", variant, "ls")
         cells[DRIFT_COLUMN] = number(mean[f"{DRIFT}_mean"], 2)
         cells[DRIFT_HALF] = count(mean, "drift_half_ls", variant, "ls")
+        cells |= nav_cells(mean)
         cells["Setup"] = mean["setup"]
         test.append(cells)
         cells = {"Scenario": variant, "Estimator": estimator}
         for i in TRAJECTORIES:
             cells[f"L{i}"] = fold_cell(rows.loc[i], "val_vrmse") if i in rows.index else "--"  # conf/split/loto.yaml
         cells["Mean over folds"] = number(mean["val_vrmse_mean"], 3)
-        validation.append(cells)
+        validation.append(cells | validation_drift_cells(mean))
     return pd.DataFrame(test), pd.DataFrame(validation)
 
 
-def loto_notes(table: pd.DataFrame) -> list[str]:
-    """Definitions, then per scenario the estimator validation picks and how it fares on the held-out trajectories."""
+def nav_cells(mean: pd.Series) -> dict[str, str]:
+    """The drift score's test cells of one estimator: mean drift ÷ LS over the folds, the worst fold's, the mean final
+    drift in m ('--' for runs logged before the score)."""
+    worst = ("--" if pd.isna(mean.get("worst_drift_ratio")) else
+             f"T{int(mean['worst_drift_trajectory'])} ({mean['worst_drift_ratio']:.2f})")
+    return dict(zip(NAV_CELLS, [number(mean["nav_drift_ratio_mean"], 2), worst,
+                                number(mean["nav_drift_final_m_mean"], 1)], strict=True))
+
+
+def validation_drift_cells(mean: pd.Series) -> dict[str, str]:
+    """The validation table's drift cells: mean over the folds of val drift ÷ LS, and of the final drift in m beside
+    LS's on the same draws (what select=both compares)."""
+    metres = ("--" if pd.isna(mean.get("val_nav_drift_final_m_mean")) else
+              f"{mean['val_nav_drift_final_m_mean']:.1f} ({mean['val_nav_ls_drift_final_m_mean']:.1f})")
+    return {"Val drift ÷ LS": number(mean.get("val_nav_drift_ratio_mean"), 2), "Val drift m (LS m)": metres}
+
+
+def loto_notes(table: pd.DataFrame, rule: str = "vrmse") -> list[str]:
+    """Definitions, then per scenario the estimator validation picks (select=`rule`) and how it fares on the held-out
+    trajectories."""
     folds = table[table["kind"] == "fold"]
     notes = [
         "Leave-one-trajectory-out: fold Li tests on trajectory i, selects (checkpoint epoch, the Kalman filter's "
@@ -170,7 +200,10 @@ def loto_notes(table: pd.DataFrame) -> list[str]:
         "trajectory with the highest VRMSE. Worse than KF / LS: on how many trajectories the mean VRMSE is above "
         "that of the Kalman filter / LS of the same scenario and fold.",
         "Ensemble (N): per fold, the mean of the N seeds' v_pred, scored with the same VRMSE on test and on "
-        "validation (each member's kept checkpoint); one value per fold, no spread, and no drift (--).",
+        "validation (each member's kept checkpoint); one value per fold, no spread; its drift score from the "
+        "same members' drift draws, its Drift (% of distance) of one noise draw not computed (--).",
+        nav.NOTE.format(how="mean over the folds of the mean over seeds")
+        + " Worst drift ÷ LS: the held-out trajectory with the highest ratio.",
     ]
     notes.append(f"{DRIFT_COLUMN}: test/drift_pct (the horizontal dead-reckoning drift as % of the distance "
                  f"travelled), mean over the folds; '--' for runs logged before it existed. {DRIFT_HALF}: on how many "
@@ -180,20 +213,31 @@ def loto_notes(table: pd.DataFrame) -> list[str]:
     if list(covered["trajectory"]) != TRAJECTORIES:
         notes.append(f"These runs cover the folds {', '.join(covered['split'])}: means and counts are "
                      "over these, not all 13 trajectories.")
-    for variant, estimator, _, mean in estimators_of(table):
-        if not mean.get("picked", False):
-            continue
-        ratio = "" if variant == "III" or mean["model"] == "ls" else f" ({mean['ratio_ls']:.2f} × LS)"
-        worse = [f"than {name} on {count(mean, flag, variant, model)}" for model, flag, name in
-                 [("kf", "worse_kf", "the Kalman filter"), ("ls", "worse_ls", "LS")]
-                 if mean["model"] != model and not (model == "ls" and variant == "III")]
-        notes.append(
-            f"Scenario {variant}, chosen on validation: {estimator} (mean validation VRMSE over the folds "
-            f"{mean['val_vrmse_mean']:.3f}); its LOTO test mean {mean['vrmse_mean']:.3f}{ratio}; worse "
-            f"{' and '.join(worse)} trajectories; worst T{int(mean['worst_trajectory'])} ({mean['worst_vrmse']:.3f}).")
+    for variant, of_variant in table[table["kind"] == "mean"].groupby("variant", sort=False):
+        chosen = of_variant[of_variant["picked"].astype(bool)]
+        notes.append(chosen_line(variant, chosen.iloc[0]) if len(chosen) else
+                     f"Scenario {variant}: no pick on validation (select={rule}): "
+                     f"{nav.pick(of_variant.set_index('estimator'), rule)[1]}.")
     notes.append("Validation VRMSE: val/vrmse at the checkpoint each run kept (a model-based run's single value). "
-                 "The pick is the estimator with the lowest mean of these over the folds; no test score enters it.")
+                 "Val drift ÷ LS and Val drift m (LS m): the drift score on the validation trajectories "
+                 "(val/nav/drift_ratio; val/nav/drift_final_m beside val/nav/ls_drift_final_m, full-beam LS on the "
+                 "same draws), means over the folds. " + nav.rule_note(rule, "folds"))
     return notes
+
+
+def chosen_line(variant: str, mean: pd.Series) -> str:
+    """The notes' sentence on a scenario's validation pick (its mean row): validation scores, then test scores."""
+    ratio = "" if variant == "III" or mean["model"] == "ls" else f" ({mean['ratio_ls']:.2f} × LS)"
+    worse = [f"than {name} on {count(mean, flag, variant, model)}" for model, flag, name in
+             [("kf", "worse_kf", "the Kalman filter"), ("ls", "worse_ls", "LS")]
+             if mean["model"] != model and not (model == "ls" and variant == "III")]
+    worse = f"worse {' and '.join(worse)} trajectories; " if worse else ""  # the filter under III: no reference
+    drift = ("" if pd.isna(mean["nav_drift_ratio_mean"]) else
+             f"; its test drift {mean['nav_drift_ratio_mean']:.2f} × LS (worst "
+             f"T{int(mean['worst_drift_trajectory'])} {mean['worst_drift_ratio']:.2f})")
+    return (f"Scenario {variant}, chosen on validation: {mean['estimator']} (mean validation VRMSE over the folds "
+            f"{mean['val_vrmse_mean']:.3f}){nav.chosen_drift(mean)}; its LOTO test mean {mean['vrmse_mean']:.3f}"
+            f"{ratio}; {worse}worst T{int(mean['worst_trajectory'])} ({mean['worst_vrmse']:.3f}){drift}.")
 
 
 def loto_figure(table: pd.DataFrame) -> plt.Figure:
@@ -216,11 +260,39 @@ def loto_figure(table: pd.DataFrame) -> plt.Figure:
     return fig
 
 
+def loto_points(table: pd.DataFrame) -> pd.DataFrame:
+    """Each estimator's point of the Pareto figure (nav.point): test VRMSE ÷ LS (nav.XLABELS) and drift ÷ LS, its LOTO
+    values, least to largest over its folds."""
+    means = table[table["kind"] == "mean"]
+    full_beam = {v: v == "III" or rows["ratio_ls"].isna().all() for v, rows in means.groupby("variant")}
+    points = []
+    for variant, estimator, rows, mean in estimators_of(table):
+        if rows.empty:  # LS under III: no runs
+            continue
+        if full_beam[variant]:
+            x = nav.spread(rows["nav_vrmse_mean"] / rows["nav_ls_vrmse_mean"],
+                       mean["nav_vrmse_mean"] / mean["nav_ls_vrmse_mean"])
+        else:
+            x = nav.spread(rows["vrmse_mean"] / rows["ls_vrmse"], mean["ratio_ls"])
+        y = nav.spread(rows["nav_drift_ratio_mean"], mean["nav_drift_ratio_mean"])
+        points.append(nav.point(variant, estimator, bool(mean["ensemble"]), x, y, nav.XLABELS[full_beam[variant]]))
+    return pd.DataFrame(points, columns=["variant", "estimator", "ensemble", "xlabel", "x", "x_lo", "x_hi", "y",
+                                         "y_lo", "y_hi"])
+
+
 def build(runs: pd.DataFrame, cfg: DictConfig) -> Tables:
-    """The per-trajectory test table, the validation table, the notes with the picks, and the figure."""
+    """The per-trajectory test table, the validation table, the notes with the picks, and the figures."""
+    rule = nav.select_rule(cfg)
     numbers, problems = loto_table(runs, cfg)
     cells, validation = loto_display(numbers)
-    return Tables(numbers, cells, [*loto_notes(numbers), *problems], {"fig_loto.png": loto_figure(numbers)},
+    points = loto_points(numbers)
+    figures = {"fig_loto.png": loto_figure(numbers),
+               "fig_loto_pareto.png": nav.pareto_figure(points, "Leave-one-trajectory-out: test VRMSE against drift, "
+                                                            "both ÷ LS (LOTO means; lower left is better)")}
+    notes = [*loto_notes(numbers, rule), *nav.front_notes(points)]
+    if figures["fig_loto_pareto.png"] is not None:
+        notes.append(nav.FIGURE_NOTE.format(figure="fig_loto_pareto.png", centre="LOTO mean", over="folds"))
+    return Tables(numbers, cells, [*notes, *problems], figures,
                   [("Validation VRMSE per fold (the pick uses these only)", validation)])
 
 

@@ -1,0 +1,200 @@
+"""The drift score in the report (dvl_deeponet/navigation.py): the runs' nav metrics as table columns, a seed
+ensemble's from its members' drift draws, the Pareto front of VRMSE and drift against LS, and the validation pick
+(select=vrmse|drift|both)."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pandas as pd
+from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+from omegaconf import DictConfig
+
+from ..errors import ConfigError
+from ..navigation import METRICS, ensemble_draws, navigation_metrics, navigation_table
+from ..plots import plt
+from .runs import logged_draws
+
+SUBSETS = {"test": "", "val": "val_"}  # a subset's prefix of the report's column names
+# Report column -> the run metric: nav_drift_ratio <- test/nav/drift_ratio, val_nav_drift_ratio <- val/nav/...
+COLUMNS = {f"{prefix}nav_{name}": f"metrics.{subset}/nav/{name}" for subset, prefix in SUBSETS.items()
+           for name in METRICS}
+SELECT = {"vrmse": "the lowest mean validation VRMSE",
+          "drift": "the lowest mean validation drift ÷ LS",
+          "both": "the lowest mean validation VRMSE among the estimators whose mean validation drift (m) is at most "
+                  "that of full-beam LS on the same validation draws (val/nav/ls_drift_final_m of the same runs)"}
+# An LS run's own drift is the reference's up to float32 rounding (~1e-6 relative): it must count as "at most LS".
+ROUNDING = 1e-4
+NOTE = ("Drift ÷ LS: the drift score (data.drift_draws redraws of the noise on every validation and test trajectory, "
+        "the same seeds for every estimator): the final horizontal dead-reckoning drift |∫ R (v̂ − v) dt| of the "
+        "estimate, mean over the draws, ÷ that of full-beam least squares on the same draws (test/nav/drift_ratio; "
+        "{how}); Final drift (m): that mean final drift (test/nav/drift_final_m). A seed ensemble's comes from "
+        "its members' drift_draws.csv.gz: the drift of their mean prediction (the drift is linear in v̂). Under "
+        "variant III the reference is full-beam LS on the same draws (eq. 4 on all four noisy beams before the "
+        "outage mask), so the drift ratio is defined there although LS as an estimator of the outage epochs is "
+        "not. '--': runs logged before the drift score existed.")
+# The Pareto figure's x axis: against LS's test VRMSE where LS runs, else (variant III) against full-beam LS on the
+# drift score's draws, the reference the drift ratio uses there too.
+XLABELS = {False: "test VRMSE ÷ LS (the table's ÷ LS)",
+           True: "test VRMSE ÷ full-beam LS, same draws (test/nav/vrmse ÷ test/nav/ls_vrmse)"}
+FIGURE_NOTE = ("{figure}: per scenario, test VRMSE ÷ LS (x; under variant III, where LS is undefined, test/nav/vrmse ÷ "
+               "test/nav/ls_vrmse: against full-beam LS on the drift score's draws) against test drift ÷ LS (y), one "
+               "point per estimator and seed ensemble ({centre}; whiskers: least to largest over the {over}); the step "
+               "line is the Pareto front (the estimators no other is below on both), the dashed lines LS's 1.")
+
+
+def select_rule(cfg: DictConfig) -> str:
+    """cfg.select (vrmse when unset); a ConfigError naming the option and its values unless it is one of SELECT."""
+    rule = cfg.get("select") or "vrmse"
+    if rule not in SELECT:
+        raise ConfigError(f"select={rule}: expected one of {', '.join(SELECT)}")
+    return str(rule)
+
+
+def with_nav(runs: pd.DataFrame) -> pd.DataFrame:
+    """The runs with a column per nav metric (COLUMNS); NaN for runs logged before the drift score."""
+    return runs.assign(**{column: runs[metric].astype(float) if metric in runs else np.nan
+                          for column, metric in COLUMNS.items()})
+
+
+def ensemble_nav(run_ids: list[str], tmp: str, cfg: DictConfig) -> tuple[dict[str, float], str]:
+    """A seed ensemble's nav columns (<column>_mean) from its members' drift draws (navigation.ensemble_draws: their
+    mean prediction on the same draws); ({}, why) when some member has none or they differ, ({}, '') when none has."""
+    frames = [logged_draws(run_id, tmp, cfg) for run_id in run_ids]
+    if all(frame is None for frame in frames):
+        return {}, ""  # runs logged before the drift score: '--', nothing to say
+    if any(frame is None for frame in frames):
+        return {}, "a member has no drift draws (drift_draws.csv.gz)"
+    try:
+        draws = ensemble_draws(frames)
+    except ValueError as err:
+        return {}, str(err)
+    metrics = navigation_metrics(navigation_table(draws), draws)
+    return {f"{SUBSETS[key.split('/')[0]]}nav_{key.split('/')[-1]}_mean": value for key, value in metrics.items()}, ""
+
+
+def over_rows(rows: pd.DataFrame, every: bool) -> dict[str, float]:
+    """The nav columns' means over one estimator's folds or splits: NaN unless every row has the score (a mean over
+    some folds would pass for all) and, for validation, unless the estimator ran every fold (every)."""
+    means = {}
+    for column in COLUMNS:
+        values = rows.get(f"{column}_mean", pd.Series(np.nan, rows.index)).astype(float)
+        scored = values.notna().all() and (every or not column.startswith("val_"))
+        means[f"{column}_mean"] = float(values.mean()) if scored and len(values) else np.nan
+    return means
+
+
+def pareto_front(x, y) -> np.ndarray:
+    """Which points no other beats on both (lower is better: another at most as high on both, lower on one);
+    a point without both values is never on the front and beats none."""
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    scored = np.isfinite(x) & np.isfinite(y)
+    # [i, j]: point j at least as good as point i on both and better on one
+    beats = (x[None, :] <= x[:, None]) & (y[None, :] <= y[:, None]) & ((x[None, :] < x[:, None])
+                                                                       | (y[None, :] < y[:, None]))
+    return scored & ~(beats & scored[None, :]).any(axis=1)
+
+
+def pick(scores: pd.DataFrame, rule: str) -> tuple[object, str]:
+    """The validation pick under `rule` (SELECT) from one row of validation means per estimator (val_vrmse_mean,
+    val_nav_drift_ratio_mean, val_nav_drift_final_m_mean, val_nav_ls_drift_final_m_mean): (its index label, '');
+    (None, why) when no estimator qualifies. No test score is read."""
+    score = scores["val_nav_drift_ratio_mean" if rule == "drift" else "val_vrmse_mean"].astype(float)
+    if rule == "both":
+        drift, ls = scores["val_nav_drift_final_m_mean"], scores["val_nav_ls_drift_final_m_mean"]
+        score = score.where(drift <= ls * (1 + ROUNDING))  # no drift score (NaN): does not qualify
+    score = score.dropna()
+    if len(score):
+        return score.idxmin(), ""
+    if rule == "vrmse":
+        return None, "no estimator has a validation VRMSE on every fold or split"
+    if scores["val_nav_drift_ratio_mean"].isna().all():
+        return None, "no estimator has a validation drift score on every fold or split (runs logged before it)"
+    return None, "no estimator drifts at most as far as full-beam LS on validation"
+
+
+def rule_note(rule: str, over: str) -> str:
+    """The notes' line on how the validation pick is made."""
+    return (f"The pick (select={rule}): {SELECT[rule]}, means over the {over}; validation trajectories only, no "
+            "test score enters it (select=vrmse|drift|both in the report's config).")
+
+
+def chosen_drift(row: pd.Series) -> str:
+    """'; its mean validation drift 1.20 × LS (12.3 m, LS 10.2 m)' for a pick's note; '' without a drift score."""
+    if pd.isna(row.get("val_nav_drift_ratio_mean")):
+        return ""
+    return (f"; its mean validation drift {row['val_nav_drift_ratio_mean']:.2f} × LS "
+            f"({row['val_nav_drift_final_m_mean']:.1f} m, LS {row['val_nav_ls_drift_final_m_mean']:.1f} m)")
+
+
+def spread(values: pd.Series, centre: float | None = None) -> tuple[float, float, float]:
+    """(centre, least, largest) of one estimator's values over its folds or splits; centre: their mean if None;
+    all NaN unless every value is there."""
+    values = values.astype(float)
+    if values.isna().any() or not len(values) or (centre is not None and pd.isna(centre)):
+        return np.nan, np.nan, np.nan
+    return (float(values.mean()) if centre is None else float(centre)), float(values.min()), float(values.max())
+
+
+def point(variant: str, estimator: str, ensemble: bool, x: tuple, y: tuple, xlabel: str) -> dict:
+    """One estimator's point of the Pareto figure: (centre, least, largest) on both axes."""
+    return {"variant": variant, "estimator": estimator, "ensemble": ensemble, "xlabel": xlabel,
+            **dict(zip(["x", "x_lo", "x_hi"], x, strict=True)), **dict(zip(["y", "y_lo", "y_hi"], y, strict=True))}
+
+
+def front_notes(points: pd.DataFrame) -> list[str]:
+    """Per scenario, the estimators on the Pareto front of test VRMSE ÷ LS and drift ÷ LS."""
+    notes = []
+    for variant, rows in points.dropna(subset=["x", "y"]).groupby("variant", sort=False):
+        front = rows[pareto_front(rows["x"], rows["y"])].sort_values("x")
+        notes.append(f"Scenario {variant}, Pareto front of test VRMSE ÷ LS and drift ÷ LS (no estimator lower on "
+                     f"both): " + "; ".join(f"{r.estimator} ({r.x:.2f}, {r.y:.2f})" for r in front.itertuples())
+                     + ".")
+    return notes
+
+
+def pareto_figure(points: pd.DataFrame, title: str) -> plt.Figure | None:
+    """Test VRMSE ÷ LS against drift ÷ LS, one point per estimator (whiskers: least to largest; seed ensembles hollow,
+    in their estimator's colour), the Pareto front as a step line, LS's 1 dashed; one panel per scenario; None
+    without a point to draw (runs logged before the drift score)."""
+    points = points.dropna(subset=["x", "y"])
+    if points.empty:
+        return None
+    variants = list(dict.fromkeys(points["variant"]))
+    fig, axes = plt.subplots(1, len(variants), figsize=(6.4 * len(variants), 6.4), layout="constrained",
+                             squeeze=False)
+    bases = list(dict.fromkeys(points["estimator"].str.replace(r" ensemble \(.*\)$", "", regex=True)))
+    for ax, variant in zip(axes[0], variants, strict=True):
+        rows = points[points["variant"] == variant].reset_index(drop=True)
+        for _, row in rows.iterrows():
+            base = bases.index(re.sub(r" ensemble \(.*\)$", "", row["estimator"]))
+            colour = f"C{base % 10}"
+            ax.errorbar(row["x"], row["y"], xerr=[[max(row["x"] - row["x_lo"], 0)], [max(row["x_hi"] - row["x"], 0)]],
+                        yerr=[[max(row["y"] - row["y_lo"], 0)], [max(row["y_hi"] - row["y"], 0)]],
+                        fmt="D" if row["ensemble"] else "os^v<>"[base // 10 % 6], color=colour,
+                        mfc="none" if row["ensemble"] else colour, ms=6, capsize=2, lw=0.8, label=row["estimator"])
+        front = rows[pareto_front(rows["x"], rows["y"])].sort_values("x")
+        ax.step(front["x"], front["y"], where="post", color="k", lw=1.2, zorder=0, label="Pareto front")
+        ax.plot(front["x"], front["y"], "o", ms=12, mfc="none", mec="k", lw=0)
+        ax.axvline(1.0, color="grey", ls="--", lw=0.8)
+        ax.axhline(1.0, color="grey", ls="--", lw=0.8)
+        log_scale(ax, rows[["x_lo", "x_hi", "y_lo", "y_hi", "x", "y"]].to_numpy(dtype=float))
+        ax.set(xlabel=rows["xlabel"].iloc[0], ylabel="test drift ÷ LS (full-beam LS, same draws)",
+               title=f"Scenario {variant}")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize="x-small", loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2)
+    fig.suptitle(title)
+    return fig
+
+
+def log_scale(ax: plt.Axes, values: np.ndarray) -> None:
+    """Log axes, ticks at 1, 2, 5 × 10^k written plainly, where the ratios span more than 5×: a network that drifts
+    30× as far as LS would squash the rest against LS's 1 on a linear axis."""
+    if np.nanmax(values) <= 5 * np.nanmin(values):
+        return
+    ax.set(xscale="log", yscale="log")
+    for axis in (ax.xaxis, ax.yaxis):
+        axis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+        axis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:g}"))
+        axis.set_minor_formatter(NullFormatter())
