@@ -69,7 +69,7 @@ def test_an_estimator_reads_exactly_its_declared_inputs(compose_cfg, model):
 @pytest.mark.parametrize("model", MODELS)
 def test_own_loss_replaces_eq_34_and_keeps_the_members_apart(compose_cfg, model):
     cfg, estimator = served(compose_cfg, model)
-    batch = contract_batch(cfg)
+    batch = {k: v for k, v in contract_batch(cfg).items() if k not in ("rotation", "dt")}  # no drift loss: no runs
     module = build_module(cfg, estimator)
     terms = module.losses(batch)
     assert estimator.own_loss == (estimator.loss(batch) is not None)
