@@ -72,11 +72,15 @@ class Drift:
                 "drift_pct": 100.0 * final / distance if distance > 0 else np.nan}
 
 
+def drift_vectors(t: np.ndarray, rotation: np.ndarray, v: np.ndarray, v_hat: np.ndarray) -> np.ndarray:
+    """d_k (N, 2), north and east: the body-frame errors v_hat - v (N, 3) rotated by R (N, 3, 3) and integrated."""
+    return integrate(t, np.einsum("kij,kj->ki", rotation, v_hat - v)[:, :2])
+
+
 def trajectory_drift(t: np.ndarray, v: np.ndarray, v_hat: np.ndarray, gt: np.ndarray, what: str = "the GT") -> Drift:
     """The drift of estimate v_hat against target v (N, 3; body frame, m/s) at the DVL times t, from gt's attitude."""
     rotation, velocity = gt_at(gt, t, what)
-    error = np.einsum("kij,kj->ki", rotation, v_hat - v)  # NED
-    return Drift(t, integrate(t, error[:, :2]), integrate(t, np.linalg.norm(velocity[:, :2], axis=1)),
+    return Drift(t, drift_vectors(t, rotation, v, v_hat), integrate(t, np.linalg.norm(velocity[:, :2], axis=1)),
                  integrate(t, velocity[:, :2]))
 
 

@@ -14,7 +14,8 @@ import numpy as np
 import pandas as pd
 import torch
 
-from .drift import gt_at, integrate
+from .data.datamodule import TensorBatches
+from .drift import drift_vectors, gt_at, integrate
 from .physics import least_squares
 from .predictions import PRED, TRUE
 
@@ -39,9 +40,9 @@ def draw_predictions(predict: Callable[[dict], torch.Tensor], datamodule, subset
     for subset in subsets:
         for draw in range(datamodule.drift_draws):
             samples = datamodule.draw_samples(subset, draw)
+            batches = TensorBatches(lambda _, samples=samples: samples, datamodule.eval_batch_size, shuffle=False)
             with torch.no_grad():
-                v_hat = torch.cat([predict({k: v[i:i + datamodule.eval_batch_size] for k, v in samples.items()})
-                                   for i in range(0, len(samples["v"]), datamodule.eval_batch_size)])
+                v_hat = torch.cat([predict(batch) for batch in batches])
             frame = pd.DataFrame({"subset": subset, "draw": draw, "trajectory": samples["traj"].numpy(),
                                   "t": samples["t"].numpy().astype(np.float64)})
             for columns, values in ((TRUE, samples["v"]), (PRED, v_hat), (LS, least_squares(samples["y_full"].double(),
@@ -59,8 +60,7 @@ def with_drift(frame: pd.DataFrame, gts: Mapping[int, np.ndarray]) -> pd.DataFra
         t, v = rows["t"].to_numpy(), rows[TRUE].to_numpy()
         rotation, gt_velocity = gt_at(gts[int(traj)], t, f"the GT of trajectory {int(traj)}")
         for columns, estimate in ((DRIFT_NE, PRED), (LS_DRIFT_NE, LS)):
-            error = np.einsum("kij,kj->ki", rotation, rows[estimate].to_numpy() - v)
-            rows[columns] = integrate(t, error[:, :2])
+            rows[columns] = drift_vectors(t, rotation, v, rows[estimate].to_numpy())
         rows["distance_m"] = integrate(t, np.linalg.norm(gt_velocity[:, :2], axis=1))
         parts.append(rows)
     return pd.concat(parts)

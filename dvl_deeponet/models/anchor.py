@@ -7,7 +7,7 @@ from collections.abc import Sequence
 import torch
 
 from ..errors import ConfigError
-from ..physics import least_squares, reduced_least_squares
+from ..physics import least_squares
 from .base import Estimator, Tuned
 from .least_squares import CalibratedLeastSquares
 
@@ -95,10 +95,8 @@ class Anchored(Estimator):
         if span == 0:
             return n[:, -1]
         with torch.no_grad():
-            beams = batch["beams"][:, -span:].double().reshape(-1, 4)
-            mask = batch["mask"][:, -span:].reshape(-1, 4)
-            c, defined = reduced_least_squares((beams - self.anchor.beam_bias) / self.anchor.beam_scale, mask,
-                                               self.anchor.beam_matrix.double())
+            c, defined = self.anchor.solve(batch["beams"][:, -span:].reshape(-1, 4),
+                                           batch["mask"][:, -span:].reshape(-1, 4))
         c, defined = c.reshape(b, span, 3).to(n.dtype), defined.reshape(b, span, 1)
         difference = torch.where(defined, torch.nan_to_num(c) - n, torch.zeros_like(n))
         if self.rotate:  # into the frame of the last epoch: the yaw turned from j to k, sum of later increments

@@ -58,9 +58,12 @@ class CalibratedLeastSquares(LeastSquares):
         return {}  # fitted state, no config value: the checkpoint holds it
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        calibrated = (batch["y"].double() - self.beam_bias) / self.beam_scale
-        v, _ = reduced_least_squares(calibrated, batch["mask"][:, -1], self.beam_matrix.double())
-        return v.to(batch["y"].dtype)
+        return self.solve(batch["y"], batch["mask"][:, -1])[0].to(batch["y"].dtype)
+
+    def solve(self, beams: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(v, defined) of reduced LS (eq. 4 on the available beams, float64) on calibrated beams (..., 4)."""
+        calibrated = (beams.double() - self.beam_bias) / self.beam_scale
+        return reduced_least_squares(calibrated, mask, self.beam_matrix.double())
 
 
 def fit_beam_errors(training, H: torch.Tensor) -> tuple[float, float] | None:

@@ -14,6 +14,7 @@ from omegaconf import DictConfig
 from ..errors import ConfigError
 from ..navigation import METRICS, ensemble_draws, navigation_metrics, navigation_table
 from ..plots import plt
+from .aggregate import number
 from .runs import logged_draws
 
 SUBSETS = {"test": "", "val": "val_"}  # a subset's prefix of the report's column names
@@ -42,6 +43,17 @@ FIGURE_NOTE = ("{figure}: per scenario, test VRMSE ÷ LS (x; under variant III, 
                "test/nav/ls_vrmse: against full-beam LS on the drift score's draws) against test drift ÷ LS (y), one "
                "point per estimator and seed ensemble ({centre}; whiskers: least to largest over the {over}); the step "
                "line is the Pareto front (the estimators no other is below on both), the dashed lines LS's 1.")
+
+
+VALIDATION_CELLS = ["Val drift ÷ LS", "Val drift m (LS m)"]
+
+
+def validation_cells(means) -> dict[str, str]:
+    """The validation table's drift cells of one estimator's means (over folds or splits): val drift ÷ LS, and the
+    final drift in m beside LS's on the same draws (what select=both compares); '--' without a drift score."""
+    metres = ("--" if pd.isna(means.get("val_nav_drift_final_m_mean")) else
+              f"{means['val_nav_drift_final_m_mean']:.1f} ({means['val_nav_ls_drift_final_m_mean']:.1f})")
+    return dict(zip(VALIDATION_CELLS, [number(means.get("val_nav_drift_ratio_mean"), 2), metres], strict=True))
 
 
 def select_rule(cfg: DictConfig) -> str:

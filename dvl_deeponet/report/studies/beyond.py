@@ -204,14 +204,10 @@ def nav_cells(rows: pd.DataFrame, splits: list[str], undefined: bool) -> dict[st
 
 
 def validation_drift_cells(rows: pd.DataFrame, splits: list[str], undefined: bool) -> dict[str, str]:
-    """The validation table's drift cells: means over the splits of val drift ÷ LS, and of the final drift in m beside
-    LS's on the same draws (what select=both compares)."""
+    """The validation table's drift cells (nav.validation_cells) of the means over the splits."""
     if undefined:
-        return dict.fromkeys(["Val drift ÷ LS", "Val drift m (LS m)"], "undefined")
-    means = split_means(rows, splits)
-    metres = ("--" if pd.isna(means["val_nav_drift_final_m_mean"]) else
-              f"{means['val_nav_drift_final_m_mean']:.1f} ({means['val_nav_ls_drift_final_m_mean']:.1f})")
-    return {"Val drift ÷ LS": number(means["val_nav_drift_ratio_mean"], 2), "Val drift m (LS m)": metres}
+        return dict.fromkeys(nav.VALIDATION_CELLS, "undefined")
+    return nav.validation_cells(split_means(rows, splits))
 
 
 def setup_over_splits(rows: pd.DataFrame) -> str:

@@ -165,7 +165,7 @@ def loto_display(table: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
         for i in TRAJECTORIES:
             cells[f"L{i}"] = fold_cell(rows.loc[i], "val_vrmse") if i in rows.index else "--"  # conf/split/loto.yaml
         cells["Mean over folds"] = number(mean["val_vrmse_mean"], 3)
-        validation.append(cells | validation_drift_cells(mean))
+        validation.append(cells | nav.validation_cells(mean))  # means over the folds
     return pd.DataFrame(test), pd.DataFrame(validation)
 
 
@@ -176,14 +176,6 @@ def nav_cells(mean: pd.Series) -> dict[str, str]:
              f"T{int(mean['worst_drift_trajectory'])} ({mean['worst_drift_ratio']:.2f})")
     return dict(zip(NAV_CELLS, [number(mean["nav_drift_ratio_mean"], 2), worst,
                                 number(mean["nav_drift_final_m_mean"], 1)], strict=True))
-
-
-def validation_drift_cells(mean: pd.Series) -> dict[str, str]:
-    """The validation table's drift cells: mean over the folds of val drift ÷ LS, and of the final drift in m beside
-    LS's on the same draws (what select=both compares)."""
-    metres = ("--" if pd.isna(mean.get("val_nav_drift_final_m_mean")) else
-              f"{mean['val_nav_drift_final_m_mean']:.1f} ({mean['val_nav_ls_drift_final_m_mean']:.1f})")
-    return {"Val drift ÷ LS": number(mean.get("val_nav_drift_ratio_mean"), 2), "Val drift m (LS m)": metres}
 
 
 def loto_notes(table: pd.DataFrame, rule: str = "vrmse") -> list[str]:
