@@ -6,6 +6,7 @@ Light on purpose (Hydra and OmegaConf only): a bad override is answered without 
 from __future__ import annotations
 
 import errno
+import gc
 import logging
 import os
 import re
@@ -64,6 +65,14 @@ def run_entry(main: Callable[[], Any]) -> None:
     finally:
         os.environ.pop(FULL_ERROR, None)
         remove_empty_created()
+
+
+def as_process(main: Callable[[], Any]) -> None:
+    """Call `main` as the whole of its process (a console script, `python -m`), then leave the interpreter's final
+    garbage collection undone: it walks every torch and Lightning object for ~2.5 s after the work is done, while
+    the runs are ended and the files closed. Tests call `main` itself, whose objects stay collectable."""
+    main()
+    gc.freeze()  # the objects left are never collected: the process ends next
 
 
 def remove_empty_created() -> None:

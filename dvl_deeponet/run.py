@@ -12,9 +12,10 @@ from hydra.types import RunMode
 from omegaconf import DictConfig
 
 from .conf import CONFIG_DIR  # pkg://dvl_deeponet.conf: the top-level conf/, packaged
-from .entry import run_entry, user_message
+from .entry import as_process, run_entry, user_message
 
 log = logging.getLogger(__name__)
+_command_started: float | None = None  # set by main(): a run's MLflow duration counts the command's startup too
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="config")
@@ -22,7 +23,11 @@ def task(cfg: DictConfig) -> float | None:
     """The Hydra task; its value (what a sweeper minimizes) is the kept checkpoint's validation VRMSE, never a test.
 
     SIGTERM and SIGINT end it with lifecycle.Stopped: exit status 143 or 130, the MLflow run KILLED."""
-    started = time.time()  # the job's start: its MLflow runs start here, so their durations are the job's
+    # The job's start: its MLflow runs start here, so that their durations are the job's. A single run's job is the
+    # whole command, whose startup (Hydra's callbacks import MLflow and Lightning, ~7 s) main() timed; a multirun's
+    # jobs start here, after the sweep's.
+    single = HydraConfig.get().mode == RunMode.RUN
+    started = _command_started if single and _command_started else time.time()
     # Imported here, not above: --help, --cfg and --info only compose the config, and the training side
     # (torch, Lightning, MLflow) takes ~6 s to import.
     import mlflow
@@ -35,14 +40,14 @@ def task(cfg: DictConfig) -> float | None:
     try:
         with stop_signals():
             runs = train_and_test(cfg, started)
-        if runs and HydraConfig.get().mode != RunMode.MULTIRUN:  # a multirun's: once, after its jobs (SweepRun)
+        if runs and single:  # a multirun's: once, after its jobs (SweepRun)
             experiment = mlflow.get_experiment_by_name(cfg.logger.mlflow.experiment_name)
             log.info(ui_hint(tracking_uri(cfg), experiment.experiment_id))
         # members: the mean over the seeds trained (each selected on validation, as a seed alone would be)
         return sum(r["val/vrmse_best"] for r in runs) / len(runs) if runs else None
     except Exception as err:
         message = user_message(err)  # a user error, or a write the system refused (a full disk)
-        if message is None or HydraConfig.get().mode == RunMode.MULTIRUN:
+        if message is None or not single:
             raise  # the launcher reports it as the job's failure (an exit would kill a Ray worker unexplained)
         print(f"error: {message}", file=sys.stderr)
         sys.exit(2)
@@ -51,8 +56,15 @@ def task(cfg: DictConfig) -> float | None:
 def main() -> None:
     """`python -m dvl_deeponet.run [OVERRIDES]`: the task, with Hydra's own errors (a bad override, an unknown
     option) and the output folder's refusals as one `error:` line and exit status 2 too."""
+    global _command_started
+    _command_started = time.time()
     run_entry(task)
 
 
+def cli() -> None:
+    """The command `dvl-run` and `python -m dvl_deeponet.run`: main, as a process of its own (entry.as_process)."""
+    as_process(main)
+
+
 if __name__ == "__main__":
-    main()
+    cli()

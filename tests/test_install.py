@@ -87,10 +87,12 @@ def test_wheel_holds_every_package_and_config(wheel):
 
 
 def test_installed_scripts_point_at_the_mains(fresh, tmp_path):
-    """Every console script calls its module's main (read, not run: importing torch would cost seconds each)."""
+    """Every console script calls what `python -m` of its module calls: its main, or for dvl-run main as a process
+    of its own (run.cli). Read, not run: importing torch would cost seconds each."""
     for script in SCRIPTS:
         module = "dvl_deeponet.data.download" if script == "dvl-download" else f"dvl_deeponet.{script[4:]}"
-        assert f"from {module} import main" in (fresh / "bin" / script).read_text()
+        entry = "cli" if script == "dvl-run" else "main"
+        assert f"from {module} import {entry}" in (fresh / "bin" / script).read_text()
     assert "dvl-download root=DIR" in run([fresh / "bin" / "dvl-download", "--help"], cwd=tmp_path).stdout
 
 

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import time
+
 import mlflow
 import pandas as pd
 import pytest
 import torch
 from helpers import only_run
 from mlflow.tracking import MlflowClient
+
+from dvl_deeponet import tracking
 
 
 def test_deeponet_run_logs_everything(run_cli):
@@ -71,12 +75,20 @@ def test_deeponet_run_logs_everything(run_cli):
     assert (frame[masks].sum(axis=1) < 4).sum() > 0  # variant III has outages
 
 
-def test_least_squares_on_s1(run_cli):
+def test_least_squares_on_s1(run_cli, monkeypatch):
+    # A single run's MLflow duration is its command's: what comes before the task counts too (Hydra builds its
+    # callbacks first; in a fresh process they import MLflow and Lightning, ~7 s), here made 2 s slower.
+    def slow_callback(self, *args, **kwargs):
+        time.sleep(2.0)
+
+    monkeypatch.setattr(tracking.SweepRun, "__init__", slow_callback, raising=False)
+    called = time.time()
     code, uri = run_cli("model=ls")
     assert code == 0
     run = only_run(uri)
     assert run.data.tags["model"] == "ls"
     assert 0.11 < run.data.metrics["test/vrmse"] < 0.14
+    assert run.info.start_time / 1000 - called < 1.0 and run.info.end_time - run.info.start_time > 2000
 
 
 def test_vanilla_cnn_run(run_cli):
