@@ -165,7 +165,7 @@ class RunLogger(MLFlowLogger):
     def write_unwritten(self) -> None:
         """Queue the metrics held back for their step's write."""
         if self.unwritten:
-            metrics, self.unwritten = self.unwritten, {}
+            metrics, self.unwritten = ui.compared_first(self.unwritten), {}
             super().log_metrics(metrics, self.unwritten_step)
 
     def wait_for_writes(self) -> None:
@@ -296,7 +296,7 @@ def open_run(cfg: DictConfig, trained: bool, members: list[int] | None = None,
         try:
             logger = instantiate(cfg.logger.mlflow, tracking_uri=uri, run_id=run.info.run_id,  # conf/logger/mlflow
                                  run_name=run.info.run_name)
-            logger.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
+            logger.log_hyperparams(ui.compare_params(cfg) | OmegaConf.to_container(cfg, resolve=True))
             mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
             try:
                 yield logger  # ending the run (FINISHED, KILLED or FAILED) first writes every queued metric

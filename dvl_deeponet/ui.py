@@ -18,8 +18,9 @@ UI_URL = "http://127.0.0.1:5000"  # where `mlflow ui` (make ui) serves a local s
 
 # The numbers to compare first: the kept checkpoint's validation VRMSE (what selection reads, the sort key), the
 # test VRMSE, the drift score's ratio to LS on validation and test, the kept epoch and the run's time.
-COLUMNS = ["metrics.`val/vrmse_best`", "metrics.`test/vrmse`", "metrics.`val/nav/drift_ratio`",
-           "metrics.`test/nav/drift_ratio`", "metrics.`val/best_epoch`", "metrics.`time/run_s`", "tags.`study`"]
+COMPARED = ["val/vrmse_best", "test/vrmse", "val/nav/drift_ratio", "test/nav/drift_ratio", "val/best_epoch",
+            "time/run_s"]
+COLUMNS = [*(f"metrics.`{key}`" for key in COMPARED), "tags.`study`"]
 # In this order (the table sorts metric columns by name otherwise), after the run's name and start.
 ORDER = ["attributes.`Run Name`", "attributes.`Created`", *COLUMNS, "attributes.`Duration`"]
 RUNS_VIEW = {"orderByKey": "metrics.`val/vrmse_best`", "orderByAsc": True, "selectedColumns": COLUMNS,
@@ -35,6 +36,18 @@ TRAINING_NOTE = (
 )
 REPORTS_NOTE = ("Reports of dvl-deeponet: one run per `python -m dvl_deeponet.report study=...`, holding the "
                 "paper's tables and figures (Markdown, CSV, LaTeX, PNG) made from the training runs.")
+
+
+def compared_first(metrics: dict[str, float]) -> dict[str, float]:
+    """`metrics` with the COMPARED ones first. A run's metrics keep the order they were first written in, and
+    MLflow's compare page (runs selected, "Compare") plots the first one the runs share: val/vrmse_best."""
+    return {k: metrics[k] for k in COMPARED if k in metrics} | metrics
+
+
+def compare_params(cfg) -> dict[str, str]:
+    """What a run is, as the params MLflow's compare page plots first: its parallel-coordinates plot opens on the
+    first three params that differ, sorted by name, and these capitalized names sort before every config key."""
+    return {"Estimator": str(cfg.model.name), "Scenario": str(cfg.variant.name), "Split": str(cfg.split.name)}
 
 
 def training_tags() -> dict[str, str]:

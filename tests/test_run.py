@@ -27,7 +27,12 @@ def test_deeponet_run_logs_everything(run_cli):
     assert tags["mlflow.note.content"].startswith("deeponet in scenario III on split S2: train T[")
     params = run.data.params
     assert params["data/window"] == "2" and params["split/test"] == "[2, 3]" and params["model/optimizer/lr"] == "0.001"
+    # MLflow's compare page plots the first three params that differ, by name, against the first metric the runs
+    # share, in the order first written: what the run is, against its kept validation score.
+    assert sorted(params)[:3] == ["Estimator", "Scenario", "Split"]
+    assert [params[k] for k in ("Estimator", "Scenario", "Split")] == ["deeponet", "III", "S2"]
     metrics = run.data.metrics
+    assert list(metrics)[:2] == ["val/vrmse_best", "val/best_epoch"]
     for key in ("test/vrmse", "test/vmae", "test/rmse_x", "test/rmse_y", "test/rmse_z", "test/r2", "test/vaf",
                 "test/T2/vrmse", "test/T3/vrmse"):
         assert key in metrics
