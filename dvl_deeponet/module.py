@@ -109,8 +109,11 @@ class VelocityModule(EpochSteps):
         self.val_vrmse_best = BestScore()
         self.register_buffer("best_epoch", torch.tensor(0))
         self.test_metrics = velocity_metrics("test/")
+        # Per test trajectory: computed, not logged (the run's trajectory table holds them: tracking.log_trajectories)
         self.per_trajectory = nn.ModuleDict({str(i): velocity_metrics(f"test/T{i}/") for i in test_trajectories})
+        self.trajectory_scores: dict[str, float] = {}
         self.predictions: list[dict[str, torch.Tensor]] = []
+        self.tested: set[str] = set()  # the test trajectories seen in this test
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         return self.estimator(batch)
@@ -164,6 +167,8 @@ class VelocityModule(EpochSteps):
 
     def on_test_epoch_end(self) -> None:
         self.log("step", self.best_epoch.float())  # test scores are the kept epoch's
+        self.trajectory_scores = {key: float(value) for traj in sorted(self.tested, key=int)
+                                  for key, value in self.per_trajectory[traj].compute().items()}
 
     def test_step(self, batch, batch_idx):
         v_hat = self(batch)
@@ -173,7 +178,7 @@ class VelocityModule(EpochSteps):
             rows = batch["traj"] == int(traj)
             if rows.any():
                 metrics.update(v_hat[rows], batch["v"][rows])
-                self.log_dict(metrics, batch_size=int(rows.sum()))
+                self.tested.add(traj)
         self.predictions.append(self.predict_step(batch, batch_idx, v_hat))
 
     def predict_step(self, batch, batch_idx, v_hat: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
@@ -182,7 +187,9 @@ class VelocityModule(EpochSteps):
         return {"v_hat": v_hat.detach()} | {k: batch[k] for k in ("traj", "t", "v", "mask")}
 
     def on_test_start(self) -> None:
-        self.predictions = []
+        self.predictions, self.tested = [], set()
+        for metrics in self.per_trajectory.values():
+            metrics.reset()
 
     def predictions_frame(self, records: list[dict[str, torch.Tensor]] | None = None) -> pd.DataFrame:
         """Predictions (the test ones by default) as the predictions table, with the current beam mask."""

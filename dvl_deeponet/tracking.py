@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import atexit
 import logging
+import re
 import signal
 import tempfile
 import time
@@ -377,6 +378,24 @@ def log_fitted(estimator: Estimator) -> None:
 
 
 DRAWS_ARTIFACT = "drift_draws.csv.gz"
+# The scores of each test trajectory, test/T<i>/<name>: one table of the run (a row a trajectory), not metric keys.
+TRAJECTORY_KEY = re.compile(r"test/T(\d+)/(\w+)")
+TRAJECTORY_TABLE = "test_trajectories.json"
+
+
+def log_trajectories(scores: dict[str, float]) -> dict[str, float]:
+    """The per-test-trajectory ones of `scores` (returned) as the run's table TRAJECTORY_TABLE: MLflow's log_table,
+    which the run's Artifacts tab shows as a table and mlflow.load_table reads across runs (report.runs)."""
+    found = {key: value for key, value in scores.items() if TRAJECTORY_KEY.fullmatch(key)}
+    check_metrics(found, None)  # as every metric: a non-finite or absurd one fails the run
+    rows: dict[int, dict[str, float]] = {}
+    for key, value in found.items():
+        traj, name = TRAJECTORY_KEY.fullmatch(key).groups()
+        rows.setdefault(int(traj), {})[name] = value
+    if rows:
+        mlflow.log_table(pd.DataFrame.from_dict(rows, orient="index").rename_axis("trajectory").reset_index(),
+                         TRAJECTORY_TABLE)
+    return found
 
 
 def log_test_artifacts(predictions: pd.DataFrame, validation: pd.DataFrame, best_checkpoint: str | None,

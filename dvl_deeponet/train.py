@@ -26,7 +26,7 @@ from .mlflow_model import log_estimator_model
 from .navigation import draw_predictions, navigation_metrics, navigation_table
 from .runspec import TRAINED_TAG
 from .store import check_tracking_server, configure_mlflow, tracking_uri
-from .tracking import log_fitted, log_inputs, log_test_artifacts, open_run, tuned_scores
+from .tracking import log_fitted, log_inputs, log_test_artifacts, log_trajectories, open_run, tuned_scores
 from .ui import run_url
 
 log = logging.getLogger(__name__)
@@ -213,7 +213,8 @@ def test_and_log(cfg: DictConfig, trainer: L.Trainer, module, datamodule, logger
     if draws is not None:
         drift |= navigation_metrics(navigation, draws)
     kept = int(module.best_epoch)
-    scores = results[0] | drift | {"val/vrmse_best": float(module.val_vrmse_best.min_value), "best_epoch": kept}
+    scores = (results[0] | module.trajectory_scores | drift
+              | {"val/vrmse_best": float(module.val_vrmse_best.min_value), "best_epoch": kept})
     if tuned is not None:  # the run's estimator is the tuned (gated) one: so is its validation score
         scores |= tuned_scores(tuned, scores["val/vrmse_best"])
         mlflow.set_tags(tuned.tags)
@@ -223,7 +224,8 @@ def test_and_log(cfg: DictConfig, trainer: L.Trainer, module, datamodule, logger
     # log_model links the metrics of its step to the model, and these are the ones that belong to it.
     summary = max(int(cfg.trainer.max_epochs), 1)
     model_id = log_estimator_model(cfg, checkpoint, datamodule.trajectories[cfg.split.test[0]], step=summary)
-    logger.log_kept({k: v for k, v in scores.items() if "/" in k}, summary, model_id)
+    trajectories = log_trajectories(scores)  # the per-trajectory scores: a table of the run, not metric keys
+    logger.log_kept({k: v for k, v in scores.items() if "/" in k and k not in trajectories}, summary, model_id)
     logger.log_metrics({"time/run_s": time.time() - started})  # last: the run's duration up to its end
     log_summary(scores, tracking_uri(cfg))
     return scores

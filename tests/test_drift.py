@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import mlflow
 import numpy as np
@@ -10,6 +11,7 @@ import pandas as pd
 import pytest
 from conftest import call_main
 from helpers import runs_in
+from mlflow.tracking import MlflowClient
 
 from dvl_deeponet.checks import check_metrics
 from dvl_deeponet.data.akit import load_trajectories
@@ -143,9 +145,9 @@ def test_least_squares_drift_on_the_test_trajectories(ls_store):
     per_trajectory = {}
     for run in runs:
         metrics = run.data.metrics
-        ids = [int(k.split("/")[1][1:]) for k in metrics if k.endswith("/distance_m")]
-        table = pd.DataFrame({i: {n: metrics[f"test/T{i}/{n}"] for n in ("drift_final_m", "drift_max_m",
-                                                                          "distance_m", "drift_pct")} for i in ids}).T
+        trajectories = MlflowClient(uri).load_table(run.info.experiment_id, "test_trajectories.json", [run.info.run_id])
+        table = trajectories.set_index("trajectory")[["drift_final_m", "drift_max_m", "distance_m", "drift_pct"]]
+        ids = list(table.index)
         per_trajectory |= table.to_dict("index")
         assert metrics["test/drift_final_m"] == pytest.approx(table["drift_final_m"].mean())
         assert metrics["test/drift_max_m"] == pytest.approx(table["drift_max_m"].max())
@@ -183,7 +185,8 @@ def test_a_non_finite_drift_fails_the_run(ls_store, monkeypatch, capsys):
     monkeypatch.setattr(train_module, "drift_table", lambda *args: real(*args).assign(drift_final_m=np.nan))
     capsys.readouterr()
     assert run("model=ls", "split=S3") == 2
-    assert "error: test/drift_final_m=nan" in capsys.readouterr().err
+    # The first score checked names it: a test trajectory's (its table) or the overall one.
+    assert re.search(r"error: test/(T\d+/)?drift_final_m=nan: not a finite number", capsys.readouterr().err)
     assert runs_in(uri)[-1].info.status == "FAILED"
 
 

@@ -97,8 +97,8 @@ def test_each_cell_is_its_held_out_trajectorys_test_vrmse(loto):
         i = int(split.removeprefix("L"))
         row = folds.loc[(model, i)]
         assert row["split"] == split and row["n"] == len(rows)
-        assert row["vrmse_mean"] == pytest.approx(rows[f"test/T{i}/vrmse"].mean(), rel=1e-9)
-        assert row["vrmse_std"] == pytest.approx(rows[f"test/T{i}/vrmse"].std() if len(rows) > 1 else 0.0)
+        assert row["vrmse_mean"] == pytest.approx(rows["test/vrmse"].mean(), rel=1e-9)  # T<i> alone is the test
+        assert row["vrmse_std"] == pytest.approx(rows["test/vrmse"].std() if len(rows) > 1 else 0.0)
     header = next(line for line in md.splitlines() if line.startswith("| Scenario | Estimator | T1 |"))
     assert all(f"| T{i} |" in header for i in range(1, 14))  # 13 columns, runs or not
     deeponet = next(line for line in md.splitlines() if line.startswith("| I | DVL-DeepONet-I |"))

@@ -70,13 +70,19 @@ def report_all(store):
 
 
 def study_runs(store, study: str) -> pd.DataFrame:
-    """The study's runs read back with MlflowClient: tags and test metrics, one row per run (the sweep's parent
-    run, tag role=sweep, left out)."""
+    """The study's runs read back with MlflowClient: tags and test metrics, and the test trajectories' scores
+    from each run's table (T<i>/<name>), one row per run (the sweep's parent run, tag role=sweep, left out)."""
     client = MlflowClient(store["uri"])
     experiment = client.get_experiment_by_name("dvl-deeponet")
     runs = [r for r in client.search_runs([experiment.experiment_id], f"tags.study = '{study}'")
             if r.data.tags.get("role") != "sweep"]
-    return pd.DataFrame([{"run_id": run.info.run_id, **run.data.tags,
+
+    def trajectories(run) -> dict[str, float]:
+        table = client.load_table(experiment.experiment_id, "test_trajectories.json", [run.info.run_id])
+        return {f"T{int(row['trajectory'])}/{name}": row[name] for _, row in table.iterrows() for name in table
+                if name != "trajectory"}
+
+    return pd.DataFrame([{"run_id": run.info.run_id, **run.data.tags, **trajectories(run),
                           **{k.removeprefix("test/"): v for k, v in run.data.metrics.items()}} for run in runs])
 
 

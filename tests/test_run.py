@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import time
 
 import mlflow
@@ -12,6 +13,7 @@ from helpers import only_run
 from mlflow.tracking import MlflowClient
 
 from dvl_deeponet import tracking
+from dvl_deeponet.predictions import PRED, TRUE
 
 
 def test_deeponet_run_logs_everything(run_cli):
@@ -33,10 +35,20 @@ def test_deeponet_run_logs_everything(run_cli):
     assert [params[k] for k in ("Estimator", "Scenario", "Split")] == ["deeponet", "III", "S2"]
     metrics = run.data.metrics
     assert list(metrics)[:2] == ["val/vrmse_best", "val/best_epoch"]
-    for key in ("test/vrmse", "test/vmae", "test/rmse_x", "test/rmse_y", "test/rmse_z", "test/r2", "test/vaf",
-                "test/T2/vrmse", "test/T3/vrmse"):
+    for key in ("test/vrmse", "test/vmae", "test/rmse_x", "test/rmse_y", "test/rmse_z", "test/r2", "test/vaf"):
         assert key in metrics
     assert 0 < metrics["test/vrmse"] < 2.0
+    # Each test trajectory's scores are one row of the run's table, not metric keys.
+    assert not [k for k in metrics if re.match(r"test/T\d+/", k)]
+    table = client.load_table(run.info.experiment_id, "test_trajectories.json", [run.info.run_id])
+    assert list(table["trajectory"]) == [2, 3]
+    assert {"vrmse", "vmae", "rmse_x", "r2", "vaf", "drift_final_m", "distance_m", "drift_pct"} <= set(table)
+    frame = pd.read_csv(mlflow.artifacts.download_artifacts(run_id=run.info.run_id, tracking_uri=uri,
+                                                            artifact_path="test_predictions.csv"))
+    for _, row in table.iterrows():  # the scores of the logged predictions
+        rows = frame[frame["trajectory"] == row["trajectory"]]
+        error = rows[PRED].to_numpy() - rows[TRUE].to_numpy()
+        assert row["vrmse"] == pytest.approx(float(((error ** 2).sum(axis=1).mean()) ** 0.5), rel=1e-4)
     history = client.get_metric_history(run.info.run_id, "val/vrmse")
     assert [m.step for m in history] == [0, 1]  # the epoch is the step of every curve
     for key in ("train/loss", "val/best_epoch"):

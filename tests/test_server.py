@@ -140,13 +140,14 @@ def test_ray_multirun_logs_every_job_into_the_server(tracking_server, tmp_path, 
     for run in jobs:
         run_id, name = run.info.run_id, run.info.run_name
         assert run.info.status == RunStatus.to_string(RunStatus.FINISHED), name
-        assert {"test/vrmse", "test/T4/vrmse", "val/vrmse", "val/vrmse_best"} <= set(run.data.metrics), name
+        assert {"test/vrmse", "val/vrmse", "val/vrmse_best"} <= set(run.data.metrics), name
         assert len(client.get_metric_history(run_id, "train/loss")) == 1, name  # one epoch, one value
 
         # Artifacts went through the server (mlflow-artifacts:) into its folder, not into a local ./mlruns.
         assert run.info.artifact_uri.startswith("mlflow-artifacts:"), run.info.artifact_uri
         artifacts = {a.path for a in client.list_artifacts(run_id)}
-        assert {"config.yaml", "test_predictions.csv", "checkpoints"} <= artifacts, (name, artifacts)
+        assert {"config.yaml", "test_predictions.csv", "test_trajectories.json", "checkpoints"} <= artifacts, (name,
+                                                                                                   artifacts)
         checkpoints = client.list_artifacts(run_id, "checkpoints")
         assert any(a.path.endswith(".ckpt") and a.file_size for a in checkpoints), (name, checkpoints)
         assert list(artifact_folder.rglob(f"{run_id}/artifacts/config.yaml")), f"{name}: not in {artifact_folder}"

@@ -86,10 +86,10 @@ def test_parallel_runs_into_one_store_lose_nothing(run_cli, launcher, n):
     assert sorted(r.data.tags["seed"] for r in found) == [str(i) for i in range(n)]
     for run in found:
         assert run.info.status == "FINISHED"
-        assert {"test/vrmse", "test/T4/vrmse", "val/vrmse"} <= set(run.data.metrics)
+        assert {"test/vrmse", "val/vrmse"} <= set(run.data.metrics)
         assert len(client.get_metric_history(run.info.run_id, "train/loss")) == 1
         artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
-        assert {"config.yaml", "test_predictions.csv", "figures", "checkpoints"} <= artifacts
+        assert {"config.yaml", "test_predictions.csv", "test_trajectories.json", "figures", "checkpoints"} <= artifacts
 
 
 def test_a_sweep_creates_a_new_store_only_under_its_lock(tmp_path, monkeypatch):

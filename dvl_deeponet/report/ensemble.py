@@ -91,7 +91,7 @@ def ensemble_rows(runs: pd.DataFrame, name_of: Callable[[pd.Series], str], cfg: 
                 if why:
                     notes.append(f"{name}: no {subset} ensemble, {why}.")
                 scores[subset] = np.nan if mean is None else vrmse(mean)
-                if subset == "test" and mean is not None:  # per test trajectory too, as test/T<i>/vrmse of a run
+                if subset == "test" and mean is not None:  # per test trajectory too, as a run has them (its table)
                     per_trajectory = {f"T{i}/vrmse_mean": vrmse(part) for i, part in mean.groupby("trajectory")}
             if np.isnan(scores["test"]):
                 continue

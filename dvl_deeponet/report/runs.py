@@ -62,6 +62,28 @@ def validation_minimum(runs: pd.DataFrame, cfg: DictConfig) -> pd.Series:
     return pd.Series(values, index=runs.index, dtype=float)
 
 
+def with_trajectories(runs: pd.DataFrame, cfg: DictConfig) -> pd.DataFrame:
+    """`runs` with each run's per-test-trajectory scores as columns `metrics.test/T<i>/<name>`, read from its table
+    (tracking.TRAJECTORY_TABLE, mlflow.load_table); runs logged before the table have them as metrics already."""
+    from ..tracking import TRAJECTORY_TABLE  # here, not above: tracking imports Lightning, which takes a second
+
+    logged = runs.get("tags.mlflow.loggedArtifacts", pd.Series("", index=runs.index)).fillna("")
+    tabled = runs[logged.str.contains(TRAJECTORY_TABLE, regex=False)]
+    if tabled.empty:
+        return runs
+    client = MlflowClient(cfg.tracking_uri)
+    found = pd.concat([client.load_table(experiment, TRAJECTORY_TABLE, list(rows["run_id"]), ["run_id"])
+                       for experiment, rows in tabled.groupby("experiment_id")])
+    long = found.melt(id_vars=["run_id", "trajectory"], var_name="name")
+    long["column"] = "metrics.test/T" + long["trajectory"].astype(str) + "/" + long["name"]
+    wide = long.pivot(index="run_id", columns="column", values="value")
+    runs = runs.copy()
+    for column in wide:
+        values = runs["run_id"].map(wide[column])
+        runs[column] = runs[column].fillna(values) if column in runs else values
+    return runs
+
+
 def logged_predictions(run_id: str, subset: str, tmp: str, cfg: DictConfig) -> pd.DataFrame | None:
     """A run's `<subset>_predictions.csv` (test or val) read from MLflow; None if the run has none."""
     try:

@@ -14,7 +14,7 @@ from .. import nav
 from ..aggregate import DRIFT, DRIFT_NOTE, LS_UNDEFINED, aggregate, label, mean_std, number
 from ..departures import PAPER, cell, departures
 from ..ensemble import ensemble_rows
-from ..runs import validation_minimum
+from ..runs import validation_minimum, with_trajectories
 from ..specs import UNRANKED, display, estimator_keys, rank_of, ranks, trained
 from ..study import Study, Tables
 from ..tracks import tracks_figure
@@ -39,7 +39,7 @@ def beyond_label(row: pd.Series, table: pd.DataFrame, keys: list[str]) -> str:
 def beyond_table(runs: pd.DataFrame, cfg: DictConfig) -> tuple[pd.DataFrame, list[str]]:
     """Per scenario, estimator and split: test and validation VRMSE over seeds, seed ensembles, the ratio to the LS
     of the same variant and split, and whether the issue's target is met. Returns the rows and notes."""
-    runs = nav.with_nav(runs.assign(val_vrmse=validation_minimum(runs, cfg)))
+    runs = nav.with_nav(with_trajectories(runs, cfg).assign(val_vrmse=validation_minimum(runs, cfg)))
     table = aggregate(runs, ["vrmse", "val_vrmse", DRIFT, *nav.COLUMNS, *trajectory_metrics(runs)])
     keys = estimator_keys(runs)
     table["estimator"] = [beyond_label(row, table, keys) for _, row in table.iterrows()]
