@@ -40,6 +40,7 @@ server:  ## MLflow tracking server (SQLite, served artifacts) on 127.0.0.1:5000;
 # One worker and no job runner: a local UI for one user (mlflow ui's defaults start four workers and MLflow's
 # GenAI job runner with its consumers, 16 processes and 3.6 GB).
 ui:  ## the MLflow UI on the local store mlflow.db (http://127.0.0.1:5000; each run prints its links)
+	@echo "The experiments, in MLflow's model-training mode: http://$(HOST):$(PORT)/#/experiments?workflowType=machine_learning"
 	MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false mlflow ui --backend-store-uri sqlite:///mlflow.db --workers 1 \
 		--host $(HOST) --port $(PORT)
 

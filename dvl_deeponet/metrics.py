@@ -59,6 +59,9 @@ class AxisRMSE(VRMSE):
         return (preds[:, self.axis] - target[:, self.axis]).double().abs()
 
 
+NAMES = ("vrmse", "vmae", *(f"rmse_{a}" for a in AXES), "r2", "vaf")  # velocity_metrics' keys, as tables show them
+
+
 def velocity_metrics(prefix: str = "") -> MetricCollection:
     """VRMSE, VMAE, per-axis RMSE, mean R^2 over the axes and VAF (%) averaged over the axes (eqs. 45-49)."""
     metrics = {

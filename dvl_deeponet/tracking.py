@@ -33,7 +33,9 @@ from omegaconf import DictConfig, OmegaConf
 
 from . import lifecycle, runspec, store, ui
 from .checks import check_metrics, check_tracking_uri
+from .drift import COLUMNS as DRIFT_COLUMNS
 from .entry import refusing
+from .metrics import NAMES as METRIC_NAMES
 from .models.base import Estimator, Tuned
 from .plots import plt, vae_over_time  # plots selects the Agg backend before pyplot loads
 from .store import check_tracking_server, git_commit, prepare_store, tracking_uri
@@ -393,8 +395,10 @@ def log_trajectories(scores: dict[str, float]) -> dict[str, float]:
         traj, name = TRAJECTORY_KEY.fullmatch(key).groups()
         rows.setdefault(int(traj), {})[name] = value
     if rows:
-        mlflow.log_table(pd.DataFrame.from_dict(rows, orient="index").rename_axis("trajectory").reset_index(),
-                         TRAJECTORY_TABLE)
+        frame = pd.DataFrame.from_dict(rows, orient="index").sort_index()
+        order = [*METRIC_NAMES, *DRIFT_COLUMNS]  # as the run's console table: velocity errors, then drift
+        frame = frame[sorted(frame, key=lambda c: order.index(c) if c in order else len(order))]
+        mlflow.log_table(frame.rename_axis("trajectory").reset_index(), TRAJECTORY_TABLE)
     return found
 
 

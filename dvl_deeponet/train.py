@@ -22,6 +22,7 @@ from .drift import drift_metrics, drift_table
 from .errors import VariantError
 from .lifecycle import StopAtBatchEnd
 from .members import MemberBatches, MemberStack, not_vectorizable, save_member_checkpoint
+from .metrics import NAMES as METRIC_NAMES
 from .mlflow_model import log_estimator_model
 from .navigation import draw_predictions, navigation_metrics, navigation_table
 from .runspec import TRAINED_TAG
@@ -255,8 +256,7 @@ def log_summary(scores: dict[str, float], uri: str) -> None:
             scope, _, name = key.removeprefix("test/").rpartition("/")
             rows.setdefault({"": "all", "nav": "all, K draws"}.get(scope, scope), {})[name] = value
     # Overall there is no one distance (drift_pct is sum of finals / sum of distances): '-' in that cell.
-    table = pd.DataFrame(rows).T.reindex(columns=["vrmse", "vmae", "rmse_x", "rmse_y", "rmse_z", "r2", "vaf",
-                                                  *DRIFT_COLUMNS, "drift_ratio"])
+    table = pd.DataFrame(rows).T.reindex(columns=[*METRIC_NAMES, *DRIFT_COLUMNS, "drift_ratio"])
     run = mlflow.active_run()
     # An estimator scored as built (model-based, or trainer.max_epochs=0) has no kept epoch: its run's tag says so.
     kept = (f"of the kept epoch {scores['best_epoch']}" if run.data.tags.get(TRAINED_TAG) == "True"

@@ -15,6 +15,9 @@ VIEW_KEY = "dvl-deeponet-runs"  # the share key of the runs view; any string the
 VIEW_TAG = f"mlflow.sharedViewState.{VIEW_KEY}"
 NOTE_TAG = "mlflow.note.content"  # an experiment's (and a run's) description in the UI
 UI_URL = "http://127.0.0.1:5000"  # where `mlflow ui` (make ui) serves a local store by default
+# MLflow 3's UI opens in its GenAI mode (traces, prompts, agents in the menus); a link with this query opens its
+# model-training mode: runs, models and the model registry.
+TRAINING_MODE = "workflowType=machine_learning"
 
 # The numbers to compare first: the kept checkpoint's validation VRMSE (what selection reads, the sort key), the
 # test VRMSE, the drift score's ratio to LS on validation and test, the kept epoch and the run's time.
@@ -67,12 +70,12 @@ def ui_base(tracking_uri: str) -> str:
 
 def runs_view_url(tracking_uri: str, experiment_id: str) -> str:
     """The link to the experiment's runs table opened on RUNS_VIEW."""
-    return f"{ui_base(tracking_uri)}/#/experiments/{experiment_id}/runs?viewStateShareKey={VIEW_KEY}"
+    return f"{ui_base(tracking_uri)}/#/experiments/{experiment_id}/runs?viewStateShareKey={VIEW_KEY}&{TRAINING_MODE}"
 
 
 def run_url(tracking_uri: str, experiment_id: str, run_id: str) -> str:
     """The link to one run's page."""
-    return f"{ui_base(tracking_uri)}/#/experiments/{experiment_id}/runs/{run_id}"
+    return f"{ui_base(tracking_uri)}/#/experiments/{experiment_id}/runs/{run_id}?{TRAINING_MODE}"
 
 
 def ui_hint(tracking_uri: str, experiment_id: str) -> str:

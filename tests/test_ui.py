@@ -33,9 +33,11 @@ def test_an_older_experiment_gets_what_it_lacks_and_keeps_an_edited_description(
 
 def test_the_links_point_at_the_server_or_at_where_mlflow_ui_serves(tmp_path):
     local = f"sqlite:///{tmp_path}/mlflow.db"
+    # ... in MLflow's model-training mode (its menus: runs, models, the registry), not its GenAI one
     assert ui.runs_view_url(local, "7") == (f"http://127.0.0.1:5000/#/experiments/7/runs?viewStateShareKey="
-                                            f"{ui.VIEW_KEY}")
-    assert ui.run_url("http://host:5001/", "7", "abc") == "http://host:5001/#/experiments/7/runs/abc"
+                                            f"{ui.VIEW_KEY}&workflowType=machine_learning")
+    assert ui.run_url("http://host:5001/", "7", "abc") == ("http://host:5001/#/experiments/7/runs/abc"
+                                                           "?workflowType=machine_learning")
     assert ui.ui_hint("http://host:5001", "7") == f"Open the runs table: {ui.runs_view_url('http://host:5001', '7')}"
     hint = ui.ui_hint(local, "7")
     assert f"mlflow ui --backend-store-uri {local} --workers 1" in hint
