@@ -63,9 +63,14 @@ def reports_tags() -> dict[str, str]:
     return {NOTE_TAG: REPORTS_NOTE}
 
 
+def is_server(tracking_uri: str) -> bool:
+    """Whether the store is a tracking server, which serves its own UI (else a local store, `mlflow ui` serves it)."""
+    return urlparse(tracking_uri).scheme in ("http", "https")
+
+
 def ui_base(tracking_uri: str) -> str:
     """The UI's address for a store: a tracking server's own, else where `mlflow ui` serves it by default."""
-    return tracking_uri.rstrip("/") if urlparse(tracking_uri).scheme in ("http", "https") else UI_URL
+    return tracking_uri.rstrip("/") if is_server(tracking_uri) else UI_URL
 
 
 def runs_view_url(tracking_uri: str, experiment_id: str) -> str:
@@ -82,7 +87,7 @@ def ui_hint(tracking_uri: str, experiment_id: str) -> str:
     """How to look at the runs: the command serving a local store's UI (as make ui does: one worker, MLflow's job
     runner off), and the runs view's link; once a command, after its last run (run.task, tracking.SweepRun)."""
     view = f"the runs table: {runs_view_url(tracking_uri, experiment_id)}"
-    if urlparse(tracking_uri).scheme in ("http", "https"):
+    if is_server(tracking_uri):
         return f"Open {view}"
     return (f"Open the MLflow UI with: MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false mlflow ui --backend-store-uri "
             f"{tracking_uri} --workers 1\n  then {view}")
