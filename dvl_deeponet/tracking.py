@@ -207,7 +207,7 @@ class RunLogger(MLFlowLogger):
         dataset = {subset: (d.name, d.digest) for subset, d in self.datasets.items()}
         self.writes.log_batch(self.run_id, [
             Metric(key, value, stamp, step, model_id, *dataset.get(key.split("/", 1)[0], (None, None)))
-            for key, value in metrics.items()])
+            for key, value in ui.compared_first(metrics).items()])
         self.writes.wait()
 
     def finalize(self, status: str = "success") -> None:
