@@ -1,4 +1,5 @@
-"""What the MLflow UI opens on: the experiments' descriptions, a runs view on the numbers to compare, the links.
+"""What the MLflow UI opens on: the experiments' descriptions, a runs view on the numbers to compare, the compare
+page's axes, the links (in the UI's model-training mode).
 
 MLflow 3's runs table shows no metric column until one is chosen, and it offers a view to share: an experiment
 tag `mlflow.sharedViewState.<key>` holding the table's state (columns, sort), opened by the link
