@@ -46,7 +46,13 @@ def gt_at(gt: np.ndarray, t: np.ndarray, what: str = "the GT") -> tuple[np.ndarr
 
 
 def integrate(t: np.ndarray, rate: np.ndarray) -> np.ndarray:
-    """sum_{j=1..k} rate_j (t_j - t_{j-1}) for every k, 0 at t_0: each sample holds over the interval it ends."""
+    """sum_{j=1..k} rate_j (t_j - t_{j-1}) for every k, 0 at t_0: each sample holds over the interval it ends.
+
+    t is in s, float64 (a trajectory's times count from its first DVL epoch): intervals of float32 times are
+    rounded (3e-5 s at 400 s, 128 s at a UNIX time), so such times are refused rather than integrated."""
+    t = np.asarray(t)
+    if t.dtype.kind == "f" and t.dtype.itemsize < 8:
+        raise TypeError(f"integrate: times of dtype {t.dtype}, expected float64 (float32 rounds the intervals)")
     steps = rate[1:] * np.diff(t).reshape(-1, *[1] * (rate.ndim - 1))
     return np.concatenate([np.zeros_like(rate[:1]), np.cumsum(steps, axis=0)])
 

@@ -43,8 +43,10 @@ def draw_predictions(predict: Callable[[dict], torch.Tensor], datamodule, subset
             batches = TensorBatches(lambda _, samples=samples: samples, datamodule.eval_batch_size, shuffle=False)
             with torch.no_grad():
                 v_hat = torch.cat([predict(batch) for batch in batches])
+            # t: float64 s since each trajectory's first DVL epoch (make_samples), whose differences are the drift's
+            # intervals: never a float32 copy
             frame = pd.DataFrame({"subset": subset, "draw": draw, "trajectory": samples["traj"].numpy(),
-                                  "t": samples["t"].numpy().astype(np.float64)})
+                                  "t": samples["t"].numpy()})
             for columns, values in ((TRUE, samples["v"]), (PRED, v_hat), (LS, least_squares(samples["y_full"].double(),
                                                                                           H))):
                 frame[columns] = values.double().numpy()

@@ -124,11 +124,20 @@ class RangesConfig:
 
 
 @dataclass
+class GravityConfig:
+    """data.checks.gravity: how far the accelerometer's median norm may lie from gravity, and over what span."""
+
+    tolerance: float = MISSING
+    min_span_s: float = MISSING
+
+
+@dataclass
 class ChecksConfig:
     """data.checks: what every trajectory read must pass."""
 
     max_gap_s: GapsConfig = field(default_factory=GapsConfig)
     ranges: RangesConfig = field(default_factory=RangesConfig)
+    gravity: GravityConfig = field(default_factory=GravityConfig)
 
 
 @dataclass

@@ -59,3 +59,6 @@ checks:                      # every trajectory read (CSV or parse cache) must p
     altitude: 1000.0         # m (35.0: the AUV stays within tens of metres of the surface)
     roll_pitch: 3.1416       # rad, pi (0.458)
     yaw: 6.2832              # rad, 2 pi: yaw is given in [0, 2 pi) (6.280)
+  gravity:                   # the accelerometer's median |f| must be gravity: m/s^2, not g, cm/s^2, gravity removed
+    tolerance: 1.0           # m/s^2 around 9.80665 (real trajectories: 9.796-9.799; every 10 s window within 0.158)
+    min_span_s: 10.0         # s: IMU samples spanning less are not judged (1 s windows reach 8.76-10.85)

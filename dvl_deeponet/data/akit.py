@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import hashlib
+import hmac
 import logging
 import math
 import os
+import stat
 import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
@@ -15,9 +17,10 @@ import numpy as np
 import platformdirs
 
 from ..errors import ConfigError, DataError
-from .csvfile import read_table
+from .csvfile import Table, read_bytes, read_table
 from .intervals import authors_intervals, imu_intervals
-from .manifest import file_blob_sha1, release_of_blob
+from .manifest import git_blob_sha1, release_of_blob
+from .plausibility import DEFAULT_GRAVITY, check_gravity
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +58,9 @@ DEFAULT_CHECKS = {
         "acc": 50.0, "gyro": 5.0, "dvl_velocity": 10.0, "gt_velocity": 10.0,
         "latitude": 1.5708, "longitude": 3.1416, "altitude": 1000.0, "roll_pitch": 3.1416, "yaw": 6.2832,
     },
+    # How far the accelerometer's median |f| may lie from gravity (m/s^2), judged on IMU files spanning min_span_s
+    # or more (data.plausibility, beside the real trajectories' numbers).
+    "gravity": dict(DEFAULT_GRAVITY),
 }
 # Nominal sample periods and the relative tolerance on the median spacing.
 PERIOD = {"DVL": 1.0, "IMU": 0.01, "GT": 1.0}
@@ -67,8 +73,11 @@ COVERAGE_SLACK_S = PERIOD["DVL"] / 2
 # A CSV written by a decimal-comma locale (1,5 or "1,5"; ';' between columns; 1.234,5 or 1,234.5): the cell
 # text is named, never parsed as another number.
 IMU_RAW_SAMPLES = 100
-CACHE_VERSION = "2"  # 2: entries hold the arrays as in the files (before the original release's GT fix)
-_UNWRITABLE: set[Path] = set()  # cache folders already warned about, so a run warns once per folder
+# 3: entries hold the arrays as in the files (before the original release's GT fix) with times relative to the
+# first DVL epoch, that epoch on the files' clock, the sha256 of the three files and one over the whole entry.
+CACHE_VERSION = "3"
+ENTRY_KEYS = ("dvl", "imu", "gt", "origin", "source", "source_sha256")  # and "sha256", over these
+_SKIPPED: set[Path] = set()  # cache folders already warned about (unwritable or not private): one warning each
 
 
 @dataclass(frozen=True)
@@ -82,6 +91,10 @@ class Trajectory:
     digest: str = ""  # sha1 over the git blob ids of its three files: what the data was, byte for byte
     release: str = "unknown"  # the A-KIT release its GT file comes from (manifest), or unknown
     files: Mapping[str, Path] | None = None  # {sensor: CSV path}, named by the errors of later checks
+    # The files' clock time (s, float64) of t = 0: every time column above is seconds since the first DVL epoch,
+    # so nothing downstream depends on the clock the vehicle stamped (UNIX time, a mission clock); a time on the
+    # files' clock is origin + t (A-KIT's files start at 0 s, where origin is 0).
+    origin: float = 0.0
 
     @property
     def t(self) -> np.ndarray:
@@ -205,30 +218,49 @@ def load_trajectory(root: Path, traj: int, cache_dir: Path | None = None,
                     checks: Mapping | None = None) -> Trajectory:
     """One trajectory, parsed once (the cache is keyed by the git blob ids of its three files), always validated.
 
-    `checks` is data.checks (None: the defaults); cache entry and CSV files pass the same `validate`, so
-    a tightened check stops with the CSV file named even when the trajectory is cached.
+    Its times are seconds since its first DVL epoch (`Trajectory.origin` on the files' clock), float64, taken on
+    the decimals as written (csvfile.Table.relative). `checks` is data.checks (None: the defaults); cache entry and
+    CSV files pass the same `validate`, so a tightened check stops with the CSV file named even when the trajectory
+    is cached. The cache is used only from a folder that only the user can write (`cache_distrust`), and an entry
+    only when its sha256 matches its arrays and the files it was made from (`read_cache`).
     """
     checks = resolve_checks(checks)
     folder = Path(root) / f"Trajectory{traj}"
     if not folder.is_dir():
         raise DataError(f"{folder}: trajectory folder is missing (expected {N_TRAJECTORIES} folders Trajectory1..)")
     paths = {s: csv_path(root, traj, s) for s in COLUMNS}
-    for sensor, path in paths.items():
-        if not path.is_file():
-            raise DataError(f"{path}: file is missing (expected the {sensor} file of trajectory {traj})")
-    blobs = {s: file_blob_sha1(p) for s, p in paths.items()}
+    # Read once: the bytes hashed are the bytes parsed (a file rewritten meanwhile cannot mix into one entry).
+    data = {s: read_bytes(p, f"the {s} file of trajectory {traj}") for s, p in paths.items()}
+    blobs = {s: git_blob_sha1(data[s]) for s in COLUMNS}
     blob_ids = "".join(blobs[s] for s in COLUMNS)
+    source = {"source": blob_ids, "source_sha256": "".join(hashlib.sha256(data[s]).hexdigest() for s in COLUMNS)}
     digest = hashlib.sha1(blob_ids.encode()).hexdigest()
     key = hashlib.sha1((CACHE_VERSION + blob_ids).encode()).hexdigest()
-    cache_file = Path(cache_dir or default_cache_dir()) / f"trajectory{traj}-{key}.npz"
+    cache = Path(cache_dir or default_cache_dir())
+    cache_file = cache / f"trajectory{traj}-{key}.npz"
     release = release_of_blob().get(blobs["GT"], "unknown")
-    arrays = read_cache(cache_file, blob_ids, paths, checks, release)
-    if arrays is None:
-        arrays = {s: read_csv(p, s) for s, p in paths.items()}
-        validate(arrays, paths, checks, release)  # before caching: nothing is cached from a bad file
-        write_cache(cache_file, blob_ids, arrays)
+    use_cache = trusted_cache(cache)
+    entry = read_cache(cache_file, source, paths, checks, release) if use_cache else None
+    if entry is None:
+        arrays, origin = parse_files(paths, data)
+        validate(arrays, paths, checks, release, origin)  # before caching: nothing is cached from a bad file
+        if use_cache:
+            write_cache(cache_file, source, arrays, origin)
+    else:
+        arrays, origin = entry
     return Trajectory(traj, arrays["DVL"], arrays["IMU"], corrected_gt(arrays["GT"], release), digest, release,
-                      paths)
+                      paths, origin)
+
+
+def parse_files(paths: dict[str, Path], data: dict[str, bytes]) -> tuple[dict[str, np.ndarray], float]:
+    """The three files (their bytes `data`) parsed, every time as seconds since the first DVL epoch as written;
+    and that epoch on the files' clock, float64 (0 for a DVL file without rows, which `validate` refuses)."""
+    tables = {s: read_csv(p, s, data[s]) for s, p in paths.items()}
+    dvl = tables["DVL"]
+    if not dvl.times:
+        return {s: table.values for s, table in tables.items()}, 0.0
+    origin = float(dvl.values[0, 0])
+    return {s: table.relative(dvl.times[0], origin) for s, table in tables.items()}, origin
 
 
 def corrected_gt(gt: np.ndarray, release: str) -> np.ndarray:
@@ -241,56 +273,168 @@ def corrected_gt(gt: np.ndarray, release: str) -> np.ndarray:
     return gt
 
 
-def read_csv(path: Path, sensor: str) -> np.ndarray:
-    """Parse one sensor file (csvfile.read_table): its columns COLUMNS[sensor]; (rows, columns) float64."""
-    return read_table(path, COLUMNS[sensor])
+def read_csv(path: Path, sensor: str, data: bytes | None = None) -> Table:
+    """Parse one sensor file (csvfile.read_table; its bytes `data`, default read): its columns COLUMNS[sensor]."""
+    return read_table(path, COLUMNS[sensor], data)
 
 
-def read_cache(cache_file: Path, source: str, paths: dict[str, Path], checks: dict,
-               release: str) -> dict[str, np.ndarray] | None:
-    """The arrays of a cache entry that can be read and passes `validate`; None: parse the CSV files (again)."""
+def trusted_cache(folder: Path) -> bool:
+    """Whether the parse cache folder may be read and written: a cache entry is used as data, so a folder that
+    others can write (or own) is skipped, with one warning per folder, and the CSV files are parsed instead."""
+    reason = cache_distrust(folder)
+    if reason is None:
+        return True
+    if folder not in _SKIPPED:
+        _SKIPPED.add(folder)
+        log.warning("parse cache %s is %s: going on without it, parsing the CSV files (its entries are used as data: "
+                    "set data.cache_dir to a folder only you can write, or make this one yours and chmod go-w it)",
+                    folder, reason)
+    return False
+
+
+def cache_distrust(folder: Path) -> str | None:
+    """Why `folder` (the parse cache) is not private to the user, or None when it is (or does not exist yet: it is
+    created 0700). Not private: owned by another user, or writable by others or by a group not the user's own
+    (st_mode & (S_IWGRP | S_IWOTH)), or inside a folder of the user's that others could write without the
+    sticky bit (they could put another folder in its place). Without POSIX owners (Windows): None."""
+    if not hasattr(os, "geteuid"):
+        return None
+    uid = os.geteuid()
+    real = Path(os.path.realpath(folder))
     try:
-        with np.load(cache_file) as entry:
-            arrays = {s: entry[s.lower()] for s in COLUMNS}
-            if str(entry["source"]) != source:  # e.g. an entry copied from another trajectory
-                raise ValueError(f"made from the files {entry['source']}, expected {source}")
-        validate(arrays, paths, checks, release)
-        return arrays
+        info = os.stat(real)
+    except FileNotFoundError:
+        info = None
+    except OSError:  # e.g. under a file: writing the entry fails and says so
+        return None
+    if info is not None:
+        if info.st_uid != uid:
+            return f"owned by uid {info.st_uid}, not by you (uid {uid})"
+        if writers := other_writers(info, uid):
+            return f"writable by {writers} (mode {stat.S_IMODE(info.st_mode):04o})"
+    for parent in real.parents:
+        try:
+            info = os.stat(parent)
+        except OSError:
+            continue  # not created yet
+        if info.st_uid == uid and not info.st_mode & stat.S_ISVTX and (writers := other_writers(info, uid)):
+            return (f"inside {parent}, which is writable by {writers} (mode {stat.S_IMODE(info.st_mode):04o}) "
+                    "and could get another folder in its place")
+    return None
+
+
+def other_writers(info: os.stat_result, uid: int) -> str:
+    """Who besides the user may write a file of this stat: 'others', 'group <gid>', both, or ''. A group-writable
+    file of the user's private group (named as the user, no other member: the user-private-group convention that
+    umask 002 relies on) has no other writer."""
+    writers = []
+    if info.st_mode & stat.S_IWGRP and not private_group(info.st_gid, uid):
+        writers.append(f"group {info.st_gid}")
+    if info.st_mode & stat.S_IWOTH:
+        writers.append("others")
+    return " and ".join(writers)
+
+
+def private_group(gid: int, uid: int) -> bool:
+    """Whether group gid is the user's private group: the user's primary group, of the user's name, no other member."""
+    try:
+        import grp
+        import pwd
+
+        user, group = pwd.getpwuid(uid), grp.getgrgid(gid)
+    except (ImportError, KeyError):
+        return False
+    return gid == user.pw_gid and group.gr_name == user.pw_name and set(group.gr_mem) <= {user.pw_name}
+
+
+def entry_sha256(held: Mapping[str, np.ndarray]) -> str:
+    """sha256 over a cache entry's ENTRY_KEYS: each one's name, dtype, shape and bytes (the arrays, the first DVL
+    epoch on the files' clock, the files' git blob ids and sha256), in that order."""
+    digest = hashlib.sha256(f"dvl-deeponet parse cache {CACHE_VERSION}".encode())
+    for name in ENTRY_KEYS:
+        array = np.ascontiguousarray(held[name])
+        digest.update(f"{name}:{array.dtype.str}:{array.shape}:".encode())
+        digest.update(array.tobytes())
+    return digest.hexdigest()
+
+
+def read_cache(cache_file: Path, source: dict[str, str], paths: dict[str, Path], checks: dict,
+               release: str) -> tuple[dict[str, np.ndarray], float] | None:
+    """The arrays and clock origin of a cache entry that holds exactly ENTRY_KEYS and its sha256, whose sha256
+    matches them, which was made from the files `source` (their git blob ids and sha256) and passes `validate`;
+    None: parse the CSV files (again)."""
+    try:
+        with np.load(cache_file) as entry:  # allow_pickle=False: an object array is refused, never unpickled
+            held = {name: entry[name] for name in entry.files}
+        if sorted(held) != sorted([*ENTRY_KEYS, "sha256"]):
+            raise ValueError(f"holds {sorted(held)}, expected {sorted([*ENTRY_KEYS, 'sha256'])}")
+        if not hmac.compare_digest(str(held["sha256"]), entry_sha256(held)):
+            raise ValueError("its contents do not match the sha256 it records (changed after it was written)")
+        for name, expected in source.items():
+            if str(held[name]) != expected:  # e.g. an entry copied from other files
+                raise ValueError(f"made from the files {name}={held[name]}, expected {expected}")
+        origin = held["origin"]
+        if origin.dtype != np.float64 or origin.shape != ():
+            raise ValueError(f"origin is a {origin.dtype} array of shape {origin.shape}, expected one float64")
+        arrays = {s: held[s.lower()] for s in COLUMNS}
+        validate(arrays, paths, checks, release, float(origin))
+        return arrays, float(origin)
     except FileNotFoundError:
         return None
     # The cache is an optimisation and the CSV files are the truth: whatever is wrong with an entry
-    # (BadZipFile, zlib.error, EOFError, a missing array, a DataError...), it is parsed again.
+    # (BadZipFile, zlib.error, EOFError, a missing array, a digest that does not match, a DataError...), it is
+    # never used: the files are parsed again and the entry rewritten.
     except Exception as err:
-        log.debug("parse cache entry %s is unusable (%s: %s): parsing the CSV files", cache_file,
+        log.debug("parse cache entry %s is not used (%s: %s): parsing the CSV files", cache_file,
                   type(err).__name__, err)
         return None
 
 
-def write_cache(cache_file: Path, source: str, arrays: dict[str, np.ndarray]) -> None:
-    """Cache validated arrays (with the blob ids they come from); an unwritable folder is skipped with one warning."""
+def write_cache(cache_file: Path, source: dict[str, str], arrays: dict[str, np.ndarray], origin: float) -> None:
+    """Cache validated arrays with their clock origin, the files they come from and the sha256 over all of it; an
+    unwritable folder is skipped with one warning."""
+    held = {s.lower(): values for s, values in arrays.items()} | {
+        "origin": np.array(origin, dtype=np.float64), **{name: np.array(value) for name, value in source.items()}}
     try:
-        _write_atomic(cache_file, source=np.array(source), **{s.lower(): values for s, values in arrays.items()})
+        _write_atomic(cache_file, **held, sha256=np.array(entry_sha256(held)))
     except OSError as err:
         folder = cache_file.parent
-        if folder not in _UNWRITABLE:
-            _UNWRITABLE.add(folder)
+        if folder not in _SKIPPED:
+            _SKIPPED.add(folder)
             log.warning("parse cache %s cannot be written (%s): going on without it (set data.cache_dir to a "
                         "writable folder to parse the CSV files only once)", folder, err.strerror or err)
 
 
-def validate(arrays: dict[str, np.ndarray], paths: dict[str, Path], checks: dict, release: str) -> None:
+def validate(arrays: dict[str, np.ndarray], paths: dict[str, Path], checks: dict, release: str,
+             origin: float = 0.0) -> None:
     """Stop on data a run cannot trust; the one check of freshly parsed files and of cache entries alike.
 
-    `arrays` are as in the files (before `corrected_gt`); a DataError names file, row, column and what was
-    expected.
+    `arrays` are as in the files (before `corrected_gt`), their times in s since the first DVL epoch, which is
+    `origin` on the files' clock; a DataError names file, row, column and what was expected.
     """
     for sensor, values in arrays.items():
         path = paths[sensor]
-        check_table(path, sensor, values)
-        check_gaps(path, values[:, 0], checks["max_gap_s"][sensor], f"data.checks.max_gap_s.{sensor}")
+        on_clock(origin, check_table, path, sensor, values)
+        on_clock(origin, check_gaps, path, values[:, 0], checks["max_gap_s"][sensor],
+                 f"data.checks.max_gap_s.{sensor}")
+        if sensor == "IMU":  # before the ranges: an accelerometer in cm/s^2 is named as such, not as 980 > 50
+            gravity = checks["gravity"]
+            check_gravity(values[:, 1:4], f"{path}: columns {', '.join(repr(c) for c in COLUMNS['IMU'][1:4])}",
+                          float(values[-1, 0] - values[0, 0]), gravity["tolerance"], gravity["min_span_s"])
         check_ranges(path, sensor, values, release, checks["ranges"])
-    check_coverage(paths, arrays["IMU"][:, 0], arrays["DVL"][:, 0])
-    check_gt_coverage(paths, arrays["GT"][:, 0], arrays["DVL"][:, 0])
+    on_clock(origin, check_coverage, paths, arrays["IMU"][:, 0], arrays["DVL"][:, 0])
+    on_clock(origin, check_gt_coverage, paths, arrays["GT"][:, 0], arrays["DVL"][:, 0])
+
+
+def on_clock(origin: float, check, *args) -> None:
+    """check(*args); its DataError, which shows times since the first DVL epoch, says so when the files' clock
+    starts elsewhere (origin: that epoch on the files' clock)."""
+    try:
+        check(*args)
+    except DataError as err:
+        if not origin:
+            raise
+        raise DataError(f"{err} (times in s since the first DVL epoch, {origin!r} s on the files' clock)") from None
 
 
 def check_table(path: Path, sensor: str, values: np.ndarray) -> None:
@@ -381,8 +525,11 @@ def check_gt_coverage(paths: dict[str, Path], gt_t: np.ndarray, dvl_t: np.ndarra
 
 
 def _write_atomic(path: Path, **arrays: np.ndarray) -> None:
-    """Write an .npz so that a reader never sees a partial file (rename is atomic)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
+    """Write an .npz so that a reader never sees a partial file (rename is atomic); missing folders are made 0700,
+    so that the cache stays private (cache_distrust)."""
+    for folder in reversed([path.parent, *path.parent.parents]):
+        if not folder.exists():
+            folder.mkdir(mode=0o700, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as fh:

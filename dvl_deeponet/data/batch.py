@@ -33,11 +33,17 @@ def measured(beams: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
 
 
 def elapsed(t: np.ndarray, first: float) -> np.ndarray:
-    """The time the estimator sees (tau's t, eq. 18): seconds since the trajectory's first epoch `first`.
+    """The time the estimator sees (tau's t, eq. 18): seconds since the trajectory's first epoch `first`, float64.
 
     Training, tables, streams and exports all use it, so a clock's origin (UNIX time, a mission clock) never
-    moves a velocity: A-KIT's files start at 0 s, where it is the recorded time itself."""
-    return np.asarray(t, dtype=np.float64) - float(first)
+    moves a velocity. A trajectory read from files already counts from its first DVL epoch (akit.load_trajectory),
+    where it is its time itself; a table's or a stream's times are taken on their own clock, so `t` must arrive
+    here as float64 (a float32 UNIX time is rounded to 128 s): the difference is taken before any rounding to
+    float32."""
+    t = np.asarray(t)
+    if t.dtype.kind == "f" and t.dtype.itemsize < 8:
+        raise TypeError(f"elapsed: times of dtype {t.dtype}, expected float64 (a float32 clock has lost the time)")
+    return t.astype(np.float64) - float(first)
 
 
 class BatchBuilder(nn.Module):

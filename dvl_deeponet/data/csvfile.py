@@ -1,8 +1,17 @@
-"""A sensor CSV file as a float64 array, or one DataError naming the file, row, column and what was expected."""
+"""A sensor CSV file as a float64 array, or one DataError naming the file, row, column and what was expected.
+
+The time column is also kept as written, so that times can be taken relative to a trajectory's first epoch on
+the decimals themselves (`Table.relative`): a clock such as UNIX time (~1.7e9 s) then loses nothing beyond the
+one rounding of the relative time to float64.
+"""
 
 from __future__ import annotations
 
 import csv
+import os
+import stat
+from dataclasses import dataclass
+from decimal import Context, Decimal, InvalidOperation, localcontext
 from pathlib import Path
 
 import numpy as np
@@ -12,11 +21,84 @@ from ..errors import DataError
 
 LOCALE_HINT = ("(a decimal comma or a thousands separator? expected '.' as the decimal point, no thousands "
                "separators and ',' between the columns)")
+# Significant digits of the decimal subtraction t - origin: a time cell with up to this many digits (a float64
+# written in full has 17, a UNIX time in nanoseconds 19) is subtracted exactly, then rounded once to float64.
+DECIMAL_DIGITS = 64
+_OPEN_FLAGS = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_BINARY", 0)
 
 
-def read_table(path: Path, expected: list[str]) -> np.ndarray:
-    """Parse one CSV file: the header `expected` and a number in every cell; (rows, columns) float64."""
-    rows = read_rows(path)
+@dataclass(frozen=True)
+class Table:
+    """A parsed CSV file: its cells as float64 and its time column (the first) as written."""
+
+    values: np.ndarray  # (rows, columns) float64, the time column on the file's own clock
+    times: tuple[str, ...]  # the time cells' text, row by row
+
+    def relative(self, origin: str, origin_value: float) -> np.ndarray:
+        """`values` with the time column as seconds since `origin` (a time as written; `origin_value`, it as
+        float64), float64: t - origin is computed on the decimals and rounded once, so the files of one recording
+        keep their times' order and coincidences (a DVL epoch and an IMU sample at the same written time stay
+        equal, a sample 3e-14 s after an epoch stays after it) on any clock."""
+        values = self.values.copy()
+        if len(values):
+            values[:, 0] = seconds_since(self.times, origin, values[:, 0], origin_value)
+        return values
+
+
+def seconds_since(cells, origin: str, parsed: np.ndarray, origin_value: float) -> np.ndarray:
+    """float64 of cell - origin for every time cell (text), in exact decimal arithmetic, rounded once. A cell that
+    pandas read as a number but Decimal cannot gives `parsed - origin_value` instead (the cells and the origin as
+    float64: exact differences of the rounded clock)."""
+    with localcontext(Context(prec=DECIMAL_DIGITS)):
+        try:
+            zero = Decimal(origin)
+            return np.array([float(Decimal(cell) - zero) for cell in cells], dtype=np.float64)
+        except (InvalidOperation, ValueError):
+            return parsed - origin_value
+
+
+def read_bytes(path: Path, what: str) -> bytes:
+    """The bytes of a regular file; else a DataError naming `path`, what it is instead and `what` was expected.
+
+    The kind is taken with os.stat before the file is opened: a FIFO would block the open until a writer comes and
+    a device (/dev/zero) never ends. The file is then opened without blocking and checked again on the open
+    descriptor, so one swapped in between is refused too."""
+    path = Path(path)
+    try:
+        kind = os.stat(path).st_mode
+    except FileNotFoundError:
+        if os.path.islink(path):
+            raise DataError(f"{path}: is a symlink to {os.readlink(path)}, which does not exist (expected {what})"
+                            ) from None
+        raise DataError(f"{path}: file is missing (expected {what})") from None
+    except OSError as err:  # e.g. a symlink loop, a parent that is a file, a folder we may not enter
+        raise DataError(f"{path}: cannot be read ({err.strerror or err}; expected {what})") from None
+    if not stat.S_ISREG(kind):
+        raise DataError(f"{path}: {kind_of(path, kind)}, not a regular file (expected {what})")
+    try:
+        fd = os.open(path, _OPEN_FLAGS)
+        with os.fdopen(fd, "rb") as fh:
+            kind = os.fstat(fh.fileno()).st_mode
+            if not stat.S_ISREG(kind):
+                raise DataError(f"{path}: {kind_of(path, kind)}, not a regular file (expected {what})")
+            return fh.read()
+    except OSError as err:
+        raise DataError(f"{path}: cannot be read ({err.strerror or err}; expected {what})") from None
+
+
+def kind_of(path: Path, mode: int) -> str:
+    """What a file that is no regular file is, for a message: 'is a FIFO (named pipe)', 'is a symlink to
+    /dev/zero, a character device', ..."""
+    kind = ("a FIFO (named pipe)" if stat.S_ISFIFO(mode) else "a character device" if stat.S_ISCHR(mode)
+            else "a block device" if stat.S_ISBLK(mode) else "a folder" if stat.S_ISDIR(mode)
+            else "a socket" if stat.S_ISSOCK(mode) else "a special file")
+    return f"is a symlink to {os.readlink(path)}, {kind}" if os.path.islink(path) else f"is {kind}"
+
+
+def read_table(path: Path, expected: list[str], data: bytes | None = None) -> Table:
+    """Parse one CSV file (its bytes `data`, default read from `path`): the header `expected` and a number in every
+    cell; its (rows, columns) float64 values and its time cells as written."""
+    rows = read_rows(path, data)
     if not rows:
         raise DataError(f"{path}: file is empty (expected the header {','.join(expected)})")
     (_, text, header), body = rows[0], rows[1:]
@@ -37,13 +119,14 @@ def read_table(path: Path, expected: list[str]) -> np.ndarray:
     if short < len(body):
         line, text, fields = body[short]
         raise DataError(field_count_message(path, line, text, fields, expected))
-    return values
+    return Table(values, tuple(str(cell).strip() for cell in cells[:, 0]))
 
 
-def read_rows(path: Path) -> list[tuple[int, str, list[str]]]:
-    """(line number, line text, fields) of every non-blank line of a CSV file."""
+def read_rows(path: Path, data: bytes | None = None) -> list[tuple[int, str, list[str]]]:
+    """(line number, line text, fields) of every non-blank line of a CSV file (its bytes `data`, default read)."""
     try:
-        lines = Path(path).read_text(encoding="utf-8-sig").splitlines()
+        text = Path(path).read_bytes() if data is None else data
+        lines = text.decode("utf-8-sig").splitlines()
         reader = csv.reader(lines, skipinitialspace=True)
         return [(reader.line_num, lines[reader.line_num - 1], fields) for fields in reader if fields]
     except (UnicodeDecodeError, csv.Error) as err:
