@@ -11,7 +11,7 @@ from hydra.errors import InstantiationException
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
-from .checks import load_checkpoint
+from .checks import check_targets, load_checkpoint
 from .errors import ConfigError, UserError
 from .models.base import Estimator, Tuned
 from .models.residual import Residual
@@ -41,10 +41,14 @@ def instantiate_checked(node, option: str = "config", **kwargs):
         raise
 
 
-def build_estimator(cfg: DictConfig, **overrides) -> Estimator:
+def build_estimator(cfg: DictConfig, where: str = "config", **overrides) -> Estimator:
     """The estimator of `cfg.model`; with `model.physics`, in residual form around that physics estimate; with
     `model.anchor`, on calibrated LS's low frequencies (models/anchor.py); with `model.safeguard` (safeguard=gate),
-    behind the filter gate."""
+    behind the filter gate.
+
+    The one place an estimator is made from a config, so the allow-list of what `model.*` may instantiate
+    (checks.check_targets) is checked here, for every caller; `where` names the config in its refusal."""
+    check_targets(cfg, where)
     estimator = instantiate_checked(cfg.model.estimator, "model.estimator", **overrides, _convert_="all")
     if "physics" in cfg.model:
         estimator = Residual(estimator, instantiate_checked(cfg.model.physics, "model.physics", _convert_="all"))

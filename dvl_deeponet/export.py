@@ -31,6 +31,7 @@ from torch import nn
 from .checks import writable_folder
 from .data.akit import IMU_RAW_SAMPLES
 from .data.batch import BEAM_CHANNELS, measured
+from .envelope import TOLERANCE
 from .errors import ConfigError, UserError
 from .inference import TrainedEstimator
 
@@ -143,6 +144,7 @@ def export(trained: TrainedEstimator, folder: str | Path, formats=FORMATS) -> di
     if unknown:
         raise ConfigError(f"formats={sorted(unknown)}: expected some of {', '.join(FORMATS)}")
     folder = Path(folder)
+    check_own_folder(folder)
     writable_folder(folder, f"out={folder}", create=True)
     wrapper = ExportedEstimator(trained).eval()
     inputs = example_inputs(trained)
@@ -163,9 +165,20 @@ def export(trained: TrainedEstimator, folder: str | Path, formats=FORMATS) -> di
             other = "formats=torchscript, or " if fmt == "onnx" else ""
             raise ExportError(f"model={trained.model}: {err}; use {other}the in-framework "
                               "TrainedEstimator.stream()") from None
-    paths["signature"] = folder / "signature.json"
+    paths["signature"] = folder / SIGNATURE
     paths["signature"].write_text(json.dumps(signature(trained), indent=2) + "\n")
     return paths
+
+
+def check_own_folder(folder: Path) -> None:
+    """`out` is new, empty or an earlier export's: what the command uploads to the run is its own files alone,
+    and files of the user's beside them would be taken for part of the export."""
+    own = {*FILES.values(), SIGNATURE}
+    if folder.exists() and not folder.is_dir():
+        raise ConfigError(f"out={folder}: not a folder (expected a new or empty folder for the exported files)")
+    if folder.is_dir() and (other := sorted(p.name for p in folder.iterdir() if p.name not in own or not p.is_file())):
+        raise ConfigError(f"out={folder}: holds {', '.join(other[:3])}{' ...' if len(other) > 3 else ''}, which "
+                          "export does not write (expected a new or empty folder, or an earlier export's)")
 
 
 def torchscript_roundtrip(wrapper, example, inputs, path: Path) -> np.ndarray:
@@ -182,6 +195,7 @@ def onnx_roundtrip(wrapper, example, inputs, path: Path) -> np.ndarray:
 
 
 FILES = {"torchscript": "model.pt", "onnx": "model.onnx"}
+SIGNATURE = "signature.json"
 EXPORTERS = {"torchscript": torchscript_roundtrip, "onnx": onnx_roundtrip}
 
 
@@ -218,6 +232,11 @@ def signature(trained: TrainedEstimator) -> dict:
         "plausible_ranges": {group: {"max_abs": limit, "unit": unit}
                              for group, (limit, unit) in trained.ranges.items()},
         "padding": "until W epochs are seen, repeat the first epoch; until 100 IMU samples, the first sample",
+        # what training saw: outside it (within the relative tolerance) StreamingEstimator answers by its fallback
+        "training_inputs": None if trained.envelope is None else trained.envelope.state() | {
+            "tolerance": TOLERANCE, "reads_time": trained.reads_time,
+            "note": "patterns: bit i set where beam i+1 was measured; partial_run: the longest run of epochs with a "
+                    "beam missing; a gap beyond spacing_s starts the window again"},
         "torch": torch.__version__,
     }
 
@@ -242,7 +261,9 @@ def main(argv: list[str] | None = None) -> int:
         trained = TrainedEstimator.from_run(args["run_id"], uri)
         out = Path(args.get("out") or Path("exported") / args["run_id"])
         paths = export(trained, out, formats=(args.get("formats") or ",".join(FORMATS)).split(","))
-        MlflowClient(uri).log_artifacts(args["run_id"], str(out), artifact_path="exported")
+        client = MlflowClient(uri)
+        for path in paths.values():  # this export's files, never anything else in the folder
+            client.log_artifact(args["run_id"], str(path), artifact_path="exported")
     except UserError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -24,16 +24,17 @@ table holding whole trajectories (from their first epoch) reproduces predict row
 
 The model's code is three lines naming `dvl_deeponet.mlflow_model.VelocityModel` (MLflow's "models from
 code", no pickle): it is served by an environment with this package installed (`--env-manager local`
-in the project's virtualenv). Loading an MLflow model runs the code file the store holds under it, whatever it
-now says: `mlflow.pyfunc.load_model` and `mlflow models predict` are for stores you trust. `load_model` below
-first checks that the model's files run nothing but this package (`check_model_files`), then loads that checked
-copy; its config then passes the allow-list of checks.check_targets and its checkpoint is read as tensors only.
-Its requirements.txt pins dvl-deeponet, which is not on PyPI, so the virtualenv/uv/conda managers need the
-package's wheel on their index.
+in the project's virtualenv). MLflow's own loaders (`mlflow.pyfunc.load_model`, `mlflow models predict`) execute
+the code file the store holds under the model, whatever it now says: they are for stores you trust. `load_model`
+below executes nothing of the store: it downloads the model into a fresh folder, requires exactly the files and
+MLmodel keys of a logged model (`check_model_files`), and builds the estimator with the installed package from the
+config (read as data, its targets allow-listed) and the checkpoint (tensors only). Its requirements.txt pins
+dvl-deeponet, which is not on PyPI, so the virtualenv/uv/conda managers need the package's wheel on their index.
 """
 
 from __future__ import annotations
 
+import shutil
 import tempfile
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -72,7 +73,8 @@ class VelocityModel(mlflow.pyfunc.PythonModel):
     def load_context(self, context) -> None:
         """Rebuild the estimator from the artifacts config (resolved config.yaml) and checkpoint (if learnable)."""
         configure_mlflow()
-        self.trained = TrainedEstimator.from_config(context.artifacts["config"], context.artifacts.get("checkpoint"))
+        self.trained = TrainedEstimator.from_config(context.artifacts["config"], context.artifacts.get("checkpoint"),
+                                                    stored=True)
 
     def predict(self, context, model_input: pd.DataFrame, params=None) -> pd.DataFrame:
         """Velocities (trajectory, t, v_pred xyz) for the DVL epochs of `model_input`, in its row order."""
@@ -150,47 +152,168 @@ def write_model_input(frame: pd.DataFrame, path: str | Path) -> None:
         frame.to_csv(path, index=False)
 
 
-# What MLflow runs when it loads the model (mlflow.pyfunc.load_model): the flavor's loader module, the model's code
-# file, any `code` folders (put on sys.path) and, for pickled models, python_model. Only these values are ours.
+# The files a logged model holds (MLflow 3.1 to 3.18 write these for a models-from-code pyfunc), and its MLmodel's
+# keys. Loading reads only MLmodel, the code file (compared with MODEL_CODE), the config and the checkpoint; any
+# other file or key could be something MLflow acts on (`data`, `code`, a pickled `python_model`, `__pycache__/`).
 MODEL_LOADER = "mlflow.pyfunc.loaders.code_model"
-MODEL_ARTIFACTS = {"config", "checkpoint"}
+CODE_FILE = "velocity_model.py"
+CONFIG_FILE = "artifacts/config.yaml"
+MODEL_FILES = {"MLmodel", CODE_FILE, CONFIG_FILE}
+OPTIONAL_FILES = {"conda.yaml", "python_env.yaml", "requirements.txt", "input_example.json",
+                  "serving_input_example.json", "registered_model_meta"}
+MLMODEL_KEYS = {"artifact_path", "flavors", "is_signature_from_type_hint", "mlflow_version", "model_id",
+                "model_size_bytes", "model_uuid", "prompts", "run_id", "saved_input_example_info", "signature",
+                "type_hint_from_example", "utc_time_created", "metadata"}
+PYFUNC_KEYS = {"artifacts", "cloudpickle_version", "code", "env", "loader_module", "model_code_path",
+               "python_version", "streamable"}
+ENV_FILES = {"conda": "conda.yaml", "virtualenv": "python_env.yaml"}
 
 
-def check_model_files(folder: Path, shown: str) -> None:
-    """Refuse a model folder whose loading would run code other than this package's: its MLmodel must name
-    MLflow's models-from-code loader, no code paths and no pickle, and its code file must be MODEL_CODE."""
+def model_files(folder: Path, shown: str) -> set[str]:
+    """The folder's files (relative, '/'-separated); a ConfigError for anything that is not a plain file or folder
+    (a link, a FIFO, a device): every byte loading reads is in the folder itself."""
+    found = set()
+    for path in sorted(folder.rglob("*")):
+        name = path.relative_to(folder).as_posix()
+        if path.is_symlink() or not (path.is_file() or path.is_dir()):
+            raise ConfigError(f"{shown}: {name} is not a plain file or folder; refusing to load it")
+        if path.is_file():
+            found.add(name)
+    return found
+
+
+def mapping(node, key: str, shown: str) -> dict:
+    """node[key] where it must be a mapping (MLmodel's flavors, artifacts, ...); else the model is not ours."""
+    value = node.get(key) if isinstance(node, dict) else None
+    if not isinstance(value, dict):
+        raise ConfigError(f"{shown}: not an MLflow model of dvl_deeponet (its MLmodel has no mapping {key})")
+    return value
+
+
+def check_model_files(folder: Path, shown: str) -> dict:
+    """The MLmodel of a model folder whose files are exactly a logged model of this package's: MLflow's
+    models-from-code loader, MODEL_CODE as its code file, the config and (for a trained estimator) one checkpoint
+    as artifacts, and no other file or MLmodel key; else one ConfigError naming what is not."""
     import yaml
 
     try:
         meta = yaml.safe_load((folder / "MLmodel").read_text())
-        flavors = meta["flavors"]
-        pyfunc = flavors["python_function"]
-        code = (folder / Path(pyfunc["model_code_path"]).name).read_text()
-    except (OSError, yaml.YAMLError, KeyError, TypeError) as err:
-        raise ConfigError(f"{shown}: not an MLflow model of dvl_deeponet ({type(err).__name__}: {err})") from None
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
+        raise ConfigError(f"{shown}: not an MLflow model of dvl_deeponet (MLmodel: {type(err).__name__})") from None
+    flavors = mapping(meta, "flavors", shown)
+    pyfunc = mapping(flavors, "python_function", shown)
+    artifacts = mapping(pyfunc, "artifacts", shown)
+    paths = {name: mapping(artifacts, name, shown).get("path") for name in artifacts}
+    checkpoint = paths.get("checkpoint")
+    expected = MODEL_FILES | ({checkpoint} if isinstance(checkpoint, str) else set())
+    files = model_files(folder, shown)
     problems = [
-        *([f"flavors {sorted(flavors)}"] if set(flavors) != {"python_function"} else []),
+        *([f"other keys {sorted(map(str, set(meta) - MLMODEL_KEYS))}"] if set(meta) - MLMODEL_KEYS else []),
+        *([f"flavors {sorted(map(str, flavors))}"] if set(flavors) != {"python_function"} else []),
+        *([f"python_function keys {sorted(map(str, set(pyfunc) - PYFUNC_KEYS))}"] if set(pyfunc) - PYFUNC_KEYS else []),
         *([f"loader_module {pyfunc.get('loader_module')}"] if pyfunc.get("loader_module") != MODEL_LOADER else []),
         *([f"code paths {pyfunc['code']}"] if pyfunc.get("code") else []),
-        *(["a pickled python_model"] if pyfunc.get("python_model") else []),
-        *([f"artifacts {sorted(pyfunc.get('artifacts') or {})}"]
-          if not set(pyfunc.get("artifacts") or {}) <= MODEL_ARTIFACTS else []),
-        *(["a model code file that is not dvl_deeponet's"] if code != MODEL_CODE else []),
+        *([f"model_code_path {pyfunc.get('model_code_path')}"]
+          if Path(str(pyfunc.get("model_code_path"))).name != CODE_FILE else []),
+        *([f"env {pyfunc.get('env')}"] if pyfunc.get("env", ENV_FILES) != ENV_FILES else []),
+        *([f"artifacts {sorted(map(str, artifacts))}"] if not {"config"} <= set(artifacts) <= {"config", "checkpoint"}
+          else []),
+        *([f"the config at {paths.get('config')}"] if paths.get("config") != CONFIG_FILE else []),
+        *([f"the checkpoint at {checkpoint}"] if "checkpoint" in paths and not (
+            isinstance(checkpoint, str) and checkpoint.startswith("artifacts/") and checkpoint.count("/") == 1
+            and checkpoint.endswith(".ckpt")) else []),
+        *([f"missing files {sorted(expected - files)}"] if expected - files else []),
+        *([f"other files {sorted(files - expected - OPTIONAL_FILES)}"] if files - expected - OPTIONAL_FILES else []),
     ]
+    if not problems and (folder / CODE_FILE).read_bytes() != MODEL_CODE.encode():
+        problems.append("a model code file that is not dvl_deeponet's")
     if problems:
-        raise ConfigError(f"{shown}: its files would run code other than dvl_deeponet's when loaded "
-                          f"({'; '.join(problems)}); refusing to load it")
+        raise ConfigError(f"{shown}: not a logged model of dvl_deeponet as it was logged ({'; '.join(problems)}); "
+                          "refusing to load it")
+    return meta
+
+
+def download_model(model_uri: str, tracking_uri: str | None, folder: Path) -> Path:
+    """The model `model_uri` (runs:/<run id>/<name>, models:/<model id>, models:/<name>/<version>, or a local folder)
+    downloaded into `folder` from the store `tracking_uri` (None: MLflow's), which every lookup uses: MLflow's own
+    resolution of runs:/ URIs asks the default store for the run's logged models."""
+    from mlflow.exceptions import MlflowException
+    from mlflow.store.artifact.artifact_repository_registry import get_artifact_repository
+    from mlflow.tracking import MlflowClient
+
+    from .store import check_existing_store
+
+    if ":/" not in model_uri:
+        if not Path(model_uri).is_dir():
+            raise ConfigError(f"{model_uri}: no such model folder (expected runs:/<run id>/model, "
+                              "models:/<model id> or a downloaded model's folder)")
+        return Path(model_uri)
+    uri = tracking_uri or mlflow.get_tracking_uri()
+    check_existing_store(uri)  # a store that is not there is an error, never a new empty one
+    client = MlflowClient(uri)
+    scheme, _, rest = model_uri.partition(":/")
+    first, _, second = rest.strip("/").partition("/")
+    try:
+        if scheme == "runs" and first and second and "/" not in second:
+            run = client.get_run(first)
+            models = client.search_logged_models([run.info.experiment_id], filter_string=f"name = '{second}'")
+            source = next((m.artifact_location for m in models if m.source_run_id == first), None)
+            if source is None:
+                raise ConfigError(f"{model_uri}: run {first} has no logged model named {second}")
+        elif scheme == "models" and first and not second:
+            source = client.get_logged_model(first).artifact_location
+        elif scheme == "models" and first and second:
+            source = client.get_model_version_download_uri(first, second)
+        else:
+            raise ConfigError(f"{model_uri}: expected runs:/<run id>/model, models:/<model id>, "
+                              "models:/<name>/<version> or a downloaded model's folder")
+        folder.mkdir(parents=True)
+        return Path(get_artifact_repository(source, tracking_uri=uri).download_artifacts("", str(folder)))
+    except (MlflowException, OSError) as err:
+        raise ConfigError(f"{model_uri}: cannot download it from {uri} ({str(err).splitlines()[0]})") from None
+
+
+class CheckedModel:
+    """The pyfunc implementation of a model whose files were checked: `VelocityModel.predict` on the estimator
+    built from its config and checkpoint by the installed package (nothing of the store is executed)."""
+
+    def __init__(self, trained: TrainedEstimator):
+        self.model = VelocityModel()
+        self.model.trained = trained
+
+    def predict(self, data, params=None) -> pd.DataFrame:
+        return self.model.predict(None, data, params)
 
 
 def load_model(model_uri: str, tracking_uri: str | None = None) -> mlflow.pyfunc.PyFuncModel:
-    """mlflow.pyfunc.load_model of a run's model (e.g. runs:/<id>/model) after check_model_files of its download."""
-    from mlflow.exceptions import MlflowException
+    """A run's MLflow model (e.g. runs:/<id>/model) as a pyfunc model, built without running any of its files.
 
+    The model is downloaded into a fresh folder (from the store `tracking_uri`, None: MLflow's), its files must be
+    exactly those of a logged model (check_model_files), its config is read as data and its checkpoint as tensors,
+    the estimator is built by the installed package from them (its targets allow-listed), and its signature must be
+    the one that estimator has. `mlflow.pyfunc.load_model` instead executes the code file the store holds."""
+    from mlflow.models import Model
+
+    configure_mlflow()  # no download bar
     with tempfile.TemporaryDirectory() as tmp:
+        folder = download_model(model_uri, tracking_uri, Path(tmp) / "download")
+        meta = check_model_files(folder, model_uri)
+        built = Path(tmp) / "built"  # what is built from: copies, so nothing changes under the check
+        built.mkdir()
+        shutil.copyfile(folder / CONFIG_FILE, built / "config.yaml")
+        checkpoint = meta["flavors"]["python_function"]["artifacts"].get("checkpoint")
+        if checkpoint:
+            shutil.copyfile(folder / checkpoint["path"], built / "checkpoint.ckpt")
+        trained = TrainedEstimator.from_config(built / "config.yaml", built / "checkpoint.ckpt" if checkpoint else None,
+                                               shown=f"{model_uri}/{checkpoint['path']}" if checkpoint else None,
+                                               stored=True)
         try:
-            folder = Path(mlflow.artifacts.download_artifacts(artifact_uri=model_uri, dst_path=tmp,
-                                                              tracking_uri=tracking_uri))
-        except (MlflowException, OSError) as err:
-            raise ConfigError(f"{model_uri}: cannot download it ({str(err).splitlines()[0]})") from None
-        check_model_files(folder, model_uri)
-        return mlflow.pyfunc.load_model(str(folder))  # loads what was checked; its files are read while loading
+            model_meta = Model.load(str(folder / "MLmodel"))
+        except Exception as err:  # noqa: BLE001  MLflow's own parse of a signature someone edited
+            raise ConfigError(f"{model_uri}: its MLmodel cannot be read ({type(err).__name__})") from None
+    expected = signature(trained, trained.reads_raw_imu())
+    if model_meta.signature is None or model_meta.signature.to_dict() != expected.to_dict():
+        raise ConfigError(f"{model_uri}: its signature is not the one its estimator ({trained.model}) has; "
+                          "refusing to load it")
+    return mlflow.pyfunc.PyFuncModel(model_meta=model_meta, model_impl=CheckedModel(trained),
+                                     model_id=model_meta.model_id)

@@ -1,4 +1,4 @@
-"""Score trained runs again on other test inputs, with their own weights and normalization (issue 27).
+"""Score trained runs again on other test inputs, with their own weights and normalization.
 
     python experiments/rescore.py --study protocols --protocol authors [--variant III] [--store URI]
 
@@ -18,7 +18,7 @@ std over seeds per row) and writes it, with one row per run, to --out.
 from __future__ import annotations
 
 import argparse
-import tempfile
+import sys
 from pathlib import Path
 
 import mlflow
@@ -28,10 +28,9 @@ import torch
 from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
 
-from dvl_deeponet.build import build_estimator
-from dvl_deeponet.checks import load_checkpoint
-from dvl_deeponet.data.datamodule import INPUTS_KEY, AkitDataModule, Normalizer, make_samples
-from dvl_deeponet.inference import CHECKPOINT_PREFIX, load_config
+from dvl_deeponet.data.datamodule import AkitDataModule, make_samples
+from dvl_deeponet.errors import UserError
+from dvl_deeponet.inference import Loaded, load_run
 from dvl_deeponet.metrics import VRMSE
 
 SCORES = ("as run", "local clock", "constant clock", "test outages", "test full beams")
@@ -45,14 +44,9 @@ def test_vrmse(estimator, samples: dict[str, torch.Tensor]) -> float:
     return float(metric.compute())
 
 
-def rescored(cfg, checkpoint: Path) -> dict[str, float]:
+def rescored(loaded: Loaded) -> dict[str, float]:
     """The kept checkpoint's test VRMSE on each of SCORES (outages: partial-beam variants only)."""
-    state = load_checkpoint(checkpoint)
-    normalizer = Normalizer(**state[INPUTS_KEY]["normalizer"])
-    estimator = build_estimator(cfg)  # load_config checked its targets (the allow-list); nothing else is built
-    estimator.load_weights({k.removeprefix(CHECKPOINT_PREFIX): v for k, v in state["state_dict"].items()
-                            if k.startswith(CHECKPOINT_PREFIX)})
-    estimator.eval()
+    cfg, normalizer, estimator = loaded.config, loaded.normalizer, loaded.estimator
     out = {}
     for score in SCORES:
         data = OmegaConf.to_container(cfg.data, resolve=True)
@@ -73,7 +67,17 @@ def rescored(cfg, checkpoint: Path) -> dict[str, float]:
     return out
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    """The script: rescore the study's runs, log the scores into them, print and write the table; a user error is one
+    `error:` line and exit status 2."""
+    try:
+        rescore(argv)
+    except UserError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+
+
+def rescore(argv: list[str] | None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--study", default="protocols")
     parser.add_argument("--protocol", default="authors", help="tag protocol ('ours': runs without the tag)")
@@ -82,7 +86,7 @@ def main() -> None:
     parser.add_argument("--store", default=None, help="MLflow tracking URI (default: MLflow's)")
     parser.add_argument("--ablations", action="store_true", help="also the runs of conf/ablation/ (tag ablation)")
     parser.add_argument("--out", default="reports/rescore.csv")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     uri = args.store or mlflow.get_tracking_uri()
     mlflow.set_tracking_uri(uri)
     client = MlflowClient(uri)
@@ -100,14 +104,9 @@ def main() -> None:
         runs = runs[runs["tags.ablation"].isna()]
     rows = []
     for _, run in runs.iterrows():
-        with tempfile.TemporaryDirectory() as tmp:
-            config = mlflow.artifacts.download_artifacts(run_id=run.run_id, artifact_path="config.yaml",
-                                                         dst_path=tmp, tracking_uri=uri)
-            best = [a.path for a in client.list_artifacts(run.run_id, "checkpoints") if a.path.endswith(".ckpt")]
-            checkpoint = mlflow.artifacts.download_artifacts(run_id=run.run_id, artifact_path=best[-1], dst_path=tmp,
-                                                             tracking_uri=uri)
-            cfg = load_config(config)
-            scores = rescored(cfg, Path(checkpoint))
+        # as every reader of a run: its config as data, allow-listed targets, its checkpoint as tensors only
+        loaded = load_run(run.run_id, uri)  # a global-clock run too: it is scored on A-KIT's own trajectories
+        cfg, scores = loaded.config, rescored(loaded)
         logged = run["metrics.test/vrmse"]
         if not np.isclose(scores["as run"], logged, rtol=0, atol=1e-5):
             raise SystemExit(f"run {run.run_id}: rebuilt test VRMSE {scores['as run']:.6f} differs from the logged "

@@ -237,8 +237,7 @@ def broken_mlmodel(folder: Path, victim: Path) -> None:
 def test_a_model_whose_files_would_run_other_code_is_refused_before_loading(model_copy, tmp_path, tamper):
     victim = tmp_path / "victim"
     tamper(model_copy, victim)
-    with pytest.raises(ConfigError, match=f"{model_copy}: (its files would run code other than dvl_deeponet's|not an "
-                                          "MLflow model of dvl_deeponet)"):
+    with pytest.raises(ConfigError, match=f"{model_copy}: not (a logged model|an MLflow model) of dvl_deeponet"):
         load_model(str(model_copy))
     assert not victim.exists()
 
