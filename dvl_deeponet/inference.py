@@ -22,16 +22,19 @@ import re
 import tempfile
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from .build import build_estimator  # the run's own construction (residual form included)
-from .checks import check_targets, load_checkpoint
+from .checks import load_checkpoint
+from .data.akit import resolve_checks
 from .data.attitude import Attitude
 from .data.batch import branch_dim
 from .data.datamodule import INPUTS_KEY, Normalizer, input_settings
+from .envelope import Envelope
 from .errors import ConfigError
 from .guards import plausible_ranges
 from .model_input import IMU_COLUMNS, RAW_IMU_COLUMN, ModelInputs
@@ -39,6 +42,7 @@ from .models.base import Estimator
 from .models.ensemble import SeedEnsemble
 from .physics import beam_matrix
 from .predicting import Predicting, padded_window_indices
+from .stored_config import read_config
 from .stream import Streaming, StreamingEstimator
 
 __all__ = ["IMU_COLUMNS", "RAW_IMU_COLUMN", "StreamingEstimator", "TrainedEstimator", "identity_normalizer",
@@ -47,18 +51,10 @@ __all__ = ["IMU_COLUMNS", "RAW_IMU_COLUMN", "StreamingEstimator", "TrainedEstima
 CHECKPOINT_PREFIX = "estimator."  # VelocityModule keeps the estimator under this attribute
 
 
-def load_config(path: str | Path) -> DictConfig:
-    """A run's config.yaml (resolved by MLflow logging, or Hydra's .hydra/config.yaml with interpolations)."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"config={path}: no such file (expected the run's config.yaml)")
-    try:
-        cfg = OmegaConf.load(path)
-    except Exception as err:  # any YAML or OmegaConf failure is one user error
-        raise ConfigError(f"config={path}: not a readable YAML config ({type(err).__name__}: {err})") from None
-    if not isinstance(cfg, DictConfig) or not {"data", "model", "variant"} <= set(cfg.keys()):
-        raise ConfigError(f"config={path}: expected a dvl_deeponet run config with data, model and variant")
-    return resolved(cfg, str(path))
+def load_config(path: str | Path, stored: bool = False, option: str | None = None) -> DictConfig:
+    """A run's config.yaml as data (stored_config.read_config): a store's (`stored`: resolved when logged, so an
+    interpolation is refused) or a run's own .hydra/config.yaml (its references resolved, bounded)."""
+    return read_config(path, option or f"config={path}", stored)
 
 
 def resolved(cfg: DictConfig, where: str = "config") -> DictConfig:
@@ -104,12 +100,14 @@ class TrainedEstimator(Predicting, ModelInputs, Streaming):
     Loading is here; predicting trajectories, the model-input table and the stream are its parts beside."""
 
     def __init__(self, estimator: Estimator, normalizer: Normalizer, config: DictConfig,
-                 run_id: str | None = None, alignment: dict | None = None):
+                 run_id: str | None = None, alignment: dict | None = None, envelope: Envelope | None = None):
         """Hold `estimator` in eval mode and read the input settings (data.*, variant.*) of the resolved config;
-        `alignment`: the IMU alignment fitted in training (its checkpoint's), else the config's."""
+        `alignment`: the IMU alignment fitted in training (its checkpoint's), else the config's; `envelope`: what
+        its training inputs were (its checkpoint's; None: nothing trained, every input its checks pass is served)."""
         data = config.data
         self.estimator = estimator.eval()
         self.normalizer = normalizer
+        self.envelope = envelope
         self.config = config
         self.run_id = run_id
         # logger.run_name: runs logged before the loggers became a config group
@@ -123,6 +121,7 @@ class TrainedEstimator(Predicting, ModelInputs, Streaming):
         self.partial_beams = bool(data.partial_beams)
         self.H = beam_matrix(data.beam_angle_deg, list(data.azimuths_deg)).numpy()
         self.ranges = plausible_ranges(data.get("checks"), self.H)
+        self.gravity = resolve_checks(OmegaConf.to_container(data.checks) if data.get("checks") else None)["gravity"]
         # resample_train is training-only: the inputs of validation, test and inference never change.
         attitude = OmegaConf.to_container(data.attitude) if data.get("attitude") else {}
         self.attitude = Attitude(**(attitude | (alignment or {})))
@@ -135,42 +134,7 @@ class TrainedEstimator(Predicting, ModelInputs, Streaming):
     @classmethod
     def from_run(cls, run_id: str, tracking_uri: str | None = None) -> TrainedEstimator:
         """The estimator of an MLflow run: its config.yaml and best checkpoint (none for model-based runs)."""
-        import mlflow
-        from mlflow.exceptions import MlflowException
-        from mlflow.tracking import MlflowClient
-
-        from .store import check_existing_store, configure_mlflow
-
-        configure_mlflow()  # a library call too: no progress bar per artifact read
-        uri = tracking_uri or mlflow.get_tracking_uri()
-        check_existing_store(uri)
-        client = MlflowClient(uri)
-        try:
-            status = client.get_run(run_id).info.status
-        except MlflowException as err:
-            if err.error_code == "RESOURCE_DOES_NOT_EXIST" or "not found" in str(err).lower():
-                raise ConfigError(f"run_id={run_id}: no such MLflow run in {uri}") from None
-            raise ConfigError(f"run_id={run_id}: cannot read it from {uri} ({err.message})") from None
-        if status != "FINISHED":  # a failed, killed or unfinished run holds no estimator that was tested
-            raise ConfigError(f"run_id={run_id}: the run is {status}, not FINISHED: it has no trained estimator "
-                              "to load (see its log, rerun it)")
-        with tempfile.TemporaryDirectory() as tmp:
-            try:
-                config = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path="config.yaml",
-                                                             dst_path=tmp, tracking_uri=uri)
-            except (MlflowException, OSError):
-                raise ConfigError(f"run_id={run_id}: the run has no config.yaml artifact "
-                                  "(not a dvl_deeponet.run run?)") from None
-            checkpoints = sorted(a.path for a in client.list_artifacts(run_id, "checkpoints")
-                                 if a.path.endswith(".ckpt"))
-            # train.py logs only the best-validation checkpoint; prefer it if a run ever holds more.
-            best = [p for p in checkpoints if Path(p).name.startswith("best")] or checkpoints
-            checkpoint = shown = None
-            if best:
-                checkpoint = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=best[-1],
-                                                                 dst_path=tmp, tracking_uri=uri)
-                shown = f"runs:/{run_id}/{best[-1]}"
-            return cls.from_config(config, checkpoint, run_id=run_id, shown=shown)
+        return cls.from_loaded(load_run(run_id, tracking_uri))
 
     @classmethod
     def from_runs(cls, run_ids: Sequence[str], tracking_uri: str | None = None) -> TrainedEstimator:
@@ -185,13 +149,13 @@ class TrainedEstimator(Predicting, ModelInputs, Streaming):
         for run_id, member in zip(run_ids[1:], members[1:], strict=True):
             differs = config_difference(first.config, member.config)
             if differs or first.normalizer.state_dict() != member.normalizer.state_dict() or (
-                    first.attitude != member.attitude):
+                    first.attitude != member.attitude) or first.envelope != member.envelope:
                 raise ConfigError(f"run_id={run_id}: cannot join an ensemble with run {run_ids[0]}: "
-                                  f"{differs or 'other normalization statistics or IMU alignment'} (members may "
-                                  "differ only in the seed)")
+                                  f"{differs or 'other normalization statistics, IMU alignment or training inputs'} "
+                                  "(members may differ only in the seed)")
         estimator = SeedEnsemble([m.estimator for m in members])
         trained = cls(estimator, first.normalizer, first.config, run_id=",".join(run_ids),
-                      alignment=first.attitude.alignment)
+                      alignment=first.attitude.alignment, envelope=first.envelope)
         trained.name = f"{first.name} + {len(members) - 1} more seeds (ensemble)"
         return trained
 
@@ -205,47 +169,125 @@ class TrainedEstimator(Predicting, ModelInputs, Streaming):
 
     @classmethod
     def from_config(cls, config: str | Path | DictConfig, checkpoint: str | Path | None = None,
-                    run_id: str | None = None, shown: str | None = None) -> TrainedEstimator:
-        """Build the estimator of `config`; load weights and normalizer from `checkpoint` (None: model-based).
+                    run_id: str | None = None, shown: str | None = None, stored: bool = False) -> TrainedEstimator:
+        """Build the estimator of `config` (a path: read as data, stored_config); load weights and normalizer from
+        `checkpoint` (None: model-based).
 
-        `shown` names the checkpoint in messages (a run's artifact rather than its downloaded copy)."""
-        cfg = resolved(config) if isinstance(config, DictConfig) else load_config(config)
-        check_targets(cfg, f"run_id={run_id}" if run_id else "config")
-        if cfg.data.get("clock", "local") != "local":
-            raise ConfigError(f"{f'run_id={run_id}' if run_id else 'config'}: data.clock={cfg.data.clock}, its trunk "
-                              "reads each epoch's time on one clock through A-KIT's thirteen trajectories "
-                              "(protocol=authors), which no other trajectory is on: it is scored by its own run only")
-        node = cfg.model.estimator
-        state, overrides, alignment = None, {}, None
-        if checkpoint is not None:
-            state = load_checkpoint(Path(checkpoint), shown=shown)
-            if node.get("pretrained") and not node.get("frozen"):
-                overrides["pretrained"] = None  # the checkpoint holds the trained weights: no released file needed
-        estimator = build_estimator(cfg, **overrides)
-        if state is None:
-            if estimator.learnable:
-                raise ConfigError(f"model={cfg.model.name} is trained, but no checkpoint was given "
-                                  "(a run of a learnable estimator logs checkpoints/best-epoch=N.ckpt)")
-            normalizer = identity_normalizer(branch_dim(cfg.variant.use_imu))  # model-based: branch/tau unused
-        else:
-            weights = {k.removeprefix(CHECKPOINT_PREFIX): v for k, v in state["state_dict"].items()
-                       if k.startswith(CHECKPOINT_PREFIX)}
-            try:
-                estimator.load_weights(weights)  # with its fitted state (e.g. the gate's k, the filter's q)
-            except RuntimeError as err:
-                raise ConfigError(f"ckpt={shown or checkpoint} does not match model={cfg.model.name} of its "
-                                  f"config: {str(err).splitlines()[0]}") from None
-            # "AkitDataModule": Lightning's key of it, what checkpoints held before issue 26 (alignment: in the config)
-            inputs = state.get(INPUTS_KEY) or state.get("AkitDataModule") or {}
-            if not inputs.get("normalizer"):
-                raise ConfigError(f"ckpt={shown or checkpoint}: holds no normalizer "
-                                  f"(expected {INPUTS_KEY}.normalizer)")
-            normalizer, alignment = Normalizer(**inputs["normalizer"]), inputs.get("alignment")
-        return cls(estimator, normalizer, cfg, run_id=run_id, alignment=alignment)
+        `shown` names the checkpoint in messages (a run's artifact rather than its downloaded copy); `stored`: the
+        config came from a store (resolved when logged: an interpolation is refused)."""
+        where = f"run_id={run_id}" if run_id else "config"
+        cfg = resolved(config) if isinstance(config, DictConfig) else load_config(
+            config, stored, f"{where}: config.yaml" if run_id else None)
+        check_local_clock(cfg, where)  # before anything is built or read for a run that cannot be served
+        return cls.from_loaded(load_estimator(cfg, checkpoint, run_id, shown, stored))
+
+    @classmethod
+    def from_loaded(cls, loaded: Loaded) -> TrainedEstimator:
+        """Serve a loaded estimator; refused where its inputs exist only inside A-KIT's thirteen trajectories."""
+        check_local_clock(loaded.config, loaded.where)
+        return cls(loaded.estimator, loaded.normalizer, loaded.config, run_id=loaded.run_id, alignment=loaded.alignment,
+                   envelope=loaded.envelope)
 
     def reads_raw_imu(self) -> bool:
         """Whether the estimator reads batch['imu_raw'] (BeamsNetV1 does): its declared `inputs`."""
         return RAW_IMU_COLUMN in self.estimator.inputs
+
+
+def check_local_clock(cfg: DictConfig, where: str) -> None:
+    """Refuse a run whose trunk read the time on one clock through A-KIT's thirteen trajectories: no other
+    trajectory is on that clock, so it can be scored by its own run only."""
+    if cfg.data.get("clock", "local") != "local":
+        raise ConfigError(f"{where}: data.clock={cfg.data.clock}, its trunk reads each epoch's time on one clock "
+                          "through A-KIT's thirteen trajectories (protocol=authors), which no other trajectory is "
+                          "on: it is scored by its own run only")
+
+
+class Loaded(NamedTuple):
+    """A run's estimator as its files make it: the config (data), the estimator with its weights and fitted state,
+    the input statistics of its checkpoint; `where` names it in messages."""
+
+    config: DictConfig
+    estimator: Estimator
+    normalizer: Normalizer
+    alignment: dict | None
+    envelope: Envelope | None
+    run_id: str | None
+    where: str
+
+
+def load_run(run_id: str, tracking_uri: str | None = None) -> Loaded:
+    """The estimator of a FINISHED MLflow run from its config.yaml and best checkpoint, downloaded into a fresh
+    folder: the config read as data, its targets allow-listed, the checkpoint read as tensors only."""
+    import mlflow
+    from mlflow.exceptions import MlflowException
+    from mlflow.tracking import MlflowClient
+
+    from .store import check_existing_store, configure_mlflow
+
+    configure_mlflow()  # a library call too: no progress bar per artifact read
+    uri = tracking_uri or mlflow.get_tracking_uri()
+    check_existing_store(uri)
+    client = MlflowClient(uri)
+    try:
+        status = client.get_run(run_id).info.status
+    except MlflowException as err:
+        if err.error_code == "RESOURCE_DOES_NOT_EXIST" or "not found" in str(err).lower():
+            raise ConfigError(f"run_id={run_id}: no such MLflow run in {uri}") from None
+        raise ConfigError(f"run_id={run_id}: cannot read it from {uri} ({err.message})") from None
+    if status != "FINISHED":  # a failed, killed or unfinished run holds no estimator that was tested
+        raise ConfigError(f"run_id={run_id}: the run is {status}, not FINISHED: it has no trained estimator "
+                          "to load (see its log, rerun it)")
+    with tempfile.TemporaryDirectory() as tmp:
+        try:
+            config = client.download_artifacts(run_id, "config.yaml", tmp)
+        except (MlflowException, OSError):
+            raise ConfigError(f"run_id={run_id}: the run has no config.yaml artifact "
+                              "(not a dvl_deeponet.run run?)") from None
+        checkpoints = sorted(a.path for a in client.list_artifacts(run_id, "checkpoints") if a.path.endswith(".ckpt"))
+        # train.py logs only the best-validation checkpoint; prefer it if a run ever holds more.
+        best = [p for p in checkpoints if Path(p).name.startswith("best")] or checkpoints
+        checkpoint = shown = None
+        if best:
+            checkpoint = client.download_artifacts(run_id, best[-1], tmp)
+            shown = f"runs:/{run_id}/{best[-1]}"
+        return load_estimator(config, checkpoint, run_id, shown, stored=True)
+
+
+def load_estimator(config: str | Path | DictConfig, checkpoint: str | Path | None = None, run_id: str | None = None,
+                   shown: str | None = None, stored: bool = False) -> Loaded:
+    """The estimator of `config` (a path: read as data, `stored`: from a store, so no interpolation) with the weights,
+    fitted state and normalizer of `checkpoint` (None: a model-based estimator, nothing trained)."""
+    where = f"run_id={run_id}" if run_id else "config"
+    cfg = resolved(config) if isinstance(config, DictConfig) else load_config(
+        config, stored, f"{where}: config.yaml" if run_id else None)
+    node = cfg.model.estimator
+    state, overrides, alignment, envelope = None, {}, None, None
+    if checkpoint is not None:
+        state = load_checkpoint(Path(checkpoint), shown=shown)
+        if node.get("pretrained") and not node.get("frozen"):
+            overrides["pretrained"] = None  # the checkpoint holds the trained weights: no released file needed
+    estimator = build_estimator(cfg, where, **overrides)
+    if state is None:
+        if estimator.learnable:
+            raise ConfigError(f"model={cfg.model.name} is trained, but no checkpoint was given "
+                              "(a run of a learnable estimator logs checkpoints/best-epoch=N.ckpt)")
+        normalizer = identity_normalizer(branch_dim(cfg.variant.use_imu))  # model-based: branch/tau unused
+    else:
+        weights = {k.removeprefix(CHECKPOINT_PREFIX): v for k, v in state["state_dict"].items()
+                   if k.startswith(CHECKPOINT_PREFIX)}
+        try:
+            estimator.load_weights(weights)  # with its fitted state (e.g. the gate's k, the filter's q)
+        except RuntimeError as err:
+            raise ConfigError(f"ckpt={shown or checkpoint} does not match model={cfg.model.name} of its "
+                              f"config: {str(err).splitlines()[0]}") from None
+        # "AkitDataModule": Lightning's key of it, what older checkpoints held (alignment: in the config)
+        inputs = state.get(INPUTS_KEY) or state.get("AkitDataModule") or {}
+        if not inputs.get("normalizer"):
+            raise ConfigError(f"ckpt={shown or checkpoint}: holds no normalizer "
+                              f"(expected {INPUTS_KEY}.normalizer)")
+        normalizer, alignment = Normalizer(**inputs["normalizer"]), inputs.get("alignment")
+        envelope = Envelope.from_state(inputs.get("envelope"))  # none in checkpoints written before it was kept
+    return Loaded(cfg, estimator.eval(), normalizer, alignment, envelope, run_id, where)
 
 
 def identity_normalizer(dim: int) -> Normalizer:

@@ -14,6 +14,7 @@ import pandas as pd
 
 from .data.akit import IMU_RAW_SAMPLES, Trajectory
 from .data.batch import measured, tensor
+from .data.plausibility import check_gravity
 from .errors import ConfigError, InputError
 from .guards import IMU_GROUPS, check_values, check_velocity, numbers, shown, table_numbers
 from .predictions import BEAMS, PRED
@@ -57,9 +58,15 @@ class ModelInputs:
         """
         numeric = self.check_table(frame)  # positions 0..n-1 and float64 values, whatever the caller's table holds
         v_hat = np.full((len(numeric), 3), np.nan)
-        for _, rows in numeric.groupby("trajectory", sort=False):
+        for traj, rows in numeric.groupby("trajectory", sort=False):
             rows = rows.sort_values("t", kind="stable")  # the first row is the trajectory's first epoch (elapsed)
-            v_hat[rows.index] = self.predict_rows(self.table_inputs(rows), batch_size)
+            inputs = self.table_inputs(rows)
+            if self.use_imu:  # the interval means u_k have gravity's norm, as the raw samples do
+                check_gravity(inputs["imu"][:, :3], f"model input: trajectory {int(traj)}, columns acc_x, acc_y, "
+                              "acc_z", float(np.ptp(inputs["t"])), **self.gravity, error=InputError)
+            self.check_envelope(inputs["t"], inputs["mask"],
+                                lambda k, r=rows, i=traj: f"model input: row {r.index[k]} (trajectory {int(i)})")
+            v_hat[rows.index] = self.predict_rows(inputs, batch_size)
         check_velocity(v_hat, self.ranges, where=lambda i: f"model input: row {i[0]}: ")
         out = pd.DataFrame({"trajectory": frame["trajectory"].to_numpy(), "t": numeric["t"].to_numpy()})
         out[PRED] = v_hat

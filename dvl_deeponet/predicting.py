@@ -7,6 +7,7 @@ data module does, so for epochs k >= data.eval_from a trajectory's v_hat is the 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import cached_property
 
 import numpy as np
@@ -16,7 +17,7 @@ import torch
 from .data.akit import Trajectory
 from .data.batch import Batch, BatchBuilder
 from .data.datamodule import epoch_inputs
-from .errors import ConfigError
+from .errors import ConfigError, InputError
 from .guards import check_velocity
 from .physics import trajectory_rng
 from .predictions import prediction_table
@@ -52,9 +53,33 @@ class Predicting:
     def predict_trajectory(self, traj: Trajectory, batch_size: int = 4096) -> pd.DataFrame:
         """v_hat at every DVL epoch k = 0..N-1 (columns as the run's test_predictions.csv)."""
         inputs = self.epoch_inputs(traj)
+        start, end = traj.intervals()
+        self.check_envelope(inputs["t"], inputs["mask"], lambda k: f"trajectory {traj.id}, DVL epoch {k}", end - start)
         v_hat = self.predict_inputs(inputs, batch_size)
         check_velocity(v_hat, self.ranges, where=lambda i: f"trajectory {traj.id}, DVL epoch {i[0]}: ")
         return prediction_table(np.full(len(v_hat), traj.id), inputs["t"], inputs["v"], v_hat, inputs["mask"])
+
+    @property
+    def reads_time(self) -> bool:
+        """Whether the estimator reads the time since a trajectory's first epoch (tau, eq. 18: a DeepONet's trunk)."""
+        return "tau" in self.estimator.inputs
+
+    @property
+    def reads_imu(self) -> bool:
+        """Whether the estimator reads the IMU: its branch holds it (variants I and III) or it reads the means or
+        raw samples themselves."""
+        inputs = self.estimator.inputs
+        return bool({"imu", "imu_raw"} & inputs) or (self.use_imu and "branch" in inputs)
+
+    def check_envelope(self, t: np.ndarray, mask: np.ndarray, where: Callable[[int], str],
+                       imu_counts: np.ndarray | None = None) -> None:
+        """Stop on one trajectory's epochs that leave what the estimator's training saw (envelope.Envelope: epoch
+        spacing, time since the first epoch, beam patterns, IMU rate): it would extrapolate, and say nothing of it.
+        `where(k)` names epoch k in the message."""
+        if self.envelope is not None and (found := self.envelope.outside(t, mask, self.reads_time, imu_counts)):
+            k, reason = found
+            raise InputError(f"{where(k)}: {reason}; model={self.model} was not trained on such inputs "
+                             "(least squares, model=ls, serves any epoch with three beams)")
 
     def check_recorded_imu(self, what: str) -> None:
         """Stop where the IMU arrives as recorded (tables, streams, exports) but the run compensated it."""

@@ -6,6 +6,7 @@ trajectory epoch by epoch returns the batch predictions; `push` gives the raw wi
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Iterator
 
 import numpy as np
@@ -13,9 +14,12 @@ import torch
 
 from .data.akit import IMU_RAW_SAMPLES, Trajectory
 from .data.batch import Batch, elapsed
+from .data.plausibility import check_gravity_norms
+from .envelope import patterns_of
 from .errors import InputError
 from .guards import IMU_GROUPS, check_values, check_velocity, numbers
 from .model_input import IMU_COLUMNS, beam_values
+from .physics import reduced_least_squares
 from .predicting import Predicting
 
 
@@ -49,7 +53,9 @@ class StreamingEstimator:
     epoch (acc xyz m/s^2, gyro xyz rad/s), whose mean is u_k. Until W epochs have been seen the window is padded by
     repeating the first epoch, and until 100 IMU samples have been seen the raw IMU window by repeating
     the first sample, as `predict_trajectory` (and the data module's imu_raw) do. An epoch whose inputs are not
-    finite, not of these shapes or beyond the run's data.checks.ranges is refused with an InputError.
+    finite, not of these shapes or beyond the run's data.checks.ranges is refused with an InputError. An epoch
+    further from the previous one than any two training epochs (envelope.Envelope.gap) starts the window again,
+    as at a trajectory's first epoch: nothing is carried across a gap.
     """
 
     def __init__(self, trained: Predicting):
@@ -64,12 +70,29 @@ class StreamingEstimator:
         self.imu_raw: np.ndarray | None = None  # (100, 6) last raw IMU samples
         self.t: float | None = None
         self.t0: float | None = None  # the first epoch's time
+        self.dt: float | None = None  # the current epoch's time after the previous one
+        self.imu_count: int | None = None  # raw IMU samples since the previous epoch (None: no IMU read)
+        self.partial_run = 0  # consecutive epochs up to the current one with a beam missing
+        self.last: np.ndarray | None = None  # the last velocity answered, (1, 3)
+        self.acc: deque[tuple[float, np.ndarray]] = deque()  # (t_k, |acc| of each sample of (t_{k-1}, t_k])
+        self.fallback = ""  # what answered the last step instead of the estimator ('' : the estimator)
+        self.fallback_reason = ""  # why: how the epoch left what training saw
 
     def push(self, t: float, beams, imu=None, mask=None) -> dict[str, np.ndarray]:
         """Add one epoch to the history; returns the raw window, the inputs of the exported model (export.py).
 
         Every input is checked before the history changes, so a refused epoch leaves the stream as it was."""
         t, beams, imu, available = self.checked(t, beams, imu, mask)
+        envelope = self.trained.envelope
+        if self.t is not None and envelope is not None and envelope.gap(t - self.t):
+            self.reset()  # nothing is carried across a gap: the window starts again, as at a trajectory's start
+        self.dt = None if self.t is None else t - self.t
+        self.imu_count = len(imu) if self.trained.use_imu else None
+        self.partial_run = self.partial_run + 1 if not available.all() else 0
+        if self.trained.reads_imu and self.trained.use_imu:
+            self.acc.append((t, np.linalg.norm(imu[:, :3], axis=1)))
+            while len(self.acc) > 1 and t - self.acc[1][0] >= self.trained.gravity["min_span_s"]:
+                self.acc.popleft()  # the shortest stretch that the gravity check judges
         if self.t0 is None:
             self.t0 = t  # the trajectory's first epoch: the estimator sees the time since it (datamodule.elapsed)
         self.t = t
@@ -136,9 +159,53 @@ class StreamingEstimator:
     def step(self, t: float, beams, imu=None, mask=None) -> np.ndarray:
         """v_hat (3,) in m/s (body frame) at this epoch; `mask` optionally marks available beams (1) explicitly.
 
-        A v_hat that is not finite or beyond data.checks.ranges.dvl_velocity is refused (InputError); the epoch
-        stays in the history, as it was measured."""
+        An epoch unlike the estimator's training inputs (envelope.Envelope: its spacing, the time since the
+        stream's first epoch where the estimator reads it, its beam pattern or run of epochs with a beam missing,
+        the IMU rate) is answered by the declared fallback instead, and `fallback` says which ('' : the estimator):
+        least squares on the beams present (eq. 4 on y^p = M y, three beams or more), else the last velocity held;
+        with neither, an InputError. `fallback_reason` says how the epoch left training's inputs. A v_hat that is
+        not finite or beyond data.checks.ranges.dvl_velocity is refused (InputError); the epoch stays in the
+        history, as it was measured."""
         self.push(t, beams, imu, mask)
-        v_hat = self.trained.forward(self.batch()).numpy().astype(np.float64)
+        reason = self.outside()
+        v_hat = self.fallback_velocity(reason) if reason else self.trained.forward(self.batch()).numpy()
+        v_hat = v_hat.astype(np.float64)
         check_velocity(v_hat, self.trained.ranges, where=lambda i: f"t={self.t}: ")
+        self.fallback_reason, self.last = reason, v_hat
+        if not reason:
+            self.fallback = ""
         return v_hat[0]
+
+    def outside(self) -> str:
+        """How the current epoch leaves what the estimator's training saw, '' if it does not (or nothing trained):
+        its accelerometer's norm far from gravity over the last data.checks.gravity.min_span_s (another unit, or
+        gravity removed), or the envelope."""
+        if self.acc:
+            try:
+                check_gravity_norms(np.concatenate([norms for _, norms in self.acc]), "imu[:, 0:3] (acc xyz)",
+                                    self.t - self.acc[0][0], **self.trained.gravity, error=InputError)
+            except InputError as err:
+                return str(err)
+        envelope = self.trained.envelope
+        if envelope is None:
+            return ""
+        dt = np.nan if self.dt is None else self.dt
+        rate = np.nan if self.dt is None or self.imu_count is None else self.imu_count / self.dt
+        found = envelope.first_outside(np.array([dt]), np.array([self.t - self.t0]),
+                                       patterns_of(self.rows["mask"][-1:]), np.array([self.partial_run]),
+                                       np.array([rate]), self.trained.reads_time)
+        return found[1] if found else ""
+
+    def fallback_velocity(self, reason: str) -> np.ndarray:
+        """The declared fallback's v (1, 3) for the current epoch, and `fallback` set to its name: least squares on
+        the beams present where they determine v (three or more), else the last velocity answered."""
+        beams, mask = (torch.from_numpy(self.rows[name][-1:]) for name in ("beams", "mask"))
+        v, defined = reduced_least_squares(beams, mask, torch.from_numpy(self.trained.H))
+        if bool(defined[0]):
+            self.fallback = "least squares"
+            return v.numpy()
+        if self.last is not None:
+            self.fallback = "last velocity held"
+            return self.last
+        raise InputError(f"t={self.t}: {reason}; and with fewer than three beams least squares is undefined, and "
+                         "there is no earlier velocity to hold")

@@ -180,5 +180,6 @@ def test_model_input_with_a_non_finite_value_is_refused(store, akit_root, parse_
     with pytest.raises(ConfigError, match=f"model input: row 30, column {column}: .* is not a finite number"):
         trained.predict_table(table)
     table.loc[30, column] = pd.NA if column.startswith("beam") else 0.0
-    if column.startswith("beam"):
-        assert trained.predict_table(table.astype({column: float})).notna().all(axis=None)  # NaN: a missing beam
+    if column.startswith("beam"):  # NaN: a missing beam, which a run trained on four beams never had
+        with pytest.raises(ConfigError, match="model input: row 30 .*a beam pattern training never had"):
+            trained.predict_table(table.astype({column: float}))

@@ -345,6 +345,9 @@ def test_fuzz_export_wrapper(trained, traj, name):
         except UserError as err:  # the stream refuses the velocity: the exported model's is as implausible
             assert "v_hat" in str(err) and not (np.abs(v) <= BOUND).all(), (err, v)
             continue
+        if stepped.fallback:  # an epoch unlike training's: the stream's fallback answered, the model has none
+            assert stepped.fallback_reason and np.isfinite(expected).all()
+            continue
         np.testing.assert_allclose(v, expected, rtol=1e-5, atol=1e-5)
 
 

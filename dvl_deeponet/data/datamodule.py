@@ -13,6 +13,7 @@ import torch
 
 from ..checks import finite, whole
 from ..drift import gt_at
+from ..envelope import Envelope
 from ..errors import ConfigError, DataError
 from ..physics import NoiseModel, beam_matrix, draw_rng, epoch_seed, outage_mask, trajectory_rng
 from .akit import N_TRAJECTORIES, Trajectory, default_root, load_trajectories, resolve_checks
@@ -42,8 +43,9 @@ def epoch_inputs(
     imu_interval: str = "previous",
 ) -> dict[str, np.ndarray]:
     """Per-epoch sensor inputs of one trajectory: measured beams y^p = M y~ (eq. 8), mask, IMU, target; the IMU
-    gravity-compensated when data.attitude says so (the paper's inputs by default). `origin`: the clock time of
-    its time 0 s (batch.elapsed; default its first epoch, data.clock=local)."""
+    gravity-compensated when data.attitude says so (the paper's inputs by default). `t` is the trajectory's, in s
+    since its first DVL epoch (float64, akit.load_trajectory); `origin`: the time of tau's 0 s on it
+    (batch.elapsed; default its first epoch, data.clock=local)."""
     origin = traj.t[0] if origin is None else origin
     traj = attitude.compensate(traj)
     v = traj.velocity
@@ -103,7 +105,8 @@ def make_samples(
         sample = builder.windows(x, idx) | {
             "y_full": torch.as_tensor(x["y_full"][k], dtype=torch.float32),
             "v": torch.as_tensor(x["v"][k], dtype=torch.float32),
-            "t": torch.as_tensor(x["t"][k], dtype=torch.float32),
+            # float64: bookkeeping (predictions tables, the drift's intervals t_k - t_{k-1}), never a model input
+            "t": torch.as_tensor(x["t"][k], dtype=torch.float64),
             "traj": torch.full((len(k),), traj_id, dtype=torch.long),
         }
         for name in NAVIGATION_KEYS & set(x):  # the drift loss's GT attitude and DVL intervals (data.chunk > 1)
@@ -249,6 +252,7 @@ class AkitDataModule(L.LightningDataModule):
         self.origins: dict[int, float] = {}  # each trajectory's clock time of t = 0 s (data.clock)
         self.samples: dict[str, Batch] = {}
         self.normalizer: Normalizer | None = None
+        self.envelope: Envelope | None = None  # what the training inputs were (setup)
 
     def check(self) -> None:
         """Stop on a configuration that cannot be served, before any data is read."""
@@ -349,6 +353,7 @@ class AkitDataModule(L.LightningDataModule):
             np.concatenate([branch_channels(x, self.use_imu) for x in train]),
             np.concatenate([elapsed(x["t"], x["origin"]) for x in train]),
         )
+        self.envelope = Envelope.fit(train, [self.trajectories[i].imu[:, 0] for i in self.split["train"]])
         for name, split_ids in self.split.items():
             start = self.window - 1 if name == "train" else self.eval_from
             self.samples[name] = make_samples({i: inputs[i] for i in split_ids}, self.normalizer,
@@ -408,16 +413,20 @@ class AkitDataModule(L.LightningDataModule):
         return TensorBatches(lambda _: self.samples["test"], self.eval_batch_size, shuffle=False)
 
     def state_dict(self) -> dict:
-        """What a trained estimator's inputs take from the training trajectories: the normalization and the IMU
-        alignment (None without one); every checkpoint holds it under INPUTS_KEY (`checkpoint_inputs`)."""
+        """What a trained estimator's inputs take from the training trajectories: the normalization, the IMU
+        alignment (None without one) and what the training inputs were (envelope.Envelope: inference refuses or
+        falls back outside it); every checkpoint holds it under INPUTS_KEY (`checkpoint_inputs`)."""
         return {"normalizer": self.normalizer.state_dict() if self.normalizer else None,
-                "alignment": self.attitude.alignment}
+                "alignment": self.attitude.alignment,
+                "envelope": self.envelope.state() if self.envelope else None}
 
     def load_state_dict(self, state: dict) -> None:
         if state.get("normalizer"):
             self.normalizer = Normalizer(**state["normalizer"])
         if state.get("alignment"):
             self.attitude = replace(self.attitude, **state["alignment"])
+        if state.get("envelope"):
+            self.envelope = Envelope.from_state(state["envelope"])
 
 
 def clock_origins(trajectories: dict[int, Trajectory], clock: str) -> dict[int, float]:
