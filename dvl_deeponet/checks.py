@@ -3,19 +3,25 @@
 from __future__ import annotations
 
 import math
+import re
+import stat
 import tempfile
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from types import ModuleType
+from typing import TYPE_CHECKING
 from urllib.parse import urlparse
 
-import torch
 from omegaconf import DictConfig, ListConfig
 
 from . import compat
 from .errors import ConfigError, DivergedError
 from .runspec import learnable
 from .schema import check_keys
+
+if TYPE_CHECKING:  # torch is imported where a check needs it: store.py (the report's) imports this module
+    import torch
 
 # What a run's config may instantiate under model.*: a logged config.yaml is instantiated when a run is loaded
 # (predict, export, the MLflow model), so anyone who can write to a store could otherwise have a reader call any
@@ -72,10 +78,10 @@ def check_config(cfg: DictConfig) -> None:
     if drift and cfg.data.chunk < 2:
         raise ConfigError(f"module.lambda_drift={drift} with data.chunk={cfg.data.chunk}: the displacement loss "
                           "sums runs of consecutive epochs, expected data.chunk of at least 2 (e.g. 32)")
+    check_keys(cfg)  # a `+key=value` Hydra added to a schema's node (data.*, split, variant)
+    check_targets(cfg, "config")  # before anything of model.* is instantiated: check_optimizer builds one
     if learnable(cfg):  # a model-based estimator has no optimizer to check
         check_optimizer(cfg.model.optimizer)
-    check_keys(cfg)  # a `+key=value` Hydra added to a schema's node (data.*, split, variant)
-    check_targets(cfg, "config")
     if cfg.ckpt_path is not None:
         check_checkpoint(Path(cfg.ckpt_path))
     check_parts(cfg)
@@ -102,13 +108,19 @@ def check_optimizer(node: DictConfig) -> None:
     for key, value in node.items():
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             finite(value, f"model.optimizer.{key}")
+    import torch
     from hydra.utils import instantiate
 
     try:
         instantiate(node)([torch.nn.Parameter(torch.zeros(1))])
     except Exception as err:  # torch says which argument, e.g. "Invalid learning rate: -1.0"
         cause = err.__cause__ or err
-        raise ConfigError(f"model.optimizer ({node.get('_target_')}): {str(cause).splitlines()[0]}") from None
+        raise ConfigError(f"model.optimizer ({node.get('_target_')}): {one_line(cause)}") from None
+
+
+def one_line(err: BaseException) -> str:
+    """An exception's whole message on one line (a message cut at its first line may stop mid-sentence)."""
+    return " ".join(str(err).split()) or type(err).__name__
 
 
 def targets(node, path: str = "") -> list[tuple[str, str]]:
@@ -147,10 +159,42 @@ def target_refusal(target) -> str:
     return f"resolves to the {kind} {name} of {module}"
 
 
+# Hydra's instantiation keys (a key in underscores, as _target_) change what instantiating a node does: _partial_
+# makes a function of it, _args_ passes arguments by position, _recursive_ and _convert_ change how its children are
+# built. Under model.* only _target_ is taken, and the optimizer's _partial_: true (the module gives it the
+# parameters later; every conf/model option sets it): a logged config with another would build something other
+# than the estimator it names (an estimator as a partial fails when a run is loaded).
+HYDRA_KEY = re.compile(r"_\w+_")
+PARTIAL_OPTIMIZER = ("model.optimizer._partial_", True)
+
+
+def hydra_keys(node, path: str = "") -> list[tuple[str, object]]:
+    """Every (dotted key, value) of a Hydra instantiation key other than _target_ in a config tree."""
+    found = []
+    if isinstance(node, (DictConfig, Mapping)):
+        for key, value in node.items():
+            where = f"{path}.{key}" if path else str(key)
+            if HYDRA_KEY.fullmatch(str(key)) and key != "_target_":
+                found.append((where, value))
+            else:
+                found += hydra_keys(value, where)
+    elif isinstance(node, (ListConfig, list, tuple)):
+        for i, value in enumerate(node):
+            found += hydra_keys(value, f"{path}[{i}]")
+    return found
+
+
 def check_targets(cfg: DictConfig, where: str) -> None:
     """The estimator's config (model.*) names only this package's estimators and physics parts and torch
-    optimizers, judged by the objects they resolve to: loading a run instantiates it."""
-    for key, target in targets(cfg.get("model", {}), "model"):
+    optimizers, judged by the objects they resolve to, and no Hydra instantiation key but _target_ (and the
+    optimizer's _partial_: true): loading a run instantiates it."""
+    model = cfg.get("model", {})
+    for key, value in hydra_keys(model, "model"):
+        if (key, value) != PARTIAL_OPTIMIZER:
+            allowed = f"{PARTIAL_OPTIMIZER[0]}: true" if key == PARTIAL_OPTIMIZER[0] else "_target_"
+            raise ConfigError(f"{where}: {key}={value}: Hydra's instantiation key {key.rsplit('.', 1)[-1]} is not "
+                              f"taken under model.* (only {allowed} is; remove it); refusing to instantiate it")
+    for key, target in targets(model, "model"):
         if refusal := target_refusal(target):
             raise ConfigError(f"{where}: {key}={target} is not an estimator, physics part or optimizer of "
                               f"dvl_deeponet ({refusal}; allowed: classes of "
@@ -215,13 +259,46 @@ def load_checkpoint(path: Path, option: str = "ckpt", shown: str | None = None) 
     rather than the temporary file it was downloaded to)."""
     shown = shown or str(path)
     try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
+        state = load_tensors(path)
     except Exception as err:  # missing, truncated or not a checkpoint: one user error
-        raise ConfigError(f"{option}={shown}: cannot read it as a Lightning checkpoint ({type(err).__name__}: "
-                          f"{str(err).splitlines()[0] if str(err) else 'truncated or empty'})") from None
+        raise ConfigError(f"{option}={shown}: cannot read it as a Lightning checkpoint ({load_error(err)})") from None
     if not isinstance(state, dict) or "state_dict" not in state:
         raise ConfigError(f"{option}={shown}: not a Lightning checkpoint (no state_dict)")
     return state
+
+
+def load_tensors(path: Path):
+    """torch.load of `path` as tensors and plain containers (weights_only: no code runs while loading), its warnings
+    silenced: a refused file is one error line (load_error), not a warning before it."""
+    import torch
+
+    with warnings.catch_warnings():  # e.g. torch's note on a pickle protocol it may not read
+        warnings.simplefilter("ignore")
+        return torch.load(path, map_location="cpu", weights_only=True)
+
+
+def load_error(err: BaseException) -> str:
+    """Why load_tensors refused a file, on one line: for a weights-only refusal the unpickler's own reason (its
+    first sentence), else the error's first line."""
+    text = str(err).strip()
+    if found := re.search(r"WeightsUnpickler error:\s*(.+)", text):  # around it: torch's advice to load unsafely
+        text = "it holds objects other than tensors: " + re.split(r"(?<=\.)\s", found[1].strip())[0]
+    return f"{type(err).__name__}: {text.splitlines()[0] if text else 'truncated or empty'}"
+
+
+def not_a_regular_file(path: Path) -> str | None:
+    """What `path` is when it exists and is no regular file (a link followed): 'a folder', 'a FIFO', ...; else None
+    (a regular file, or nothing there)."""
+    try:
+        mode = path.stat().st_mode
+    except OSError:
+        return None
+    kinds = ((stat.S_ISREG, ""), (stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
+             (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
+    kind = next((name for test, name in kinds if test(mode)), "not a regular file")
+    if kind and path.is_symlink():
+        kind += f" (it links to {path.resolve()})"
+    return kind or None
 
 
 def check_tracking_uri(uri: str | None) -> None:
@@ -242,12 +319,15 @@ def check_tracking_uri(uri: str | None) -> None:
     if not folder.is_dir():  # SQLAlchemy would create the folders silently: a typo would make a new store
         raise ConfigError(f"logger.mlflow.tracking_uri={uri}: the folder {folder} does not exist (create it first)")
     writable_folder(folder, f"logger.mlflow.tracking_uri={uri}")
+    if kind := not_a_regular_file(Path(path)):  # SQLite would block on a FIFO, or call a device a broken disk
+        raise ConfigError(f"logger.mlflow.tracking_uri={uri}: {path} is {kind}, not a regular file; give a SQLite "
+                          "database file, e.g. sqlite:///path/to/mlflow.db")
     try:
         if Path(path).exists():
             with open(path, "r+b"):
                 pass
     except OSError as err:
-        raise ConfigError(f"logger.mlflow.tracking_uri={uri}: cannot write {path} ({err.strerror})") from None
+        raise ConfigError(f"logger.mlflow.tracking_uri={uri}: cannot write {path} ({err.strerror or err})") from None
 
 
 def writable_folder(folder: Path, option: str, create: bool = False) -> None:

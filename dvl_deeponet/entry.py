@@ -67,6 +67,21 @@ def run_entry(main: Callable[[], Any]) -> None:
         remove_empty_created()
 
 
+@contextmanager
+def one_line_errors(single: bool = True) -> Iterator[None]:
+    """Inside a Hydra task: a user's error ends the process with its one `error:` line and exit status 2, before
+    Hydra reports the job (Hydra writes "Error executing job with overrides: [...]" to stderr when a task raises);
+    a bug keeps its traceback, and a job of a multirun (`single` False) raises for its launcher to report."""
+    try:
+        yield
+    except Exception as err:
+        message = user_message(err)  # a user error, or a write the system refused (a full disk)
+        if message is None or not single:
+            raise  # a launcher reports it as the job's failure (an exit would kill a Ray worker unexplained)
+        print(f"error: {message}", file=sys.stderr)
+        sys.exit(2)
+
+
 def as_process(main: Callable[[], Any]) -> None:
     """Call `main` as the whole of its process (a console script, `python -m`), then leave the interpreter's final
     garbage collection undone: it walks every torch and Lightning object for ~2.5 s after the work is done, while

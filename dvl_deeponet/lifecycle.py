@@ -28,7 +28,8 @@ from .physics import epoch_seed
 log = logging.getLogger(__name__)
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
 # After a stop signal, ending the run in the store gets this long; MLflow's in-flight calls (its background
-# metric writer's among them) keep their own bounds, up to 20 s twice (store.HTTP_BOUNDS), so it cannot wait them.
+# metric writer's among them) keep their own bounds, up to 45 s a call (store.HTTP_BOUNDS' deadline), so it
+# cannot wait them.
 EXIT_BOUND_S = 10.0
 
 

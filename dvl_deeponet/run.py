@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import sys
 import time
 
 import hydra
@@ -12,7 +11,7 @@ from hydra.types import RunMode
 from omegaconf import DictConfig
 
 from .conf import CONFIG_DIR  # pkg://dvl_deeponet.conf: the top-level conf/, packaged
-from .entry import as_process, run_entry, user_message
+from .entry import as_process, one_line_errors, run_entry
 
 log = logging.getLogger(__name__)
 _command_started: float | None = None  # set by main(): a run's MLflow duration counts the command's startup too
@@ -37,20 +36,14 @@ def task(cfg: DictConfig) -> float | None:
     from .train import train_and_test
     from .ui import ui_hint
 
-    try:
+    with one_line_errors(single):
         with stop_signals():
             runs = train_and_test(cfg, started)
         if runs and single:  # a multirun's: once, after its jobs (SweepRun)
             experiment = mlflow.get_experiment_by_name(cfg.logger.mlflow.experiment_name)
             log.info(ui_hint(tracking_uri(cfg), experiment.experiment_id))
-        # members: the mean over the seeds trained (each selected on validation, as a seed alone would be)
-        return sum(r["val/vrmse_best"] for r in runs) / len(runs) if runs else None
-    except Exception as err:
-        message = user_message(err)  # a user error, or a write the system refused (a full disk)
-        if message is None or not single:
-            raise  # the launcher reports it as the job's failure (an exit would kill a Ray worker unexplained)
-        print(f"error: {message}", file=sys.stderr)
-        sys.exit(2)
+    # members: the mean over the seeds trained (each selected on validation, as a seed alone would be)
+    return sum(r["val/vrmse_best"] for r in runs) / len(runs) if runs else None
 
 
 def main() -> None:

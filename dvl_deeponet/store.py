@@ -5,9 +5,12 @@ A run whose process died without ending it (kill -9, out of memory, a reboot) st
 each run records which process runs it (host, pid, the pid's start time), and the next run or sweep on the
 same host marks such runs KILLED. Runs of other hosts are left alone: their processes cannot be seen from here.
 
-A store that fails (a tracking server that hangs, answers 5xx or is gone, a locked, broken or read-only SQLite
-file, a full disk) ends the entry point with one line (StoreError, from `faults`); every HTTP call to a server
-is bounded (HTTP_BOUNDS, MLflow's own variables, which a user can raise).
+A store that fails (a tracking server that hangs, answers 5xx, slowly or not at all, a locked, broken or read-only
+SQLite file or artifact folder, a full disk) ends the entry point with one line (StoreError, from `faults`). Every
+HTTP call to a server is bounded twice: each read and the retries by MLflow's own variables, and the whole call
+(connecting, sending, every byte of the answer, retries included) by a deadline of its own (DEADLINE_ENV,
+`bound_http_calls`): a server that answers a byte at a time passes every per-read bound. A user raises either
+(HTTP_BOUNDS) on a slow network.
 """
 
 from __future__ import annotations
@@ -18,32 +21,37 @@ import os
 import re
 import socket
 import sqlite3
-import urllib.error
-import urllib.request
 from collections.abc import Iterator
 from contextlib import contextmanager, nullcontext
 from pathlib import Path
 from urllib.parse import urlparse
 
 import mlflow
+import requests  # MLflow's HTTP client
 from filelock import FileLock
+from mlflow.environment_variables import MLFLOW_TRACKING_INSECURE_TLS, MLFLOW_TRACKING_SERVER_CERT_PATH
 from mlflow.tracking import MlflowClient
 from mlflow.tracking.context.registry import resolve_tags
 from mlflow.utils.git_utils import get_git_commit
 from omegaconf import DictConfig
 from sqlalchemy.engine import make_url
 
+from .checks import not_a_regular_file
+from .deadline import DEADLINE_ENV, DEFAULT_DEADLINE_S, DeadlineExceeded, bound_http_calls, check_deadline, deadline
 from .errors import ConfigError, UserError, causes
 
 log = logging.getLogger(__name__)
 PROBE_TIMEOUT_S = 3.0
-# MLflow's own bounds on a call to a tracking server. Its defaults (120 s a try, 7 retries with backoff 2) make
-# a dead server fail a call in ~4 min and a hung one in ~16: here ~41 s at most (20 s, twice, 1 s between).
-# A user on a slow network raises them by setting these variables, which MLflow reads at each call.
+# The bounds on a call to a tracking server. MLflow's defaults (120 s a read, 7 retries with backoff 2) make a dead
+# server fail a call in ~4 min and a hung one in ~16: here ~41 s at most (20 s, twice, 1 s between). They bound
+# each read, not the call: a server that sends a byte every few seconds would hold a call for ever, so the
+# deadline bounds the whole call; at 45 s it leaves MLflow's own bounds to fail a dead or hung server and cuts only
+# an answer that comes too slowly. A user on a slow network raises them by setting these variables, which are read
+# at each call.
 HTTP_BOUNDS = {"MLFLOW_HTTP_REQUEST_TIMEOUT": "20", "MLFLOW_HTTP_REQUEST_MAX_RETRIES": "1",
-               "MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR": "1"}
+               "MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR": "1", DEADLINE_ENV: DEFAULT_DEADLINE_S}
 # While a broken-off run is being ended: one short try, then the next run marks it (end_dead_runs).
-ENDING_BOUNDS = {"MLFLOW_HTTP_REQUEST_TIMEOUT": "3", "MLFLOW_HTTP_REQUEST_MAX_RETRIES": "0"}
+ENDING_BOUNDS = {"MLFLOW_HTTP_REQUEST_TIMEOUT": "3", "MLFLOW_HTTP_REQUEST_MAX_RETRIES": "0", DEADLINE_ENV: "3"}
 
 KILLED_REASON = "killed_reason"  # tag: why a run ended KILLED
 # MLflow 3's UI opens an experiment of this kind on its training runs (else on its GenAI tracing pages).
@@ -58,10 +66,13 @@ def _not_sqlite_tracebacks(record: logging.LogRecord) -> bool:
 
 def configure_mlflow() -> None:
     """What every command (run, sweep, report, predict, export, the MLflow model) sets before its first MLflow
-    call: HTTP_BOUNDS where the user set none, no progress bar per artifact read (noise in a log; stderr kept for
-    errors), MLflow's SQLite tracebacks out of the log. Once or many times alike."""
+    call: HTTP_BOUNDS where the user set none, the deadline on every HTTP call (bound_http_calls), no progress bar
+    per artifact read (noise in a log; stderr kept for errors), MLflow's SQLite tracebacks out of the log. Once or
+    many times alike."""
     for name, value in HTTP_BOUNDS.items():
         os.environ.setdefault(name, value)
+    check_deadline(os.environ[DEADLINE_ENV])
+    bound_http_calls()
     os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
     logging.getLogger("mlflow.store.db.utils").addFilter(_not_sqlite_tracebacks)  # a filter is added once
 
@@ -76,28 +87,38 @@ def check_existing_store(uri: str) -> None:
     parsed = urlparse(uri)
     if parsed.scheme == "sqlite":
         database = make_url(uri).database
-        if database and database != ":memory:" and not Path(database).is_file():
-            what = "is a folder, not a store file" if Path(database).is_dir() else "does not exist"
-            raise ConfigError(f"tracking_uri={uri}: no MLflow store there ({Path(database).resolve()} {what}; give "
-                              "the store the runs were logged to, e.g. tracking_uri=sqlite:///path/to/mlflow.db)")
+        if database and database != ":memory:":
+            path = Path(database)
+            if kind := not_a_regular_file(path):
+                what = f"{path} is {kind}, not a store file"
+            elif not path.is_file():
+                what = f"{path.resolve()} does not exist"
+            else:
+                return
+            raise ConfigError(f"tracking_uri={uri}: no MLflow store there ({what}; give the store the runs were "
+                              "logged to, e.g. tracking_uri=sqlite:///path/to/mlflow.db)")
     elif parsed.scheme in ("", "file") and not Path(parsed.path or uri).exists():
         raise ConfigError(f"tracking_uri={uri}: no MLflow store there (no such folder)")
 
 
 def check_tracking_server(uri: str, timeout_s: float = PROBE_TIMEOUT_S) -> None:
-    """Fail in seconds when an http(s) tracking server does not answer: MLflow itself retries for minutes."""
+    """Fail in seconds when an http(s) tracking server does not answer: MLflow itself retries for minutes. Through
+    requests, as MLflow calls it (its proxies, certificates), and within `timeout_s` in all (a deadline)."""
     if not uri.startswith(("http://", "https://")):
         return
+    bound_http_calls()
+    verify = False if MLFLOW_TRACKING_INSECURE_TLS.get() else (MLFLOW_TRACKING_SERVER_CERT_PATH.get() or True)
     try:
-        urllib.request.urlopen(f"{uri.rstrip('/')}/health", timeout=timeout_s).close()
-    except urllib.error.HTTPError as err:
-        if err.code >= 500:  # MLflow would retry it for minutes
-            raise ConfigError(f"logger.mlflow.tracking_uri={uri}: the tracking server answers {err.code} "
-                              f"{err.reason} (see its log)") from None
-        # else a server answered (e.g. 401 before authentication): MLflow takes it from here
-    except (urllib.error.URLError, OSError, ValueError) as err:
-        reason = getattr(err, "reason", err)
-        raise ConfigError(f"logger.mlflow.tracking_uri={uri}: no MLflow tracking server answers ({reason})") from None
+        with deadline(timeout_s):
+            answer = requests.get(f"{uri.rstrip('/')}/health", timeout=timeout_s, verify=verify)
+        answer.close()
+    except (OSError, ValueError, DeadlineExceeded) as err:  # requests' errors are OSErrors
+        raise ConfigError(f"logger.mlflow.tracking_uri={uri}: no MLflow tracking server answers "
+                          f"({reason(err)})") from None
+    if answer.status_code >= 500:  # MLflow would retry it for minutes
+        raise ConfigError(f"logger.mlflow.tracking_uri={uri}: the tracking server answers {answer.status_code} "
+                          f"{answer.reason} (see its log)")
+    # else a server answered (e.g. 401 before authentication): MLflow takes it from here
 
 
 class StoreError(UserError):
@@ -105,58 +126,74 @@ class StoreError(UserError):
     a full disk. The message names the store, what went wrong and what to do."""
 
 
-# What to do about a fault, by words of its message (SQLite's, or the HTTP client's through MLflow).
+# What to do about a fault, by words of its message (SQLite's, the HTTP client's through MLflow, the deadline's);
+# {option} is the option that names the store.
 ADVICE = (
-    (("database is locked",), "another process holds the store's lock: wait for it to end, or log to another store"),
+    (("database is locked",), "another process holds the store's lock: wait for it to end, or log to another store "
+                              "with {option}"),
     (("file is not a database", "malformed", "no such table", "not a database"),
-     "it is not an intact MLflow SQLite store: give another tracking_uri, or restore the file from a copy"),
-    (("readonly", "read-only", "unable to open", "permission denied"),
-     "the store file or its folder cannot be written: make them writable, or log to another store"),
+     "it is not an intact MLflow SQLite store: give another store with {option}, or restore the file from a copy"),
+    (("readonly", "read-only", "unable to open", "permission denied", "operation not permitted"),
+     "the store (its database file, its folder or its artifact folder) cannot be written: make it writable, or "
+     "log to another store with {option}"),
     (("disk is full", "no space left", "file too large", "disk quota", "disk i/o error"),
-     "the disk under the store is full (or failing): free space, or log to another store"),
+     "the disk under the store is full (or failing): free space, or log to another store with {option}"),
+    (("within its deadline",), "the tracking server answers too slowly or not in full: check it and the network "
+                               f"(on a slow network raise {DEADLINE_ENV}, the seconds one call may take in all)"),
     (("api request to",), "check that the tracking server runs and answers (on a slow network raise "
                           "MLFLOW_HTTP_REQUEST_TIMEOUT and MLFLOW_HTTP_REQUEST_MAX_RETRIES)"),
 )
 # MLflow's messages of a store call that failed (the cause is inside the text, not chained: its writer thread)
 STORE_MESSAGES = ("API request to", "The following failures occurred while performing one or more async logging")
-STORE_OS_ERRORS = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT, errno.EROFS)  # a full disk, a read-only one
+# An OSError of a write the system refused in the store's own code (MLflow's, SQLAlchemy's, its file lock): a full
+# disk, a read-only one, a file or folder that may not be written. Elsewhere such a write is of the run's outputs
+# (entry.write_message, whose advice is the output folder).
+STORE_OS_ERRORS = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM)
+STORE_PACKAGES = ("mlflow", "sqlalchemy", "filelock")
+STORE_OPTION = "logger.mlflow.tracking_uri"  # the option of a run's store (the report's is tracking_uri)
 
 
 def fault(err: BaseException) -> str | None:
-    """What to do about err when it is a fault of the store (see ADVICE), else None (a bug: its traceback)."""
+    """What to do about err when it is a fault of the store (see ADVICE; {option} left in), else None (a bug:
+    its traceback)."""
     from sqlalchemy.exc import SQLAlchemyError
 
     chain = list(causes(err))
-    stored = any(isinstance(e, (SQLAlchemyError, sqlite3.Error)) or str(e).startswith(STORE_MESSAGES)
-                 or (isinstance(e, OSError) and e.errno in STORE_OS_ERRORS and raised_in_mlflow(e)) for e in chain)
+    stored = any(isinstance(e, (SQLAlchemyError, sqlite3.Error, DeadlineExceeded))
+                 or str(e).startswith(STORE_MESSAGES)
+                 or (isinstance(e, OSError) and e.errno in STORE_OS_ERRORS and raised_in_store(e)) for e in chain)
     if not stored:
         return None
     text = " ".join(str(e) for e in chain).lower()
     return next((advice for words, advice in ADVICE if any(w in text for w in words)), "check the store")
 
 
-def raised_in_mlflow(err: BaseException) -> bool:
-    """Whether `err` passed through MLflow's code (its store or artifact writes), not only through this package's
-    own writes (a checkpoint on a full disk under the outputs is entry.write_message's, not the store's)."""
+def raised_in_store(err: BaseException) -> bool:
+    """Whether `err` passed through the store's code (MLflow's store or artifact writes, SQLAlchemy, the store's
+    file lock), not only through this package's own writes (a checkpoint on a full disk under the outputs is
+    entry.write_message's, not the store's)."""
     tb = err.__traceback__
     while tb is not None:
-        if tb.tb_frame.f_globals.get("__name__", "").split(".")[0] in ("mlflow", "sqlalchemy"):
+        if tb.tb_frame.f_globals.get("__name__", "").split(".")[0] in STORE_PACKAGES:
             return True
         tb = tb.tb_next
     return False
 
 
 def reason(err: BaseException) -> str:
-    """The first line of the innermost message of err: SQLite's or the HTTP client's own words."""
-    *_, inner = causes(err)
+    """The first line of what went wrong: a missed deadline's own words, else the innermost message of err (SQLite's
+    or the HTTP client's)."""
+    chain = list(causes(err))
+    inner = next((e for e in chain if isinstance(e, DeadlineExceeded)), chain[-1])
     text = str(inner).strip() or type(inner).__name__
     text = re.sub(r"^The following failures occurred.*?\[\w+\(['\"]", "", text)  # an async write: its own words
     return text.splitlines()[0][:300]
 
 
 @contextmanager
-def faults(uri: str) -> Iterator[None]:
-    """Within: a fault of the store at `uri` ends in a StoreError (one line: the store, the fault, what to do)."""
+def faults(uri: str, option: str = STORE_OPTION) -> Iterator[None]:
+    """Within: a fault of the store at `uri` ends in a StoreError (one line: the store, the fault, what to do;
+    `option` is the option that gives the store, named in the advice)."""
     try:
         yield
     except UserError:
@@ -165,7 +202,7 @@ def faults(uri: str) -> Iterator[None]:
         advice = fault(err)
         if advice is None:
             raise
-        raise StoreError(f"MLflow store {uri}: {reason(err)}; {advice}") from err
+        raise StoreError(f"MLflow store {uri}: {reason(err)}; {advice.format(option=option)}") from err
 
 
 @contextmanager

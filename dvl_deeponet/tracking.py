@@ -164,6 +164,7 @@ class RunLogger(MLFlowLogger):
         self.unwritten_step: int | None = None  # the step (epoch) of the metrics not yet written
         self.unwritten: dict[str, float] = {}
         self.datasets: dict[str, MetaDataset] = {}  # subset (train, val, test) -> its MLflow dataset (log_inputs)
+        self.logged: set[str] = set()  # every metric key logged so far (train.test_and_log logs what a run lacks)
 
     def write_unwritten(self) -> None:
         """Queue the metrics held back for their step's write."""
@@ -190,6 +191,7 @@ class RunLogger(MLFlowLogger):
     def log_metrics(self, metrics, step: int | None = None) -> None:
         """Every metric of a run passes here: a non-finite or absurd one fails the run (checks.check_metrics)."""
         check_metrics(metrics, step)
+        self.logged.update(metrics)
         if step != self.unwritten_step:
             self.write_unwritten()
             self.unwritten_step = step
@@ -202,6 +204,7 @@ class RunLogger(MLFlowLogger):
         dataset each was computed on, its prefix's subset: MLflow 3 shows them on the model's page, and the
         datasets the model was selected and tested on among them ("Datasets used")."""
         check_metrics(metrics, step)
+        self.logged.update(metrics)
         self.wait_for_writes()
         stamp = int(time.time() * 1000)
         dataset = {subset: (d.name, d.digest) for subset, d in self.datasets.items()}
@@ -307,17 +310,33 @@ def open_run(cfg: DictConfig, trained: bool, members: list[int] | None = None,
                 logger.write_unwritten()
             mlflow.end_run("FINISHED")  # inside the try: a stop signal while it writes ends the run KILLED
         except BaseException:
-            end_broken(client, run.info.run_id)
+            end_broken(client, run.info.run_id, resume_point(cfg) if trained else None)
             raise
 
 
-def end_broken(client: MlflowClient, run_id: str) -> None:
+def resume_point(cfg: DictConfig) -> Path | None:
+    """The checkpoint a stopped training resumes from: the file callbacks.last writes (last.ckpt in the run's
+    checkpoints folder), whether or not it exists yet; None when the run has no such callback or fixed file name."""
+    node = cfg.get("callbacks", {}).get("last")
+    if node is None or "{" in str(node.get("filename") or "{"):
+        return None
+    from .build import checkpoint_dir  # a run that trains has it loaded
+
+    try:
+        folder = Path(node.dirpath) if node.get("dirpath") else checkpoint_dir(cfg)
+    except ValueError:  # outside a Hydra job: no output folder
+        return None
+    return folder / f"{node.filename}.ckpt"
+
+
+def end_broken(client: MlflowClient, run_id: str, resume: Path | None = None) -> None:
     """End the active run an exception broke off: KILLED after a stop signal, else FAILED. One short try (a store
-    that failed may fail again): a run it cannot end stays RUNNING until the next run marks it (end_dead_runs)."""
+    that failed may fail again): a run it cannot end stays RUNNING until the next run marks it (end_dead_runs).
+    `resume`: the checkpoint a stopped training resumes from (resume_point), None for a run that trains nothing."""
     with store.ending():
         try:
             if lifecycle.received():
-                end_stopped(client, run_id)
+                end_stopped(client, run_id, resume)
             else:
                 mlflow.end_run("FAILED")
         except Exception as failed:  # MLflow took the run off its active stack before its call failed
@@ -325,11 +344,20 @@ def end_broken(client: MlflowClient, run_id: str) -> None:
                         run_id, store.reason(failed))
 
 
-def end_stopped(client: MlflowClient, run_id: str) -> None:
-    """End the active run KILLED by the stop signal received, saying how to resume it."""
+def resume_advice(resume: Path | None) -> str:
+    """How to go on after a stop: resume from `resume` if it exists, else run again (only what exists is named)."""
+    if resume is None:
+        return "it trains nothing, so there is nothing to resume: run it again with the same overrides"
+    if not resume.is_file():
+        return (f"no checkpoint to resume from ({resume} was not written: no whole epoch yet, or the seeds trained "
+                "as one model): run it again with the same overrides")
+    return f"its last whole epoch is in {resume}: resume with the same overrides and ckpt_path={resume}"
+
+
+def end_stopped(client: MlflowClient, run_id: str, resume: Path | None = None) -> None:
+    """End the active run KILLED by the stop signal received, saying how to go on (resume_advice)."""
     name = signal.Signals(lifecycle.received()).name
-    log.info("Stopped by %s: MLflow run %s ends KILLED; its last whole epoch is in checkpoints/last.ckpt: resume "
-             "with the same overrides and ckpt_path=.../checkpoints/last.ckpt", name, run_id)
+    log.info("Stopped by %s: MLflow run %s ends KILLED; %s", name, run_id, resume_advice(resume))
     with lifecycle.bounded_ending(f"Ending MLflow run {run_id}"):
         try:
             client.set_tag(run_id, store.KILLED_REASON, name)

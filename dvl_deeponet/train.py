@@ -227,6 +227,11 @@ def test_and_log(cfg: DictConfig, trainer: L.Trainer, module, datamodule, logger
     model_id = log_estimator_model(cfg, checkpoint, datamodule.trajectories[cfg.split.test[0]], step=summary)
     trajectories = log_trajectories(scores)  # the per-trajectory scores: a table of the run, not metric keys
     logger.log_kept({k: v for k, v in scores.items() if "/" in k and k not in trajectories}, summary, model_id)
+    # The kept epoch is logged by every validation epoch; a run that validated none (resumed from the last.ckpt of
+    # its final epoch: nothing left to train) logs it here, so that it holds every summary metric a run that trained
+    # does. Not one of the model's scores (log_kept): the epoch it was kept at.
+    if "val/best_epoch" not in logger.logged:
+        logger.log_metrics({"val/best_epoch": float(kept)}, summary)
     logger.log_metrics({"time/run_s": time.time() - started})  # last: the run's duration up to its end
     log_summary(scores, tracking_uri(cfg))
     return scores

@@ -12,6 +12,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from ..checks import load_error, load_tensors
 from ..errors import ConfigError
 from .base import Estimator
 from .deeponet import mlp
@@ -28,10 +29,10 @@ def released_state_dict(path: str | Path, key_map: dict[str, str], expected: dic
     expected_layout = ", ".join(f"{key} {tuple(value.shape)}"
                                 for key, value in original_layout(key_map, expected).items())
     try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
+        state = load_tensors(path)
     except Exception as err:  # any unreadable file (missing, not a pickle, unsafe content) is one user error
         raise ConfigError(f"model.pretrained={path}: cannot read it as a PyTorch state_dict of {network} "
-                          f"({type(err).__name__}: {err})") from None
+                          f"({load_error(err)})") from None
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
         raise ConfigError(f"model.pretrained={path}: expected a state_dict (name -> tensor) of {network}, "
                           f"got {type(state).__name__}")
