@@ -9,6 +9,9 @@ A study is one module of report/studies/ defining a Study (study.py); the paper'
 its setup paper_setup.yaml: a table flags the rows whose runs depart from it. The drift score of the runs
 (dvl_deeponet/navigation.py) enters the loto and beyond tables and their Pareto figures, and `select=vrmse|drift|both`
 says how the validation picks are made (nav.py).
+What the runs hold is not trusted: every tag, param and name is escaped for the format it is written into
+(escape.py), and every artifact read is checked first (runs.py), a malformed one one `error:` line naming the run
+and the file.
 """
 
 from .command import main

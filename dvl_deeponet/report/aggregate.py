@@ -6,6 +6,7 @@ import numpy as np
 import pandas as pd
 
 from .departures import describe
+from .runs import integer_tag
 from .specs import DISPLAY_TAG, display, estimator_keys, rank_of, ranks, with_display
 
 DIGITS = {"vrmse": 3, "vmae": 3, "r2": 3, "vaf": 1, "rmse_x": 3, "rmse_y": 3, "rmse_z": 3, "val_vrmse": 3,
@@ -28,7 +29,7 @@ def estimators(runs: pd.DataFrame) -> tuple[pd.DataFrame, list[str]]:
     one estimator (specs.estimator_keys)."""
     keys = estimator_keys(runs)
     frame = with_display(runs.rename(columns=lambda c: c.removeprefix("tags.").removeprefix("metrics.test/")))
-    frame["window"] = frame["window"].astype(int)
+    frame["window"] = integer_tag(frame, "window")
     return frame, keys
 
 

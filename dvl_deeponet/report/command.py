@@ -8,7 +8,7 @@ import hydra
 from omegaconf import DictConfig
 
 from ..conf import CONFIG_DIR  # pkg://dvl_deeponet.conf: the top-level conf/, packaged
-from ..entry import run_entry
+from ..entry import one_line_errors, run_entry
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="report")
@@ -22,7 +22,7 @@ def task(cfg: DictConfig) -> None:
     from ..store import faults
     from .compose import report
 
-    with faults(cfg.tracking_uri or get_tracking_uri()):
+    with one_line_errors(), faults(cfg.tracking_uri or get_tracking_uri(), option="tracking_uri"):
         report(cfg, started)
 
 

@@ -15,6 +15,7 @@ from ..store import check_existing_store, configure_mlflow, git_commit, prepare_
 from ..ui import NOTE_TAG, reports_tags
 from .departures import departures, warning
 from .departures import note as setup_note
+from .escape import Markdown, console, markdown_cell, markdown_text
 from .maps import trajectory_maps
 from .nav import select_rule
 from .runs import broken_off, find_runs
@@ -33,17 +34,22 @@ def report_study(study: Study, runs: pd.DataFrame, cfg: DictConfig) -> tuple[lis
     setups = tables.numbers.get("setup", pd.Series(dtype=object))
     flags = departures(setups)
     if flags:  # also on the console: a table beside the paper's numbers must not hide it
-        print(f"warning: {study.name}: runs not in the paper's setup: {'; '.join(flags)} "
-              f"(the Setup column of {folder / 'table.md'})")
+        print(console(f"warning: {study.name}: runs not in the paper's setup: {'; '.join(flags)} "
+                      f"(the Setup column of {folder / 'table.md'})"))
     unfinished = broken_off(study.name, set(runs["tags.sweep_id"]), cfg)
     if unfinished:  # a table of a sweep broken off holds only some of its runs: it must say so
-        print(f"warning: {study.name}: {unfinished}; the table holds its {len(runs)} FINISHED runs only")
+        print(console(f"warning: {study.name}: {unfinished}; the table holds its {len(runs)} FINISHED runs only"))
         source += f" Not finished: {unfinished}."
     notes = [*tables.notes, *([setup_note()] if setups.notna().any() else []), source]
-    notes += [f"![{f.stem}]({f.name})" for f in figures]
+    notes += [figure_link(f.stem, f.name) for f in figures]
     files, text = write_table(folder, study.name, study.title, tables.numbers, tables.cells, notes,
                               [warning(flags)] if flags else [], tables.more, estimator_keys(runs))
     return files + figures, text
+
+
+def figure_link(name: str, path: str) -> Markdown:
+    """The Markdown image of a figure (the README moves its path into the study's folder)."""
+    return Markdown(f"![{markdown_cell(name)}]({path})")
 
 
 def log_report(study: str, files: list[Path], sweeps: dict[str, str], cfg: DictConfig, started: float) -> str:
@@ -53,7 +59,8 @@ def log_report(study: str, files: list[Path], sweeps: dict[str, str], cfg: DictC
     experiment_id = prepare_store(cfg.tracking_uri, f"{cfg.experiment_name}-reports", reports_tags())
     tags = {"study": "report", "reported_study": study, "sweep": str(cfg.sweep), MLFLOW_GIT_COMMIT: git_commit(),
             **process_tags(),
-            NOTE_TAG: f"Tables and figures of {study} from the runs of experiment {cfg.experiment_name}"}
+            # MLflow's UI renders the note as Markdown
+            NOTE_TAG: markdown_text(f"Tables and figures of {study} from the runs of experiment {cfg.experiment_name}")}
     with start_run(experiment_id, started, f"report-{study}", tags) as run:
         mlflow.log_params({f"sweep_id/{s}": v for s, v in sweeps.items()})
         for path in files:
@@ -85,7 +92,7 @@ def report(cfg: DictConfig, started: float | None = None) -> list[Path]:
                                 f"{cfg.experiment_name!r} of {cfg.tracking_uri}"
                                 + (f" ({unfinished})" if unfinished else "") + "; run `python -m dvl_deeponet.run -m "
                                 f"experiment={study.name}` first, or pass tracking_uri=...")
-            print(f"note: no runs of {study.name} in {cfg.tracking_uri}; left out of the report")
+            print(console(f"note: no runs of {study.name} in {cfg.tracking_uri}; left out of the report"))
             continue
         sweeps[study.name] = ",".join(sorted(set(runs["tags.sweep_id"]))) or "-"
         study_files, text = report_study(study, runs, cfg)
@@ -98,8 +105,8 @@ def report(cfg: DictConfig, started: float | None = None) -> list[Path]:
     files += trajectory_maps(cfg, Path(cfg.out_dir) / "figures")
     if cfg.study == "all":
         summary = Path(cfg.out_dir) / "README.md"
-        maps = [f"![{f.stem}]({f.relative_to(cfg.out_dir).as_posix()})" for f in files if f.parent.name == "figures"]
-        summary.write_text("\n\n".join(["# DVL-DeepONet report: every study", *texts, *maps]) + "\n")
+        maps = [figure_link(f.stem, f.relative_to(cfg.out_dir).as_posix()) for f in files if f.parent.name == "figures"]
+        summary.write_text("\n\n".join(["# DVL-DeepONet report: every study", *texts, *maps]) + "\n", encoding="utf-8")
         files.append(summary)
     run_id = log_report(cfg.study, files, sweeps, cfg, started)
     print(f"\nReport of {cfg.study}: {len(files)} files under {Path(cfg.out_dir).resolve()}")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pandas as pd
 
+from .escape import Markdown, markdown_cell
 from .paper import setup
 from .specs import trained
 
@@ -57,10 +58,11 @@ def departures(setups: pd.Series) -> list[str]:
     return list(dict.fromkeys(f for cell in setups.dropna() if cell and cell != PAPER for f in cell.split("; ")))
 
 
-def warning(flags: list[str]) -> str:
-    """The line above a table whose rows depart from the paper's setup."""
-    return (f"**Not the paper's setup:** {'; '.join(flags)} (Setup column): these runs do not repeat the "
-            "paper's experiment, so their numbers do not test the paper's.")
+def warning(flags: list[str]) -> Markdown:
+    """The line above a table whose rows depart from the paper's setup, in Markdown (its flags hold the runs'
+    params as logged: escaped)."""
+    return Markdown(f"**Not the paper's setup:** {markdown_cell('; '.join(flags))} (Setup column): these runs do not "
+                    "repeat the paper's experiment, so their numbers do not test the paper's.")
 
 
 def note() -> str:

@@ -15,6 +15,7 @@ from ..errors import ConfigError
 from ..navigation import METRICS, ensemble_draws, navigation_metrics, navigation_table
 from ..plots import plt
 from .aggregate import number
+from .escape import figure
 from .runs import logged_draws
 
 SUBSETS = {"test": "", "val": "val_"}  # a subset's prefix of the report's column names
@@ -185,7 +186,8 @@ def pareto_figure(points: pd.DataFrame, title: str) -> plt.Figure | None:
             ax.errorbar(row["x"], row["y"], xerr=[[max(row["x"] - row["x_lo"], 0)], [max(row["x_hi"] - row["x"], 0)]],
                         yerr=[[max(row["y"] - row["y_lo"], 0)], [max(row["y_hi"] - row["y"], 0)]],
                         fmt="D" if row["ensemble"] else "os^v<>"[base // 10 % 6], color=colour,
-                        mfc="none" if row["ensemble"] else colour, ms=6, capsize=2, lw=0.8, label=row["estimator"])
+                        mfc="none" if row["ensemble"] else colour, ms=6, capsize=2, lw=0.8,
+                        label=figure(row["estimator"]))
         front = rows[pareto_front(rows["x"], rows["y"])].sort_values("x")
         ax.step(front["x"], front["y"], where="post", color="k", lw=1.2, zorder=0, label="Pareto front")
         ax.plot(front["x"], front["y"], "o", ms=12, mfc="none", mec="k", lw=0)
@@ -193,7 +195,7 @@ def pareto_figure(points: pd.DataFrame, title: str) -> plt.Figure | None:
         ax.axhline(1.0, color="grey", ls="--", lw=0.8)
         log_scale(ax, rows[["x_lo", "x_hi", "y_lo", "y_hi", "x", "y"]].to_numpy(dtype=float))
         ax.set(xlabel=rows["xlabel"].iloc[0], ylabel="test drift ÷ LS (full-beam LS, same draws)",
-               title=f"Scenario {variant}")
+               title=figure(f"Scenario {variant}"))
         ax.grid(alpha=0.3)
         ax.legend(fontsize="x-small", loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2)
     fig.suptitle(title)

@@ -1,13 +1,37 @@
-"""Reading a study's runs from MLflow: the runs of its sweep, their kept validation score, their predictions."""
+"""Reading a study's runs from MLflow: the runs of its sweep, their kept validation score, their predictions.
+
+Every artifact read here (predictions, drift draws, the test trajectories' table) is checked against what a run logs
+before the report computes with it: a file that is not that is a DataError naming the run, the file and what was
+expected (one `error:` line), never a traceback from deep inside pandas."""
 
 from __future__ import annotations
+
+import json
+import math
+import re
+import tempfile
+import zlib
+from pathlib import Path
 
 import mlflow
 import numpy as np
 import pandas as pd
 from mlflow.exceptions import MlflowException
+from mlflow.protos.databricks_pb2 import RESOURCE_DOES_NOT_EXIST, ErrorCode
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig
+
+from ..data.akit import N_TRAJECTORIES
+from ..errors import DataError
+from ..navigation import DRAW_COLUMNS, KEYS
+from ..predictions import PRED, TRUE
+from .escape import console, shown
+
+PREDICTION_COLUMNS = ["trajectory", "t", *TRUE, *PRED]  # what the report reads of <subset>_predictions.csv
+SUBSETS = ("val", "test")  # the drift draws' subsets
+TRAJECTORY = f"an A-KIT trajectory id, an integer 1-{N_TRAJECTORIES}"
+TABLE_SHAPE = '{"columns": [names], "data": [[a value per column], ...]}'  # mlflow.log_table's JSON (orient split)
+METRIC_NAME = re.compile(r"\w+")  # a column of the trajectory table: the <name> of test/T<i>/<name>
 
 
 def find_runs(study: str, cfg: DictConfig) -> pd.DataFrame:
@@ -51,6 +75,33 @@ def broken_off(study: str, sweeps: set[str] | None, cfg: DictConfig) -> str:
     return "; ".join(said)
 
 
+def integer_tag(runs: pd.DataFrame, column: str, ids: str = "run_id") -> pd.Series:
+    """The tag `column` of every run as integers (e.g. the window W, logged as text); a DataError naming the first
+    run whose tag is not one."""
+    values = pd.to_numeric(runs[column], errors="coerce")
+    bad = values.isna() | (values != values.round())
+    if bad.any():
+        row = int(np.argmax(bad.to_numpy()))
+        run = runs[ids].iloc[row] if ids in runs else f"#{row + 1}"
+        raise DataError(f"run {console(run)}: its tag {column.removeprefix('tags.')} is "
+                        f"{shown(runs[column].iloc[row])} (expected an integer)")
+    return values.astype(int)
+
+
+def trajectory_ids(run_id: str, text: object, param: str) -> list[int]:
+    """The trajectory ids of a run's param `param` (a JSON list, e.g. split/test '[4, 5]'); a DataError naming the
+    run and the param where it is not one."""
+    try:
+        ids = json.loads(text) if isinstance(text, str) else None
+    except ValueError:
+        ids = None
+    if not isinstance(ids, list) or not all(isinstance(i, int) and not isinstance(i, bool)
+                                            and 1 <= i <= N_TRAJECTORIES for i in ids):
+        raise DataError(f"run {console(run_id)}: its param {param} is {shown(text)} (expected a JSON list of "
+                        f"A-KIT trajectory ids, integers 1-{N_TRAJECTORIES}, e.g. [4, 5])")
+    return ids
+
+
 def validation_minimum(runs: pd.DataFrame, cfg: DictConfig) -> pd.Series:
     """val/vrmse_best of each run (the kept checkpoint's score); for runs logged before it, their least val/vrmse."""
     logged = runs.get("metrics.val/vrmse_best", pd.Series(np.nan, index=runs.index))
@@ -64,16 +115,15 @@ def validation_minimum(runs: pd.DataFrame, cfg: DictConfig) -> pd.Series:
 
 def with_trajectories(runs: pd.DataFrame, cfg: DictConfig) -> pd.DataFrame:
     """`runs` with each run's per-test-trajectory scores as columns `metrics.test/T<i>/<name>`, read from its table
-    (tracking.TRAJECTORY_TABLE, mlflow.load_table); runs logged before the table have them as metrics already."""
+    (tracking.TRAJECTORY_TABLE, mlflow.log_table's JSON); runs logged before the table have them as metrics already."""
     from ..tracking import TRAJECTORY_TABLE  # here, not above: tracking imports Lightning, which takes a second
 
     logged = runs.get("tags.mlflow.loggedArtifacts", pd.Series("", index=runs.index)).fillna("")
     tabled = runs[logged.str.contains(TRAJECTORY_TABLE, regex=False)]
     if tabled.empty:
         return runs
-    client = MlflowClient(cfg.tracking_uri)
-    found = pd.concat([client.load_table(experiment, TRAJECTORY_TABLE, list(rows["run_id"]), ["run_id"])
-                       for experiment, rows in tabled.groupby("experiment_id")])
+    with tempfile.TemporaryDirectory() as tmp:
+        found = pd.concat([logged_trajectories(run_id, TRAJECTORY_TABLE, tmp, cfg) for run_id in tabled["run_id"]])
     long = found.melt(id_vars=["run_id", "trajectory"], var_name="name")
     long["column"] = "metrics.test/T" + long["trajectory"].astype(str) + "/" + long["name"]
     wide = long.pivot(index="run_id", columns="column", values="value")
@@ -84,23 +134,167 @@ def with_trajectories(runs: pd.DataFrame, cfg: DictConfig) -> pd.DataFrame:
     return runs
 
 
-def logged_predictions(run_id: str, subset: str, tmp: str, cfg: DictConfig) -> pd.DataFrame | None:
-    """A run's `<subset>_predictions.csv` (test or val) read from MLflow; None if the run has none."""
+def logged_trajectories(run_id: str, name: str, tmp: str, cfg: DictConfig) -> pd.DataFrame:
+    """A run's test trajectories' table `name` (its tag says it logged one): run_id, trajectory, a column per score."""
     try:
-        local = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=f"{subset}_predictions.csv",
-                                                    dst_path=f"{tmp}/{subset}/{run_id}", tracking_uri=cfg.tracking_uri)
-    except (OSError, MlflowException):
-        return None
-    return pd.read_csv(local)
+        local = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=name, dst_path=f"{tmp}/{run_id}",
+                                                    tracking_uri=cfg.tracking_uri)
+    except MlflowException as err:  # any other fault is the store's (store.faults)
+        if err.error_code != ErrorCode.Name(RESOURCE_DOES_NOT_EXIST):
+            raise
+        raise artifact_error(run_id, name, "is missing although the run's tag mlflow.loggedArtifacts lists it",
+                             "the table the run logged") from err
+    return trajectory_table(local, run_id, name)
+
+
+def trajectory_table(local: str, run_id: str, name: str) -> pd.DataFrame:
+    """The trajectory table at `local` (mlflow.log_table's JSON, TABLE_SHAPE) as a frame with run_id; a DataError
+    naming the run and the file where it is not one: a trajectory id a row, a finite number (or null) a score."""
+    try:
+        content = json.loads(Path(local).read_bytes())
+    except (ValueError, RecursionError) as err:  # not JSON, bytes that are no text, or nested beyond the parser
+        raise artifact_error(run_id, name, f"is not JSON ({first_line(err)})",
+                             f"MLflow's table JSON {TABLE_SHAPE}") from err
+    columns = content.get("columns") if isinstance(content, dict) else None
+    data = content.get("data") if isinstance(content, dict) else None
+    if (not isinstance(columns, list) or not all(isinstance(c, str) for c in columns) or not isinstance(data, list)
+            or not all(isinstance(row, list) and len(row) == len(columns) for row in data)):
+        raise artifact_error(run_id, name, "is not a table", f"MLflow's table JSON {TABLE_SHAPE}, as many values "
+                             "in each row as columns")
+    odd = next((c for c in columns if not METRIC_NAME.fullmatch(c) or columns.count(c) > 1), None)
+    if "trajectory" not in columns or odd is not None:
+        raise artifact_error(run_id, name, "has no column trajectory" if odd is None else
+                             f"has the column {shown(odd)} {'twice' if columns.count(odd) > 1 else ''}".strip(),
+                             "a column trajectory and a column per score, each once, named by letters, digits and _")
+    for row, values in enumerate(data, 1):
+        for column, value in zip(columns, values, strict=True):
+            if not (value is None and column != "trajectory") and not finite_number(value):
+                raise artifact_error(run_id, name, f"holds {shown(value)} in column {column}, row {row}",
+                                     TRAJECTORY if column == "trajectory" else "a finite number, or null")
+    frame = pd.DataFrame(data, columns=columns, dtype=float)
+    check_ids(frame, run_id, name, "trajectory")
+    if frame["trajectory"].duplicated().any():
+        twice = frame.loc[frame["trajectory"].duplicated(), "trajectory"].iloc[0]
+        raise artifact_error(run_id, name, f"has two rows of trajectory {twice}", "one row per test trajectory")
+    return frame.assign(run_id=run_id)
+
+
+def finite_number(value: object) -> bool:
+    """Whether a JSON value is a number a float holds, not infinite (NaN: a score not given, as null)."""
+    if not isinstance(value, int | float) or isinstance(value, bool):
+        return False
+    try:
+        return not math.isinf(value)
+    except OverflowError:  # an integer beyond any float
+        return False
+
+
+def logged_predictions(run_id: str, subset: str, tmp: str, cfg: DictConfig) -> pd.DataFrame | None:
+    """A run's `<subset>_predictions.csv` (test or val) read from MLflow and checked (predictions_table); None if
+    the run has none."""
+    name = f"{subset}_predictions.csv"
+    local = downloaded(run_id, name, f"{tmp}/{subset}/{run_id}", cfg)
+    return None if local is None else predictions_table(local, run_id, name)
+
+
+def predictions_table(local: str, run_id: str, name: str) -> pd.DataFrame:
+    """The predictions at `local` (PREDICTION_COLUMNS of finite numbers, trajectory ids of A-KIT); a DataError
+    naming the run and the file where they are not."""
+    frame = csv_table(local, run_id, name, PREDICTION_COLUMNS)
+    numbers(frame, run_id, name, PREDICTION_COLUMNS)
+    check_ids(frame, run_id, name, "trajectory")
+    return frame
 
 
 def logged_draws(run_id: str, tmp: str, cfg: DictConfig) -> pd.DataFrame | None:
-    """A run's drift draws (navigation.DRAW_COLUMNS) read from MLflow; None for a run logged before them."""
+    """A run's drift draws (navigation.DRAW_COLUMNS) read from MLflow and checked (draws_table); None for a run
+    logged before them."""
     from ..tracking import DRAWS_ARTIFACT  # here, not above: tracking imports Lightning, which takes a second
 
+    local = downloaded(run_id, DRAWS_ARTIFACT, f"{tmp}/draws/{run_id}", cfg)
+    return None if local is None else draws_table(local, run_id, DRAWS_ARTIFACT)
+
+
+def draws_table(local: str, run_id: str, name: str) -> pd.DataFrame:
+    """The drift draws at `local`: DRAW_COLUMNS, the subset val or test, draws and trajectory ids integers, the rest
+    finite numbers; a DataError naming the run and the file where they are not."""
+    frame = csv_table(local, run_id, name, DRAW_COLUMNS)
+    strange = ~frame["subset"].isin(SUBSETS)
+    if strange.any():
+        row = int(np.argmax(strange.to_numpy()))
+        raise artifact_error(run_id, name, f"holds {shown(frame['subset'].iloc[row])} in column subset, row {row + 1}",
+                             " or ".join(SUBSETS))
+    numbers(frame, run_id, name, [c for c in DRAW_COLUMNS if c != "subset"])
+    check_ids(frame, run_id, name, "trajectory")
+    check_ids(frame, run_id, name, "draw", "a draw's index, an integer from 0", 0, None)
+    if frame.duplicated(KEYS).any():  # navigation.ensemble_draws pairs the members' rows by these
+        raise artifact_error(run_id, name, "has two rows of the same subset, draw, trajectory and t",
+                             "one row per scored epoch and draw")
+    return frame
+
+
+def downloaded(run_id: str, name: str, folder: str, cfg: DictConfig) -> str | None:
+    """The local path of the run's artifact `name`, downloaded into folder; None if the run has no such file."""
     try:
-        local = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=DRAWS_ARTIFACT,
-                                                    dst_path=f"{tmp}/draws/{run_id}", tracking_uri=cfg.tracking_uri)
+        return mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=name, dst_path=folder,
+                                                   tracking_uri=cfg.tracking_uri)
     except (OSError, MlflowException):
         return None
-    return pd.read_csv(local)
+
+
+def csv_table(local: str, run_id: str, name: str, columns: list[str]) -> pd.DataFrame:
+    """The CSV file at `local` with at least `columns` and one row; a DataError naming the run and the file where it
+    cannot be read as that (empty, truncated, not text, a broken gzip, columns missing)."""
+    expected = f"a CSV table with the columns {', '.join(columns)}"
+    try:
+        frame = pd.read_csv(local)
+    except pd.errors.EmptyDataError:
+        raise artifact_error(run_id, name, "is empty", expected) from None
+    # A parser's error and undecodable bytes are ValueErrors, a broken gzip an OSError, EOFError or zlib.error.
+    except (ValueError, OSError, EOFError, zlib.error) as err:
+        raise artifact_error(run_id, name, f"cannot be read as CSV ({first_line(err)})", expected) from err
+    missing = [c for c in columns if c not in frame]
+    if missing:
+        raise artifact_error(run_id, name, f"has no column {', '.join(missing)}", expected)
+    if frame.empty:
+        raise artifact_error(run_id, name, "has no rows", f"{expected}, a row per scored epoch")
+    return frame
+
+
+def numbers(frame: pd.DataFrame, run_id: str, name: str, columns: list[str]) -> None:
+    """Each of frame's `columns` as floats, in place; a DataError naming the first cell that is not a finite
+    number (its column and row)."""
+    for column in columns:
+        values = (pd.Series(np.nan, frame.index) if frame[column].dtype == bool  # True is no number here
+                  else pd.to_numeric(frame[column], errors="coerce").astype(float))
+        bad = ~np.isfinite(values.to_numpy())
+        if bad.any():
+            row = int(np.argmax(bad))
+            cell = frame[column].iloc[row]
+            held = "has no value" if pd.isna(cell) else f"holds {shown(cell)}"  # an empty cell, a row cut short
+            raise artifact_error(run_id, name, f"{held} in column {column}, row {row + 1}", "a finite number")
+        frame[column] = values
+
+
+def check_ids(frame: pd.DataFrame, run_id: str, name: str, column: str, expected: str = TRAJECTORY,
+              least: int = 1, most: int | None = N_TRAJECTORIES) -> None:
+    """The (numeric) column as integers, in place; a DataError naming its first value that is not an integer from
+    least to most."""
+    values = frame[column].to_numpy(dtype=float)
+    bad = (values != np.round(values)) | (values < least) | (values > (np.inf if most is None else most))
+    if bad.any():
+        row = int(np.argmax(bad))
+        raise artifact_error(run_id, name, f"holds {shown(f'{values[row]:g}')} in column {column}, row {row + 1}",
+                             expected)
+    frame[column] = values.astype(int)
+
+
+def artifact_error(run_id: str, name: str, problem: str, expected: str) -> DataError:
+    """The one-line error of a run's artifact that is not what the run logs: the run, the file, what was expected."""
+    return DataError(f"run {console(run_id)}: its artifact {name} {problem} (expected {expected})")
+
+
+def first_line(err: BaseException) -> str:
+    """The first line of an exception's message, control characters escaped, at most 120 characters."""
+    line = console(str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__)
+    return line if len(line) <= 120 else f"{line[:119]}…"

@@ -16,7 +16,10 @@ from . import studies
 
 @dataclass
 class Tables:
-    """What a study makes of its runs: table.csv's numbers, the text cells of table.md/.tex, notes, figures."""
+    """What a study makes of its runs: table.csv's numbers, the text cells of table.md/.tex, notes, figures.
+
+    Cells, titles and notes are plain text, values from the runs in them as they were read: the writers escape them
+    for each format (escape.py). A note already in Markdown is an escape.Markdown, its values escaped by its maker."""
 
     numbers: pd.DataFrame
     cells: pd.DataFrame

@@ -9,12 +9,14 @@ import numpy as np
 import pandas as pd
 from omegaconf import DictConfig
 
-from ..drift import drifts
+from ..data.akit import COVERAGE_SLACK_S, covers
+from ..drift import GT_T, drifts
 from ..plots import plt
 from . import nav
 from .aggregate import estimators, label
+from .escape import figure
 from .maps import report_trajectories
-from .runs import logged_predictions, validation_minimum
+from .runs import artifact_error, logged_predictions, validation_minimum
 from .specs import display, trained
 
 REFERENCES = ("ls", "kf")  # drawn beside the learned pick wherever the study ran them
@@ -68,15 +70,29 @@ def track_runs(runs: pd.DataFrame, cfg: DictConfig) -> dict[str, pd.DataFrame]:
 
 
 def predictions_of(chosen: Mapping[str, pd.DataFrame], cfg: DictConfig) -> dict[str, pd.DataFrame]:
-    """Each estimator's logged test predictions over its runs (one per split); runs without them left out."""
+    """Each estimator's logged test predictions over its runs (one per split; column run_id: whose rows), runs
+    without them left out."""
     frames = {}
     with tempfile.TemporaryDirectory() as tmp:
         for name, picked in chosen.items():
             parts = [logged_predictions(run_id, "test", tmp, cfg) for run_id in picked["run_id"]]
-            parts = [part for part in parts if part is not None]
+            parts = [part.assign(run_id=run_id) for run_id, part in zip(picked["run_id"], parts, strict=True)
+                     if part is not None]
             if parts:
                 frames[name] = pd.concat(parts, ignore_index=True)
     return frames
+
+
+def check_times(predictions: Mapping[str, pd.DataFrame], gts: Mapping[int, np.ndarray]) -> None:
+    """A DataError naming the run whose test predictions lie at times its trajectory's GT does not cover (the GT
+    would be extrapolated to them)."""
+    for frame in predictions.values():
+        for (run_id, traj), rows in frame.groupby(["run_id", "trajectory"]):
+            t, span = np.sort(rows["t"].to_numpy(dtype=float)), gts[int(traj)][:, GT_T]
+            if not covers(span, t, COVERAGE_SLACK_S):
+                raise artifact_error(run_id, "test_predictions.csv", f"has times {t[0]:.3f}-{t[-1]:.3f} s on "
+                                     f"trajectory {int(traj)}, whose GT spans {span[0]:.3f}-{span[-1]:.3f} s",
+                                     "the times of that trajectory's DVL epochs")
 
 
 def report_gts(cfg: DictConfig, ids: list[int]) -> dict[int, np.ndarray] | None:
@@ -101,8 +117,8 @@ def drift_tracks_figure(predictions: Mapping[str, pd.DataFrame], gts: Mapping[in
             colour = (colours or {}).get(name) or next(others)
             if i in found:
                 track = found[i].gt_track + found[i].drift
-                top.plot(track[:, 1], track[:, 0], color=colour, lw=0.9, label=name)
-                bottom.plot(found[i].t, found[i].horizontal, color=colour, lw=1.0, label=name)
+                top.plot(track[:, 1], track[:, 0], color=colour, lw=0.9, label=figure(name))
+                bottom.plot(found[i].t, found[i].horizontal, color=colour, lw=1.0, label=figure(name))
         top.plot(0.0, 0.0, "o", color="k", ms=4)  # the start
         top.set_aspect("equal", adjustable="datalim")
         top.set(title=f"Test trajectory T{i}", xlabel="east [m]", ylabel="north [m]")
@@ -124,5 +140,8 @@ def tracks_figure(runs: pd.DataFrame, cfg: DictConfig, title: str) -> plt.Figure
         return None
     ids = sorted({int(i) for frame in predictions.values() for i in frame["trajectory"].unique()})
     gts = report_gts(cfg, ids)
+    if gts is None:
+        return None
+    check_times(predictions, gts)
     colours = {name: COLOURS[m] for m, name in reference_names(runs).items()}
-    return None if gts is None else drift_tracks_figure(predictions, gts, title, colours=colours)
+    return drift_tracks_figure(predictions, gts, title, colours=colours)

@@ -7,30 +7,29 @@ from pathlib import Path
 import pandas as pd
 
 from ..plots import plt  # plots selects the Agg backend
+from . import escape
+from .escape import latex_label, markdown_cell, markdown_text
 from .specs import DISPLAY_TAG
 
 
 def markdown(frame: pd.DataFrame) -> str:
-    """A GitHub Markdown table (no tabulate dependency)."""
-    lines = ["| " + " | ".join(frame.columns) + " |", "|" + "---|" * len(frame.columns)]
-    lines += ["| " + " | ".join(str(v) for v in row) + " |" for row in frame.itertuples(index=False)]
-    return "\n".join(lines)
+    """A GitHub Markdown table (no tabulate dependency) of the text cells, each escaped (escape.markdown_cell)."""
+    def row(cells) -> str:
+        return "| " + " | ".join(markdown_cell(c) for c in cells) + " |"
+
+    lines = [row(frame.columns), "|" + "---|" * len(frame.columns)]
+    return "\n".join(lines + [row(cells) for cells in frame.itertuples(index=False)])
 
 
 def latex(frame: pd.DataFrame, caption: str, label: str) -> str:
-    """A booktabs table environment of the text cells."""
-    def tex(cell) -> str:
-        text = str(cell)
-        for old, new in [("%", r"\%"), ("_", r"\_"), ("&", r"\&"), ("#", r"\#"),
-                         ("±", r"$\pm$"), ("R²", r"$R^2$")]:
-            text = text.replace(old, new)
-        return text
-
-    body = [" & ".join(tex(v) for v in row) + r" \\" for row in frame.itertuples(index=False)]
+    """A booktabs table environment of the text cells: every cell and the caption through escape.latex, the
+    environment around them the report's own."""
+    body = [" & ".join(escape.latex(v) for v in row) + r" \\" for row in frame.itertuples(index=False)]
     return "\n".join([
-        r"\begin{table*}[htbp]", r"\centering", rf"\caption{{{tex(caption)}}}", rf"\label{{{label}}}",
-        r"\footnotesize", rf"\begin{{tabular}}{{l{'c' * (len(frame.columns) - 1)}}}", r"\toprule",
-        " & ".join(tex(c) for c in frame.columns) + r" \\", r"\midrule", *body, r"\bottomrule",
+        r"\begin{table*}[htbp]", r"\centering", rf"\caption{{{escape.latex(caption)}}}",
+        rf"\label{{{latex_label(label)}}}", r"\footnotesize",
+        rf"\begin{{tabular}}{{l{'c' * (len(frame.columns) - 1)}}}", r"\toprule",
+        " & ".join(escape.latex(c) for c in frame.columns) + r" \\", r"\midrule", *body, r"\bottomrule",
         r"\end{tabular}", r"\end{table*}", "",
     ])
 
@@ -60,15 +59,17 @@ def write_table(folder: Path, study: str, title: str, numbers: pd.DataFrame, cel
     """table.csv (numbers), table.md and table.tex (text cells) in folder; returns the files and the Markdown.
 
     lead: lines above the table (table.md); more: further (title, text cells) tables of the same numbers;
-    keys: the runs' estimator keys, the CSV's first columns (tidy).
+    keys: the runs' estimator keys, the CSV's first columns (tidy). Titles, cells, lead and notes are plain text,
+    escaped here for each format (escape.py); a lead or note that is an escape.Markdown is written as it is.
     """
     folder.mkdir(parents=True, exist_ok=True)
     tidy(numbers, keys).to_csv(folder / "table.csv", index=False)
-    tables = [f"### {name}\n\n{markdown(extra)}" for name, extra in more]
-    text = "\n\n".join([f"## {title}", *lead, markdown(cells), *tables, *notes]) + "\n"
-    (folder / "table.md").write_text(text)
+    tables = [f"### {markdown_cell(name)}\n\n{markdown(extra)}" for name, extra in more]
+    text = "\n\n".join([f"## {markdown_cell(title)}", *map(markdown_text, lead), markdown(cells), *tables,
+                         *map(markdown_text, notes)]) + "\n"
+    (folder / "table.md").write_text(text, encoding="utf-8")
     (folder / "table.tex").write_text("\n".join([latex(cells, title, f"tab:report_{study}")] + [
-        latex(extra, name, f"tab:report_{study}_{i}") for i, (name, extra) in enumerate(more, 2)]))
+        latex(extra, name, f"tab:report_{study}_{i}") for i, (name, extra) in enumerate(more, 2)]), encoding="utf-8")
     return [folder / f"table.{ext}" for ext in ("csv", "md", "tex")], text
 
 

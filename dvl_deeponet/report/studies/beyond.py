@@ -14,6 +14,7 @@ from .. import nav
 from ..aggregate import DRIFT, DRIFT_NOTE, LS_UNDEFINED, aggregate, label, mean_std, number
 from ..departures import PAPER, cell, departures
 from ..ensemble import ensemble_rows
+from ..escape import figure
 from ..runs import validation_minimum, with_trajectories
 from ..specs import UNRANKED, display, estimator_keys, rank_of, ranks, trained
 from ..study import Study, Tables
@@ -359,12 +360,13 @@ def beyond_figure(table: pd.DataFrame, ranked: dict[str, float]) -> plt.Figure:
             ax.errorbar(x - 0.4 + width * (i + 0.5), rows["vrmse_mean"],
                         yerr=None if ensemble else rows["vrmse_std"], fmt="D" if ensemble else "o",
                         mfc="none" if ensemble else colours[model], color=colours[model], capsize=3, ms=6,
-                        label=estimator)
+                        label=figure(estimator))
         ls = table[(table["variant"] == variant) & (table["model"] == "ls") & (table["kind"] == "seeds")]
         ls = ls.dropna(subset=["vrmse_mean"]).set_index("split")["vrmse_mean"].reindex(splits)
         kind, threshold = TARGETS.get(variant, (None, np.nan))
         if ls.notna().any():
-            ax.hlines(ls, x - 0.45, x + 0.45, colors="k", linestyles="--", label=f"{display(table, 'ls')} (reference)")
+            ax.hlines(ls, x - 0.45, x + 0.45, colors="k", linestyles="--",
+                      label=figure(f"{display(table, 'ls')} (reference)"))
         if kind == "ratio" and ls.notna().any():
             ax.hlines(ls * threshold, x - 0.45, x + 0.45, colors="C3", linestyles=":",
                       label=f"target {target_text(variant)}")
@@ -373,7 +375,8 @@ def beyond_figure(table: pd.DataFrame, ranked: dict[str, float]) -> plt.Figure:
         if variant == "III" or ls.isna().all():
             ax.text(0.02, 0.98, "LS undefined (rank(H_p) < 3 at outages)" if variant == "III" else "no LS runs",
                     transform=ax.transAxes, va="top", fontsize="small")
-        ax.set(xticks=x, xticklabels=splits, xlabel="split", ylabel="test VRMSE [m/s]", title=f"Scenario {variant}")
+        ax.set(xticks=x, xticklabels=[figure(s) for s in splits], xlabel="split", ylabel="test VRMSE [m/s]",
+               title=f"Scenario {variant}")
         ax.set_ylim(bottom=0)
         ax.grid(alpha=0.3, axis="y")
         ax.legend(fontsize="x-small", loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2)

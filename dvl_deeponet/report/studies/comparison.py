@@ -21,6 +21,7 @@ from ..aggregate import (
     number,
 )
 from ..departures import cell
+from ..escape import console
 from ..paper import attach, setting
 from ..runs import logged_predictions
 from ..specs import display
@@ -84,7 +85,7 @@ def vae_figure(runs: pd.DataFrame, cfg: DictConfig) -> plt.Figure | None:
         for run_id, seed in zip(chosen["run_id"], chosen["tags.seed"], strict=True):
             frame = logged_predictions(run_id, "test", tmp, cfg)
             if frame is None:
-                print(f"note: run {run_id} has no test_predictions.csv; left out of Fig. 4")
+                print(console(f"note: run {run_id} has no test_predictions.csv; left out of Fig. 4"))
                 continue
             frames.append(frame.assign(vae=vae(frame), seed=seed)[["trajectory", "t", "seed", "vae"]])
     if not frames:

@@ -3,8 +3,6 @@ often it is worse than the Kalman filter and than LS, its drift against LS, and 
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pandas as pd
 from omegaconf import DictConfig
@@ -14,7 +12,8 @@ from ...plots import plt
 from .. import nav
 from ..aggregate import DRIFT, DRIFT_COLUMN, LS_UNDEFINED, aggregate, mean_std, number, seeds_text
 from ..ensemble import ensemble_rows
-from ..runs import validation_minimum
+from ..escape import figure
+from ..runs import trajectory_ids, validation_minimum
 from ..specs import display, estimator_keys, rank_of, ranks, trained
 from ..study import Study, Tables
 from .beyond import SCENARIOS, beyond_label, setup_over_splits
@@ -29,7 +28,10 @@ NAV_CELLS = ["Drift ÷ LS", "Worst drift ÷ LS", "Final drift (m)"]  # the drift
 
 def held_out(runs: pd.DataFrame) -> dict[str, int]:
     """Each fold's test trajectory: split name -> the one id of its params split/test (other splits left out)."""
-    tests = runs.groupby("tags.split")["params.split/test"].first().map(json.loads)
+    first = runs.drop_duplicates("tags.split")
+    tests = {split: trajectory_ids(run_id, text, "split/test")
+             for split, run_id, text in zip(first["tags.split"], first["run_id"], first["params.split/test"],
+                                            strict=True)}
     return {split: ids[0] for split, ids in tests.items() if len(ids) == 1}
 
 
@@ -242,7 +244,7 @@ def loto_figure(table: pd.DataFrame) -> plt.Figure:
         shown = list(folds[folds["variant"] == variant].groupby("estimator", sort=False))
         for i, (estimator, rows) in enumerate(shown):
             ax.errorbar(rows["trajectory"] + 0.6 * (i / max(len(shown) - 1, 1) - 0.5), rows["vrmse_mean"],
-                        yerr=rows["vrmse_std"], fmt="o", ms=4, capsize=2, label=estimator)
+                        yerr=rows["vrmse_std"], fmt="o", ms=4, capsize=2, label=figure(estimator))
         ax.set(xticks=TRAJECTORIES, xticklabels=[f"T{i}" for i in TRAJECTORIES], ylabel="test VRMSE [m/s]",
                title=f"Scenario {variant}")
         ax.set_ylim(bottom=0)

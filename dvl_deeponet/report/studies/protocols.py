@@ -12,6 +12,7 @@ import pandas as pd
 from omegaconf import DictConfig
 
 from ..paper import entries
+from ..runs import integer_tag
 from ..study import Study, Tables
 
 PROTOCOLS = {"authors": "Authors' protocol", "ours": "This project's protocol"}
@@ -43,7 +44,7 @@ def frame(runs: pd.DataFrame) -> pd.DataFrame:
     out = runs.copy()
     for column, default in (("tags.protocol", "ours"), ("tags.ablation", "")):
         out[column] = out[column].fillna(default) if column in out else default
-    out["tags.window"] = out["tags.window"].astype(int)
+    out["tags.window"] = integer_tag(out, "tags.window")
     return out
 
 
@@ -151,7 +152,7 @@ def leakage_table(runs: pd.DataFrame) -> pd.DataFrame:
     rows = []
     rescored = runs[runs["tags.ablation"] == ""]
     groups = rescored.groupby(["tags.protocol", "tags.variant", "tags.split"])
-    for (protocol, variant, split), found in sorted(groups, key=lambda g: (*g[0][:2], g[0][2][0], int(g[0][2][1:]))):
+    for (protocol, variant, split), found in sorted(groups, key=lambda g: (*g[0][:2], *split_order(g[0][2]))):
         found = found[(found["tags.model"] != "ls") & (found["tags.window"] == 2)]
         if found.empty or RESCORED["constant clock"] not in found or found[RESCORED["constant clock"]].isna().all():
             continue
@@ -159,6 +160,12 @@ def leakage_table(runs: pd.DataFrame) -> pd.DataFrame:
                      "Trunk on local time": spread(found[RESCORED["local clock"]]),
                      "Trunk on a constant": spread(found[RESCORED["constant clock"]])})
     return pd.DataFrame(rows)
+
+
+def split_order(split: str) -> tuple[str, float, str]:
+    """Where a split's rows go: by its letter, then its number (S2 before S10); a name of another form after."""
+    number = split[1:]
+    return split[:1], int(number) if number.isdigit() else np.inf, split
 
 
 def loto_table(runs: pd.DataFrame) -> pd.DataFrame:
