@@ -34,7 +34,9 @@ def test_the_floor_benchmark_times_the_jobs_a_study_trains(akit_root, parse_cach
     """dvl_only with 2 seeds: LS and KF train nothing, and each learned estimator is one job whose 2 seeds are one
     vectorized model, timed beside its one-seed step; the totals and the two-process floor are printed."""
     out = bench("bench_floor.py", tmp_path, "--steps", "1", "--probe-seconds", "0.2", "--studies", "dvl_only",
-                "seeds=2", "trainer.max_epochs=1", f"data.root={akit_root}", f"data.cache_dir={parse_cache}")
+                # 10 epochs: what a job's compute is computed for (from the timed step), none is trained; at 1 the
+                # smallest job's compute rounds to 0.0 s on a fast machine
+                "seeds=2", "trainer.max_epochs=10", f"data.root={akit_root}", f"data.cache_dir={parse_cache}")
     rows = {line.split()[1]: line.split() for line in out.splitlines() if line.startswith("dvl_only ")}
     assert sorted(rows) == ["beamsnet_v2", "cnn", "deeponet"]  # no ls, no kf
     for row in rows.values():
