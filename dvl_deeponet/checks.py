@@ -123,20 +123,21 @@ def one_line(err: BaseException) -> str:
     return " ".join(str(err).split()) or type(err).__name__
 
 
-def targets(node, path: str = "") -> list[tuple[str, str]]:
-    """Every (dotted key, _target_) in a config tree."""
-    found = []
+def entries(node, path: str = ""):
+    """Every (dotted key, key, value) of the mappings in a config tree, outermost first."""
     if isinstance(node, (DictConfig, Mapping)):
         for key, value in node.items():
             where = f"{path}.{key}" if path else str(key)
-            if key == "_target_":
-                found.append((where, str(value)))
-            else:
-                found += targets(value, where)
+            yield where, key, value
+            yield from entries(value, where)
     elif isinstance(node, (ListConfig, list, tuple)):
         for i, value in enumerate(node):
-            found += targets(value, f"{path}[{i}]")
-    return found
+            yield from entries(value, f"{path}[{i}]")
+
+
+def targets(node, path: str = "") -> list[tuple[str, str]]:
+    """Every (dotted key, _target_) in a config tree."""
+    return [(where, str(value)) for where, key, value in entries(node, path) if key == "_target_"]
 
 
 def target_refusal(target) -> str:
@@ -170,18 +171,8 @@ PARTIAL_OPTIMIZER = ("model.optimizer._partial_", True)
 
 def hydra_keys(node, path: str = "") -> list[tuple[str, object]]:
     """Every (dotted key, value) of a Hydra instantiation key other than _target_ in a config tree."""
-    found = []
-    if isinstance(node, (DictConfig, Mapping)):
-        for key, value in node.items():
-            where = f"{path}.{key}" if path else str(key)
-            if HYDRA_KEY.fullmatch(str(key)) and key != "_target_":
-                found.append((where, value))
-            else:
-                found += hydra_keys(value, where)
-    elif isinstance(node, (ListConfig, list, tuple)):
-        for i, value in enumerate(node):
-            found += hydra_keys(value, f"{path}[{i}]")
-    return found
+    return [(where, value) for where, key, value in entries(node, path)
+            if HYDRA_KEY.fullmatch(str(key)) and key != "_target_"]
 
 
 def check_targets(cfg: DictConfig, where: str) -> None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import http.client
+
 import mlflow
 import numpy as np
 import pandas as pd
@@ -70,3 +72,20 @@ def epoch_inputs(n: int = 30, seed: int = 0) -> dict[str, np.ndarray]:
     return {"t": np.arange(n) * 1.0025, "v": rng.normal(size=(n, 3)), "y_full": rng.normal(size=(n, 4)),
             "beams": rng.normal(size=(n, 4)), "mask": np.ones((n, 4)), "imu": rng.normal(size=(n, 6)),
             "imu_raw": rng.normal(size=(n, 100, 6))}
+
+
+def forward(handler, target: str, body: bytes, timeout: float) -> None:
+    """Answer an http.server request `handler` (its body `body` read) with what `target` (host:port) answers it."""
+    upstream = http.client.HTTPConnection(target, timeout=timeout)
+    headers = {k: v for k, v in handler.headers.items() if k.lower() not in ("host", "connection")}
+    upstream.request(handler.command, handler.path, body=body, headers=headers)
+    answer = upstream.getresponse()
+    data = answer.read()
+    handler.send_response(answer.status)
+    for key, value in answer.getheaders():
+        if key.lower() not in ("transfer-encoding", "connection", "content-length"):
+            handler.send_header(key, value)
+    handler.send_header("Content-Length", str(len(data)))
+    handler.end_headers()
+    handler.wfile.write(data)
+    upstream.close()

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import pytest
 from conftest import one_epoch_store
+from helpers import forward
 from mlflow.tracking import MlflowClient
 from test_server import tracking_server  # noqa: F401 (the fixture: a real `mlflow server` on a free port)
 
@@ -292,19 +293,7 @@ class ProxyHandler(http.server.BaseHTTPRequestHandler):
             self.send_header("Content-Length", "0")
             self.end_headers()
             return
-        upstream = http.client.HTTPConnection(proxy.target, timeout=HANG_S)
-        headers = {k: v for k, v in self.headers.items() if k.lower() not in ("host", "connection")}
-        upstream.request(self.command, self.path, body=body, headers=headers)
-        answer = upstream.getresponse()
-        data = answer.read()
-        self.send_response(answer.status)
-        for key, value in answer.getheaders():
-            if key.lower() not in ("transfer-encoding", "connection", "content-length"):
-                self.send_header(key, value)
-        self.send_header("Content-Length", str(len(data)))
-        self.end_headers()
-        self.wfile.write(data)
-        upstream.close()
+        forward(self, proxy.target, body, HANG_S)
 
     do_GET = do_POST = do_PUT = do_DELETE = do_PATCH = handle_one
 

@@ -12,7 +12,7 @@ import time
 
 import pytest
 import requests
-from helpers import runs_in
+from helpers import forward, runs_in
 from mlflow.tracking import MlflowClient
 from test_server import tracking_server  # noqa: F401 (the fixture: a real `mlflow server` on a free port)
 
@@ -25,19 +25,26 @@ BYTE_EVERY_S = 0.5  # the trickle: far inside MLflow's per-read bound (20 s), so
 MARGIN_S = 4.0  # what a call past its deadline may take more: the watchdog's wake-up, the error's way out
 
 
-class Trickle(http.server.ThreadingHTTPServer):
-    """A server on 127.0.0.1 that answers /health at once and every other request a byte at a time (`mode`):
-    "status" trickles the status line, "body" sends whole headers and trickles the body, "upload" reads a
-    request's body a kilobyte at a time, "fast" answers `{}` at once, "all" trickles /health's status line too.
-    `started` holds when each slow request came."""
+def send_slowly(handler, answer: bytes) -> None:
+    """Send `answer` a byte every BYTE_EVERY_S, then close the connection; until the client gives up."""
+    try:
+        for byte in answer:
+            handler.wfile.write(bytes([byte]))
+            handler.wfile.flush()
+            time.sleep(BYTE_EVERY_S)
+    except OSError:  # the client gave up: the deadline shut its socket
+        pass
+    handler.close_connection = True
+
+
+class LocalServer(http.server.ThreadingHTTPServer):
+    """An HTTP server on a free port of 127.0.0.1, serving from a thread of its own until closed."""
 
     daemon_threads = True
 
-    def __init__(self, mode: str):
-        super().__init__(("127.0.0.1", 0), TrickleHandler)
-        self.mode, self.started, self.ports = mode, [], []  # ports: the client's port of each quick answer
-        self.thread = threading.Thread(target=self.serve_forever, daemon=True)
-        self.thread.start()
+    def __init__(self, handler):
+        super().__init__(("127.0.0.1", 0), handler)
+        threading.Thread(target=self.serve_forever, daemon=True).start()
 
     @property
     def uri(self) -> str:
@@ -46,6 +53,17 @@ class Trickle(http.server.ThreadingHTTPServer):
     def close(self) -> None:
         self.shutdown()
         self.server_close()
+
+
+class Trickle(LocalServer):
+    """A server on 127.0.0.1 that answers /health at once and every other request a byte at a time (`mode`):
+    "status" trickles the status line, "body" sends whole headers and trickles the body, "upload" reads a
+    request's body a kilobyte at a time, "fast" answers `{}` at once, "all" trickles /health's status line too.
+    `started` holds when each slow request came."""
+
+    def __init__(self, mode: str):
+        self.mode, self.started, self.ports = mode, [], []  # ports: the client's port of each quick answer
+        super().__init__(TrickleHandler)
 
 
 class TrickleHandler(http.server.BaseHTTPRequestHandler):
@@ -74,14 +92,7 @@ class TrickleHandler(http.server.BaseHTTPRequestHandler):
         head = b"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nContent-Length: 2000\r\n\r\n"
         if server.mode == "body":
             self.wfile.write(head)
-        try:
-            for byte in (head if server.mode in ("status", "all") else b"") + b" " * 2000:
-                self.wfile.write(bytes([byte]))
-                self.wfile.flush()
-                time.sleep(BYTE_EVERY_S)
-        except OSError:  # the client gave up: the deadline shut its socket
-            pass
-        self.close_connection = True
+        send_slowly(self, (head if server.mode in ("status", "all") else b"") + b" " * 2000)
 
     do_GET = do_POST = do_PUT = do_PATCH = do_DELETE = handle_one
 
@@ -208,25 +219,14 @@ def test_a_run_on_a_server_that_trickles_after_health_fails_in_one_line(trickle,
     assert ended - start < 120  # the whole run, its data loading included
 
 
-class TrickleOnce(http.server.ThreadingHTTPServer):
+class TrickleOnce(LocalServer):
     """A proxy on 127.0.0.1 in front of a real tracking server that trickles the first request whose path holds
     `only` (its status line, a byte at a time) and forwards every other one."""
 
-    daemon_threads = True
-
     def __init__(self, target: str, only: str):
-        super().__init__(("127.0.0.1", 0), TrickleOnceHandler)
         self.target, self.only, self.trickled = target.removeprefix("http://"), only, []
         self.lock = threading.Lock()
-        threading.Thread(target=self.serve_forever, daemon=True).start()
-
-    @property
-    def uri(self) -> str:
-        return f"http://127.0.0.1:{self.server_address[1]}"
-
-    def close(self) -> None:
-        self.shutdown()
-        self.server_close()
+        super().__init__(TrickleOnceHandler)
 
 
 class TrickleOnceHandler(http.server.BaseHTTPRequestHandler):
@@ -240,28 +240,9 @@ class TrickleOnceHandler(http.server.BaseHTTPRequestHandler):
             if slow:
                 proxy.trickled.append(time.monotonic())
         if slow:
-            try:
-                for byte in b"HTTP/1.1 200 OK\r\nContent-Length: 2\r\n\r\n{}":
-                    self.wfile.write(bytes([byte]))
-                    self.wfile.flush()
-                    time.sleep(BYTE_EVERY_S)
-            except OSError:  # the client gave up: the deadline shut its socket
-                pass
-            self.close_connection = True
+            send_slowly(self, b"HTTP/1.1 200 OK\r\nContent-Length: 2\r\n\r\n{}")
             return
-        upstream = http.client.HTTPConnection(proxy.target, timeout=60)
-        headers = {k: v for k, v in self.headers.items() if k.lower() not in ("host", "connection")}
-        upstream.request(self.command, self.path, body=body, headers=headers)
-        answer = upstream.getresponse()
-        data = answer.read()
-        self.send_response(answer.status)
-        for key, value in answer.getheaders():
-            if key.lower() not in ("transfer-encoding", "connection", "content-length"):
-                self.send_header(key, value)
-        self.send_header("Content-Length", str(len(data)))
-        self.end_headers()
-        self.wfile.write(data)
-        upstream.close()
+        forward(self, proxy.target, body, 60)
 
     do_GET = do_POST = do_PUT = do_PATCH = do_DELETE = handle_one
 
