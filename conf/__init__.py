@@ -4,7 +4,7 @@ import os
 
 from omegaconf import ListConfig, OmegaConf
 
-from dvl_deeponet.schema import register
+from dvl_deeponet.config.schema import register
 
 CONFIG_MODULE = "dvl_deeponet.conf"
 CONFIG_DIR = f"pkg://{CONFIG_MODULE}"  # pkg://: found wherever the package is installed, not beside a source tree

@@ -36,9 +36,9 @@ flush_denormal: true  # CPU floats below 1.2e-38 computed as zero (torch.set_flu
 hydra:
   callbacks:
     output_folder:   # first: refuses an earlier run's folder (and one it cannot write) before Hydra writes into it
-      _target_: dvl_deeponet.entry.OutputFolder
+      _target_: dvl_deeponet.cli.edge.OutputFolder
     sweep_run:   # a multirun is one MLflow parent run with its jobs as child runs; a table of them at the end
-      _target_: dvl_deeponet.tracking.SweepRun
+      _target_: dvl_deeponet.tracking.sweep.SweepRun
   job:
     chdir: false
   run:

@@ -28,12 +28,12 @@ import numpy as np
 import torch
 from torch import nn
 
-from .checks import writable_folder
+from .config.checks import writable_folder
 from .data.akit import IMU_RAW_SAMPLES
 from .data.batch import BEAM_CHANNELS, measured
-from .envelope import TOLERANCE
+from .data.envelope import TOLERANCE
 from .errors import ConfigError, UserError
-from .inference import TrainedEstimator
+from .inference.loading import TrainedEstimator
 
 INPUTS = ("beams", "mask", "imu", "t", "imu_raw")
 FORMATS = ("torchscript", "onnx")
@@ -243,7 +243,7 @@ def signature(trained: TrainedEstimator) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     """CLI: export a run's estimator and log the files as the run's artifacts `exported/`."""
-    from .cli import parse_args
+    from .cli.args import parse_args
 
     try:
         args = parse_args(sys.argv[1:] if argv is None else argv, required=("run_id",),
@@ -253,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
         import mlflow
         from mlflow.tracking import MlflowClient
 
-        from .store import configure_mlflow
+        from .tracking.store import configure_mlflow
 
         configure_mlflow()
         torch.set_num_threads(1)

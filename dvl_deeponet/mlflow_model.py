@@ -49,9 +49,9 @@ from packaging.version import Version
 
 from .data.akit import Trajectory
 from .errors import ConfigError
-from .inference import IMU_COLUMNS, RAW_IMU_COLUMN, TrainedEstimator
-from .predictions import BEAMS, PRED
-from .store import configure_mlflow
+from .inference.loading import IMU_COLUMNS, RAW_IMU_COLUMN, TrainedEstimator
+from .scoring.predictions import BEAMS, PRED
+from .tracking.store import configure_mlflow
 
 MODEL_NAME = "model"  # runs:/<id>/model
 # The model's code (MLflow "models from code", no pickle): it names the class of the installed package.
@@ -61,10 +61,9 @@ from dvl_deeponet.mlflow_model import VelocityModel
 mlflow.models.set_model(VelocityModel())
 """
 EXAMPLE_EPOCHS = 5  # rows of the logged input example: enough to show the layout, cheap to validate
-# What loading and predicting imports (dvl_deeponet.inference -> build.py, data/datamodule.py -> Hydra, Lightning):
-# listed, because MLflow's inference of requirements loads the model in a subprocess and costs seconds.
-REQUIREMENTS = ("dvl-deeponet", "mlflow", "torch", "lightning", "hydra-core", "omegaconf", "torchmetrics",
-                "numpy", "pandas", "matplotlib", "platformdirs")
+# What loading and predicting imports (inference -> models, data.inputs, Hydra; no Lightning): listed, because
+# MLflow's inference of requirements loads the model in a subprocess and costs seconds.
+REQUIREMENTS = ("dvl-deeponet", "mlflow", "torch", "hydra-core", "omegaconf", "numpy", "pandas", "platformdirs")
 
 
 class VelocityModel(mlflow.pyfunc.PythonModel):
@@ -241,7 +240,7 @@ def download_model(model_uri: str, tracking_uri: str | None, folder: Path) -> Pa
     from mlflow.store.artifact.artifact_repository_registry import get_artifact_repository
     from mlflow.tracking import MlflowClient
 
-    from .store import check_existing_store
+    from .tracking.store import check_existing_store
 
     if ":/" not in model_uri:
         if not Path(model_uri).is_dir():

@@ -25,14 +25,14 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .cli import parse_args
+from .cli.args import parse_args
 from .errors import ConfigError, DataError, UserError
 
 if TYPE_CHECKING:  # torch, pandas and the models load inside the functions: --help answers without them
     import pandas as pd
 
     from .data.akit import Trajectory
-    from .inference import TrainedEstimator
+    from .inference.loading import TrainedEstimator
 
 TRAJECTORY_FOLDER = re.compile(r"Trajectory(\d+)")
 ROLES = ("train", "val", "test")  # the parts of a run's split (conf/split/)
@@ -55,7 +55,7 @@ def trajectory_ids(folder: Path) -> list[int]:
 def load_trained(args: dict[str, str]) -> TrainedEstimator:
     """The estimator named by run_id= (MLflow; several, comma-separated: their seed ensemble) or ckpt= (a
     Lightning checkpoint, config= optional)."""
-    from .inference import TrainedEstimator
+    from .inference.loading import TrainedEstimator
 
     if args.get("run_id"):
         return TrainedEstimator.from_runs(args["run_id"].split(","), args.get("tracking_uri") or None)
@@ -76,8 +76,8 @@ def scores(frame: pd.DataFrame, eval_from: int, role: dict[int, str]) -> pd.Data
     import pandas as pd
     import torch
 
-    from .metrics import VMAE, VRMSE
-    from .predictions import PRED, TRUE
+    from .scoring.metrics import VMAE, VRMSE
+    from .scoring.predictions import PRED, TRUE
 
     scored = frame[frame.groupby("trajectory").cumcount() >= eval_from]  # the epochs the run scores
     rows = {}
@@ -134,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
         from omegaconf import OmegaConf
 
         from .data.akit import load_trajectory
-        from .store import configure_mlflow
+        from .tracking.store import configure_mlflow
 
         configure_mlflow()
 

@@ -10,8 +10,8 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
+from .cli.edge import as_process, one_line_errors, run_entry
 from .conf import CONFIG_DIR  # pkg://dvl_deeponet.conf: the top-level conf/, packaged
-from .entry import as_process, one_line_errors, run_entry
 
 log = logging.getLogger(__name__)
 _command_started: float | None = None  # set by main(): a run's MLflow duration counts the command's startup too
@@ -21,7 +21,7 @@ _command_started: float | None = None  # set by main(): a run's MLflow duration 
 def task(cfg: DictConfig) -> float | None:
     """The Hydra task; its value (what a sweeper minimizes) is the kept checkpoint's validation VRMSE, never a test.
 
-    SIGTERM and SIGINT end it with lifecycle.Stopped: exit status 143 or 130, the MLflow run KILLED."""
+    SIGTERM and SIGINT end it with signals.Stopped: exit status 143 or 130, the MLflow run KILLED."""
     # The job's start: its MLflow runs start here, so that their durations are the job's. A single run's job is the
     # whole command, whose startup (Hydra's callbacks import MLflow and Lightning, ~7 s) main() timed; a multirun's
     # jobs start here, after the sweep's.
@@ -31,10 +31,10 @@ def task(cfg: DictConfig) -> float | None:
     # (torch, Lightning, MLflow) takes ~6 s to import.
     import mlflow
 
-    from .lifecycle import stop_signals
-    from .store import tracking_uri
-    from .train import train_and_test
-    from .ui import ui_hint
+    from .cli.signals import stop_signals
+    from .tracking.store import tracking_uri
+    from .tracking.ui import ui_hint
+    from .training.job import train_and_test
 
     with one_line_errors(single):
         with stop_signals():

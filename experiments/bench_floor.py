@@ -3,7 +3,7 @@
     python experiments/bench_floor.py [--steps 20] [--studies beam_recovery,dvl_only] [OVERRIDES ...]
 
 For every job of every study (conf/experiment/<study>.yaml, its sweep expanded as Hydra's basic sweeper does)
-it decides as dvl_deeponet.train does whether the job trains, and which seeds as one vectorized model
+it decides as dvl_deeponet.training.job does whether the job trains, and which seeds as one vectorized model
 (members.py), builds that job's data and modules (build.build) and times what no training loop can skip: a
 step (the loss, eq. 34 or the estimator's own, backward, optimizer step) and one validation forward an epoch,
 for one seed and, where the seeds are vectorized, for all of them. Summed over a study's runs (epochs x steps)
@@ -29,10 +29,11 @@ from hydra import compose, initialize_config_module
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from omegaconf import OmegaConf
 
-from dvl_deeponet.build import build, build_estimator
 from dvl_deeponet.errors import VariantError
-from dvl_deeponet.members import MemberBatches, MemberStack, not_vectorizable
-from dvl_deeponet.train import member_config, member_modules, seed_block, set_cpu
+from dvl_deeponet.models.build import build_estimator
+from dvl_deeponet.training.build import build
+from dvl_deeponet.training.job import member_config, member_modules, seed_block, set_cpu
+from dvl_deeponet.training.members import MemberBatches, MemberStack, not_vectorizable
 
 MAKEFILE = Path(__file__).resolve().parents[1] / "Makefile"
 WARM_UP = 3  # steps before the clock starts: first-call allocations and kernel choices

@@ -34,12 +34,12 @@ from hydra.utils import instantiate
 from lightning.pytorch.callbacks import ModelCheckpoint
 from omegaconf import open_dict
 
-import dvl_deeponet.tracking as tracking
-import dvl_deeponet.train as training
-from dvl_deeponet.build import build
-from dvl_deeponet.metrics import VRMSE
-from dvl_deeponet.module import physics_loss, velocity_loss
-from dvl_deeponet.store import prepare_store
+import dvl_deeponet.tracking.artifacts as tracking
+import dvl_deeponet.training.job as training
+from dvl_deeponet.scoring.metrics import VRMSE
+from dvl_deeponet.tracking.store import prepare_store
+from dvl_deeponet.training.build import build
+from dvl_deeponet.training.module import physics_loss, velocity_loss
 
 
 def plain_loop(cfg, phases: dict[str, float] | None = None) -> float:
@@ -130,7 +130,7 @@ def start_up(uri: str) -> dict[str, float]:
         out = subprocess.run([sys.executable, "-c", f"{setup}; import time; t = time.perf_counter(); {code}; "
                               "print(time.perf_counter() - t)"], capture_output=True, text=True, check=True)
         return float(out.stdout.split()[-1])
-    return {"import dvl_deeponet.train": fresh("import dvl_deeponet.train"),
+    return {"import dvl_deeponet.training.job": fresh("import dvl_deeponet.training.job"),
             "import dvl_deeponet.run, .report, .predict (what their --help loads)": fresh(
                 "import dvl_deeponet.run, dvl_deeponet.report, dvl_deeponet.predict"),
             "its dependencies alone (import lightning, torchmetrics, mlflow)": fresh(

@@ -28,10 +28,11 @@ import torch
 from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
 
-from dvl_deeponet.data.datamodule import AkitDataModule, make_samples
+from dvl_deeponet.data.datamodule import AkitDataModule
+from dvl_deeponet.data.inputs import make_samples
 from dvl_deeponet.errors import UserError
-from dvl_deeponet.inference import Loaded, load_run
-from dvl_deeponet.metrics import VRMSE
+from dvl_deeponet.inference.loading import Loaded, load_run
+from dvl_deeponet.scoring.metrics import VRMSE
 
 SCORES = ("as run", "local clock", "constant clock", "test outages", "test full beams")
 

@@ -11,7 +11,7 @@ import pytest
 from mlflow.tracking import MlflowClient
 
 from dvl_deeponet.data.akit import load_trajectories
-from dvl_deeponet.predictions import PRED
+from dvl_deeponet.scoring.predictions import PRED
 
 
 def runs_in(uri: str, filter_string: str = "", jobs_only: bool = False) -> list:

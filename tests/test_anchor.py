@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from dvl_deeponet.data.datamodule import window_indices
+from dvl_deeponet.data.inputs import window_indices
 from dvl_deeponet.errors import ConfigError
 from dvl_deeponet.models.anchor import Anchored, yaw
 from dvl_deeponet.models.base import Estimator

@@ -23,7 +23,7 @@ from dvl_deeponet.data.attitude import (
     previous_velocity,
 )
 from dvl_deeponet.errors import ConfigError, DataError
-from dvl_deeponet.inference import TrainedEstimator
+from dvl_deeponet.inference.loading import TrainedEstimator
 from dvl_deeponet.physics import beam_matrix
 
 S1_TRAIN = [1, 6, 7, 8, 9, 10, 11, 12, 13]

@@ -18,13 +18,13 @@ from hydra import compose, initialize_config_module
 from hydra.core.global_hydra import GlobalHydra
 
 from dvl_deeponet import conf
-from dvl_deeponet.build import build_estimator, instantiate_checked
 from dvl_deeponet.data.akit import load_trajectory
 from dvl_deeponet.data.batch import BatchBuilder, branch_dim, elapsed, measured
-from dvl_deeponet.data.datamodule import Normalizer
+from dvl_deeponet.data.inputs import Normalizer
 from dvl_deeponet.export import ExportedEstimator, as_tensors
-from dvl_deeponet.inference import TrainedEstimator, resolved
-from dvl_deeponet.predictions import PRED
+from dvl_deeponet.inference.loading import TrainedEstimator, resolved
+from dvl_deeponet.models.build import build_estimator, instantiate_checked
+from dvl_deeponet.scoring.predictions import PRED
 
 TRAJECTORY = 2  # a test trajectory of split S2
 CASES = {  # every variant; BeamsNetV1 reads the raw IMU window, variant III has outages

@@ -14,7 +14,7 @@ from dvl_deeponet.errors import ConfigError
 from dvl_deeponet.models.elc import ELC, zero_sway_velocity
 from dvl_deeponet.models.missbeamnet import MissBeamNet
 from dvl_deeponet.physics import beam_matrix, least_squares
-from dvl_deeponet.tracking import run_tags
+from dvl_deeponet.tracking.runs import run_tags
 
 H = beam_matrix().float()
 #: The missing-beam sets of variant III (one or two beams, 0-based); the mirror pairs 1-4 / 2-3 do not span x-z.

@@ -23,7 +23,7 @@ def test_the_overhead_benchmark_prints_both_ratios_and_the_breakdown(akit_root, 
     out = bench("bench_overhead.py", tmp_path, "--epochs", "1", "--members", "2", f"data.root={akit_root}",
                 f"data.cache_dir={parse_cache}")
     assert "ratio framework / plain, one run" in out and "ratio 2 vectorized / (2 x plain)" in out
-    for part in ("start-up: import dvl_deeponet.train", "data", "Lightning, validation, logging",
+    for part in ("start-up: import dvl_deeponet.training.job", "data", "Lightning, validation, logging",
                  "checkpoint writes", "MLflow calls", "MLflow model", "artifacts", "figures", "other threads' CPU"):
         assert part in out, part
     [members] = [line for line in out.splitlines() if line.startswith("framework, 2 seeds vectorized")]

@@ -8,7 +8,7 @@ from helpers import only_run, runs_in
 from mlflow.artifacts import download_artifacts
 from test_models import fake_batch  # tests/ is on sys.path (pytest rootdir-less test modules)
 
-from dvl_deeponet.inference import TrainedEstimator
+from dvl_deeponet.inference.loading import TrainedEstimator
 from dvl_deeponet.models.deeponet import DeepONet
 from dvl_deeponet.models.least_squares import LeastSquares
 from dvl_deeponet.models.residual import Residual

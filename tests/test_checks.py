@@ -15,10 +15,10 @@ from conftest import one_epoch_store
 from helpers import assert_clean_failure, only_run
 from mlflow.tracking import MlflowClient
 
-from dvl_deeponet.checks import check_metrics
+from dvl_deeponet.config.checks import check_metrics
 from dvl_deeponet.errors import ConfigError, DivergedError
 from dvl_deeponet.export import main as export_main
-from dvl_deeponet.inference import TrainedEstimator
+from dvl_deeponet.inference.loading import TrainedEstimator
 from dvl_deeponet.predict import main as predict_main
 
 

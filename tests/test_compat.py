@@ -144,7 +144,7 @@ def test_lightnings_mlflow_logger_writes_through_its_experiment_property(tmp_pat
     metric Lightning writes goes through `experiment`, so the PendingWrites client holds its handle."""
     from mlflow.tracking import MlflowClient
 
-    from dvl_deeponet.tracking import RunLogger
+    from dvl_deeponet.tracking.logger import RunLogger
 
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     run_id = MlflowClient(uri).create_run(MlflowClient(uri).create_experiment("e")).info.run_id

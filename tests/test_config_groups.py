@@ -11,9 +11,9 @@ from hydra.utils import instantiate
 from lightning.pytorch.callbacks import ModelCheckpoint
 from mlflow.tracking import MlflowClient
 
-from dvl_deeponet.build import build_callbacks, build_loggers
-from dvl_deeponet.lifecycle import SeedEachEpoch
 from dvl_deeponet.models.least_squares import LeastSquares
+from dvl_deeponet.training.build import build_callbacks, build_loggers
+from dvl_deeponet.training.callbacks import SeedEachEpoch
 
 
 def test_default_groups_build_the_paper_run(compose_cfg):

@@ -13,8 +13,8 @@ import rich
 from conftest import call_main
 from mlflow.tracking import MlflowClient
 
-from dvl_deeponet.console import EpochProgressBar, trainer
-from dvl_deeponet.ui import run_url, runs_view_url
+from dvl_deeponet.tracking.ui import run_url, runs_view_url
+from dvl_deeponet.training.console import EpochProgressBar, trainer
 
 ANSI = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]")
 UI_HINT = "mlflow ui --backend-store-uri"

@@ -16,8 +16,10 @@ from helpers import epoch_inputs
 from omegaconf import OmegaConf
 
 from dvl_deeponet.data import akit
+from dvl_deeponet.data import cache as parse_cache_store
 from dvl_deeponet.data.akit import COLUMNS, DEFAULT_CHECKS, csv_path, load_trajectory
-from dvl_deeponet.data.datamodule import AkitDataModule, Normalizer, check_finite, make_samples
+from dvl_deeponet.data.datamodule import AkitDataModule
+from dvl_deeponet.data.inputs import Normalizer, check_finite, make_samples
 from dvl_deeponet.errors import ConfigError, DataError
 
 S1 = {"train": [1, 6, 7, 8, 9, 10, 11, 12, 13], "val": [2, 3], "test": [4, 5]}
@@ -343,11 +345,12 @@ def unwritable(folder: Path, monkeypatch) -> None:
         def refuse(*args, **kwargs):
             raise PermissionError(13, "Permission denied", str(folder))
 
-        monkeypatch.setattr(akit.tempfile, "mkstemp", refuse)
+        monkeypatch.setattr(parse_cache_store.tempfile, "mkstemp", refuse)
 
 
 def cache_warnings(caplog) -> list[str]:
-    return [r.getMessage() for r in caplog.records if r.name == akit.__name__ and r.levelno == logging.WARNING]
+    return [r.getMessage() for r in caplog.records
+            if r.name == parse_cache_store.__name__ and r.levelno == logging.WARNING]
 
 
 def test_read_only_cache_folder_goes_on_with_one_warning(short5, tmp_path, monkeypatch, caplog):
@@ -355,7 +358,7 @@ def test_read_only_cache_folder_goes_on_with_one_warning(short5, tmp_path, monke
     cache = tmp_path / "read-only"
     unwritable(cache, monkeypatch)
     try:
-        with caplog.at_level(logging.WARNING, logger=akit.__name__):
+        with caplog.at_level(logging.WARNING, logger=parse_cache_store.__name__):
             first = load_trajectory(short5, 5, cache)
             second = load_trajectory(short5, 5, cache)
     finally:
@@ -373,7 +376,7 @@ def test_cache_folder_that_cannot_be_created_goes_on_with_one_warning(short5, tm
     blocker = tmp_path / "blocker"
     blocker.write_text("not a folder")
     cache = blocker / "cache" if where == "under a file" else blocker
-    with caplog.at_level(logging.WARNING, logger=akit.__name__):
+    with caplog.at_level(logging.WARNING, logger=parse_cache_store.__name__):
         assert_same(load_trajectory(short5, 5, cache), expected)
         assert_same(load_trajectory(short5, 5, cache), expected)
     [warning] = cache_warnings(caplog)
@@ -431,7 +434,7 @@ def test_datamodule_stops_on_an_imu_gap_and_passes_checks_through(akit_root, par
 
 
 def test_checks_from_the_command_line(compose_cfg):
-    from dvl_deeponet.build import instantiate_checked
+    from dvl_deeponet.models.build import instantiate_checked
 
     cfg = compose_cfg()
     assert OmegaConf.to_container(cfg.data.checks) == DEFAULT_CHECKS  # conf/data/akit.yaml documents the defaults

@@ -9,7 +9,8 @@ import pytest
 import torch
 from hydra.utils import instantiate
 
-from dvl_deeponet.data.datamodule import AkitDataModule, window_indices
+from dvl_deeponet.data.datamodule import AkitDataModule
+from dvl_deeponet.data.inputs import window_indices
 from dvl_deeponet.errors import ConfigError, DataError
 from dvl_deeponet.physics import beam_matrix
 

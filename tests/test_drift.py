@@ -13,11 +13,12 @@ from conftest import call_main
 from helpers import runs_in
 from mlflow.tracking import MlflowClient
 
-from dvl_deeponet.checks import check_metrics
+from dvl_deeponet.config.checks import check_metrics
 from dvl_deeponet.data.akit import load_trajectories
-from dvl_deeponet.drift import body_to_ned, drift_metrics, drift_table, gt_at, trajectory_drift
+from dvl_deeponet.data.ground_truth import body_to_ned, gt_at
 from dvl_deeponet.errors import DataError, DivergedError
-from dvl_deeponet.predictions import PRED, TRUE
+from dvl_deeponet.scoring.drift import drift_metrics, drift_table, trajectory_drift
+from dvl_deeponet.scoring.predictions import PRED, TRUE
 
 TEST_IDS = [2, 3, 4, 5, 9, 10]  # the test trajectories of S1-S3
 
@@ -178,7 +179,7 @@ def test_least_squares_drift_on_the_test_trajectories(ls_store):
 
 
 def test_a_non_finite_drift_fails_the_run(ls_store, monkeypatch, capsys):
-    import dvl_deeponet.train as train_module
+    import dvl_deeponet.training.job as train_module
 
     run, uri, _ = ls_store
     real = train_module.drift_table

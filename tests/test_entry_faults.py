@@ -17,11 +17,12 @@ import pytest
 import torch
 from helpers import runs_in
 
-from dvl_deeponet.build import build_estimator, build_module
-from dvl_deeponet.checks import check_resumes
-from dvl_deeponet.entry import close_file_logs
+from dvl_deeponet.cli.edge import close_file_logs
+from dvl_deeponet.config.checks import check_resumes
 from dvl_deeponet.errors import ConfigError
-from dvl_deeponet.search import JsonStorage, ResumableTPESampler
+from dvl_deeponet.models.build import build_estimator
+from dvl_deeponet.training.build import build_module
+from dvl_deeponet.training.search import JsonStorage, ResumableTPESampler
 
 STUDY = "deeponet_optuna-I-S1"
 TINY_SEARCH = ("-m", "hparams_search=deeponet_optuna", "model.estimator.branch_channels=[8,8,8]",
@@ -274,7 +275,7 @@ def test_a_search_on_a_broken_study_file_is_one_line(run_cli, tmp_path, capsys, 
 
 HOLD = """
 import sys, time
-from dvl_deeponet.search import JsonStorage
+from dvl_deeponet.training.search import JsonStorage
 JsonStorage(sys.argv[1])
 print("holding", flush=True)
 time.sleep(60)

@@ -10,11 +10,11 @@ import pytest
 from conftest import one_epoch_store
 
 from dvl_deeponet.data.akit import load_trajectory
-from dvl_deeponet.envelope import TOLERANCE, Envelope, partial_runs, patterns_of
+from dvl_deeponet.data.envelope import TOLERANCE, Envelope, partial_runs, patterns_of
 from dvl_deeponet.errors import InputError
-from dvl_deeponet.inference import TrainedEstimator
+from dvl_deeponet.inference.loading import TrainedEstimator
 from dvl_deeponet.mlflow_model import load_model
-from dvl_deeponet.predictions import BEAMS, PRED
+from dvl_deeponet.scoring.predictions import BEAMS, PRED
 
 DT = 1.0025  # A-KIT's DVL interval
 EPOCHS = 60

@@ -9,11 +9,11 @@ from lightning.pytorch.callbacks import Callback
 from lightning.pytorch.utilities.exceptions import SIGTERMException
 
 from dvl_deeponet import compat
-from dvl_deeponet.build import build
+from dvl_deeponet.training.build import build
 
 
 class Steps(Callback):
-    """Counts Lightning's batches and the optimizer steps; sets the stop flag (as lifecycle._on_signal does) at
+    """Counts Lightning's batches and the optimizer steps; sets the stop flag (as signals._on_signal does) at
     optimizer step `stop_at`."""
 
     def __init__(self, stop_at: int | None = None):

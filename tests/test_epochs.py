@@ -10,9 +10,9 @@ from hydra.utils import instantiate
 from lightning.pytorch.loggers import Logger
 from torchmetrics import MinMetric
 
-from dvl_deeponet.build import build
-from dvl_deeponet.epochs import BestScore, EpochSums
-from dvl_deeponet.members import MemberBatches, MemberStack
+from dvl_deeponet.training.build import build
+from dvl_deeponet.training.epochs import BestScore, EpochSums
+from dvl_deeponet.training.members import MemberBatches, MemberStack
 
 
 def test_epoch_means_are_sample_weighted_and_start_over():

@@ -20,9 +20,9 @@ from mlflow.exceptions import MlflowException
 from dvl_deeponet.data.akit import DEFAULT_CHECKS, load_trajectory
 from dvl_deeponet.errors import UserError
 from dvl_deeponet.export import ExportedEstimator, as_tensors
-from dvl_deeponet.inference import IMU_COLUMNS, TrainedEstimator
+from dvl_deeponet.inference.loading import IMU_COLUMNS, TrainedEstimator
 from dvl_deeponet.mlflow_model import load_model
-from dvl_deeponet.predictions import BEAMS, PRED
+from dvl_deeponet.scoring.predictions import BEAMS, PRED
 
 SEED = 25
 STREAM_CASES = 150  # per run (RUNS)

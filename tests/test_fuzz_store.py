@@ -33,8 +33,8 @@ from helpers import forward
 from mlflow.tracking import MlflowClient
 from test_server import tracking_server  # noqa: F401 (the fixture: a real `mlflow server` on a free port)
 
-from dvl_deeponet import store
-from dvl_deeponet.checks import MAX_VELOCITY_ERROR
+from dvl_deeponet.config.checks import MAX_VELOCITY_ERROR
+from dvl_deeponet.tracking import store
 
 SEED = 25
 CASES = 8  # SQLite faults: each once on a run (empty: on the report), then random ones on the report
@@ -369,7 +369,8 @@ def test_the_framework_bounds_mlflow_http_calls_a_user_can_raise_them():
     bounds = "print(os.environ.get('MLFLOW_HTTP_REQUEST_TIMEOUT'), os.environ.get('MLFLOW_HTTP_REQUEST_MAX_RETRIES'))"
     silenced = ("print(sum(f[1] is not None and f[1].pattern in console.DEPENDENCY_WARNINGS "
                 "for f in warnings.filters))")
-    code = ("import os, warnings; from dvl_deeponet import console, mlflow_model, store, tracking, train; "
+    code = ("import os, warnings; from dvl_deeponet import mlflow_model; from dvl_deeponet.training import console, "
+            "job; from dvl_deeponet.tracking import runs, store; "
             f"{bounds}; {silenced}; store.configure_mlflow(); {bounds}")
     clean = {k: v for k, v in os.environ.items() if not k.startswith("MLFLOW_")}
     framework = subprocess.run([sys.executable, "-c", code], env=clean, capture_output=True, text=True, check=True)
@@ -379,7 +380,7 @@ def test_the_framework_bounds_mlflow_http_calls_a_user_can_raise_them():
                                   store.HTTP_BOUNDS["MLFLOW_HTTP_REQUEST_MAX_RETRIES"]]
     assert int(configured.split()[0]) * (int(configured.split()[1]) + 1) <= 60  # not MLflow's 16 min
     raised = clean | {"MLFLOW_HTTP_REQUEST_TIMEOUT": "300"}
-    code = f"import os; from dvl_deeponet import store; store.configure_mlflow(); {bounds}"
+    code = f"import os; from dvl_deeponet.tracking import store; store.configure_mlflow(); {bounds}"
     user = subprocess.run([sys.executable, "-c", code], env=raised, capture_output=True, text=True, check=True)
     assert user.stdout.split()[0] == "300"
 

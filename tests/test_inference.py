@@ -21,7 +21,7 @@ from dvl_deeponet.data.akit import load_trajectory
 from dvl_deeponet.errors import ConfigError
 from dvl_deeponet.export import ExportError, export, onnx_session, run_onnx
 from dvl_deeponet.export import main as export_main
-from dvl_deeponet.inference import TrainedEstimator
+from dvl_deeponet.inference.loading import TrainedEstimator
 
 TEST_TRAJECTORIES = (4, 5)  # split S1
 MASKS = ["mask_beam1", "mask_beam2", "mask_beam3", "mask_beam4"]  # 1/0, not the model input's beam1..4 (m/s)

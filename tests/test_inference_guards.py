@@ -15,13 +15,14 @@ import torch
 from helpers import epoch_inputs
 from omegaconf import open_dict
 
-from dvl_deeponet.build import build_estimator
 from dvl_deeponet.data.akit import load_trajectory
-from dvl_deeponet.data.datamodule import Normalizer, elapsed, make_samples
+from dvl_deeponet.data.batch import elapsed
+from dvl_deeponet.data.inputs import Normalizer, make_samples
 from dvl_deeponet.errors import InputError, UserError
 from dvl_deeponet.export import ExportedEstimator, as_tensors, signature
-from dvl_deeponet.inference import TrainedEstimator, resolved
-from dvl_deeponet.predictions import PRED
+from dvl_deeponet.inference.loading import TrainedEstimator, resolved
+from dvl_deeponet.models.build import build_estimator
+from dvl_deeponet.scoring.predictions import PRED
 
 UNIX = 1.7e9  # a UNIX time of 2023, as a vehicle's clock may stamp its epochs
 SHIFT_TOL = dict(rtol=0, atol=1e-5)

@@ -1,67 +1,62 @@
-"""Imports only go down: no module of dvl_deeponet imports from a layer above its own (docs/design.md lists them)."""
+"""The house's rules: the import contracts of pyproject.toml hold (lint-imports), the paths that serve a vehicle or a
+report load no Lightning, the configuration and the commands' edge load neither torch nor MLflow, and every module
+stays small enough to read in one sitting."""
 
 from __future__ import annotations
 
-import ast
-import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE = REPO / "dvl_deeponet"
+MAX_LINES = 400  # a module longer than this does more than one job
+MAX_TOP_LEVEL = 8  # modules of dvl_deeponet/ beside its subpackages (__init__ aside)
 
 
-def layers() -> dict[str, int]:
-    """{module pattern: layer index} from the layers table of docs/design.md (row order, top = 0)."""
-    table = (REPO / "docs" / "design.md").read_text().split("## Layers", 1)[1].split("\n## ", 1)[0]
-    rows = [line for line in table.splitlines() if line.startswith("| ") and "`" in line.split("|")[2]]
-    return {name: i for i, row in enumerate(rows) for name in re.findall(r"`([\w.*]+)`", row.split("|")[2])}
+def test_the_import_contracts_hold():
+    code = "import sys; from importlinter.cli import lint_imports_command; sys.exit(lint_imports_command())"
+    done = subprocess.run([sys.executable, "-c", code, "--no-cache"], cwd=REPO, capture_output=True, text=True)
+    assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-2000:]
+    assert "broken" in done.stdout and " 0 broken" in done.stdout
 
 
-def layer_of(module: str, table: dict[str, int]) -> int | None:
-    """The layer of `module` (dotted, below dvl_deeponet), matching `models.*`-style patterns too."""
-    for pattern, index in table.items():
-        if module == pattern or (pattern.endswith(".*") and module.startswith(pattern[:-1])):
-            return index
-    return None
+def loaded(modules: list[str]) -> set[str]:
+    """The top-level packages in sys.modules after a fresh interpreter imports `modules`."""
+    code = f"import sys; import {', '.join(modules)}; print(' '.join(sorted({{m.split('.')[0] for m in sys.modules}})))"
+    done = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, check=True)
+    return set(done.stdout.split())
 
 
-def imports(path: Path) -> set[str]:
-    """The dvl_deeponet modules a file imports (at the top or inside functions), dotted below dvl_deeponet."""
-    own = path.relative_to(PACKAGE).with_suffix("").parts
-    found = set()
-    for node in ast.walk(ast.parse(path.read_text())):
-        if isinstance(node, ast.ImportFrom):
-            if node.level:  # relative: from .x import y / from ..x import y
-                base = list(own[: len(own) - node.level])
-                target = ".".join([*base, *(node.module.split(".") if node.module else [])])
-            elif node.module and node.module.startswith("dvl_deeponet"):
-                target = node.module.removeprefix("dvl_deeponet").lstrip(".")
-            else:
-                continue
-            names = [target] if node.module else [f"{target}.{a.name}".lstrip(".") for a in node.names]
-            found.update(names)
-        elif isinstance(node, ast.Import):
-            found.update(a.name.removeprefix("dvl_deeponet.") for a in node.names if a.name.startswith("dvl_deeponet."))
-    return {m for m in found if m and not m.startswith("conf")}
+def modules_of(package: str) -> list[str]:
+    folder = PACKAGE / package
+    return [f"dvl_deeponet.{package}.{p.stem}" for p in sorted(folder.glob("*.py")) if p.name != "__init__.py"]
 
 
-MODULES = sorted(p for p in PACKAGE.rglob("*.py") if p.name != "__init__.py")
+@pytest.mark.parametrize("modules", [
+    ["dvl_deeponet.inference", *modules_of("inference")], ["dvl_deeponet.report", "dvl_deeponet.report.compose"],
+    ["dvl_deeponet.mlflow_model"], modules_of("scoring"), ["dvl_deeponet.data.inputs"],
+], ids=["inference", "report", "mlflow_model", "scoring", "data.inputs"])
+def test_what_serves_a_vehicle_or_a_report_loads_no_lightning(modules):
+    assert "lightning" not in loaded(modules)
 
 
-def test_every_module_has_a_layer():
-    table = layers()
-    assert len(set(table.values())) == 5
-    missing = [str(p.relative_to(PACKAGE)) for p in MODULES
-               if layer_of(".".join(p.relative_to(PACKAGE).with_suffix("").parts), table) is None]
-    assert missing == [], "add them to the layers table of docs/design.md"
+@pytest.mark.parametrize("package", ["config", "cli"])
+def test_the_configuration_and_the_edge_load_neither_torch_nor_mlflow(package):
+    assert not {"torch", "mlflow", "lightning"} & loaded(modules_of(package))
 
 
-@pytest.mark.parametrize("path", MODULES, ids=lambda p: str(p.relative_to(PACKAGE)))
-def test_imports_only_go_down(path):
-    table = layers()
-    module = ".".join(path.relative_to(PACKAGE).with_suffix("").parts)
-    own = layer_of(module, table)
-    upward = [m for m in imports(path) if (layer_of(m, table) or 0) > own]
-    assert upward == [], f"{module} (layer {own}) imports from a layer above: {upward}"
+def test_every_module_is_short_and_the_top_level_holds_few():
+    lines = {str(p.relative_to(REPO)): len(p.read_text().splitlines()) for p in PACKAGE.rglob("*.py")}
+    long = {path: n for path, n in lines.items() if n > MAX_LINES}
+    assert long == {}, f"split them by concern (at most {MAX_LINES} lines a module)"
+    top = sorted(p.name for p in PACKAGE.glob("*.py") if p.name != "__init__.py")
+    assert len(top) <= MAX_TOP_LEVEL, top
+
+
+def test_every_subpackage_says_what_it_owns():
+    for init in PACKAGE.glob("*/__init__.py"):
+        text = init.read_text().strip()
+        assert text.startswith('"""') and len(text) > 40, f"{init.relative_to(REPO)}: a docstring of what it owns"

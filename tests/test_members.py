@@ -9,9 +9,9 @@ from helpers import assert_reloads_its_test_predictions, runs_in
 from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
 
-from dvl_deeponet.inference import TrainedEstimator
-from dvl_deeponet.members import not_vectorizable
-from dvl_deeponet.train import seed_block
+from dvl_deeponet.inference.loading import TrainedEstimator
+from dvl_deeponet.training.job import seed_block
+from dvl_deeponet.training.members import not_vectorizable
 
 EPOCHS = 3
 # Float tolerance: vmap batches a member's convolutions and products with the others', which rounds differently;
@@ -79,7 +79,7 @@ def test_a_member_checkpoint_reloads_alone(trained, akit_root):
 
 
 def test_estimators_that_cannot_be_vectorized_say_why(compose_cfg):
-    from dvl_deeponet.build import build_estimator
+    from dvl_deeponet.models.build import build_estimator
 
     reasons = {}
     for model, variant in (("beamsnet_v1", "I"), ("missbeamnet", "III"), ("deeponet", "I"), ("cnn_kf_aug", "I"),

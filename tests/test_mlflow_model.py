@@ -21,11 +21,11 @@ from mlflow.types.schema import Array
 from omegaconf import open_dict
 
 from dvl_deeponet import predict
-from dvl_deeponet.build import build_estimator
 from dvl_deeponet.data.akit import load_trajectory
 from dvl_deeponet.errors import ConfigError
-from dvl_deeponet.inference import IMU_COLUMNS, TrainedEstimator, identity_normalizer
+from dvl_deeponet.inference.loading import IMU_COLUMNS, TrainedEstimator, identity_normalizer
 from dvl_deeponet.mlflow_model import log_estimator_model, write_model_input
+from dvl_deeponet.models.build import build_estimator
 
 V_PRED = ["v_pred_x", "v_pred_y", "v_pred_z"]
 TRAJECTORY = 2  # a test trajectory of split S2

@@ -9,8 +9,8 @@ from dvl_deeponet.errors import ConfigError
 from dvl_deeponet.models.cnn import VanillaCNN
 from dvl_deeponet.models.deeponet import DeepONet
 from dvl_deeponet.models.least_squares import LeastSquares
-from dvl_deeponet.module import VelocityModule, physics_loss, velocity_loss
 from dvl_deeponet.physics import beam_matrix
+from dvl_deeponet.training.module import VelocityModule, physics_loss, velocity_loss
 
 
 def fake_batch(b=16, w=4, d=10, missing=False):

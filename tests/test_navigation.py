@@ -11,11 +11,11 @@ from helpers import runs_in
 from test_datamodule import S1, datamodule
 from test_drift import still_gt
 
-from dvl_deeponet.data.datamodule import TensorBatches
+from dvl_deeponet.data.inputs import TensorBatches
 from dvl_deeponet.errors import ConfigError
 from dvl_deeponet.models.least_squares import CalibratedLeastSquares, LeastSquares, fit_beam_errors
-from dvl_deeponet.module import displacement_loss, velocity_loss
-from dvl_deeponet.navigation import (
+from dvl_deeponet.physics import beam_matrix
+from dvl_deeponet.scoring.navigation import (
     DRAW_COLUMNS,
     LS,
     ensemble_draws,
@@ -23,8 +23,8 @@ from dvl_deeponet.navigation import (
     navigation_table,
     with_drift,
 )
-from dvl_deeponet.physics import beam_matrix
-from dvl_deeponet.predictions import PRED, TRUE
+from dvl_deeponet.scoring.predictions import PRED, TRUE
+from dvl_deeponet.training.module import displacement_loss, velocity_loss
 
 
 def frame_of(t, v, v_hat, v_ls, traj=1, subset="test", draw=0) -> pd.DataFrame:
@@ -142,7 +142,7 @@ def test_the_displacement_loss_counts_a_persistent_error_chunk_times():
 
 
 def test_the_drift_loss_needs_runs_of_epochs(compose_cfg):
-    from dvl_deeponet.checks import check_config
+    from dvl_deeponet.config.checks import check_config
 
     with pytest.raises(ConfigError, match="module.lambda_drift=1.0 with data.chunk=1"):
         check_config(compose_cfg("module.lambda_drift=1.0"))

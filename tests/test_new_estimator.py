@@ -17,9 +17,9 @@ from helpers import assert_reloads_its_test_predictions, only_run
 
 import dvl_deeponet.models
 from dvl_deeponet.export import export
-from dvl_deeponet.inference import TrainedEstimator
+from dvl_deeponet.inference.loading import TrainedEstimator
 from dvl_deeponet.mlflow_model import load_model
-from dvl_deeponet.predictions import PRED
+from dvl_deeponet.scoring.predictions import PRED
 
 MODULE = "dvl_deeponet.models.toy"
 # models/toy.py: v_hat = a linear map of the flattened normalized window (eq. 15's rows B_k), nothing else.

@@ -18,6 +18,7 @@ import pytest
 
 from dvl_deeponet.data import akit
 from dvl_deeponet.data.akit import COLUMNS, csv_path, load_trajectory
+from dvl_deeponet.data.cache import cache_distrust, entry_sha256, private_group
 from dvl_deeponet.errors import DataError
 
 NOBODY = 65534  # a uid and gid of no one here (nobody / nogroup)
@@ -66,7 +67,7 @@ def fabricated(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 
 
 def cache_records(caplog, level: int) -> list[str]:
-    return [r.getMessage() for r in caplog.records if r.name == akit.__name__ and r.levelno == level]
+    return [r.getMessage() for r in caplog.records if r.name.startswith("dvl_deeponet.data.") and r.levelno == level]
 
 
 # --- entries: used only when their digests match ------------------------------------------------------------
@@ -97,7 +98,7 @@ def other_source_bytes(entry: Path) -> None:
     """A self-consistent entry (its sha256 recomputed) of files with the same git blob ids but other bytes: what a
     SHA-1 collision of the files would give."""
     arrays = held(entry) | {"source_sha256": np.array("ab" * 96)}
-    np.savez(entry, **arrays | {"sha256": np.array(akit.entry_sha256(arrays))})
+    np.savez(entry, **arrays | {"sha256": np.array(entry_sha256(arrays))})
 
 
 HOLDS = "ValueError: holds "  # the note on an entry without exactly the keys of one with digests
@@ -121,7 +122,7 @@ def test_a_tampered_entry_is_never_used_and_is_rewritten(short5, tmp_path, parse
     tamper, reason = TAMPERED[case]
     tamper(entry)
     parses.clear()
-    with caplog.at_level(logging.DEBUG, logger=akit.__name__):
+    with caplog.at_level(logging.DEBUG, logger="dvl_deeponet.data"):
         again = load_trajectory(short5, 5, cache)
     assert_same(again, fresh)
     assert sorted(parses) == sorted(COLUMNS)  # parsed from the CSV files
@@ -164,7 +165,7 @@ def forged_entry(short5: Path, tmp_path: Path, cache: Path) -> bytes:
     load_trajectory(short5, 5, private)
     [entry] = private.glob("*.npz")
     arrays = fabricated(held(entry))
-    arrays["sha256"] = np.array(akit.entry_sha256(arrays))
+    arrays["sha256"] = np.array(entry_sha256(arrays))
     np.savez(entry, **arrays)
     cache.mkdir(parents=True, exist_ok=True)
     shutil.copy(entry, cache / entry.name)
@@ -176,7 +177,7 @@ def skipped_with_one_warning(short5, tmp_path, cache: Path, parses, caplog, reas
     forged = forged_entry(short5, tmp_path, cache)
     expected = load_trajectory(short5, 5, tmp_path / "reference")
     parses.clear()
-    with caplog.at_level(logging.WARNING, logger=akit.__name__):
+    with caplog.at_level(logging.WARNING, logger="dvl_deeponet.data"):
         first, second = load_trajectory(short5, 5, cache), load_trajectory(short5, 5, cache)
     assert_same(first, expected)
     assert_same(second, expected)
@@ -249,7 +250,7 @@ def test_a_private_folder_inside_a_sticky_shared_one_is_used(short5, tmp_path, p
     shared.mkdir()
     shared.chmod(0o1777)
     cache = shared / "cache"
-    with caplog.at_level(logging.WARNING, logger=akit.__name__):
+    with caplog.at_level(logging.WARNING, logger="dvl_deeponet.data"):
         load_trajectory(short5, 5, cache)
         parses.clear()
         load_trajectory(short5, 5, cache)
@@ -258,7 +259,7 @@ def test_a_private_folder_inside_a_sticky_shared_one_is_used(short5, tmp_path, p
 
 def test_a_folder_of_the_users_private_group_is_used(short5, tmp_path, parses):
     """umask 002 with user private groups makes folders group-writable by the user's own group only."""
-    if not akit.private_group(os.getegid(), os.geteuid()):
+    if not private_group(os.getegid(), os.geteuid()):
         pytest.skip("the user's primary group is not a private group here")
     cache = tmp_path / "cache"
     cache.mkdir()
@@ -278,7 +279,7 @@ def test_new_cache_folders_are_made_private(short5, tmp_path):
         os.umask(previous)
     for folder in (tmp_path / "a", tmp_path / "a" / "b", tmp_path / "a" / "b" / "cache"):
         assert stat.S_IMODE(folder.stat().st_mode) == 0o700, folder
-    assert akit.cache_distrust(tmp_path / "a" / "b" / "cache") is None
+    assert cache_distrust(tmp_path / "a" / "b" / "cache") is None
 
 
 # --- files: regular files only, never opened when they are not ---------------------------------------------

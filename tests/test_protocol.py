@@ -7,10 +7,11 @@ from pathlib import Path
 import pytest
 import torch
 
-from dvl_deeponet.build import build_estimator, build_module
 from dvl_deeponet.errors import VariantError
-from dvl_deeponet.members import not_vectorizable
 from dvl_deeponet.models.base import VARIANTS, Estimator
+from dvl_deeponet.models.build import build_estimator
+from dvl_deeponet.training.build import build_module
+from dvl_deeponet.training.members import not_vectorizable
 
 MODELS = sorted(p.stem for p in (Path(__file__).resolve().parents[1] / "conf" / "model").glob("*.yaml"))
 # The batch contract's tensors (docs/design.md), model inputs and training targets alike

@@ -18,16 +18,17 @@ from lightning.pytorch.callbacks import Callback
 from mlflow.tracking import MlflowClient
 from omegaconf import open_dict
 
-from dvl_deeponet.build import build, build_callbacks, build_estimator
 from dvl_deeponet.data.akit import Trajectory
-from dvl_deeponet.data.datamodule import clock_origins
+from dvl_deeponet.data.inputs import clock_origins
 from dvl_deeponet.data.intervals import authors_intervals
 from dvl_deeponet.errors import ConfigError
-from dvl_deeponet.inference import TrainedEstimator
-from dvl_deeponet.members import not_vectorizable
+from dvl_deeponet.inference.loading import TrainedEstimator
+from dvl_deeponet.models.build import build_estimator
 from dvl_deeponet.models.deeponet import DeepONet
 from dvl_deeponet.models.deeponet_authors import PATTERNS, AuthorsDeepONet
 from dvl_deeponet.report.studies import protocols
+from dvl_deeponet.training.build import build, build_callbacks
+from dvl_deeponet.training.members import not_vectorizable
 
 # The notebooks' printed parameter counts: I (root copy), II (3339588e) and III (eleven branches).
 NOTEBOOK_PARAMETERS = {"I": 86_563, "II": 54_979, "III": 450_403}

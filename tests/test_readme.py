@@ -26,7 +26,7 @@ import pytest
 from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
 from hydra.core.override_parser.overrides_parser import OverridesParser
 
-from dvl_deeponet.checks import check_config
+from dvl_deeponet.config.checks import check_config
 
 pytestmark = pytest.mark.data
 ROOT = Path(__file__).resolve().parents[1]

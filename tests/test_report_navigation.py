@@ -16,7 +16,10 @@ from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
 
 from dvl_deeponet.errors import ConfigError
-from dvl_deeponet.navigation import (
+from dvl_deeponet.report import nav
+from dvl_deeponet.report.runs import find_runs
+from dvl_deeponet.report.studies import beyond, loto
+from dvl_deeponet.scoring.navigation import (
     LS,
     PRED,
     TRUE,
@@ -26,9 +29,6 @@ from dvl_deeponet.navigation import (
     squared_error,
     with_drift,
 )
-from dvl_deeponet.report import nav
-from dvl_deeponet.report.runs import find_runs
-from dvl_deeponet.report.studies import beyond, loto
 
 N, DRAWS = 40, 2  # epochs per trajectory (a multiple of 4: the noise patterns below sum to ~0), noise draws
 # Per study, its splits: (test trajectories, validation trajectories).

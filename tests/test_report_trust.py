@@ -22,9 +22,9 @@ from conftest import call_main
 from mlflow.tracking import MlflowClient
 
 from dvl_deeponet.errors import DataError
-from dvl_deeponet.navigation import DRAW_COLUMNS, LS, navigation_metrics, navigation_table
-from dvl_deeponet.predictions import PRED, TRUE
 from dvl_deeponet.report import escape
+from dvl_deeponet.scoring.navigation import DRAW_COLUMNS, LS, navigation_metrics, navigation_table
+from dvl_deeponet.scoring.predictions import PRED, TRUE
 
 # The hostile names make long legends, for which matplotlib gives up on the constrained layout and says so.
 pytestmark = pytest.mark.filterwarnings("ignore:constrained_layout not applied")
@@ -168,7 +168,7 @@ def test_markdown_renders_values_as_text():
 
 
 def test_figure_labels_are_never_mathtext(tmp_path):
-    from dvl_deeponet.plots import plt
+    from dvl_deeponet.scoring.plots import plt
 
     fig, ax = plt.subplots()
     ax.plot([0, 1], [0, 1], label=escape.figure(MIXED))

@@ -16,7 +16,7 @@ from helpers import assert_clean_failure, only_run, runs_in
 from mlflow.tracking import MlflowClient
 
 from dvl_deeponet.data.akit import load_trajectory
-from dvl_deeponet.data.datamodule import TensorBatches
+from dvl_deeponet.data.inputs import TensorBatches
 from dvl_deeponet.errors import DataError
 
 
@@ -147,7 +147,7 @@ def test_failure_after_the_run_opened_marks_it_failed(run_cli, monkeypatch, tmp_
     def fail(*args):
         raise RuntimeError("no check foresees this")  # a bug, after training
 
-    monkeypatch.setattr("dvl_deeponet.train.log_test_artifacts", fail)
+    monkeypatch.setattr("dvl_deeponet.training.job.log_test_artifacts", fail)
     with pytest.raises(RuntimeError, match="no check foresees this"):  # a bug keeps its traceback (exit 1)
         run_cli(epochs=1)
     assert only_run(f"sqlite:///{tmp_path}/mlflow.db").info.status == "FAILED"

@@ -12,8 +12,8 @@ import torch
 from helpers import only_run
 from mlflow.tracking import MlflowClient
 
-from dvl_deeponet import tracking
-from dvl_deeponet.predictions import PRED, TRUE
+from dvl_deeponet.scoring.predictions import PRED, TRUE
+from dvl_deeponet.tracking import sweep as tracking
 
 
 def test_deeponet_run_logs_everything(run_cli):

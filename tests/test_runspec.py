@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 from hydra import compose, initialize_config_dir
 
-from dvl_deeponet import runspec
+from dvl_deeponet.config import runspec
 from dvl_deeponet.report.aggregate import aggregate
 from dvl_deeponet.report.specs import estimator_keys, merged, trained
 from dvl_deeponet.report.studies.beyond import beyond_label

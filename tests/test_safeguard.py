@@ -11,7 +11,7 @@ import torch
 from omegaconf import OmegaConf, open_dict
 
 from dvl_deeponet.data.datamodule import AkitDataModule
-from dvl_deeponet.inference import TrainedEstimator
+from dvl_deeponet.inference.loading import TrainedEstimator
 from dvl_deeponet.models.base import Estimator
 from dvl_deeponet.models.kalman import KalmanFilter
 from dvl_deeponet.models.safeguard import FilterGate, gated, imu_features, mahalanobis

@@ -11,8 +11,8 @@ from helpers import assert_clean_failure
 from hydra.errors import HydraException
 from omegaconf import OmegaConf
 
-from dvl_deeponet import schema
-from dvl_deeponet.entry import user_message
+from dvl_deeponet.cli.edge import user_message
+from dvl_deeponet.config import schema
 from dvl_deeponet.errors import ConfigError
 
 CONF = Path(__file__).resolve().parents[1] / "conf"

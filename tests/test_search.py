@@ -16,7 +16,7 @@ from optuna.trial import TrialState
 
 from dvl_deeponet.data.akit import COLUMNS, csv_path, load_trajectory
 from dvl_deeponet.errors import ConfigError
-from dvl_deeponet.search import FailNonFinite, JsonStorage, ResumableTPESampler
+from dvl_deeponet.training.search import FailNonFinite, JsonStorage, ResumableTPESampler
 
 # A tiny search: 1-epoch trainings of a narrow network; lr, lambda_ls and W searched, the rest fixed.
 TINY = ("-m", "hparams_search=deeponet_optuna", "model.estimator.branch_channels=[8,8,8]",

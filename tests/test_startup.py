@@ -16,7 +16,7 @@ with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.St
 print(code, *sorted(m for m in {heavy} if m in sys.modules))
 """
 # A Hydra command as `python -m` runs it: it returns after --help or --cfg; a bad override is one `error:` line
-# and exit status 2 (dvl_deeponet.entry.run_entry) where the command is wrapped, Hydra's traceback and 1 where not.
+# and exit status 2 (dvl_deeponet.cli.edge.run_entry) where the command is wrapped, Hydra's traceback and 1 where not.
 HYDRA_PROBE = """
 import contextlib, io, runpy, sys
 module, sys.argv = sys.argv[1], sys.argv[1:]

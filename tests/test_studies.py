@@ -97,7 +97,7 @@ def test_a_sweep_creates_a_new_store_only_under_its_lock(tmp_path, monkeypatch):
     (under the store's lock), or two sweeps starting on one new store race (make reproduce runs two at once)."""
     from omegaconf import OmegaConf
 
-    from dvl_deeponet import tracking
+    from dvl_deeponet.tracking import sweep as tracking
 
     db, inside, made = tmp_path / "mlflow.db", [False], []
     client, prepare = tracking.MlflowClient, tracking.prepare_store

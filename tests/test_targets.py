@@ -19,11 +19,11 @@ from conftest import REPO, one_epoch_store
 from mlflow.tracking import MlflowClient
 
 import dvl_deeponet.models
-from dvl_deeponet.checks import target_refusal
+from dvl_deeponet.config.checks import target_refusal
 from dvl_deeponet.data.akit import load_trajectory
 from dvl_deeponet.errors import ConfigError
 from dvl_deeponet.export import main as export_main
-from dvl_deeponet.inference import TrainedEstimator
+from dvl_deeponet.inference.loading import TrainedEstimator
 from dvl_deeponet.mlflow_model import MODEL_CODE, load_model
 from dvl_deeponet.models.base import Estimator
 from dvl_deeponet.predict import main as predict_main

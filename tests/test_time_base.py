@@ -19,15 +19,15 @@ import pytest
 import torch
 from omegaconf import open_dict
 
-from dvl_deeponet import navigation
 from dvl_deeponet.data import akit
 from dvl_deeponet.data.akit import COLUMNS, csv_path, load_trajectory
 from dvl_deeponet.data.batch import elapsed
 from dvl_deeponet.data.csvfile import read_table
 from dvl_deeponet.data.datamodule import AkitDataModule
-from dvl_deeponet.drift import drift_table, integrate
 from dvl_deeponet.models.least_squares import LeastSquares
-from dvl_deeponet.predictions import PRED, prediction_table
+from dvl_deeponet.scoring import navigation
+from dvl_deeponet.scoring.drift import drift_table, integrate
+from dvl_deeponet.scoring.predictions import PRED, prediction_table
 
 SPLIT = {"train": [1], "val": [5], "test": [4]}
 IDS = [1, 5, 4]
@@ -197,7 +197,7 @@ def test_a_clock_written_as_float64_differs_only_by_its_rounding(akit_root, real
 
 
 def run_config(compose_cfg, *overrides: str):
-    from dvl_deeponet.inference import resolved
+    from dvl_deeponet.inference.loading import resolved
 
     cfg = compose_cfg(*overrides)
     with open_dict(cfg):
@@ -207,7 +207,7 @@ def run_config(compose_cfg, *overrides: str):
 
 @pytest.mark.parametrize("clock", ["unix", "negative start"])
 def test_predicting_a_shifted_trajectory_gives_the_unshifted_table(compose_cfg, roots, real, tmp_path, clock):
-    from dvl_deeponet.inference import TrainedEstimator
+    from dvl_deeponet.inference.loading import TrainedEstimator
 
     trained = TrainedEstimator.from_config(run_config(compose_cfg, "model=ls"))
     shifted = load_trajectory(roots[clock], 4, tmp_path / "cache")

@@ -22,13 +22,13 @@ from conftest import REPO, call_main, one_epoch_store
 from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
 
+from dvl_deeponet.config.stored import MAX_NODES, read_config
 from dvl_deeponet.data.akit import load_trajectory
 from dvl_deeponet.errors import ConfigError
 from dvl_deeponet.export import main as export_main
-from dvl_deeponet.inference import TrainedEstimator, load_config
+from dvl_deeponet.inference.loading import TrainedEstimator, load_config
 from dvl_deeponet.mlflow_model import MODEL_CODE, load_model
 from dvl_deeponet.predict import main as predict_main
-from dvl_deeponet.stored_config import MAX_NODES, read_config
 
 EPOCHS = 40  # rows of the model-input table each load predicts
 FUZZ_CASES = 24

@@ -16,9 +16,9 @@ from helpers import forward, runs_in
 from mlflow.tracking import MlflowClient
 from test_server import tracking_server  # noqa: F401 (the fixture: a real `mlflow server` on a free port)
 
-from dvl_deeponet import deadline as http_deadline
-from dvl_deeponet import store
 from dvl_deeponet.errors import ConfigError
+from dvl_deeponet.tracking import deadline as http_deadline
+from dvl_deeponet.tracking import store
 
 DEADLINE_S = 3.0  # the deadline the tests set (DEADLINE_ENV): the default, 45 s, would make them slow
 BYTE_EVERY_S = 0.5  # the trickle: far inside MLflow's per-read bound (20 s), so only a deadline ends a call

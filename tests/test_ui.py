@@ -6,8 +6,8 @@ import json
 
 from mlflow.tracking import MlflowClient
 
-from dvl_deeponet import ui
-from dvl_deeponet.store import prepare_store
+from dvl_deeponet.tracking import ui
+from dvl_deeponet.tracking.store import prepare_store
 
 
 def test_a_new_training_experiment_holds_its_description_and_the_runs_view(tmp_path):

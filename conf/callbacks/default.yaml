@@ -1,4 +1,4 @@
-# The callbacks of every training run, built in this order (dvl_deeponet.build.build_callbacks).
+# The callbacks of every training run, built in this order (dvl_deeponet.training.build.build_callbacks).
 # Add more from the command line, e.g. `callbacks=early_stopping` (these three and early stopping).
 best:   # the checkpoint a run keeps and tests: its lowest validation VRMSE (selection on validation only)
   _target_: lightning.pytorch.callbacks.ModelCheckpoint
@@ -14,5 +14,5 @@ last:
   filename: last
   dirpath: null   # null: the run's checkpoints folder (build.checkpoint_dir)
 seed_each_epoch:   # dropout of a resumed epoch draws what it drew uninterrupted
-  _target_: dvl_deeponet.lifecycle.SeedEachEpoch
+  _target_: dvl_deeponet.training.callbacks.SeedEachEpoch
   seed: ${seed}

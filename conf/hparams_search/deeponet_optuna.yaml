@@ -24,16 +24,16 @@ model:
 hydra:
   callbacks:
     non_finite_fails:       # a NaN/inf validation score (diverged training) is a FAIL trial, never the best
-      _target_: dvl_deeponet.search.FailNonFinite
+      _target_: dvl_deeponet.training.search.FailNonFinite
   sweeper:
     sampler:
-      _target_: dvl_deeponet.search.ResumableTPESampler   # TPE; trial k's random draws come from (seed, k)
+      _target_: dvl_deeponet.training.search.ResumableTPESampler   # TPE; trial k's random draws come from (seed, k)
       seed: 0
       n_startup_trials: 10  # random trials before TPE models the results
     direction: minimize
     study_name: ${search}
     storage:
-      _target_: dvl_deeponet.search.JsonStorage   # optuna 2.10's sqlite storage fails with SQLAlchemy 2
+      _target_: dvl_deeponet.training.search.JsonStorage   # optuna 2.10's sqlite storage fails with SQLAlchemy 2
       path: ${hparams_search.storage}
     # 50 trials of 100 epochs: 10 random start-up trials, then 40 guided by TPE. Run one after another
     # (n_jobs: 1) TPE learns from every result; raise n_jobs with a parallel launcher (hydra/launcher=slurm).

@@ -1,7 +1,7 @@
-# The LightningModule that trains, selects and tests every estimator (dvl_deeponet.module.VelocityModule):
+# The LightningModule that trains, selects and tests every estimator (dvl_deeponet.training.module.VelocityModule):
 # loss lambda_vel L_vel + lambda_LS L_LS (eq. 34) with the model's weights and optimizer,
 # the beam matrix of the data's DVL geometry (eq. 1), test metrics per test trajectory of the split.
-_target_: dvl_deeponet.module.VelocityModule
+_target_: dvl_deeponet.training.module.VelocityModule
 lambda_vel: ${oc.select:model.loss.lambda_vel,1.0}
 lambda_ls: ${oc.select:model.loss.lambda_ls,0.1}
 optimizer: ${oc.select:model.optimizer,null}   # null: a model-based estimator, nothing to optimize

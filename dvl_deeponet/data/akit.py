@@ -3,12 +3,9 @@
 from __future__ import annotations
 
 import hashlib
-import hmac
 import logging
 import math
 import os
-import stat
-import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -17,6 +14,7 @@ import numpy as np
 import platformdirs
 
 from ..errors import ConfigError, DataError
+from .cache import default_cache_dir, entry_path, read_cache, trusted_cache, write_cache
 from .csvfile import Table, read_bytes, read_table
 from .intervals import authors_intervals, imu_intervals
 from .manifest import git_blob_sha1, release_of_blob
@@ -73,11 +71,6 @@ COVERAGE_SLACK_S = PERIOD["DVL"] / 2
 # A CSV written by a decimal-comma locale (1,5 or "1,5"; ';' between columns; 1.234,5 or 1,234.5): the cell
 # text is named, never parsed as another number.
 IMU_RAW_SAMPLES = 100
-# 3: entries hold the arrays as in the files (before the original release's GT fix) with times relative to the
-# first DVL epoch, that epoch on the files' clock, the sha256 of the three files and one over the whole entry.
-CACHE_VERSION = "3"
-ENTRY_KEYS = ("dvl", "imu", "gt", "origin", "source", "source_sha256")  # and "sha256", over these
-_SKIPPED: set[Path] = set()  # cache folders already warned about (unwritable or not private): one warning each
 
 
 @dataclass(frozen=True)
@@ -182,10 +175,6 @@ def check_root(root: Path) -> None:
                         f"(expected {layout})")
 
 
-def default_cache_dir() -> Path:
-    return Path(platformdirs.user_cache_dir("dvl-deeponet")) / "parsed"
-
-
 def csv_path(root: Path, traj: int, sensor: str) -> Path:
     return Path(root) / f"Trajectory{traj}" / f"{sensor}_trajectory{traj}.csv"
 
@@ -235,12 +224,17 @@ def load_trajectory(root: Path, traj: int, cache_dir: Path | None = None,
     blob_ids = "".join(blobs[s] for s in COLUMNS)
     source = {"source": blob_ids, "source_sha256": "".join(hashlib.sha256(data[s]).hexdigest() for s in COLUMNS)}
     digest = hashlib.sha1(blob_ids.encode()).hexdigest()
-    key = hashlib.sha1((CACHE_VERSION + blob_ids).encode()).hexdigest()
     cache = Path(cache_dir or default_cache_dir())
-    cache_file = cache / f"trajectory{traj}-{key}.npz"
+    cache_file = entry_path(cache, traj, blob_ids)
     release = release_of_blob().get(blobs["GT"], "unknown")
     use_cache = trusted_cache(cache)
-    entry = read_cache(cache_file, source, paths, checks, release) if use_cache else None
+    entry = read_cache(cache_file, source) if use_cache else None
+    if entry is not None:
+        try:  # an entry passes the checks the files do (e.g. a tightened data.checks): else the files are read
+            validate(entry[0], paths, checks, release, entry[1])
+        except DataError as err:
+            log.debug("parse cache entry %s is not used (%s): parsing the CSV files", cache_file, err)
+            entry = None
     if entry is None:
         arrays, origin = parse_files(paths, data)
         validate(arrays, paths, checks, release, origin)  # before caching: nothing is cached from a bad file
@@ -276,133 +270,6 @@ def corrected_gt(gt: np.ndarray, release: str) -> np.ndarray:
 def read_csv(path: Path, sensor: str, data: bytes | None = None) -> Table:
     """Parse one sensor file (csvfile.read_table; its bytes `data`, default read): its columns COLUMNS[sensor]."""
     return read_table(path, COLUMNS[sensor], data)
-
-
-def trusted_cache(folder: Path) -> bool:
-    """Whether the parse cache folder may be read and written: a cache entry is used as data, so a folder that
-    others can write (or own) is skipped, with one warning per folder, and the CSV files are parsed instead."""
-    reason = cache_distrust(folder)
-    if reason is None:
-        return True
-    if folder not in _SKIPPED:
-        _SKIPPED.add(folder)
-        log.warning("parse cache %s is %s: going on without it, parsing the CSV files (its entries are used as data: "
-                    "set data.cache_dir to a folder only you can write, or make this one yours and chmod go-w it)",
-                    folder, reason)
-    return False
-
-
-def cache_distrust(folder: Path) -> str | None:
-    """Why `folder` (the parse cache) is not private to the user, or None when it is (or does not exist yet: it is
-    created 0700). Not private: owned by another user, or writable by others or by a group not the user's own
-    (st_mode & (S_IWGRP | S_IWOTH)), or inside a folder of the user's that others could write without the
-    sticky bit (they could put another folder in its place). Without POSIX owners (Windows): None."""
-    if not hasattr(os, "geteuid"):
-        return None
-    uid = os.geteuid()
-    real = Path(os.path.realpath(folder))
-    try:
-        info = os.stat(real)
-    except FileNotFoundError:
-        info = None
-    except OSError:  # e.g. under a file: writing the entry fails and says so
-        return None
-    if info is not None:
-        if info.st_uid != uid:
-            return f"owned by uid {info.st_uid}, not by you (uid {uid})"
-        if writers := other_writers(info, uid):
-            return f"writable by {writers} (mode {stat.S_IMODE(info.st_mode):04o})"
-    for parent in real.parents:
-        try:
-            info = os.stat(parent)
-        except OSError:
-            continue  # not created yet
-        if info.st_uid == uid and not info.st_mode & stat.S_ISVTX and (writers := other_writers(info, uid)):
-            return (f"inside {parent}, which is writable by {writers} (mode {stat.S_IMODE(info.st_mode):04o}) "
-                    "and could get another folder in its place")
-    return None
-
-
-def other_writers(info: os.stat_result, uid: int) -> str:
-    """Who besides the user may write a file of this stat: 'others', 'group <gid>', both, or ''. A group-writable
-    file of the user's private group (named as the user, no other member: the user-private-group convention that
-    umask 002 relies on) has no other writer."""
-    writers = []
-    if info.st_mode & stat.S_IWGRP and not private_group(info.st_gid, uid):
-        writers.append(f"group {info.st_gid}")
-    if info.st_mode & stat.S_IWOTH:
-        writers.append("others")
-    return " and ".join(writers)
-
-
-def private_group(gid: int, uid: int) -> bool:
-    """Whether group gid is the user's private group: the user's primary group, of the user's name, no other member."""
-    try:
-        import grp
-        import pwd
-
-        user, group = pwd.getpwuid(uid), grp.getgrgid(gid)
-    except (ImportError, KeyError):
-        return False
-    return gid == user.pw_gid and group.gr_name == user.pw_name and set(group.gr_mem) <= {user.pw_name}
-
-
-def entry_sha256(held: Mapping[str, np.ndarray]) -> str:
-    """sha256 over a cache entry's ENTRY_KEYS: each one's name, dtype, shape and bytes (the arrays, the first DVL
-    epoch on the files' clock, the files' git blob ids and sha256), in that order."""
-    digest = hashlib.sha256(f"dvl-deeponet parse cache {CACHE_VERSION}".encode())
-    for name in ENTRY_KEYS:
-        array = np.ascontiguousarray(held[name])
-        digest.update(f"{name}:{array.dtype.str}:{array.shape}:".encode())
-        digest.update(array.tobytes())
-    return digest.hexdigest()
-
-
-def read_cache(cache_file: Path, source: dict[str, str], paths: dict[str, Path], checks: dict,
-               release: str) -> tuple[dict[str, np.ndarray], float] | None:
-    """The arrays and clock origin of a cache entry that holds exactly ENTRY_KEYS and its sha256, whose sha256
-    matches them, which was made from the files `source` (their git blob ids and sha256) and passes `validate`;
-    None: parse the CSV files (again)."""
-    try:
-        with np.load(cache_file) as entry:  # allow_pickle=False: an object array is refused, never unpickled
-            held = {name: entry[name] for name in entry.files}
-        if sorted(held) != sorted([*ENTRY_KEYS, "sha256"]):
-            raise ValueError(f"holds {sorted(held)}, expected {sorted([*ENTRY_KEYS, 'sha256'])}")
-        if not hmac.compare_digest(str(held["sha256"]), entry_sha256(held)):
-            raise ValueError("its contents do not match the sha256 it records (changed after it was written)")
-        for name, expected in source.items():
-            if str(held[name]) != expected:  # e.g. an entry copied from other files
-                raise ValueError(f"made from the files {name}={held[name]}, expected {expected}")
-        origin = held["origin"]
-        if origin.dtype != np.float64 or origin.shape != ():
-            raise ValueError(f"origin is a {origin.dtype} array of shape {origin.shape}, expected one float64")
-        arrays = {s: held[s.lower()] for s in COLUMNS}
-        validate(arrays, paths, checks, release, float(origin))
-        return arrays, float(origin)
-    except FileNotFoundError:
-        return None
-    # The cache is an optimisation and the CSV files are the truth: whatever is wrong with an entry
-    # (BadZipFile, zlib.error, EOFError, a missing array, a digest that does not match, a DataError...), it is
-    # never used: the files are parsed again and the entry rewritten.
-    except Exception as err:
-        log.debug("parse cache entry %s is not used (%s: %s): parsing the CSV files", cache_file,
-                  type(err).__name__, err)
-        return None
-
-
-def write_cache(cache_file: Path, source: dict[str, str], arrays: dict[str, np.ndarray], origin: float) -> None:
-    """Cache validated arrays with their clock origin, the files they come from and the sha256 over all of it; an
-    unwritable folder is skipped with one warning."""
-    held = {s.lower(): values for s, values in arrays.items()} | {
-        "origin": np.array(origin, dtype=np.float64), **{name: np.array(value) for name, value in source.items()}}
-    try:
-        _write_atomic(cache_file, **held, sha256=np.array(entry_sha256(held)))
-    except OSError as err:
-        folder = cache_file.parent
-        if folder not in _SKIPPED:
-            _SKIPPED.add(folder)
-            log.warning("parse cache %s cannot be written (%s): going on without it (set data.cache_dir to a "
-                        "writable folder to parse the CSV files only once)", folder, err.strerror or err)
 
 
 def validate(arrays: dict[str, np.ndarray], paths: dict[str, Path], checks: dict, release: str,
@@ -524,17 +391,3 @@ def check_gt_coverage(paths: dict[str, Path], gt_t: np.ndarray, dvl_t: np.ndarra
         )
 
 
-def _write_atomic(path: Path, **arrays: np.ndarray) -> None:
-    """Write an .npz so that a reader never sees a partial file (rename is atomic); missing folders are made 0700,
-    so that the cache stays private (cache_distrust)."""
-    for folder in reversed([path.parent, *path.parent.parents]):
-        if not folder.exists():
-            folder.mkdir(mode=0o700, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from scipy.signal import lfilter
 
-from ..checks import finite
+from ..config.checks import finite
 from ..errors import ConfigError
 from ..physics import reduced_least_squares
 from .akit import Trajectory, interpolate

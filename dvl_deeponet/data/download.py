@@ -22,7 +22,7 @@ import urllib.request
 from collections.abc import Iterable
 from pathlib import Path, PurePosixPath
 
-from dvl_deeponet.cli import parse_args
+from dvl_deeponet.cli.args import parse_args
 from dvl_deeponet.data.akit import default_root, root_name
 from dvl_deeponet.data.manifest import RELEASES, Entry, file_blob_sha1, load_manifest
 from dvl_deeponet.errors import ConfigError, DataError, UserError

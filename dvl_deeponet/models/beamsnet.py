@@ -12,7 +12,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from ..checks import load_error, load_tensors
+from ..config.checks import load_error, load_tensors
 from ..errors import ConfigError
 from .base import Estimator
 from .deeponet import mlp

@@ -7,8 +7,8 @@ import time
 import hydra
 from omegaconf import DictConfig
 
+from ..cli.edge import one_line_errors, run_entry
 from ..conf import CONFIG_DIR  # pkg://dvl_deeponet.conf: the top-level conf/, packaged
-from ..entry import one_line_errors, run_entry
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="report")
@@ -19,7 +19,7 @@ def task(cfg: DictConfig) -> None:
     # figures take seconds to import.
     from mlflow import get_tracking_uri
 
-    from ..store import faults
+    from ..tracking.store import faults
     from .compose import report
 
     with one_line_errors(), faults(cfg.tracking_uri or get_tracking_uri(), option="tracking_uri"):

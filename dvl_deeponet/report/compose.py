@@ -11,8 +11,8 @@ from mlflow.utils.mlflow_tags import MLFLOW_GIT_COMMIT
 from omegaconf import DictConfig
 
 from ..errors import UserError
-from ..store import check_existing_store, configure_mlflow, git_commit, prepare_store, process_tags, start_run
-from ..ui import NOTE_TAG, reports_tags
+from ..tracking.store import check_existing_store, configure_mlflow, git_commit, prepare_store, process_tags, start_run
+from ..tracking.ui import NOTE_TAG, reports_tags
 from .departures import departures, warning
 from .departures import note as setup_note
 from .escape import Markdown, console, markdown_cell, markdown_text

@@ -10,8 +10,8 @@ import pandas as pd
 import torch
 from omegaconf import DictConfig
 
-from ..metrics import VRMSE
-from ..predictions import PRED, TRUE
+from ..scoring.metrics import VRMSE
+from ..scoring.predictions import PRED, TRUE
 from .aggregate import estimators, seeds_text
 from .departures import describe
 from .nav import ensemble_nav

@@ -11,7 +11,7 @@ from omegaconf import DictConfig, OmegaConf
 from ..conf import CONFIG_MODULE
 from ..data.akit import Trajectory, default_root, load_trajectories
 from ..errors import DataError
-from ..plots import plt
+from ..scoring.plots import plt
 from .writers import save
 
 EARTH_RADIUS = 6378137.0  # m, WGS 84 equatorial

@@ -12,8 +12,8 @@ from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 from omegaconf import DictConfig
 
 from ..errors import ConfigError
-from ..navigation import METRICS, ensemble_draws, navigation_metrics, navigation_table
-from ..plots import plt
+from ..scoring.navigation import METRICS, ensemble_draws, navigation_metrics, navigation_table
+from ..scoring.plots import plt
 from .aggregate import number
 from .escape import figure
 from .runs import logged_draws

@@ -23,8 +23,8 @@ from omegaconf import DictConfig
 
 from ..data.akit import N_TRAJECTORIES
 from ..errors import DataError
-from ..navigation import DRAW_COLUMNS, KEYS
-from ..predictions import PRED, TRUE
+from ..scoring.navigation import DRAW_COLUMNS, KEYS
+from ..scoring.predictions import PRED, TRUE
 from .escape import console, shown
 
 PREDICTION_COLUMNS = ["trajectory", "t", *TRUE, *PRED]  # what the report reads of <subset>_predictions.csv
@@ -116,7 +116,7 @@ def validation_minimum(runs: pd.DataFrame, cfg: DictConfig) -> pd.Series:
 def with_trajectories(runs: pd.DataFrame, cfg: DictConfig) -> pd.DataFrame:
     """`runs` with each run's per-test-trajectory scores as columns `metrics.test/T<i>/<name>`, read from its table
     (tracking.TRAJECTORY_TABLE, mlflow.log_table's JSON); runs logged before the table have them as metrics already."""
-    from ..tracking import TRAJECTORY_TABLE  # here, not above: tracking imports Lightning, which takes a second
+    from ..tracking.artifacts import TRAJECTORY_TABLE
 
     logged = runs.get("tags.mlflow.loggedArtifacts", pd.Series("", index=runs.index)).fillna("")
     tabled = runs[logged.str.contains(TRAJECTORY_TABLE, regex=False)]
@@ -209,7 +209,7 @@ def predictions_table(local: str, run_id: str, name: str) -> pd.DataFrame:
 def logged_draws(run_id: str, tmp: str, cfg: DictConfig) -> pd.DataFrame | None:
     """A run's drift draws (navigation.DRAW_COLUMNS) read from MLflow and checked (draws_table); None for a run
     logged before them."""
-    from ..tracking import DRAWS_ARTIFACT  # here, not above: tracking imports Lightning, which takes a second
+    from ..tracking.artifacts import DRAWS_ARTIFACT
 
     local = downloaded(run_id, DRAWS_ARTIFACT, f"{tmp}/draws/{run_id}", cfg)
     return None if local is None else draws_table(local, run_id, DRAWS_ARTIFACT)

@@ -11,7 +11,7 @@ import pandas as pd
 from omegaconf import DictConfig, OmegaConf
 
 from .. import conf
-from ..runspec import DISPLAY_TAG, KEYS_TAG, ORDER_TAG, OUTSIDE_KEYS, RUN_KEYS, TRAINED_TAG
+from ..config.runspec import DISPLAY_TAG, KEYS_TAG, ORDER_TAG, OUTSIDE_KEYS, RUN_KEYS, TRAINED_TAG
 
 UNRANKED = math.inf  # a model without a rank in a table, or a run logged before ranks: after the ranked ones
 TRAIN_LOSS = "metrics.train/loss"  # runs logged before the trained tag: a run that trained logged it

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import pandas as pd
 from omegaconf import DictConfig
 
-from ..plots import plt
+from ..scoring.plots import plt
 from . import studies
 
 

@@ -10,8 +10,9 @@ import pandas as pd
 from omegaconf import DictConfig
 
 from ..data.akit import COVERAGE_SLACK_S, covers
-from ..drift import GT_T, drifts
-from ..plots import plt
+from ..data.ground_truth import GT_T
+from ..scoring.drift import drifts
+from ..scoring.plots import plt
 from . import nav
 from .aggregate import estimators, label
 from .escape import figure

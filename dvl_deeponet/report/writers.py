@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from ..plots import plt  # plots selects the Agg backend
+from ..scoring.plots import plt  # plots selects the Agg backend
 from . import escape
 from .escape import latex_label, markdown_cell, markdown_text
 from .specs import DISPLAY_TAG

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 from omegaconf import DictConfig
 
-from ...plots import plt
+from ...scoring.plots import plt
 from .. import nav
 from ..aggregate import DRIFT, DRIFT_NOTE, LS_UNDEFINED, aggregate, label, mean_std, number
 from ..departures import PAPER, cell, departures

@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 from omegaconf import DictConfig
 
-from ...plots import plt, vae
+from ...scoring.plots import plt, vae
 from ..aggregate import (
     DIGITS,
     DRIFT,

@@ -8,7 +8,7 @@ import pandas as pd
 from omegaconf import DictConfig
 
 from ...conf import LOTO_TRAJECTORIES
-from ...plots import plt
+from ...scoring.plots import plt
 from .. import nav
 from ..aggregate import DRIFT, DRIFT_COLUMN, LS_UNDEFINED, aggregate, mean_std, number, seeds_text
 from ..ensemble import ensemble_rows

@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 from omegaconf import DictConfig
 
-from ...plots import plt
+from ...scoring.plots import plt
 from ..aggregate import DRIFT, DRIFT_COLUMN, DRIFT_NOTE, MEAN_STD_NOTE, aggregate, mean_std, number, seeds_text
 from ..departures import cell
 from ..paper import attach, entries

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .errors import ConfigError
+from ..errors import ConfigError
 
 
 def parse_args(argv: list[str], required: tuple[str, ...], optional: tuple[str, ...] = (),

@@ -28,22 +28,22 @@ import numpy as np
 import pandas as pd
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from .build import build_estimator  # the run's own construction (residual form included)
-from .checks import load_checkpoint
-from .data.akit import resolve_checks
-from .data.attitude import Attitude
-from .data.batch import branch_dim
-from .data.datamodule import INPUTS_KEY, Normalizer, input_settings
-from .envelope import Envelope
-from .errors import ConfigError
+from ..config.checks import load_checkpoint
+from ..config.stored import read_config
+from ..data.akit import resolve_checks
+from ..data.attitude import Attitude
+from ..data.batch import branch_dim
+from ..data.envelope import Envelope
+from ..data.inputs import INPUTS_KEY, Normalizer, input_settings
+from ..errors import ConfigError
+from ..models.base import Estimator
+from ..models.build import build_estimator
+from ..models.ensemble import SeedEnsemble
+from ..physics import beam_matrix
 from .guards import plausible_ranges
-from .model_input import IMU_COLUMNS, RAW_IMU_COLUMN, ModelInputs
-from .models.base import Estimator
-from .models.ensemble import SeedEnsemble
-from .physics import beam_matrix
-from .predicting import Predicting, padded_window_indices
-from .stored_config import read_config
 from .stream import Streaming, StreamingEstimator
+from .table import IMU_COLUMNS, RAW_IMU_COLUMN, ModelInputs
+from .trajectories import Predicting, padded_window_indices
 
 __all__ = ["IMU_COLUMNS", "RAW_IMU_COLUMN", "StreamingEstimator", "TrainedEstimator", "identity_normalizer",
            "padded_window_indices"]  # the stream, the table and the windows live beside; imported from here too
@@ -222,7 +222,7 @@ def load_run(run_id: str, tracking_uri: str | None = None) -> Loaded:
     from mlflow.exceptions import MlflowException
     from mlflow.tracking import MlflowClient
 
-    from .store import check_existing_store, configure_mlflow
+    from ..tracking.store import check_existing_store, configure_mlflow
 
     configure_mlflow()  # a library call too: no progress bar per artifact read
     uri = tracking_uri or mlflow.get_tracking_uri()

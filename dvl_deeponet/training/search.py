@@ -25,8 +25,8 @@ from optuna.storages import InMemoryStorage
 from optuna.study import StudyDirection
 from optuna.trial import FrozenTrial, TrialState
 
-from . import compat
-from .errors import ConfigError
+from .. import compat
+from ..errors import ConfigError
 
 try:
     import fcntl

@@ -15,7 +15,7 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-from .errors import ConfigError
+from ..errors import ConfigError
 
 SCHEMA_GROUP = "schema"  # a group of its own: `split=S9` lists S1, S2, S3, loto, never a schema (--help lists it)
 

@@ -12,15 +12,15 @@ from collections.abc import Iterator
 import numpy as np
 import torch
 
-from .data.akit import IMU_RAW_SAMPLES, Trajectory
-from .data.batch import Batch, elapsed
-from .data.plausibility import check_gravity_norms
-from .envelope import patterns_of
-from .errors import InputError
+from ..data.akit import IMU_RAW_SAMPLES, Trajectory
+from ..data.batch import Batch, elapsed
+from ..data.envelope import patterns_of
+from ..data.plausibility import check_gravity_norms
+from ..errors import InputError
+from ..physics import reduced_least_squares
 from .guards import IMU_GROUPS, check_values, check_velocity, numbers
-from .model_input import IMU_COLUMNS, beam_values
-from .physics import reduced_least_squares
-from .predicting import Predicting
+from .table import IMU_COLUMNS, beam_values
+from .trajectories import Predicting
 
 
 class Streaming:

@@ -14,21 +14,23 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
-from .build import build, build_callbacks, build_estimator, build_loggers, build_module, checkpoint_dir, tune_trained
-from .checks import check_config, check_monitors, check_resumes
+from ..config.checks import check_config, check_monitors, check_resumes
+from ..config.runspec import TRAINED_TAG
+from ..errors import VariantError
+from ..mlflow_model import log_estimator_model
+from ..models.build import build_estimator
+from ..scoring.drift import COLUMNS as DRIFT_COLUMNS
+from ..scoring.drift import drift_metrics, drift_table
+from ..scoring.metrics import NAMES as METRIC_NAMES
+from ..scoring.navigation import draw_predictions, navigation_metrics, navigation_table
+from ..tracking.artifacts import log_fitted, log_inputs, log_test_artifacts, log_trajectories, tuned_scores
+from ..tracking.runs import open_run
+from ..tracking.store import check_tracking_server, configure_mlflow, tracking_uri
+from ..tracking.ui import run_url
+from .build import build, build_callbacks, build_loggers, build_module, checkpoint_dir, resume_point, tune_trained
+from .callbacks import StopAtBatchEnd
 from .console import silence_dependency_warnings
-from .drift import COLUMNS as DRIFT_COLUMNS
-from .drift import drift_metrics, drift_table
-from .errors import VariantError
-from .lifecycle import StopAtBatchEnd
 from .members import MemberBatches, MemberStack, not_vectorizable, save_member_checkpoint
-from .metrics import NAMES as METRIC_NAMES
-from .mlflow_model import log_estimator_model
-from .navigation import draw_predictions, navigation_metrics, navigation_table
-from .runspec import TRAINED_TAG
-from .store import check_tracking_server, configure_mlflow, tracking_uri
-from .tracking import log_fitted, log_inputs, log_test_artifacts, log_trajectories, open_run, tuned_scores
-from .ui import run_url
 
 log = logging.getLogger(__name__)
 
@@ -134,11 +136,12 @@ def train_alone(cfg: DictConfig) -> dict[str, float]:
 def run_one(cfg: DictConfig, datamodule, module, started: float) -> dict[str, float]:
     """Fit on the training trajectories, keep the best validation epoch, test it once; log it all. `started`:
     when its job began (time.time()), the run's start in MLflow, so that its duration is the job's."""
-    with open_run(cfg, trains(cfg, module), started=started) as logger:
+    trained = trains(cfg, module)
+    with open_run(cfg, trained, started=started, resume=resume_point(cfg) if trained else None) as logger:
         log_inputs(datamodule, cfg, logger)
         callbacks = build_callbacks(cfg)
         trainer = run_trainer(cfg, logger, callbacks.values())
-        if trains(cfg, module):
+        if trained:
             trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
             checkpoint = callbacks["best"].best_model_path
         else:  # model-based, or max_epochs=0: the estimator as built (e.g. released weights) is what is scored
@@ -155,7 +158,8 @@ def run_one(cfg: DictConfig, datamodule, module, started: float) -> dict[str, fl
 
 def run_trainer(cfg: DictConfig, logger, callbacks) -> L.Trainer:
     """The Lightning Trainer of one run: conf/trainer, the run's loggers and callbacks."""
-    return instantiate(cfg.trainer, logger=[logger, *build_loggers(cfg)], callbacks=[*callbacks, *logger.callbacks()],
+    return instantiate(cfg.trainer, logger=[logger, *build_loggers(cfg)],
+                       callbacks=[*callbacks, *logger.callbacks(), StopAtBatchEnd()],
                        enable_progress_bar=show_progress(cfg))
 
 
@@ -185,7 +189,7 @@ def train_members(cfg: DictConfig, datamodule, first, seeds: list[int], started:
     log.info("members=%d: seeds %s trained as one vectorized model in %.1f s", len(seeds), seeds, fitted)
     scores, runs = [], []
     for k, (member, module) in enumerate(zip(configs, modules, strict=True)):
-        with open_run(member, True, members=seeds, started=started) as logger:
+        with open_run(member, True, members=seeds, started=started, resume=resume_point(member)) as logger:
             log_inputs(datamodule, member, logger)
             for epoch, row in enumerate(stack.history[k]):
                 logger.log_metrics(row, step=epoch)

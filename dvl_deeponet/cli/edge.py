@@ -24,7 +24,7 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException, ValidationError
 
-from .errors import ConfigError, UserError, causes
+from ..errors import ConfigError, UserError, causes
 
 FULL_ERROR = "HYDRA_FULL_ERROR"  # set: Hydra raises instead of printing its own traceback and exiting 1
 # A write refused by the system: a full disk or quota, a read-only or unsuitable folder, a name too long.
@@ -36,6 +36,7 @@ TYPE_HINTS = (("converted to Integer", "a whole number"), ("converted to Float",
               ("not a valid bool", "true or false"), ("is not a ListConfig, list or tuple", "a list, e.g. [1,2]"),
               ("is not a subclass of", "a group of options (set one of its keys, {key}.KEY=value)"),
               ("is not Optional", "a value (it may not be null)"), ("converted to String", "a text"))
+STUDY_FILE = "dvl_deeponet.training.search.JsonStorage"  # a search's study file (conf/hparams_search)
 SYNTAX = ("overrides are key=value (a new key: +key=value); quote a value with spaces or brackets, "
           "e.g. data.root='/my data'")
 
@@ -302,10 +303,10 @@ def check_study_file(config: DictConfig) -> None:
     """A search's study file (hparams_search.storage) is one it can go on from and no other search holds: checked
     (and held) before the sweep's MLflow parent run opens, not when the sweeper starts after it."""
     storage = OmegaConf.select(config, "hydra.sweeper.storage")
-    if isinstance(storage, DictConfig) and storage.get("_target_") == "dvl_deeponet.search.JsonStorage":
-        from .search import JsonStorage  # Optuna: imported by a search only
+    if isinstance(storage, DictConfig) and storage.get("_target_") == STUDY_FILE:
+        from hydra.utils import instantiate  # Optuna comes with the storage: imported by a search only
 
-        JsonStorage(resolved(config, "hydra.sweeper.storage.path"))  # the sweeper's own instance reuses its lock
+        instantiate(storage)  # the sweeper's own instance reuses its lock
 
 
 @contextmanager

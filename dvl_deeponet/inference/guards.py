@@ -9,8 +9,8 @@ import numpy as np
 import pandas as pd
 from omegaconf import DictConfig, OmegaConf
 
-from .data.akit import resolve_checks
-from .errors import InputError
+from ..data.akit import resolve_checks
+from ..errors import InputError
 
 IMU_GROUPS = ["acc"] * 3 + ["gyro"] * 3  # the data.checks.ranges group of each IMU column (acc xyz, gyro xyz)
 

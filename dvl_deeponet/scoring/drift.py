@@ -17,32 +17,10 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from .data.akit import interpolate
+from ..data.ground_truth import gt_at
 from .predictions import PRED, TRUE
 
-# Columns of data.akit.Trajectory.gt: t, lon, lat, alt, v_N, v_E, v_D, roll, pitch, yaw.
-GT_T, GT_VELOCITY, GT_ATTITUDE = 0, slice(4, 7), slice(7, 10)
 COLUMNS = ["drift_final_m", "drift_max_m", "distance_m", "drift_pct"]
-
-
-def body_to_ned(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
-    """R = R_z(yaw) R_y(pitch) R_x(roll), the body-to-NED rotation of the ZYX Euler angles, (N, 3, 3)."""
-    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
-    return np.stack([
-        np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], axis=-1),
-        np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], axis=-1),
-        np.stack([-sp, cp * sr, cp * cr], axis=-1),
-    ], axis=-2)
-
-
-def gt_at(gt: np.ndarray, t: np.ndarray, what: str = "the GT") -> tuple[np.ndarray, np.ndarray]:
-    """The GT body-to-NED rotation (N, 3, 3) and NED velocity (N, 3) interpolated at the times t; a DataError
-    (naming `what`) where the GT does not cover them."""
-    angles = gt[:, GT_ATTITUDE].copy()
-    angles[:, 2] = np.unwrap(angles[:, 2])  # yaw lies in [0, 2 pi): interpolate across the wrap, not through it
-    at = interpolate(t, gt[:, GT_T], np.concatenate([angles, gt[:, GT_VELOCITY]], axis=1), what,
-                     "the scored DVL epochs")
-    return body_to_ned(at[:, 0], at[:, 1], at[:, 2]), at[:, 3:6]
 
 
 def integrate(t: np.ndarray, rate: np.ndarray) -> np.ndarray:

@@ -14,9 +14,10 @@ import numpy as np
 import pandas as pd
 import torch
 
-from .data.datamodule import TensorBatches
-from .drift import drift_vectors, gt_at, integrate
-from .physics import least_squares
+from ..data.ground_truth import gt_at
+from ..data.inputs import TensorBatches
+from ..physics import least_squares
+from .drift import drift_vectors, integrate
 from .predictions import PRED, TRUE
 
 LS = [f"v_ls_{a}" for a in "xyz"]

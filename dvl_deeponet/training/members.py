@@ -17,13 +17,14 @@ import torch
 from torch import nn
 from torch.func import functional_call, stack_module_state, vmap
 
-from . import compat
+from .. import compat
+from ..data.batch import Batch
+from ..data.inputs import TensorBatches, checkpoint_inputs
+from ..models.base import Estimator
+from ..scoring.metrics import VRMSE
 from .build import checkpoint_dir
-from .checkpoint_io import AtomicCheckpointIO
-from .data.datamodule import Batch, TensorBatches, checkpoint_inputs
+from .checkpoints import AtomicCheckpointIO
 from .epochs import BestScore, EpochSums
-from .metrics import VRMSE
-from .models.base import Estimator
 from .module import EpochSteps, VelocityModule
 
 # Modules whose forward draws random numbers or mixes the samples of a batch: a member's result would then

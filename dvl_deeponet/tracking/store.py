@@ -36,9 +36,9 @@ from mlflow.utils.git_utils import get_git_commit
 from omegaconf import DictConfig
 from sqlalchemy.engine import make_url
 
-from .checks import not_a_regular_file
+from ..config.checks import not_a_regular_file
+from ..errors import ConfigError, UserError, causes
 from .deadline import DEADLINE_ENV, DEFAULT_DEADLINE_S, DeadlineExceeded, bound_http_calls, check_deadline, deadline
-from .errors import ConfigError, UserError, causes
 
 log = logging.getLogger(__name__)
 PROBE_TIMEOUT_S = 3.0

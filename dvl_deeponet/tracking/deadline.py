@@ -20,7 +20,7 @@ import weakref
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-from .errors import ConfigError
+from ..errors import ConfigError
 
 log = logging.getLogger(__name__)
 # The most one HTTP call may take in all, in seconds. At 45 s it is just above the ~41 s worst case of the per-read

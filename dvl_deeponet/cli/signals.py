@@ -19,11 +19,7 @@ import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-import torch
-from lightning.pytorch.callbacks import Callback
-
-from . import compat
-from .physics import epoch_seed
+from .. import compat
 
 log = logging.getLogger(__name__)
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
@@ -43,6 +39,11 @@ class _Stop:
 
     signal: int | None = None  # the first stop signal received
     trainer = None  # the trainer whose stage runs, if one does
+
+
+def watch(trainer) -> None:
+    """While `trainer`'s stage runs (None: none does), a stop signal waits for the end of its current batch."""
+    _Stop.trainer = trainer
 
 
 def received() -> int | None:
@@ -117,29 +118,3 @@ def stop_signals() -> Iterator[None]:
         raise stop_now() from err
     finally:
         restore_signals(handlers)
-
-
-class StopAtBatchEnd(Callback):
-    """While a trainer stage runs, a stop signal waits for the end of the batch (see _on_signal); one that came
-    too late for the loops to see stops the run when the stage ends."""
-
-    def setup(self, trainer, pl_module, stage: str) -> None:
-        _Stop.trainer = trainer
-
-    def on_exception(self, trainer, pl_module, exception: BaseException) -> None:
-        _Stop.trainer = None
-
-    def teardown(self, trainer, pl_module, stage: str) -> None:
-        _Stop.trainer = None
-        if _Stop.signal is not None:
-            raise stop_now()
-
-
-class SeedEachEpoch(Callback):
-    """Reseed the global RNG from (seed, epoch): dropout of a resumed epoch draws what it drew uninterrupted."""
-
-    def __init__(self, seed: int):
-        self.seed = seed
-
-    def on_train_epoch_start(self, trainer, pl_module) -> None:
-        torch.manual_seed(epoch_seed(self.seed, trainer.current_epoch))

@@ -1,5 +1,5 @@
-"""A run's parts from its config: data module, estimator, module, callbacks and loggers, made one way for
-training (run), loading a trained run (inference) and the benchmarks."""
+"""A run's parts from its config: data module, estimator (models.build), module, callbacks and loggers, made one way
+for training (run) and the benchmarks; and what is tuned on validation before and after training."""
 
 from __future__ import annotations
 
@@ -7,14 +7,11 @@ import logging
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from hydra.errors import InstantiationException
-from hydra.utils import instantiate
 from omegaconf import DictConfig
 
-from .checks import check_targets, load_checkpoint
-from .errors import ConfigError, UserError
-from .models.base import Estimator, Tuned
-from .models.residual import Residual
+from ..config.checks import load_checkpoint
+from ..models.base import Estimator, Tuned
+from ..models.build import build_estimator, instantiate_checked
 
 if TYPE_CHECKING:  # Lightning takes seconds to import: loading a trained run (predict, export) needs none of it
     import lightning as L
@@ -24,39 +21,6 @@ if TYPE_CHECKING:  # Lightning takes seconds to import: loading a trained run (p
     from .module import VelocityModule
 
 log = logging.getLogger(__name__)
-
-
-def instantiate_checked(node, option: str = "config", **kwargs):
-    """hydra.utils.instantiate; a constructor's refusal of its arguments is one ConfigError naming `option`."""
-    try:
-        return instantiate(node, **kwargs)
-    except InstantiationException as err:
-        cause = err.__cause__
-        if isinstance(cause, UserError):
-            raise cause from None
-        if isinstance(cause, (TypeError, ValueError, RuntimeError)):  # e.g. a negative layer width
-            raise ConfigError(f"{option} ({node.get('_target_')}): cannot be built from its values "
-                              f"({type(cause).__name__}: {str(cause).splitlines()[0] if str(cause) else ''})"
-                              ) from None
-        raise
-
-
-def build_estimator(cfg: DictConfig, where: str = "config", **overrides) -> Estimator:
-    """The estimator of `cfg.model`; with `model.physics`, in residual form around that physics estimate; with
-    `model.anchor`, on calibrated LS's low frequencies (models/anchor.py); with `model.safeguard` (safeguard=gate),
-    behind the filter gate.
-
-    The one place an estimator is made from a config, so the allow-list of what `model.*` may instantiate
-    (checks.check_targets) is checked here, for every caller; `where` names the config in its refusal."""
-    check_targets(cfg, where)
-    estimator = instantiate_checked(cfg.model.estimator, "model.estimator", **overrides, _convert_="all")
-    if "physics" in cfg.model:
-        estimator = Residual(estimator, instantiate_checked(cfg.model.physics, "model.physics", _convert_="all"))
-    if cfg.model.get("anchor"):
-        estimator = instantiate_checked(cfg.model.anchor, "model.anchor", network=estimator, _convert_="all")
-    if cfg.model.get("safeguard"):
-        estimator = instantiate_checked(cfg.model.safeguard, "model.safeguard", network=estimator, _convert_="all")
-    return estimator
 
 
 def tune_on_validation(estimator: Estimator, datamodule) -> None:
@@ -83,7 +47,7 @@ def tune_trained(module: VelocityModule, datamodule, checkpoint: str | None) -> 
                   if estimator.tunes_on_draws else list(datamodule.val_dataloader()))
     tuned = estimator.tune_trained(validation, datamodule.train_dataloader())
     if state is not None:
-        from .checkpoint_io import AtomicCheckpointIO  # Lightning: a training process has it loaded
+        from .checkpoints import AtomicCheckpointIO  # Lightning: a training process has it loaded
 
         AtomicCheckpointIO().save_checkpoint(state | {"state_dict": module.state_dict()}, checkpoint)
     return tuned
@@ -133,3 +97,16 @@ def build_callbacks(cfg: DictConfig) -> dict[str, Callback]:
 def build_loggers(cfg: DictConfig) -> list[Logger]:
     """The Lightning loggers of conf/logger/ beside the MLflow run (logger.mlflow, opened by tracking.open_run)."""
     return [instantiate_checked(node, f"logger.{name}") for name, node in cfg.logger.items() if name != "mlflow"]
+
+
+def resume_point(cfg: DictConfig) -> Path | None:
+    """The checkpoint a stopped training resumes from: the file callbacks.last writes (last.ckpt in the run's
+    checkpoints folder), whether or not it exists yet; None when the run has no such callback or fixed file name."""
+    node = cfg.get("callbacks", {}).get("last")
+    if node is None or "{" in str(node.get("filename") or "{"):
+        return None
+    try:
+        folder = Path(node.dirpath) if node.get("dirpath") else checkpoint_dir(cfg)
+    except ValueError:  # outside a Hydra job: no output folder
+        return None
+    return folder / f"{node.filename}.ckpt"

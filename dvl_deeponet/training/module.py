@@ -9,12 +9,12 @@ import pandas as pd
 import torch
 from torch import nn
 
-from .data.datamodule import checkpoint_inputs
+from ..data.inputs import checkpoint_inputs
+from ..models.base import Estimator
+from ..physics import beam_matrix
+from ..scoring.metrics import VRMSE, velocity_metrics
+from ..scoring.predictions import prediction_table
 from .epochs import BestScore, EpochSums
-from .metrics import VRMSE, velocity_metrics
-from .models.base import Estimator
-from .physics import beam_matrix
-from .predictions import prediction_table
 
 
 def physics_loss(v_hat: torch.Tensor, y: torch.Tensor, mask: torch.Tensor, H: torch.Tensor) -> torch.Tensor:

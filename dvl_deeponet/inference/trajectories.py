@@ -14,13 +14,13 @@ import numpy as np
 import pandas as pd
 import torch
 
-from .data.akit import Trajectory
-from .data.batch import Batch, BatchBuilder
-from .data.datamodule import epoch_inputs
-from .errors import ConfigError, InputError
+from ..data.akit import Trajectory
+from ..data.batch import Batch, BatchBuilder
+from ..data.inputs import epoch_inputs
+from ..errors import ConfigError, InputError
+from ..physics import trajectory_rng
+from ..scoring.predictions import prediction_table
 from .guards import check_velocity
-from .physics import trajectory_rng
-from .predictions import prediction_table
 
 
 def padded_window_indices(n: int, window: int) -> np.ndarray:

@@ -12,12 +12,12 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from .data.akit import IMU_RAW_SAMPLES, Trajectory
-from .data.batch import measured, tensor
-from .data.plausibility import check_gravity
-from .errors import ConfigError, InputError
+from ..data.akit import IMU_RAW_SAMPLES, Trajectory
+from ..data.batch import measured, tensor
+from ..data.plausibility import check_gravity
+from ..errors import ConfigError, InputError
+from ..scoring.predictions import BEAMS, PRED
 from .guards import IMU_GROUPS, check_values, check_velocity, numbers, shown, table_numbers
-from .predictions import BEAMS, PRED
 
 IMU_COLUMNS = ["acc_x", "acc_y", "acc_z", "gyro_x", "gyro_y", "gyro_z"]
 RAW_IMU_COLUMN = "imu_raw"  # per epoch the last 100 raw IMU samples (100 x 6), for estimators that read them

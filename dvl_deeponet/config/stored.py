@@ -22,7 +22,7 @@ from pathlib import Path
 import yaml
 from omegaconf import DictConfig, OmegaConf
 
-from .errors import ConfigError
+from ..errors import ConfigError
 
 MAX_BYTES = 1 << 20  # a run's config is ~10 kB
 MAX_NODES = 20_000  # keys, list items and values, aliases expanded (a run's config has ~400)

@@ -15,8 +15,8 @@ from urllib.parse import urlparse
 
 from omegaconf import DictConfig, ListConfig
 
-from . import compat
-from .errors import ConfigError, DivergedError
+from .. import compat
+from ..errors import ConfigError, DivergedError
 from .runspec import learnable
 from .schema import check_keys
 
