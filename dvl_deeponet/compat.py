@@ -15,7 +15,11 @@ def stop_at_batch_end(trainer) -> None:
 
     The public `trainer.should_stop` is not the same: mid-epoch it still runs the epoch's validation and writes
     its checkpoints (a part epoch's), and it does not stop a validation, test or predict loop. This flag makes
-    every loop raise SIGTERMException at its next batch end, before any epoch-end hook."""
+    every loop raise SIGTERMException at its next batch end, before any epoch-end hook.
+
+    Args:
+        trainer: the Lightning Trainer whose stage runs.
+    """
     trainer._signal_connector.received_sigterm = True  # read back by the public trainer.received_sigterm
 
 
@@ -25,7 +29,12 @@ def stop_at_batch_end(trainer) -> None:
 def reseed_tpe(sampler, seed: Any) -> None:
     """Restart a TPESampler's two generators (its own and its start-up RandomSampler's) at `seed`.
 
-    TPESampler has no public way to seed them after construction (reseed_rng takes no seed)."""
+    TPESampler has no public way to seed them after construction (reseed_rng takes no seed).
+
+    Args:
+        sampler: an optuna TPESampler.
+        seed: anything numpy's RandomState takes as a seed, e.g. [seed, trial number].
+    """
     import numpy as np
 
     sampler._rng = np.random.RandomState(seed)
@@ -35,7 +44,15 @@ def reseed_tpe(sampler, seed: Any) -> None:
 def contains(distribution, value: Any) -> bool:
     """Whether `value` (external form) is inside an Optuna distribution, as FrozenTrial's own validation asks it.
 
-    Optuna's only public check is of a whole trial (optuna.trial.create_trial), with a message of its own."""
+    Optuna's only public check is of a whole trial (optuna.trial.create_trial), with a message of its own.
+
+    Args:
+        distribution: an Optuna distribution.
+        value: a parameter's value, as a trial's params hold it.
+
+    Returns:
+        True when the distribution contains it.
+    """
     return bool(distribution._contains(distribution.to_internal_repr(value)))
 
 
@@ -46,7 +63,18 @@ def locate(path: str) -> Any:
     """The object a dotted path names, exactly as hydra.utils.instantiate resolves a `_target_`.
 
     The public hydra.utils.get_object resolves the same way but logs every failure at ERROR level, and a refused
-    target here is one `error:` line, not a log of Hydra's."""
+    target here is one `error:` line, not a log of Hydra's.
+
+    Args:
+        path: a dotted path, e.g. "dvl_deeponet.models.deeponet.DeepONet".
+
+    Returns:
+        The object it names (importing its module).
+
+    Raises:
+        ImportError: the path does not resolve (Hydra's own error for it).
+        ValueError: a relative path (Hydra's own error for it).
+    """
     from hydra._internal.utils import _locate
 
     return _locate(path)
@@ -58,7 +86,11 @@ def locate(path: str) -> Any:
 def batch_norm_base() -> type:
     """The base class of every batch-norm layer (BatchNorm1d/2d/3d, their Lazy forms, SyncBatchNorm).
 
-    torch has no public common base for them (nn.modules.batchnorm._BatchNorm is private)."""
+    torch has no public common base for them (nn.modules.batchnorm._BatchNorm is private).
+
+    Returns:
+        The class.
+    """
     from torch import nn
 
     return nn.modules.batchnorm._BatchNorm

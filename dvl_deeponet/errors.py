@@ -28,11 +28,20 @@ class DivergedError(UserError):
 class InputError(ConfigError, ValueError):
     """An inference input the estimator cannot serve (the message names the field and what was expected).
 
-    A UserError, so the entry points print it as one line, and a ValueError, what a stream step raised before."""
+    A UserError, so the entry points print it as one line, and a ValueError, so that a caller of a stream step that
+    catches ValueError catches it too.
+    """
 
 
 def causes(err: BaseException | None) -> Iterator[BaseException]:
-    """err and the exceptions it was raised from or while handling, outermost first (each once)."""
+    """err and the exceptions it was raised from or while handling, outermost first (each once).
+
+    Args:
+        err: the exception; None: nothing.
+
+    Yields:
+        err, then its __cause__ (else its __context__), and so on down the chain.
+    """
     seen = set()
     while err is not None and id(err) not in seen:
         seen.add(id(err))

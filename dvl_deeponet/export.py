@@ -17,232 +17,24 @@ window (the `StreamingEstimator.push` output), batch size 1:
 
 from __future__ import annotations
 
-import json
-import logging
-import re
 import sys
-import warnings
 from pathlib import Path
 
-import numpy as np
 import torch
-from torch import nn
 
-from .config.checks import writable_folder
-from .data.akit import IMU_RAW_SAMPLES
-from .data.batch import BEAM_CHANNELS, measured
-from .data.envelope import TOLERANCE
-from .errors import ConfigError, UserError
+from .errors import UserError
+from .inference.export import FORMATS, export
 from .inference.loading import TrainedEstimator
-
-INPUTS = ("beams", "mask", "imu", "t", "imu_raw")
-FORMATS = ("torchscript", "onnx")
-CHECK_TOLERANCE = 1e-4  # a traced graph that drifts further from eager mode is a broken export, not rounding
-ONNX_OPSET = 18
-
-
-class ExportError(ConfigError):
-    """The estimator cannot be exported to a format (the message names the model, the format and why)."""
-
-
-class ExportedEstimator(nn.Module):
-    """Raw sensor window -> v_hat (1, 3): masking y^p = M y (eq. 7), the run's normalization, the estimator."""
-
-    def __init__(self, trained: TrainedEstimator):
-        """Wrap trained.estimator with the run's batch builder (its normalizer as buffers, saved in the file)."""
-        super().__init__()
-        self.estimator = trained.estimator
-        self.builder = trained.builder  # the run's batch builder (data.batch), the data module's
-
-    def forward(self, beams, mask, imu, t, imu_raw):
-        """v_hat (1, 3) from the raw window; builds the batch contract the estimator reads."""
-        return self.estimator(self.builder(measured(beams, mask), mask, imu, t, imu_raw))
-
-
-def example_inputs(trained: TrainedEstimator) -> dict[str, np.ndarray]:
-    """A plausible epoch for tracing and the self-check: the training means (a cruising vehicle), all beams."""
-    norm, w = trained.normalizer, trained.window
-    mean = np.asarray(norm.branch_mean)
-    beams = mean[:BEAM_CHANNELS] if np.abs(mean[:BEAM_CHANNELS]).sum() > 0 else trained.H @ np.array([1.0, 0.0, 0.1])
-    imu = mean[BEAM_CHANNELS:] if trained.use_imu else np.array([0.0, 0.0, -9.81, 0.0, 0.0, 0.0])
-    ramp = np.linspace(0.98, 1.0, w)[:, None]  # epochs that differ a little, so the window matters
-    return {
-        "beams": (ramp * beams)[None].astype(np.float32),
-        "mask": np.ones((1, w, 4), np.float32),
-        "imu": np.repeat(imu[None, None], w, axis=1).astype(np.float32),
-        "t": np.array([[norm.tau_mean + norm.tau_std]], np.float64),
-        "imu_raw": np.repeat(imu[None, None], IMU_RAW_SAMPLES, axis=1).astype(np.float32),
-    }
-
-
-def as_tensors(inputs: dict[str, np.ndarray]) -> tuple[torch.Tensor, ...]:
-    """The exported model's positional inputs, in INPUTS order."""
-    return tuple(torch.from_numpy(np.ascontiguousarray(inputs[name])) for name in INPUTS)
-
-
-def short(err: BaseException) -> str:
-    """Why an exporter failed, in one line: its deepest cause (its full report is pages long)."""
-    while err.__cause__ is not None or err.__context__ is not None:
-        err = err.__cause__ or err.__context__
-    text = re.sub(r"\x1b\[[0-9;]*m", "", str(err))
-    if op := re.search(r"No ONNX function found for <OpOverload\(op='([^']+)'", text):
-        return f"it uses {op.group(1)}, which has no ONNX operator"
-    lines = [line.strip() for line in text.splitlines() if line.strip()]
-    return f"{type(err).__name__}: {lines[0] if lines else ''}"
-
-
-def export_torchscript(wrapper: ExportedEstimator, example: tuple[torch.Tensor, ...], path: Path) -> None:
-    """torch.jit.trace of the wrapper (fixed shapes, batch 1), saved with torch.jit.save."""
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # TracerWarnings on constant shapes: batch 1 and W are fixed by design
-            traced = torch.jit.trace(wrapper, example, check_trace=True)
-    except Exception as err:
-        raise ExportError(f"cannot be traced to TorchScript: {short(err)}") from err
-    traced.save(str(path))
-
-
-def export_onnx(wrapper: ExportedEstimator, example: tuple[torch.Tensor, ...], path: Path) -> None:
-    """torch.onnx.export (the torch.export-based exporter; needs onnxscript), one self-contained file."""
-    quiet = logging.getLogger("torch.onnx")
-    level = quiet.level
-    quiet.setLevel(logging.ERROR)  # e.g. "torchvision is not installed": noise for a model that uses none of it
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            torch.onnx.export(wrapper, example, str(path), input_names=list(INPUTS), output_names=["v"],
-                              opset_version=ONNX_OPSET, dynamo=True, external_data=False, verbose=False)
-    except ImportError as err:
-        raise ExportError(f"the onnx export needs the packages onnx and onnxscript ({err})") from err
-    except Exception as err:
-        raise ExportError(f"cannot be exported to onnx: {short(err)}") from err
-    finally:
-        quiet.setLevel(level)
-
-
-def onnx_session(path: str | Path):
-    """An ONNX Runtime session on one CPU thread (the vehicle budget this project targets)."""
-    import onnxruntime as ort
-
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = 1
-    options.inter_op_num_threads = 1
-    options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-
-
-def run_onnx(session, inputs: dict[str, np.ndarray]) -> np.ndarray:
-    """v (1, 3) from an ONNX session; only the inputs the graph kept are fed (unused ones may be pruned)."""
-    names = {i.name for i in session.get_inputs()}
-    return session.run(["v"], {k: v for k, v in inputs.items() if k in names})[0]
-
-
-def export(trained: TrainedEstimator, folder: str | Path, formats=FORMATS) -> dict[str, Path]:
-    """Write TorchScript and/or ONNX of `trained` and signature.json into folder; each is checked against eager."""
-    trained.check_recorded_imu("export")
-    unknown = set(formats) - set(FORMATS)
-    if unknown:
-        raise ConfigError(f"formats={sorted(unknown)}: expected some of {', '.join(FORMATS)}")
-    folder = Path(folder)
-    check_own_folder(folder)
-    writable_folder(folder, f"out={folder}", create=True)
-    wrapper = ExportedEstimator(trained).eval()
-    inputs = example_inputs(trained)
-    example = as_tensors(inputs)
-    with torch.inference_mode():
-        expected = wrapper(*example).numpy()
-    paths: dict[str, Path] = {}
-    for fmt in FORMATS:
-        if fmt not in formats:
-            continue
-        paths[fmt] = folder / FILES[fmt]
-        try:
-            got = EXPORTERS[fmt](wrapper, example, inputs, paths[fmt])
-            check(fmt, got, expected)
-        except ExportError as err:
-            for path in paths.values():  # no half export: a folder holds a checked set of files or none
-                path.unlink(missing_ok=True)
-            other = "formats=torchscript, or " if fmt == "onnx" else ""
-            raise ExportError(f"model={trained.model}: {err}; use {other}the in-framework "
-                              "TrainedEstimator.stream()") from None
-    paths["signature"] = folder / SIGNATURE
-    paths["signature"].write_text(json.dumps(signature(trained), indent=2) + "\n")
-    return paths
-
-
-def check_own_folder(folder: Path) -> None:
-    """`out` is new, empty or an earlier export's: what the command uploads to the run is its own files alone,
-    and files of the user's beside them would be taken for part of the export."""
-    own = {*FILES.values(), SIGNATURE}
-    if folder.exists() and not folder.is_dir():
-        raise ConfigError(f"out={folder}: not a folder (expected a new or empty folder for the exported files)")
-    if folder.is_dir() and (other := sorted(p.name for p in folder.iterdir() if p.name not in own or not p.is_file())):
-        raise ConfigError(f"out={folder}: holds {', '.join(other[:3])}{' ...' if len(other) > 3 else ''}, which "
-                          "export does not write (expected a new or empty folder, or an earlier export's)")
-
-
-def torchscript_roundtrip(wrapper, example, inputs, path: Path) -> np.ndarray:
-    """Export to TorchScript, reload the file and run it on the example."""
-    export_torchscript(wrapper, example, path)
-    with torch.inference_mode():
-        return torch.jit.load(str(path))(*example).numpy()
-
-
-def onnx_roundtrip(wrapper, example, inputs, path: Path) -> np.ndarray:
-    """Export to ONNX, open the file in ONNX Runtime and run it on the example."""
-    export_onnx(wrapper, example, path)
-    return run_onnx(onnx_session(path), inputs)
-
-
-FILES = {"torchscript": "model.pt", "onnx": "model.onnx"}
-SIGNATURE = "signature.json"
-EXPORTERS = {"torchscript": torchscript_roundtrip, "onnx": onnx_roundtrip}
-
-
-def check(fmt: str, got: np.ndarray, expected: np.ndarray) -> None:
-    """Stop when an exported graph does not compute what eager mode computes (e.g. traced-away control flow)."""
-    if got.shape != expected.shape or not np.allclose(got, expected, rtol=0, atol=CHECK_TOLERANCE):
-        raise ExportError(f"the {fmt} export gives {got.ravel().tolist()}, eager mode {expected.ravel().tolist()}: "
-                          "the model does not trace faithfully")
-
-
-def signature(trained: TrainedEstimator) -> dict:
-    """What a vehicle integrator needs beside the model file: inputs, units, beam geometry, provenance."""
-    w, data = trained.window, trained.config.data
-    return {
-        "run_id": trained.run_id,
-        "run_name": trained.name,
-        "model": trained.model,
-        "variant": trained.variant,
-        "window": w,
-        "inputs": {
-            "beams": {"shape": [1, w, 4], "dtype": "float32", "unit": "m/s", "note": "oldest epoch first"},
-            "mask": {"shape": [1, w, 4], "dtype": "float32", "note": "1 = beam measured, 0 = missing"},
-            "imu": {"shape": [1, w, 6], "dtype": "float32", "unit": "m/s^2 (acc xyz), rad/s (gyro xyz)",
-                    "note": "mean of the IMU samples in (t_{k-1}, t_k]"},
-            "t": {"shape": [1, 1], "dtype": "float64", "unit": "s",
-                  "note": "time since the trajectory's first epoch (subtract it from the vehicle's clock)"},
-            "imu_raw": {"shape": [1, IMU_RAW_SAMPLES, 6], "dtype": "float32",
-                        "note": "last 100 raw IMU samples (read by BeamsNetV1 only)"},
-        },
-        "output": {"v": {"shape": [1, 3], "dtype": "float32", "unit": "m/s", "frame": "body"}},
-        "beam_angle_deg": float(data.beam_angle_deg),
-        "azimuths_deg": [float(a) for a in data.azimuths_deg],
-        # the model does not check its inputs: the vehicle refuses values beyond these, as StreamingEstimator does
-        "plausible_ranges": {group: {"max_abs": limit, "unit": unit}
-                             for group, (limit, unit) in trained.ranges.items()},
-        "padding": "until W epochs are seen, repeat the first epoch; until 100 IMU samples, the first sample",
-        # what training saw: outside it (within the relative tolerance) StreamingEstimator answers by its fallback
-        "training_inputs": None if trained.envelope is None else trained.envelope.state() | {
-            "tolerance": TOLERANCE, "reads_time": trained.reads_time,
-            "note": "patterns: bit i set where beam i+1 was measured; partial_run: the longest run of epochs with a "
-                    "beam missing; a gap beyond spacing_s starts the window again"},
-        "torch": torch.__version__,
-    }
 
 
 def main(argv: list[str] | None = None) -> int:
-    """CLI: export a run's estimator and log the files as the run's artifacts `exported/`."""
+    """CLI: export a run's estimator (inference.export) and log the files as the run's artifacts `exported/`.
+
+    Args:
+        argv: the key=value arguments of the usage above (None: sys.argv[1:]).
+
+    Returns:
+        The exit status: 0, or 2 after one `error: ...` line."""
     from .cli.args import parse_args
 
     try:

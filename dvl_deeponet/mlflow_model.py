@@ -1,8 +1,8 @@
 """A run's estimator as an MLflow model (pyfunc): a table of DVL epochs in, body-frame velocities out.
 
-Every run logs it as `runs:/<id>/model` (`log_estimator_model`, called at the end of run.py's run; an
-MLflow 3 LoggedModel of the run), with the run's resolved config.yaml and its kept checkpoint (weights
-and normalization statistics; none for model-based estimators) as artifacts, so that
+Every run logs it as `runs:/<id>/model` (`log_estimator_model` of the objects the run built, `run_model`, at
+the run's end by its record; an MLflow 3 LoggedModel of the run), with the run's resolved config.yaml and its
+kept checkpoint (weights and normalization statistics; none for model-based estimators) as artifacts, so that
 
     python -m dvl_deeponet.predict run_id=<id> input=<folder> output=pred.csv inputs=input.json
     mlflow models predict -m runs:/<id>/model -i input.json -t json -o out.json --env-manager local
@@ -38,6 +38,7 @@ import shutil
 import tempfile
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
+from typing import NamedTuple
 
 import mlflow
 import pandas as pd
@@ -48,8 +49,10 @@ from omegaconf import DictConfig, OmegaConf
 from packaging.version import Version
 
 from .data.akit import Trajectory
+from .data.batch import branch_dim
 from .errors import ConfigError
-from .inference.loading import IMU_COLUMNS, RAW_IMU_COLUMN, TrainedEstimator
+from .inference.loading import IMU_COLUMNS, RAW_IMU_COLUMN, TrainedEstimator, identity_normalizer, resolved
+from .models.base import Estimator
 from .scoring.predictions import BEAMS, PRED
 from .tracking.store import configure_mlflow
 
@@ -103,18 +106,28 @@ def pip_requirements() -> list[str]:
     return pinned
 
 
-def log_estimator_model(cfg: DictConfig, checkpoint: str | None, example_trajectory: Trajectory,
-                        step: int = 0) -> str | None:
-    """Log the run's estimator as the MLflow model `model` of the active run (a LoggedModel of MLflow 3) and return
-    its model id (None: not logged, tag `mlflow_model` says why); its input example is the first epochs of
-    `example_trajectory` (the run passes its first test trajectory). `step`: the step MLflow links the run's metrics
-    of to the model; the run passes the step after its last epoch, where none lies yet, and then logs the kept
-    estimator's scores there with the model id and their datasets (tracking.RunLogger.log_kept)."""
+def log_estimator_model(cfg: DictConfig, trained: TrainedEstimator, checkpoint: str | None,
+                        example_trajectory: Trajectory, step: int = 0) -> str | None:
+    """Log a run's estimator as the MLflow model `model` of the active run (a LoggedModel of MLflow 3).
+
+    Args:
+        cfg: the run's config, written as the model's config.yaml (resolved): what the model is rebuilt from.
+        trained: the estimator as the model serves it (run_model: the run's objects; or TrainedEstimator.from_config
+            of `cfg` and `checkpoint`), read for the signature and the input example only.
+        checkpoint: the kept checkpoint, the model's weights and input statistics (None: a model-based estimator
+            without fitted state).
+        example_trajectory: its first epochs are the input example (the run passes its first test trajectory).
+        step: the step MLflow links the run's metrics of to the model; the run passes the step after its last
+            epoch, where none lies yet, and then logs the kept estimator's scores there with the model id and their
+            datasets (tracking.RunLogger.log_kept).
+
+    Returns:
+        the model id; None when it is not logged (tag `mlflow_model` says why).
+    """
     if cfg.data.get("clock", "local") != "local":  # the trunk read a clock only A-KIT's thirteen files define
         mlflow.set_tag("mlflow_model", f"not logged: data.clock={cfg.data.clock} places each trajectory on one clock "
                        "through A-KIT's trajectories, which a new trajectory is not on")
         return None
-    trained = TrainedEstimator.from_config(cfg, checkpoint)  # built as the model will load it
     if trained.attitude.source != "none":  # its input table carries the IMU as recorded, not the attitude
         mlflow.set_tag("mlflow_model", f"not logged: data.attitude.source={trained.attitude.source} needs the "
                        "attitude as a model input; predict from the run on trajectory files")
@@ -129,6 +142,49 @@ def log_estimator_model(cfg: DictConfig, checkpoint: str | None, example_traject
         return mlflow.pyfunc.log_model(name=MODEL_NAME, python_model=str(code), artifacts=artifacts,
                                        signature=signature(trained, RAW_IMU_COLUMN in example), step=step,
                                        input_example=example, pip_requirements=pip_requirements()).model_id
+
+
+class RunModel(NamedTuple):
+    """A run's model as the run's record logs it (tracking.RunRecord.log_result): what log_estimator_model takes.
+
+    Args:
+        config: the run's config.
+        trained: its estimator as the model serves it (run_model).
+        checkpoint: the kept checkpoint (None: nothing kept).
+        example: the trajectory whose first epochs are the input example.
+    """
+
+    config: DictConfig
+    trained: TrainedEstimator
+    checkpoint: str | None
+    example: Trajectory
+
+    def log(self, step: int) -> str | None:
+        """log_estimator_model at `step`; the model id (None: not logged)."""
+        return log_estimator_model(self.config, self.trained, self.checkpoint, self.example, step)
+
+
+def run_model(cfg: DictConfig, estimator: Estimator, datamodule, checkpoint: str | None) -> RunModel:
+    """The model of a tested run, from the objects it built rather than from its files: its estimator (the kept
+    weights loaded, as the test left it) and its data module's input statistics, which are what the kept checkpoint
+    holds (data.inputs.checkpoint_inputs). Served as `load_model` serves the logged files: a run that keeps no
+    checkpoint has identity statistics and no training envelope.
+
+    Args:
+        cfg: the run's config.
+        estimator: the run's estimator with the kept weights (put in eval mode).
+        datamodule: the run's data module (set up): its normalizer, IMU alignment, envelope and trajectories.
+        checkpoint: the kept checkpoint (None: nothing kept).
+
+    Returns:
+        the RunModel, its input example the first test trajectory's first epochs.
+    """
+    if checkpoint:
+        normalizer, alignment, envelope = datamodule.normalizer, datamodule.attitude.alignment, datamodule.envelope
+    else:  # as inference.loading.load_estimator builds a model-based estimator without a checkpoint
+        normalizer, alignment, envelope = identity_normalizer(branch_dim(cfg.variant.use_imu)), None, None
+    trained = TrainedEstimator(estimator, normalizer, resolved(cfg), alignment=alignment, envelope=envelope)
+    return RunModel(cfg, trained, checkpoint, datamodule.trajectories[cfg.split.test[0]])
 
 
 def check_model_input_path(frame: pd.DataFrame, path: str | Path) -> None:

@@ -71,12 +71,19 @@ def roles(trained: TrainedEstimator, ids: list[int]) -> dict[int, str]:
 
 
 def scores(frame: pd.DataFrame, eval_from: int, role: dict[int, str]) -> pd.DataFrame:
-    """VRMSE and VMAE (section 4.2) per trajectory and overall, on epochs k >= eval_from of each trajectory, beside
-    its role in the run ({trajectory: train|val|test|other}; the overall row's: mixed where they differ)."""
-    import pandas as pd
-    import torch
+    """VRMSE and VMAE (section 4.2, scoring.metrics) per trajectory and overall, on the epochs the run scores.
 
-    from .scoring.metrics import VMAE, VRMSE
+    Args:
+        frame: `predict`'s frame, each trajectory's rows in epoch order.
+        eval_from: the first epoch k of each trajectory that is scored (data.eval_from).
+        role: each trajectory's part in the run ({trajectory: train|val|test|other}).
+
+    Returns:
+        Per trajectory (T<i>) and overall (all): role (the overall row's: mixed where they differ), epochs, vrmse,
+        vmae."""
+    import pandas as pd
+
+    from .scoring.metrics import vmae, vrmse
     from .scoring.predictions import PRED, TRUE
 
     scored = frame[frame.groupby("trajectory").cumcount() >= eval_from]  # the epochs the run scores
@@ -84,13 +91,10 @@ def scores(frame: pd.DataFrame, eval_from: int, role: dict[int, str]) -> pd.Data
     for name, part in [*((f"T{i}", p) for i, p in scored.groupby("trajectory")), ("all", scored)]:
         if part.empty:
             continue
-        v_hat, v = torch.as_tensor(part[PRED].to_numpy()), torch.as_tensor(part[TRUE].to_numpy())
+        v_hat, v = part[PRED].to_numpy(), part[TRUE].to_numpy()
         parts = {role[i] for i in part["trajectory"].unique()}
-        row = {"role": parts.pop() if len(parts) == 1 else "mixed", "epochs": len(part)}
-        for key, metric in (("vrmse", VRMSE()), ("vmae", VMAE())):
-            metric.update(v_hat, v)
-            row[key] = float(metric.compute())
-        rows[name] = row
+        rows[name] = {"role": parts.pop() if len(parts) == 1 else "mixed", "epochs": len(part),
+                      "vrmse": vrmse(v_hat, v), "vmae": vmae(v_hat, v)}
     return pd.DataFrame(rows).T
 
 

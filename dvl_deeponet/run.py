@@ -19,16 +19,25 @@ _command_started: float | None = None  # set by main(): a run's MLflow duration 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="config")
 def task(cfg: DictConfig) -> float | None:
-    """The Hydra task; its value (what a sweeper minimizes) is the kept checkpoint's validation VRMSE, never a test.
+    """The Hydra task: train, select, test and log one run (with `members`, one per seed).
 
-    SIGTERM and SIGINT end it with signals.Stopped: exit status 143 or 130, the MLflow run KILLED."""
+    SIGTERM and SIGINT end it with signals.Stopped: exit status 143 or 130, the MLflow run KILLED.
+
+    Args:
+        cfg: the run's composed config.
+
+    Returns:
+        What a sweeper minimizes: the kept checkpoint's validation VRMSE (m/s), never a test score; with members,
+        the mean over the seeds trained (each selected on validation, as a seed alone would be); None when the job
+        made no run (a study's scenario the estimator cannot serve, a model-based estimator's seed other than 0).
+    """
     # The job's start: its MLflow runs start here, so that their durations are the job's. A single run's job is the
-    # whole command, whose startup (Hydra's callbacks import MLflow and Lightning, ~7 s) main() timed; a multirun's
+    # whole command, whose startup (Hydra's callbacks import MLflow and Lightning) main() timed; a multirun's
     # jobs start here, after the sweep's.
     single = HydraConfig.get().mode == RunMode.RUN
     started = _command_started if single and _command_started else time.time()
     # Imported here, not above: --help, --cfg and --info only compose the config, and the training side
-    # (torch, Lightning, MLflow) takes ~6 s to import.
+    # (torch, Lightning, MLflow) takes seconds to import.
     import mlflow
 
     from .cli.signals import stop_signals
@@ -47,15 +56,17 @@ def task(cfg: DictConfig) -> float | None:
 
 
 def main() -> None:
-    """`python -m dvl_deeponet.run [OVERRIDES]`: the task, with Hydra's own errors (a bad override, an unknown
-    option) and the output folder's refusals as one `error:` line and exit status 2 too."""
+    """`python -m dvl_deeponet.run [OVERRIDES]`: the task, every user error one `error:` line and exit status 2.
+
+    Hydra's own errors (a bad override, an unknown option) and the output folder's refusals end so too.
+    """
     global _command_started
     _command_started = time.time()
     run_entry(task)
 
 
 def cli() -> None:
-    """The command `dvl-run` and `python -m dvl_deeponet.run`: main, as a process of its own (entry.as_process)."""
+    """The command `dvl-run` and `python -m dvl_deeponet.run`: main, as a process of its own (cli.edge.as_process)."""
     as_process(main)
 
 

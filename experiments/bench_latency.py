@@ -38,8 +38,8 @@ except RuntimeError:  # already set by an earlier parallel call in this process
     pass
 
 from dvl_deeponet.data.akit import default_root, load_trajectory  # noqa: E402
-from dvl_deeponet.export import as_tensors, export, onnx_session, run_onnx  # noqa: E402
-from dvl_deeponet.inference.loading import TrainedEstimator  # noqa: E402
+from dvl_deeponet.inference import TrainedEstimator  # noqa: E402
+from dvl_deeponet.inference.export import as_tensors, export, onnx_session, run_onnx  # noqa: E402
 
 # The data beside the repository, as the tests read it, unless $DVL_DEEPONET_DATA says otherwise.
 SHARED_AKIT = Path(__file__).resolve().parents[2] / "shared" / "akit"

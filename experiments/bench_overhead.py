@@ -34,7 +34,9 @@ from hydra.utils import instantiate
 from lightning.pytorch.callbacks import ModelCheckpoint
 from omegaconf import open_dict
 
-import dvl_deeponet.tracking.artifacts as tracking
+import dvl_deeponet.mlflow_model as mlflow_model
+import dvl_deeponet.tracking.artifacts as artifacts
+import dvl_deeponet.tracking.runs as runs
 import dvl_deeponet.training.job as training
 from dvl_deeponet.scoring.metrics import VRMSE
 from dvl_deeponet.tracking.store import prepare_store
@@ -88,13 +90,13 @@ PARTS = (
     (L.Trainer, "fit", "fit"),
     (ModelCheckpoint, "_save_checkpoint", "checkpoint writes"),
     (mlflow, "start_run", "MLflow calls (run, params, config, datasets, end)"),
-    (training, "log_inputs", "MLflow calls (run, params, config, datasets, end)"),
+    (runs, "log_inputs", "MLflow calls (run, params, config, datasets, end)"),
     (mlflow.tracking.fluent, "end_run", "MLflow calls (run, params, config, datasets, end)"),
     (L.Trainer, "test", "test and predictions"),
     (L.Trainer, "predict", "test and predictions"),
-    (training, "log_estimator_model", "MLflow model (pyfunc)"),
-    (training, "log_test_artifacts", "artifacts (predictions CSV, checkpoint, figures)"),
-    (tracking, "vae_over_time", "figures"),
+    (mlflow_model, "log_estimator_model", "MLflow model (pyfunc)"),
+    (runs, "log_test_artifacts", "artifacts (predictions CSV, checkpoint, figures)"),
+    (artifacts, "vae_over_time", "figures"),
     (mlflow, "log_figure", "figures"),
 )
 

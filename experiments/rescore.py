@@ -32,17 +32,22 @@ from dvl_deeponet.data.datamodule import AkitDataModule
 from dvl_deeponet.data.inputs import make_samples
 from dvl_deeponet.errors import UserError
 from dvl_deeponet.inference.loading import Loaded, load_run
-from dvl_deeponet.scoring.metrics import VRMSE
+from dvl_deeponet.scoring.metrics import vrmse
 
 SCORES = ("as run", "local clock", "constant clock", "test outages", "test full beams")
 
 
 def test_vrmse(estimator, samples: dict[str, torch.Tensor]) -> float:
-    """VRMSE (eq. 45) of the estimator's velocities on test samples."""
-    metric = VRMSE()
+    """The VRMSE (eq. 47, scoring.metrics.vrmse) of the estimator's velocities on test samples.
+
+    Args:
+        estimator: a run's estimator.
+        samples: test samples of the batch contract, with the target v.
+
+    Returns:
+        The VRMSE, m/s: the run's own test/vrmse on the run's own test inputs."""
     with torch.no_grad():
-        metric.update(estimator(samples), samples["v"])
-    return float(metric.compute())
+        return vrmse(estimator(samples), samples["v"])
 
 
 def rescored(loaded: Loaded) -> dict[str, float]:

@@ -22,7 +22,8 @@ from hydra import compose, initialize_config_module
 from hydra.core.global_hydra import GlobalHydra
 
 from dvl_deeponet import conf
-from dvl_deeponet.data.akit import ENV_ROOT, N_TRAJECTORIES, csv_path, default_root
+from dvl_deeponet.data.akit import default_root
+from dvl_deeponet.data.layout import ENV_ROOT, N_TRAJECTORIES, csv_path
 from dvl_deeponet.errors import DataError
 
 REPO = Path(__file__).resolve().parents[1]

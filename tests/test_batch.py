@@ -21,7 +21,7 @@ from dvl_deeponet import conf
 from dvl_deeponet.data.akit import load_trajectory
 from dvl_deeponet.data.batch import BatchBuilder, branch_dim, elapsed, measured
 from dvl_deeponet.data.inputs import Normalizer
-from dvl_deeponet.export import ExportedEstimator, as_tensors
+from dvl_deeponet.inference.export import ExportedEstimator, as_tensors
 from dvl_deeponet.inference.loading import TrainedEstimator, resolved
 from dvl_deeponet.models.build import build_estimator, instantiate_checked
 from dvl_deeponet.scoring.predictions import PRED

@@ -17,9 +17,10 @@ from omegaconf import OmegaConf
 
 from dvl_deeponet.data import akit
 from dvl_deeponet.data import cache as parse_cache_store
-from dvl_deeponet.data.akit import COLUMNS, DEFAULT_CHECKS, csv_path, load_trajectory
+from dvl_deeponet.data.akit import load_trajectory
 from dvl_deeponet.data.datamodule import AkitDataModule
 from dvl_deeponet.data.inputs import Normalizer, check_finite, make_samples
+from dvl_deeponet.data.layout import COLUMNS, DEFAULT_CHECKS, csv_path
 from dvl_deeponet.errors import ConfigError, DataError
 
 S1 = {"train": [1, 6, 7, 8, 9, 10, 11, 12, 13], "val": [2, 3], "test": [4, 5]}

@@ -17,8 +17,8 @@ import pytest
 import torch
 from helpers import runs_in
 
-from dvl_deeponet.cli.edge import close_file_logs
-from dvl_deeponet.config.checks import check_resumes
+from dvl_deeponet.cli.folders import close_file_logs
+from dvl_deeponet.config.files import check_resumes
 from dvl_deeponet.errors import ConfigError
 from dvl_deeponet.models.build import build_estimator
 from dvl_deeponet.training.build import build_module

@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 from conftest import call_main
 
-from dvl_deeponet.cli.edge import check_output_dir, run_entry
+from dvl_deeponet.cli.edge import run_entry
+from dvl_deeponet.cli.folders import check_output_dir
 
 TESTS = Path(__file__).resolve().parent
 # A test module for the guard's session, run in a copy of the repo's tests/: it writes into that checkout or not.

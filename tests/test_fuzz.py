@@ -12,7 +12,8 @@ import pytest
 from conftest import call_main
 from helpers import runs_in
 
-from dvl_deeponet.data.akit import COLUMNS, DEFAULT_CHECKS, GROUPS, PERIOD, csv_path, load_trajectory
+from dvl_deeponet.data.akit import load_trajectory
+from dvl_deeponet.data.layout import COLUMNS, DEFAULT_CHECKS, GROUPS, PERIOD, csv_path
 from dvl_deeponet.errors import DataError
 
 SEED = 20261214

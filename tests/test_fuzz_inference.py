@@ -17,9 +17,10 @@ import torch
 from conftest import one_epoch_store
 from mlflow.exceptions import MlflowException
 
-from dvl_deeponet.data.akit import DEFAULT_CHECKS, load_trajectory
+from dvl_deeponet.data.akit import load_trajectory
+from dvl_deeponet.data.layout import DEFAULT_CHECKS
 from dvl_deeponet.errors import UserError
-from dvl_deeponet.export import ExportedEstimator, as_tensors
+from dvl_deeponet.inference.export import ExportedEstimator, as_tensors
 from dvl_deeponet.inference.loading import IMU_COLUMNS, TrainedEstimator
 from dvl_deeponet.mlflow_model import load_model
 from dvl_deeponet.scoring.predictions import BEAMS, PRED

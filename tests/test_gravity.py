@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 from numpy.lib.stride_tricks import sliding_window_view
 
-from dvl_deeponet.data.akit import COLUMNS, DEFAULT_CHECKS, csv_path, load_trajectories, load_trajectory, resolve_checks
+from dvl_deeponet.data.akit import load_trajectories, load_trajectory
+from dvl_deeponet.data.layout import COLUMNS, DEFAULT_CHECKS, csv_path, resolve_checks
 from dvl_deeponet.data.plausibility import STANDARD_GRAVITY, check_gravity
 from dvl_deeponet.errors import ConfigError, DataError, InputError
 

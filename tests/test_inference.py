@@ -19,8 +19,8 @@ from mlflow.tracking import MlflowClient
 from dvl_deeponet import predict
 from dvl_deeponet.data.akit import load_trajectory
 from dvl_deeponet.errors import ConfigError
-from dvl_deeponet.export import ExportError, export, onnx_session, run_onnx
 from dvl_deeponet.export import main as export_main
+from dvl_deeponet.inference.export import ExportError, export, onnx_session, run_onnx
 from dvl_deeponet.inference.loading import TrainedEstimator
 
 TEST_TRAJECTORIES = (4, 5)  # split S1

@@ -19,7 +19,7 @@ from dvl_deeponet.data.akit import load_trajectory
 from dvl_deeponet.data.batch import elapsed
 from dvl_deeponet.data.inputs import Normalizer, make_samples
 from dvl_deeponet.errors import InputError, UserError
-from dvl_deeponet.export import ExportedEstimator, as_tensors, signature
+from dvl_deeponet.inference.export import ExportedEstimator, as_tensors, signature
 from dvl_deeponet.inference.loading import TrainedEstimator, resolved
 from dvl_deeponet.models.build import build_estimator
 from dvl_deeponet.scoring.predictions import PRED

@@ -14,7 +14,7 @@ from helpers import assert_clean_failure, predictions, runs_in, vrmse_of_mean
 from omegaconf import OmegaConf
 from test_studies import sweep_jobs
 
-from dvl_deeponet.data.akit import N_TRAJECTORIES
+from dvl_deeponet.data.layout import N_TRAJECTORIES
 
 ALL = set(range(1, 14))
 SPLITS = Path(__file__).resolve().parents[1] / "conf" / "split"

@@ -155,12 +155,12 @@ def test_an_estimator_reading_the_raw_imu_takes_it_as_an_array_column(store, com
     torch.save({"state_dict": weights, "AkitDataModule": {"normalizer": identity_normalizer(10).state_dict()}},
                checkpoint)
     traj = load_trajectory(akit_root, TRAJECTORY, parse_cache)
+    trained = TrainedEstimator.from_config(cfg, checkpoint)
     with mlflow.start_run(experiment_id=mlflow.set_experiment("dvl-deeponet").experiment_id) as run:
-        log_estimator_model(cfg, str(checkpoint), traj)
+        log_estimator_model(cfg, trained, str(checkpoint), traj)
     model = mlflow.pyfunc.load_model(f"runs:/{run.info.run_id}/model")
     [raw] = [spec for spec in model.metadata.signature.inputs.inputs if spec.name == "imu_raw"]
     assert raw.type == Array(Array(DataType.double))
-    trained = TrainedEstimator.from_config(cfg, checkpoint)
     table = trained.model_input(traj)
     assert np.asarray(table.imu_raw.iloc[0]).shape == (100, 6)
     np.testing.assert_array_equal(model.predict(table)[V_PRED], trained.predict_trajectory(traj)[V_PRED])

@@ -16,7 +16,7 @@ from conftest import call_main
 from helpers import assert_reloads_its_test_predictions, only_run
 
 import dvl_deeponet.models
-from dvl_deeponet.export import export
+from dvl_deeponet.inference.export import export
 from dvl_deeponet.inference.loading import TrainedEstimator
 from dvl_deeponet.mlflow_model import load_model
 from dvl_deeponet.scoring.predictions import PRED

@@ -17,8 +17,9 @@ import numpy as np
 import pytest
 
 from dvl_deeponet.data import akit
-from dvl_deeponet.data.akit import COLUMNS, csv_path, load_trajectory
+from dvl_deeponet.data.akit import load_trajectory
 from dvl_deeponet.data.cache import cache_distrust, entry_sha256, private_group
+from dvl_deeponet.data.layout import COLUMNS, csv_path
 from dvl_deeponet.errors import DataError
 
 NOBODY = 65534  # a uid and gid of no one here (nobody / nogroup)

@@ -147,7 +147,7 @@ def test_failure_after_the_run_opened_marks_it_failed(run_cli, monkeypatch, tmp_
     def fail(*args):
         raise RuntimeError("no check foresees this")  # a bug, after training
 
-    monkeypatch.setattr("dvl_deeponet.training.job.log_test_artifacts", fail)
+    monkeypatch.setattr("dvl_deeponet.tracking.runs.log_test_artifacts", fail)
     with pytest.raises(RuntimeError, match="no check foresees this"):  # a bug keeps its traceback (exit 1)
         run_cli(epochs=1)
     assert only_run(f"sqlite:///{tmp_path}/mlflow.db").info.status == "FAILED"

@@ -11,7 +11,7 @@ from helpers import assert_clean_failure
 from hydra.errors import HydraException
 from omegaconf import OmegaConf
 
-from dvl_deeponet.cli.edge import user_message
+from dvl_deeponet.cli.messages import user_message
 from dvl_deeponet.config import schema
 from dvl_deeponet.errors import ConfigError
 

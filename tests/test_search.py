@@ -14,7 +14,8 @@ from omegaconf import OmegaConf
 from optuna.distributions import CategoricalDistribution, LogUniformDistribution, UniformDistribution
 from optuna.trial import TrialState
 
-from dvl_deeponet.data.akit import COLUMNS, csv_path, load_trajectory
+from dvl_deeponet.data.akit import load_trajectory
+from dvl_deeponet.data.layout import COLUMNS, csv_path
 from dvl_deeponet.errors import ConfigError
 from dvl_deeponet.training.search import FailNonFinite, JsonStorage, ResumableTPESampler
 

@@ -19,7 +19,7 @@ from conftest import REPO, one_epoch_store
 from mlflow.tracking import MlflowClient
 
 import dvl_deeponet.models
-from dvl_deeponet.config.checks import target_refusal
+from dvl_deeponet.config.targets import target_refusal
 from dvl_deeponet.data.akit import load_trajectory
 from dvl_deeponet.errors import ConfigError
 from dvl_deeponet.export import main as export_main

@@ -20,10 +20,11 @@ import torch
 from omegaconf import open_dict
 
 from dvl_deeponet.data import akit
-from dvl_deeponet.data.akit import COLUMNS, csv_path, load_trajectory
+from dvl_deeponet.data.akit import load_trajectory
 from dvl_deeponet.data.batch import elapsed
 from dvl_deeponet.data.csvfile import read_table
 from dvl_deeponet.data.datamodule import AkitDataModule
+from dvl_deeponet.data.layout import COLUMNS, csv_path
 from dvl_deeponet.models.least_squares import LeastSquares
 from dvl_deeponet.scoring import navigation
 from dvl_deeponet.scoring.drift import drift_table, integrate

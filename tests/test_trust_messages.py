@@ -21,7 +21,9 @@ from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
 
 from dvl_deeponet.cli.edge import one_line_errors, run_entry
-from dvl_deeponet.config.checks import check_optimizer, check_targets, load_checkpoint
+from dvl_deeponet.config.checks import check_optimizer
+from dvl_deeponet.config.files import load_checkpoint
+from dvl_deeponet.config.targets import check_targets
 from dvl_deeponet.errors import ConfigError
 from dvl_deeponet.models.beamsnet import released_state_dict
 from dvl_deeponet.models.build import build_estimator
@@ -99,7 +101,7 @@ def stopped_run(run_cli, capsys, monkeypatch, *overrides: str, epochs: int) -> s
     def interrupted(*args, **kwargs):
         signal.raise_signal(signal.SIGINT)  # the run's handler stops it here, as a Ctrl+C would
 
-    monkeypatch.setattr("dvl_deeponet.training.job.log_test_artifacts", interrupted)
+    monkeypatch.setattr("dvl_deeponet.tracking.runs.log_test_artifacts", interrupted)
     monkeypatch.setattr("dvl_deeponet.cli.signals._Stop.signal", None)  # None again after: no later test stops
     code, uri = run_cli(*overrides, epochs=epochs)
     out = capsys.readouterr().out

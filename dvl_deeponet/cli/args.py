@@ -7,7 +7,22 @@ from ..errors import ConfigError
 
 def parse_args(argv: list[str], required: tuple[str, ...], optional: tuple[str, ...] = (),
                one_of: tuple[str, ...] = (), usage: str = "") -> dict[str, str] | None:
-    """key=value arguments (Hydra-style, no dashes); None after printing `usage` for -h/--help."""
+    """Parse key=value arguments (Hydra-style, no dashes).
+
+    Args:
+        argv: the command line's arguments, without the program name.
+        required: the keys that must be given, each with a value.
+        optional: the keys that may be given.
+        one_of: keys of which exactly one must be given (none of them is required alone).
+        usage: the text printed for -h or --help.
+
+    Returns:
+        {key: value} of the arguments given; None after printing `usage` for -h/--help.
+
+    Raises:
+        ConfigError: an argument that is not key=value with a known key, a required key missing, or not exactly
+            one of `one_of`.
+    """
     if any(a in ("-h", "--help") for a in argv):
         print(usage.strip())
         return None

@@ -30,8 +30,14 @@ EXIT_BOUND_S = 10.0
 
 
 class Stopped(SystemExit):
-    """A stop signal ended the run: its code is 128+signal. A SystemExit, so that no `except Exception` on the way
-    (Hydra's job runner, a launcher) turns it into an ordinary failure, and the process exits with that code."""
+    """A stop signal ended the run: its code is 128+signal.
+
+    A SystemExit, so that no `except Exception` on the way (Hydra's job runner, a launcher) turns it into an
+    ordinary failure, and the process exits with that code.
+
+    Args:
+        code: the exit status, 128 + the signal's number (143 for SIGTERM, 130 for SIGINT).
+    """
 
 
 class _Stop:
@@ -42,17 +48,29 @@ class _Stop:
 
 
 def watch(trainer) -> None:
-    """While `trainer`'s stage runs (None: none does), a stop signal waits for the end of its current batch."""
+    """While `trainer`'s stage runs, a stop signal waits for the end of its current batch.
+
+    Args:
+        trainer: the Lightning Trainer whose stage runs; None: none does (a signal stops the process at once).
+    """
     _Stop.trainer = trainer
 
 
 def received() -> int | None:
-    """The stop signal this process received, if any."""
+    """The stop signal this process received, if any.
+
+    Returns:
+        The signal's number, or None.
+    """
     return _Stop.signal
 
 
 def stop_now() -> Stopped:
-    """The exception that ends the process after the stop signal received."""
+    """The exception that ends the process after the stop signal received.
+
+    Returns:
+        Stopped with the code 128 + the signal's number.
+    """
     return Stopped(128 + _Stop.signal)
 
 
@@ -68,8 +86,14 @@ def _on_signal(signum: int, frame) -> None:
 
 @contextmanager
 def bounded_ending(what: str) -> Iterator[None]:
-    """Within, after a stop signal: what takes longer than EXIT_BOUND_S is cut short, and the process exits at
-    once with 128+signal (os._exit: interpreter exit would join the threads still waiting on the store)."""
+    """Within, after a stop signal: what takes longer than EXIT_BOUND_S is cut short.
+
+    The process then exits at once with 128+signal (os._exit: interpreter exit would join the threads still waiting
+    on the store), after a warning naming `what`.
+
+    Args:
+        what: what is being done, for the warning (e.g. ending the MLflow run).
+    """
     timer = threading.Timer(EXIT_BOUND_S, _exit_now, args=(what,))
     timer.daemon = True
     timer.start()
@@ -90,8 +114,13 @@ def _exit_now(what: str) -> None:
 
 
 def catch_stop_signals() -> dict:
-    """From now on SIGTERM and SIGINT stop this process cleanly; the handlers they had (only the main thread
-    can set them: elsewhere nothing changes)."""
+    """From now on SIGTERM and SIGINT stop this process cleanly.
+
+    Only the main thread can set signal handlers: elsewhere nothing changes.
+
+    Returns:
+        {signal: the handler it had}, for restore_signals; {} outside the main thread.
+    """
     if threading.current_thread() is not threading.main_thread():
         return {}
     _Stop.signal = None
@@ -99,7 +128,12 @@ def catch_stop_signals() -> dict:
 
 
 def restore_signals(handlers: dict) -> None:
-    """Give the stop signals back the handlers catch_stop_signals returned."""
+    """Give the stop signals back the handlers catch_stop_signals returned.
+
+    Args:
+        handlers: {signal: handler} as catch_stop_signals returned it; a None handler (set outside Python) is
+            left as it is.
+    """
     for signum, handler in handlers.items():
         if handler is not None:  # None: set outside Python, cannot be set back
             signal.signal(signum, handler)
@@ -107,8 +141,10 @@ def restore_signals(handlers: dict) -> None:
 
 @contextmanager
 def stop_signals() -> Iterator[None]:
-    """Within: SIGTERM and SIGINT end in Stopped, whatever they interrupted (Lightning's SIGTERMException is a
-    SystemExit with status 0: a scheduler would see success)."""
+    """Within: SIGTERM and SIGINT end in Stopped, whatever they interrupted.
+
+    Lightning's SIGTERMException is a SystemExit with status 0: a scheduler would see success.
+    """
     handlers = catch_stop_signals()
     try:
         yield

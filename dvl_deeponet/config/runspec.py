@@ -8,7 +8,7 @@ from omegaconf import DictConfig, OmegaConf
 # Overrides that do not change what a run computes, or that its name already says: left out of the name.
 UNNAMED = ("variant", "split", "model", "seed", "members", "data.window", "experiment", "hparams_search", "seeds",
            "study", "search", "data.root", "data.cache_dir", "data.download", "ckpt_path", "threads", "logger",
-           "logger.", "hydra.", "trainer.enable_progress_bar", "split.fold")  # split.fold: the split name says it (L9)
+           "logger.", "hydra.", "trainer.enable_progress_bar", "split.fold")  # split.fold: the split name says it
 SHOWN = {"data.attitude.source": "attitude"}  # a name shows an override by its last key, or by this
 # The tags that tell two estimators apart: these four, then the model config's own `model.tags`, then those other
 # groups set: the data's attitude (gravity-compensated IMU), the safeguard group's `model.tags.safeguard` and the
@@ -18,16 +18,34 @@ OUTSIDE_KEYS = ("attitude", "safeguard", "protocol")
 KEYS_TAG = "estimator_keys"  # the tag listing them, comma-separated
 DISPLAY_TAG = "display"  # model.display: the report's name of the estimator (default: model.name)
 ORDER_TAG = "order/{}"  # model.order.<table>: its rank among the rows of the report's tables of that kind
-TRAINED_TAG = "trained"  # whether the run trained its estimator (train.trains), which the report asks
+TRAINED_TAG = "trained"  # whether the run trained its estimator (training.job.trains), which the report asks
 
 
 def learnable(cfg: DictConfig) -> bool:
-    """Whether the run's estimator trains: its model config has an optimizer (a model-based one has none)."""
+    """Whether the run's estimator trains: its model config has an optimizer (a model-based one has none).
+
+    Args:
+        cfg: the run's composed config.
+
+    Returns:
+        True when `model.optimizer` is set.
+    """
     return "optimizer" in cfg.model
 
 
 def name_parts(cfg: DictConfig, overrides: list[str]) -> list[str]:
-    """logger.mlflow.run_name, then every override that changes the result (e.g. max_epochs=10)."""
+    """The parts of a run's name: logger.mlflow.run_name, then every override that changes the result.
+
+    Overrides in UNNAMED (and trainer.* for a model-based run, which trains nothing) are left out, and so is one
+    whose value the run name already holds (e.g. elc.assumption=last_velocity).
+
+    Args:
+        cfg: the run's composed config.
+        overrides: the command line's overrides (key=value, with or without a leading + or ~).
+
+    Returns:
+        [run_name, "key=value", ...], each key shown by its last part or by SHOWN (e.g. max_epochs=10).
+    """
     said = [o.lstrip("+~").split("=", 1) for o in overrides if "=" in o]
     unnamed = UNNAMED if learnable(cfg) else (*UNNAMED, "trainer.")  # model-based: nothing trains
     base = str(cfg.logger.mlflow.run_name)
@@ -38,7 +56,14 @@ def name_parts(cfg: DictConfig, overrides: list[str]) -> list[str]:
 
 
 def short(value: str) -> str:
-    """An override's value as a name shows it: real numbers to 3 significant digits (lr=0.00136)."""
+    """An override's value as a name shows it: real numbers to 3 significant digits (lr=0.00136).
+
+    Args:
+        value: the override's value as given.
+
+    Returns:
+        The value itself for a whole number or text, else the number to 3 significant digits.
+    """
     try:
         return value if float(value).is_integer() else f"{float(value):.3g}"
     except ValueError:
@@ -46,7 +71,15 @@ def short(value: str) -> str:
 
 
 def description(cfg: DictConfig) -> str:
-    """One line: what was trained on what, scored on what (the run's note in the UI)."""
+    """One line: what was trained on what, scored on what (the run's note in the UI).
+
+    Args:
+        cfg: the run's composed config.
+
+    Returns:
+        The model, scenario, split's training, validation and test trajectories, the training (epochs, window,
+        seed) or "model-based", and the noise seed.
+    """
     split, epochs = cfg.split, cfg.trainer.max_epochs
     training = f"{epochs} epochs, window {cfg.data.window}, seed {cfg.seed}" if learnable(cfg) else \
         "model-based (no training)"
@@ -56,13 +89,29 @@ def description(cfg: DictConfig) -> str:
 
 
 def estimator_keys(cfg: DictConfig) -> list[str]:
-    """The names of the tags (beyond RUN_KEYS) that tell this run's estimator from another run of its model."""
+    """The names of the tags (beyond RUN_KEYS) that tell this run's estimator from another run of its model.
+
+    Args:
+        cfg: the run's composed config.
+
+    Returns:
+        The keys of `model.tags` not in OUTSIDE_KEYS, then OUTSIDE_KEYS.
+    """
     return [*(k for k in cfg.model.get("tags", {}) if k not in OUTSIDE_KEYS), *OUTSIDE_KEYS]
 
 
 def tags(cfg: DictConfig, trained: bool) -> dict[str, str]:
-    """The tags a study is filtered and reported by: the model config's `model.tags` (null ones left out), the
-    attitude, the run keys, the model config's metadata (display, order) with the keys, and whether it `trained`."""
+    """The tags a study is filtered and reported by.
+
+    Args:
+        cfg: the run's composed config.
+        trained: whether the run trained its estimator (TRAINED_TAG).
+
+    Returns:
+        The model config's `model.tags` (null ones left out), the attitude and protocol where not the default, the
+        run keys, seed, study and search, the model config's metadata (display, order) with the estimator keys,
+        and whether it trained; every value as text.
+    """
     found = {k: str(v) for k, v in cfg.model.get("tags", {}).items() if v is not None}
     attitude = OmegaConf.select(cfg, "data.attitude.source", default="none")
     if attitude != "none":  # gravity-compensated inputs: a scenario of its own, never one of the paper's rows

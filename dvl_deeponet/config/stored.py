@@ -43,7 +43,12 @@ def read_config(path: str | Path, option: str, stored: bool) -> DictConfig:
 
     Returns:
         The config with every interpolation resolved, without the loggers beside MLflow (they say where the training
-        process wrote, e.g. `${hydra:runtime.output_dir}`). A ConfigError names the file and what is wrong."""
+        process wrote, e.g. `${hydra:runtime.output_dir}`).
+
+    Raises:
+        ConfigError: naming the file and what is wrong: missing, too large, not YAML, not a run's config, too many
+            nodes or too deep, or an interpolation refused (any, for a stored config) or unresolvable.
+    """
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"{option}: no such file (expected the run's config.yaml)")
@@ -70,8 +75,16 @@ def read_config(path: str | Path, option: str, stored: bool) -> DictConfig:
 
 
 def check_shape(tree, option: str) -> None:
-    """Stop on a tree of more than MAX_NODES nodes (each use of a YAML alias counted) or deeper than MAX_DEPTH,
-    or with keys that are not text: counted before anything copies it."""
+    """Stop on a tree too large or too deep to be a run's config, counted before anything copies it.
+
+    Args:
+        tree: the YAML file's contents as plain dicts and lists.
+        option: what messages call the file.
+
+    Raises:
+        ConfigError: more than MAX_NODES nodes (each use of a YAML alias counted), deeper than MAX_DEPTH, or a key
+            that is not text.
+    """
     count = 0
     stack = [(tree, 0)]
     while stack:
@@ -91,7 +104,15 @@ def check_shape(tree, option: str) -> None:
 
 
 def leaves(tree, path: str = ""):
-    """(dotted key, value) of every text value of the tree."""
+    """(dotted key, value) of every text value of the tree.
+
+    Args:
+        tree: plain dicts and lists.
+        path: the dotted key of `tree` itself ('' at the root); list items get `[i]`.
+
+    Yields:
+        (dotted key, text) of every str leaf.
+    """
     if isinstance(tree, dict):
         for key, value in tree.items():
             yield from leaves(value, f"{path}.{key}" if path else key)
@@ -103,8 +124,20 @@ def leaves(tree, path: str = ""):
 
 
 def check_interpolations(tree: dict, option: str, stored: bool) -> None:
-    """A stored config holds none; a local one only references and RESOLVERS, expanding to at most MAX_RESOLVED
-    characters (a reference's size is its target's, counted once per use)."""
+    """Check a config's interpolations: a stored config holds none, a local one only references and RESOLVERS.
+
+    A local config's interpolations may expand to at most MAX_RESOLVED characters (a reference's size is its
+    target's, counted once per use), measured without resolving them.
+
+    Args:
+        tree: the config as plain dicts and lists.
+        option: what messages call the file.
+        stored: whether it came from a store (then any `${` is refused).
+
+    Raises:
+        ConfigError: an interpolation in a stored config; in a local one, a nested interpolation, a resolver not
+            in RESOLVERS, a reference to itself or to a key not there, or an expansion beyond MAX_RESOLVED.
+    """
     found = [(key, value) for key, value in leaves(tree) if "${" in value]
     if not found:
         return
@@ -158,7 +191,21 @@ def check_interpolations(tree: dict, option: str, stored: bool) -> None:
 
 
 def lookup(tree: dict, dotted: str, option: str, where: str, missing_ok: bool = False):
-    """The value at `dotted` (a.b.c) of the tree; a ConfigError naming `where` when it is not there."""
+    """The value at `dotted` (a.b.c) of the tree.
+
+    Args:
+        tree: the config as plain dicts and lists.
+        dotted: the dotted key to look up.
+        option: what messages call the file.
+        where: the key whose interpolation refers to `dotted`, for the message.
+        missing_ok: return '' for a key that is not there (oc.select's default) instead of refusing it.
+
+    Returns:
+        The value (a subtree or a leaf), or '' for a missing key with `missing_ok`.
+
+    Raises:
+        ConfigError: `dotted` is not in the tree and not `missing_ok`.
+    """
     node = tree
     for part in dotted.split("."):
         if isinstance(node, dict) and part in node:

@@ -1,5 +1,5 @@
 """Gravity-compensated IMU inputs: the specific force f_b plus the gravity g_b that the vehicle's attitude puts
-on each body axis, so that a network reads acceleration, not tilt (issue 13).
+on each body axis, so that a network reads acceleration, not tilt.
 
 The attitude comes from the vehicle's navigation system (`ins`: the A-KIT GT roll and pitch, what an INS
 gives) or from the IMU alone (`ahrs`: a causal complementary filter on gyro and accelerometer, what a

@@ -18,28 +18,63 @@ IMU_CHANNELS = 6  # u_k: acc xyz, gyro xyz
 
 
 def branch_dim(use_imu: bool) -> int:
-    """D of the branch rows B_k (eq. 15): 10 with the IMU, 4 for DVL only (variant.branch_dim)."""
+    """D of the branch rows B_k (eq. 15).
+
+    Args:
+        use_imu: whether the scenario has the IMU (variants I and III).
+
+    Returns:
+        10 with the IMU, 4 for DVL only (variant.branch_dim).
+    """
     return BEAM_CHANNELS + (IMU_CHANNELS if use_imu else 0)
 
 
 def branch_rows(beams: torch.Tensor, imu: torch.Tensor, use_imu: bool) -> torch.Tensor:
-    """Branch input rows B_k = [y_k || u_k] (eq. 15), or y_k alone for the DVL-only variant (last axis)."""
+    """Branch input rows B_k = [y_k || u_k] (eq. 15), or y_k alone for the DVL-only variant.
+
+    Args:
+        beams: measured beams y^p (..., 4), m/s.
+        imu: IMU means u_k (..., 6): acc xyz (m/s^2), gyro xyz (rad/s).
+        use_imu: whether to append u_k.
+
+    Returns:
+        (..., D), concatenated on the last axis.
+    """
     return torch.cat([beams, imu], dim=-1) if use_imu else beams
 
 
 def measured(beams: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """y^p = M y (eq. 7) of raw beams: a beam with mask 0 enters as 0 whatever it holds (NaN included)."""
+    """y^p = M y (eq. 7) of raw beams: a beam with mask 0 enters as 0 whatever it holds (NaN included).
+
+    Args:
+        beams: raw beams (..., 4), m/s.
+        mask: their availability (..., 4), 1 measured, 0 missing.
+
+    Returns:
+        The measured beams, 0 where the mask is 0.
+    """
     return torch.where(mask > 0, beams, torch.zeros_like(beams))
 
 
 def elapsed(t: np.ndarray, first: float) -> np.ndarray:
-    """The time the estimator sees (tau's t, eq. 18): seconds since the trajectory's first epoch `first`, float64.
+    """The time the estimator sees (tau's t, eq. 18): seconds since the trajectory's first epoch, float64.
 
     Training, tables, streams and exports all use it, so a clock's origin (UNIX time, a mission clock) never
     moves a velocity. A trajectory read from files already counts from its first DVL epoch (akit.load_trajectory),
     where it is its time itself; a table's or a stream's times are taken on their own clock, so `t` must arrive
     here as float64 (a float32 UNIX time is rounded to 128 s): the difference is taken before any rounding to
-    float32."""
+    float32.
+
+    Args:
+        t: the epochs' times (s) on any clock, float64 (or integers).
+        first: the trajectory's first epoch on that clock (s).
+
+    Returns:
+        t - first, float64 (s).
+
+    Raises:
+        TypeError: `t` is a float type narrower than float64.
+    """
     t = np.asarray(t)
     if t.dtype.kind == "f" and t.dtype.itemsize < 8:
         raise TypeError(f"elapsed: times of dtype {t.dtype}, expected float64 (a float32 clock has lost the time)")
@@ -47,10 +82,14 @@ def elapsed(t: np.ndarray, first: float) -> np.ndarray:
 
 
 class BatchBuilder(nn.Module):
-    """A window of epochs -> the batch contract, with the run's normalization statistics as float64 buffers."""
+    """A window of epochs -> the batch contract, with the run's normalization statistics as float64 buffers.
+
+    Args:
+        normalizer: holds branch_mean, branch_std (D,), tau_mean, tau_std (s) (data.inputs.Normalizer).
+        use_imu: whether the branch rows carry u_k (`branch_rows`).
+    """
 
     def __init__(self, normalizer, use_imu: bool):
-        """`normalizer` holds branch_mean, branch_std (D,), tau_mean, tau_std (data.datamodule.Normalizer)."""
         super().__init__()
         self.use_imu = bool(use_imu)
         self.register_buffer("branch_mean", torch.as_tensor(normalizer.branch_mean, dtype=torch.float64))
@@ -60,10 +99,23 @@ class BatchBuilder(nn.Module):
 
     def forward(self, beams: torch.Tensor, mask: torch.Tensor, imu: torch.Tensor, t: torch.Tensor,
                 imu_raw: torch.Tensor | None = None) -> Batch:
-        """The batch of windows: beams y^p, mask (B, W, 4), imu (B, W, 6), t (B, 1) `elapsed` s, imu_raw (B, 100, 6).
+        """The batch of windows, as every estimator reads it.
 
         Inputs may be float32 (the exported model's) or float64 (the data module's): normalization is float64
-        either way, (B - mean) / std and tau_k = (t_k - mu_t) / sigma_t (eq. 18), then rounded once to float32."""
+        either way, (B - mean) / std and tau_k = (t_k - mu_t) / sigma_t (eq. 18), then rounded once to float32.
+
+        Args:
+            beams: measured beams y^p (B, W, 4), m/s.
+            mask: their availability (B, W, 4), 1 measured, 0 missing.
+            imu: IMU means u_k (B, W, 6): acc xyz (m/s^2), gyro xyz (rad/s).
+            t: the last epoch's `elapsed` time (B, 1), s.
+            imu_raw: the raw IMU window of the last epoch (B, 100, 6); None: left out of the batch (only
+                BeamsNetV1 reads it).
+
+        Returns:
+            The batch contract: branch, tau, beams, mask, imu (float32), imu_raw where given, and y (the last
+            epoch's beams).
+        """
         rows = branch_rows(beams, imu, self.use_imu)
         batch = {
             "branch": ((rows.double() - self.branch_mean) / self.branch_std).float(),
@@ -78,8 +130,16 @@ class BatchBuilder(nn.Module):
         return batch
 
     def windows(self, epochs: dict[str, np.ndarray], idx: np.ndarray) -> Batch:
-        """The batch of the windows `idx` (S, W) of one trajectory's epoch arrays (beams, mask, imu, t, imu_raw;
-        `origin`, its clock's time 0 s, default its first epoch's t)."""
+        """The batch of some windows of one trajectory.
+
+        Args:
+            epochs: the trajectory's epoch arrays: beams, mask, imu, t (s), optionally imu_raw, and `origin`, its
+                clock's time 0 s (default: its first epoch's t).
+            idx: (S, W) epoch indices of the windows, each ending at its current epoch.
+
+        Returns:
+            The batch of the S windows (`forward`).
+        """
         k = torch.from_numpy(idx[:, -1])
         idx = torch.from_numpy(idx)
         x = {name: tensor(epochs[name]) for name in ("beams", "mask", "imu")}
@@ -89,5 +149,12 @@ class BatchBuilder(nn.Module):
 
 
 def tensor(values: np.ndarray) -> torch.Tensor:
-    """The array as a tensor sharing its memory; a read-only array (a pandas column's) is copied first."""
+    """The array as a tensor sharing its memory; a read-only array (a pandas column's) is copied first.
+
+    Args:
+        values: a numpy array.
+
+    Returns:
+        The tensor.
+    """
     return torch.from_numpy(np.require(values, requirements="W"))

@@ -22,7 +22,7 @@ import platformdirs
 
 log = logging.getLogger(__name__)
 SENSORS = ("DVL", "IMU", "GT")
-# 3: entries hold the arrays as in the files (before the original release's GT fix) with times relative to the
+# 3: entries hold the arrays as in the files (the original release's GT not yet corrected) with times relative to the
 # first DVL epoch, that epoch on the files' clock, the sha256 of the three files and one over the whole entry.
 CACHE_VERSION = "3"
 ENTRY_KEYS = ("dvl", "imu", "gt", "origin", "source", "source_sha256")  # and "sha256", over these
@@ -30,19 +30,39 @@ _SKIPPED: set[Path] = set()  # cache folders already warned about (unwritable or
 
 
 def default_cache_dir() -> Path:
+    """The per-user parse cache folder, beside the default A-KIT root (platformdirs' user cache)."""
     return Path(platformdirs.user_cache_dir("dvl-deeponet")) / "parsed"
 
 
 def entry_path(folder: Path, traj: int, blob_ids: str) -> Path:
-    """Where the entry of trajectory `traj` made from the files of git blob ids `blob_ids` is: keyed by them and
-    CACHE_VERSION, so an edited file or another format never meets an old entry."""
+    """Where the entry of one trajectory made from given files is.
+
+    Keyed by the files' blob ids and CACHE_VERSION, so an edited file or another format never meets an old entry.
+
+    Args:
+        folder: the parse cache folder.
+        traj: the trajectory's number.
+        blob_ids: the git blob ids of its three files, concatenated in SENSORS order.
+
+    Returns:
+        folder/trajectoryN-<sha1 of CACHE_VERSION and the blob ids>.npz.
+    """
     key = hashlib.sha1((CACHE_VERSION + blob_ids).encode()).hexdigest()
     return folder / f"trajectory{traj}-{key}.npz"
 
 
 def trusted_cache(folder: Path) -> bool:
-    """Whether the parse cache folder may be read and written: a cache entry is used as data, so a folder that
-    others can write (or own) is skipped, with one warning per folder, and the CSV files are parsed instead."""
+    """Whether the parse cache folder may be read and written.
+
+    A cache entry is used as data, so a folder that others can write (or own) is skipped, with one warning per
+    folder, and the CSV files are parsed instead.
+
+    Args:
+        folder: the parse cache folder.
+
+    Returns:
+        True when `cache_distrust` finds nothing against it.
+    """
     reason = cache_distrust(folder)
     if reason is None:
         return True
@@ -55,10 +75,19 @@ def trusted_cache(folder: Path) -> bool:
 
 
 def cache_distrust(folder: Path) -> str | None:
-    """Why `folder` (the parse cache) is not private to the user, or None when it is (or does not exist yet: it is
-    created 0700). Not private: owned by another user, or writable by others or by a group not the user's own
+    """Why `folder` (the parse cache) is not private to the user.
+
+    Not private: owned by another user, or writable by others or by a group not the user's own
     (st_mode & (S_IWGRP | S_IWOTH)), or inside a folder of the user's that others could write without the
-    sticky bit (they could put another folder in its place). Without POSIX owners (Windows): None."""
+    sticky bit (they could put another folder in its place).
+
+    Args:
+        folder: the parse cache folder (links resolved).
+
+    Returns:
+        The reason, for the warning; None when it is private, does not exist yet (it is created 0700), cannot be
+        looked at (writing the entry then fails and says so), or the system has no POSIX owners (Windows).
+    """
     if not hasattr(os, "geteuid"):
         return None
     uid = os.geteuid()
@@ -86,9 +115,18 @@ def cache_distrust(folder: Path) -> str | None:
 
 
 def other_writers(info: os.stat_result, uid: int) -> str:
-    """Who besides the user may write a file of this stat: 'others', 'group <gid>', both, or ''. A group-writable
-    file of the user's private group (named as the user, no other member: the user-private-group convention that
-    umask 002 relies on) has no other writer."""
+    """Who besides the user may write a file of this stat.
+
+    A group-writable file of the user's private group (named as the user, no other member: the user-private-group
+    convention that umask 002 relies on) has no other writer.
+
+    Args:
+        info: the file's os.stat result.
+        uid: the user's id.
+
+    Returns:
+        'others', 'group <gid>', both joined by ' and ', or ''.
+    """
     writers = []
     if info.st_mode & stat.S_IWGRP and not private_group(info.st_gid, uid):
         writers.append(f"group {info.st_gid}")
@@ -98,7 +136,16 @@ def other_writers(info: os.stat_result, uid: int) -> str:
 
 
 def private_group(gid: int, uid: int) -> bool:
-    """Whether group gid is the user's private group: the user's primary group, of the user's name, no other member."""
+    """Whether group gid is the user's private group: the user's primary group, of the user's name, no other member.
+
+    Args:
+        gid: the group's id.
+        uid: the user's id.
+
+    Returns:
+        True for that group; False otherwise, and where the user or group is unknown or the system has no pwd and
+        grp (Windows).
+    """
     try:
         import grp
         import pwd
@@ -110,8 +157,15 @@ def private_group(gid: int, uid: int) -> bool:
 
 
 def entry_sha256(held: Mapping[str, np.ndarray]) -> str:
-    """sha256 over a cache entry's ENTRY_KEYS: each one's name, dtype, shape and bytes (the arrays, the first DVL
-    epoch on the files' clock, the files' git blob ids and sha256), in that order."""
+    """sha256 over a cache entry's ENTRY_KEYS: each one's name, dtype, shape and bytes, in that order.
+
+    Args:
+        held: the entry's arrays by name: the arrays, the first DVL epoch on the files' clock, the files' git blob
+            ids and sha256 (other names are not hashed).
+
+    Returns:
+        The hex digest, CACHE_VERSION included.
+    """
     digest = hashlib.sha256(f"dvl-deeponet parse cache {CACHE_VERSION}".encode())
     for name in ENTRY_KEYS:
         array = np.ascontiguousarray(held[name])
@@ -121,9 +175,19 @@ def entry_sha256(held: Mapping[str, np.ndarray]) -> str:
 
 
 def read_cache(cache_file: Path, source: dict[str, str]) -> tuple[dict[str, np.ndarray], float] | None:
-    """The arrays ({sensor: array}) and clock origin of a cache entry that holds exactly ENTRY_KEYS and its sha256,
-    whose sha256 matches them and which was made from the files `source` (their git blob ids and sha256); None:
-    parse the CSV files (again). The caller validates them as it validates the files."""
+    """The arrays and clock origin of a cache entry, if it may be used.
+
+    It may be used when it holds exactly ENTRY_KEYS and its sha256, its sha256 matches them, and it was made from
+    the files `source`. The caller validates the arrays as it validates the files.
+
+    Args:
+        cache_file: the entry (`entry_path`).
+        source: {"source": the files' git blob ids, "source_sha256": their sha256}, as the entry must record them.
+
+    Returns:
+        ({sensor: array}, the first DVL epoch on the files' clock); None: parse the CSV files (again), for a
+        missing entry or anything wrong with it.
+    """
     try:
         with np.load(cache_file) as entry:  # allow_pickle=False: an object array is refused, never unpickled
             held = {name: entry[name] for name in entry.files}
@@ -150,8 +214,16 @@ def read_cache(cache_file: Path, source: dict[str, str]) -> tuple[dict[str, np.n
 
 
 def write_cache(cache_file: Path, source: dict[str, str], arrays: dict[str, np.ndarray], origin: float) -> None:
-    """Cache validated arrays with their clock origin, the files they come from and the sha256 over all of it; an
-    unwritable folder is skipped with one warning."""
+    """Cache validated arrays with their clock origin, the files they come from and the sha256 over all of it.
+
+    An unwritable folder is skipped with one warning.
+
+    Args:
+        cache_file: the entry (`entry_path`).
+        source: {"source": the files' git blob ids, "source_sha256": their sha256}.
+        arrays: {sensor: array} as in the files, times in s since the first DVL epoch.
+        origin: that epoch on the files' clock (s).
+    """
     held = {s.lower(): values for s, values in arrays.items()} | {
         "origin": np.array(origin, dtype=np.float64), **{name: np.array(value) for name, value in source.items()}}
     try:
@@ -165,8 +237,14 @@ def write_cache(cache_file: Path, source: dict[str, str], arrays: dict[str, np.n
 
 
 def write_atomic(path: Path, **arrays: np.ndarray) -> None:
-    """Write an .npz so that a reader never sees a partial file (rename is atomic); missing folders are made 0700,
-    so that the cache stays private (cache_distrust)."""
+    """Write an .npz so that a reader never sees a partial file (rename is atomic).
+
+    Missing folders are made 0700, so that the cache stays private (cache_distrust).
+
+    Args:
+        path: the .npz file.
+        **arrays: its arrays by name.
+    """
     for folder in reversed([path.parent, *path.parent.parents]):
         if not folder.exists():
             folder.mkdir(mode=0o700, exist_ok=True)

@@ -19,6 +19,8 @@ import pandas as pd
 
 from ..errors import DataError
 
+# A CSV written by a decimal-comma locale (1,5 or "1,5"; ';' between columns; 1.234,5 or 1,234.5): the cell text is
+# named with this hint, never parsed as another number.
 LOCALE_HINT = ("(a decimal comma or a thousands separator? expected '.' as the decimal point, no thousands "
                "separators and ',' between the columns)")
 # Significant digits of the decimal subtraction t - origin: a time cell with up to this many digits (a float64
@@ -29,16 +31,30 @@ _OPEN_FLAGS = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXE
 
 @dataclass(frozen=True)
 class Table:
-    """A parsed CSV file: its cells as float64 and its time column (the first) as written."""
+    """A parsed CSV file: its cells as float64 and its time column (the first) as written.
+
+    Args:
+        values: (rows, columns) float64, the time column on the file's own clock.
+        times: the time cells' text, row by row.
+    """
 
     values: np.ndarray  # (rows, columns) float64, the time column on the file's own clock
     times: tuple[str, ...]  # the time cells' text, row by row
 
     def relative(self, origin: str, origin_value: float) -> np.ndarray:
-        """`values` with the time column as seconds since `origin` (a time as written; `origin_value`, it as
-        float64), float64: t - origin is computed on the decimals and rounded once, so the files of one recording
-        keep their times' order and coincidences (a DVL epoch and an IMU sample at the same written time stay
-        equal, a sample 3e-14 s after an epoch stays after it) on any clock."""
+        """`values` with the time column as seconds since `origin`, float64.
+
+        t - origin is computed on the decimals and rounded once, so the files of one recording keep their times'
+        order and coincidences (a DVL epoch and an IMU sample at the same written time stay equal, a sample
+        3e-14 s after an epoch stays after it) on any clock.
+
+        Args:
+            origin: the time t = 0, as written (e.g. the DVL file's first time cell).
+            origin_value: `origin` as float64.
+
+        Returns:
+            A copy of `values`, its first column in s since `origin`.
+        """
         values = self.values.copy()
         if len(values):
             values[:, 0] = seconds_since(self.times, origin, values[:, 0], origin_value)
@@ -46,9 +62,19 @@ class Table:
 
 
 def seconds_since(cells, origin: str, parsed: np.ndarray, origin_value: float) -> np.ndarray:
-    """float64 of cell - origin for every time cell (text), in exact decimal arithmetic, rounded once. A cell that
-    pandas read as a number but Decimal cannot gives `parsed - origin_value` instead (the cells and the origin as
-    float64: exact differences of the rounded clock)."""
+    """float64 of cell - origin for every time cell, in exact decimal arithmetic, rounded once.
+
+    Args:
+        cells: the time cells' text.
+        origin: the time t = 0, as written.
+        parsed: the cells as pandas read them, float64 (s).
+        origin_value: `origin` as float64 (s).
+
+    Returns:
+        (len(cells),) float64 seconds since `origin`. A cell that pandas read as a number but Decimal cannot gives
+        `parsed - origin_value` instead (the cells and the origin as float64: exact differences of the rounded
+        clock).
+    """
     with localcontext(Context(prec=DECIMAL_DIGITS)):
         try:
             zero = Decimal(origin)
@@ -58,11 +84,23 @@ def seconds_since(cells, origin: str, parsed: np.ndarray, origin_value: float) -
 
 
 def read_bytes(path: Path, what: str) -> bytes:
-    """The bytes of a regular file; else a DataError naming `path`, what it is instead and `what` was expected.
+    """The bytes of a regular file.
 
     The kind is taken with os.stat before the file is opened: a FIFO would block the open until a writer comes and
     a device (/dev/zero) never ends. The file is then opened without blocking and checked again on the open
-    descriptor, so one swapped in between is refused too."""
+    descriptor, so one swapped in between is refused too.
+
+    Args:
+        path: the file.
+        what: what was expected there, for the message (e.g. "the DVL file of trajectory 4").
+
+    Returns:
+        The file's bytes.
+
+    Raises:
+        DataError: naming `path`, what it is instead (missing, a dangling symlink, a FIFO, a device, a folder...)
+            or why it cannot be read, and `what` was expected.
+    """
     path = Path(path)
     try:
         kind = os.stat(path).st_mode
@@ -87,8 +125,15 @@ def read_bytes(path: Path, what: str) -> bytes:
 
 
 def kind_of(path: Path, mode: int) -> str:
-    """What a file that is no regular file is, for a message: 'is a FIFO (named pipe)', 'is a symlink to
-    /dev/zero, a character device', ..."""
+    """What a file that is no regular file is, for a message.
+
+    Args:
+        path: the file (a symlink is named with its target).
+        mode: its st_mode (os.stat's, the link followed).
+
+    Returns:
+        e.g. 'is a FIFO (named pipe)', 'is a symlink to /dev/zero, a character device'.
+    """
     kind = ("a FIFO (named pipe)" if stat.S_ISFIFO(mode) else "a character device" if stat.S_ISCHR(mode)
             else "a block device" if stat.S_ISBLK(mode) else "a folder" if stat.S_ISDIR(mode)
             else "a socket" if stat.S_ISSOCK(mode) else "a special file")
@@ -96,8 +141,20 @@ def kind_of(path: Path, mode: int) -> str:
 
 
 def read_table(path: Path, expected: list[str], data: bytes | None = None) -> Table:
-    """Parse one CSV file (its bytes `data`, default read from `path`): the header `expected` and a number in every
-    cell; its (rows, columns) float64 values and its time cells as written."""
+    """Parse one CSV file: the header `expected` and a number in every cell.
+
+    Args:
+        path: the CSV file, named by the messages.
+        expected: its header's column names, in order.
+        data: the file's bytes; None: read from `path`.
+
+    Returns:
+        Its Table: (rows, columns) float64 values and its time cells as written.
+
+    Raises:
+        DataError: an empty or unreadable file, another header, a cell that is not a finite number (with
+            LOCALE_HINT where it looks locale-formatted), or a row with another number of fields.
+    """
     rows = read_rows(path, data)
     if not rows:
         raise DataError(f"{path}: file is empty (expected the header {','.join(expected)})")
@@ -123,7 +180,18 @@ def read_table(path: Path, expected: list[str], data: bytes | None = None) -> Ta
 
 
 def read_rows(path: Path, data: bytes | None = None) -> list[tuple[int, str, list[str]]]:
-    """(line number, line text, fields) of every non-blank line of a CSV file (its bytes `data`, default read)."""
+    """(line number, line text, fields) of every non-blank line of a CSV file.
+
+    Args:
+        path: the CSV file, named by the message.
+        data: the file's bytes; None: read from `path`.
+
+    Returns:
+        One (line number, line text, fields) per non-blank line, a UTF-8 byte-order mark dropped.
+
+    Raises:
+        DataError: the file is not UTF-8 or not readable as CSV.
+    """
     try:
         text = Path(path).read_bytes() if data is None else data
         lines = text.decode("utf-8-sig").splitlines()
@@ -134,12 +202,31 @@ def read_rows(path: Path, data: bytes | None = None) -> list[tuple[int, str, lis
 
 
 def locale_note(cell: str) -> str:
-    """LOCALE_HINT for a cell that reads like a locale-formatted number (a ',' or ';' among digits)."""
+    """LOCALE_HINT for a cell that reads like a locale-formatted number (a ',' or ';' among digits).
+
+    Args:
+        cell: the cell's text.
+
+    Returns:
+        " " + LOCALE_HINT, or ''.
+    """
     return f" {LOCALE_HINT}" if any(sep in cell for sep in ",;") and any(c.isdigit() for c in cell) else ""
 
 
 def field_count_message(path: Path, line: int, text: str, fields: list[str], expected: list[str]) -> str:
-    """A row with another number of fields than the header: the column where it goes wrong, and the row's text."""
+    """The message for a row with another number of fields than the header.
+
+    Args:
+        path: the CSV file.
+        line: the row's line number.
+        text: the row's text.
+        fields: the row's fields.
+        expected: the header's column names.
+
+    Returns:
+        The column where it goes wrong (the first that is not a number, or the first with no value), and the
+        row's text; LOCALE_HINT when it has more fields than columns or a ';'.
+    """
     n, k = len(expected), len(fields)
     bad = next((j for j, f in enumerate(fields[:n]) if not is_number(f)), k if k < n else None)
     # More fields than columns: a ',' inside the numbers (a decimal comma, a thousands separator) split them.
@@ -152,5 +239,12 @@ def field_count_message(path: Path, line: int, text: str, fields: list[str], exp
 
 
 def is_number(text: str) -> bool:
-    """Whether pandas reads the cell text as a finite number."""
+    """Whether pandas reads the cell text as a finite number.
+
+    Args:
+        text: the cell's text.
+
+    Returns:
+        True for a finite number.
+    """
     return bool(np.isfinite(pd.to_numeric(pd.Series([text], dtype=object), errors="coerce").to_numpy(float))[0])

@@ -13,8 +13,7 @@ import numpy as np
 from ..config.checks import finite, whole
 from ..errors import ConfigError, DataError
 from ..physics import beam_matrix, draw_rng, trajectory_rng
-from .akit import N_TRAJECTORIES, Trajectory, default_root, load_trajectories, resolve_checks
-from .attitude import Attitude
+from .akit import Trajectory, default_root, load_trajectories
 from .batch import Batch, elapsed
 from .envelope import Envelope
 from .ground_truth import gt_at
@@ -27,9 +26,10 @@ from .inputs import (
     branch_channels,
     clock_origins,
     epoch_inputs,
-    input_settings,
     make_samples,
+    read_input_settings,
 )
+from .layout import N_TRAJECTORIES, resolve_checks
 from .manifest import RELEASES
 
 
@@ -88,9 +88,14 @@ class AkitDataModule(L.LightningDataModule):
         self.chunk = chunk
         self.drift_draws = drift_draws
         self.check()
-        self.attitude = Attitude(**self.attitude_config)  # data.attitude: gravity-compensated IMU inputs
-        self.noise, self.noise_seed, self.resample_train, self.outage = input_settings(noise, outage)
-        self.H = beam_matrix(beam_angle_deg, azimuths_deg).numpy()
+        # the inputs' settings, read as inference reads a trained run's (data.inputs.read_input_settings)
+        self.settings = read_input_settings({
+            "window": window, "eval_from": eval_from, "use_imu": use_imu, "partial_beams": partial_beams,
+            "noise": noise, "outage": outage, "beam_angle_deg": beam_angle_deg, "azimuths_deg": azimuths_deg,
+            "attitude": self.attitude_config, "checks": checks, "clock": clock, "imu_interval": imu_interval})
+        self.attitude = self.settings.attitude  # data.attitude: gravity-compensated IMU inputs; fitted in setup
+        self.noise, self.noise_seed = self.settings.noise, self.settings.noise_seed
+        self.resample_train, self.outage, self.H = self.settings.resample_train, self.settings.outage, self.settings.H
         self.trajectories: dict[int, Trajectory] = {}
         self.origins: dict[int, float] = {}  # each trajectory's clock time of t = 0 s (data.clock)
         self.samples: dict[str, Batch] = {}

@@ -48,7 +48,18 @@ def _human(size: int) -> str:
 
 
 def fetch(url: str, dest: Path, timeout: float, hint: str = HINT) -> None:
-    """Stream url into dest; any network failure becomes one DataError ending in `hint` (how to work offline)."""
+    """Stream url into dest.
+
+    Args:
+        url: what to download.
+        dest: the file to write.
+        timeout: how long a read may wait for data, s.
+        hint: how to work offline, ending every message.
+
+    Raises:
+        DataError: any network failure (an HTTP error, an unreachable host, no data for `timeout`, a connection
+            reset or a truncated body), ending in `hint`.
+    """
     try:
         with urllib.request.urlopen(url, timeout=timeout) as resp, open(dest, "wb") as out:
             while chunk := resp.read(CHUNK):
@@ -64,7 +75,19 @@ def fetch(url: str, dest: Path, timeout: float, hint: str = HINT) -> None:
 
 
 def verify(url: str, path: Path, entry: Entry) -> int:
-    """Refuse a file whose size or git blob id differs from `entry` (url names it in the message); return its size."""
+    """Refuse a file whose size or git blob id differs from `entry`.
+
+    Args:
+        url: where the file came from, naming it in the message.
+        path: the file received.
+        entry: its manifest entry (size and blob id).
+
+    Returns:
+        The file's size in bytes.
+
+    Raises:
+        DataError: the size (where the manifest records one) or the git blob id differs.
+    """
     size = path.stat().st_size
     if entry.size is not None and size != entry.size:
         raise DataError(f"size mismatch for {url}: expected {entry.size} bytes, received {size}")
@@ -82,7 +105,26 @@ def download_akit(
     timeout: float = 30.0,
     progress: bool = True,
 ) -> Path:
-    """Download the missing files of an A-KIT release into root/TrajectoryN/ and return root."""
+    """Download the missing files of an A-KIT release into root/TrajectoryN/.
+
+    Files already there are kept as they are (not verified again), so an interrupted download resumes; nothing
+    appears in root until every missing file has arrived and matched the manifest.
+
+    Args:
+        root: the data root to fill.
+        release: "original" or "corrected" (RELEASES).
+        base_url: a server holding <commit>/Data/TrajectoryN/.
+        trajectories: the trajectories' numbers.
+        timeout: how long a read may wait for data, s.
+        progress: print a line per verified file to stderr.
+
+    Returns:
+        root.
+
+    Raises:
+        DataError: an unknown release or trajectory, a root that is a file or cannot be written beside, a failed
+            download, or a file that does not match the manifest.
+    """
     if release not in RELEASES:
         raise DataError(f"unknown A-KIT release {release!r}; known releases: {', '.join(RELEASES)}")
     root = Path(root)
@@ -129,7 +171,14 @@ def download_akit(
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Command line, key=value like predict and export; returns the exit status (0, or 2 after `error: ...`)."""
+    """The command line, key=value like predict and export (see the module's docstring).
+
+    Args:
+        argv: the arguments; None: sys.argv[1:].
+
+    Returns:
+        The exit status: 0, or 2 after `error: ...` on stderr.
+    """
     try:
         args = parse_args(sys.argv[1:] if argv is None else argv, required=(),
                           optional=("root", "release", "base_url"), usage=__doc__)

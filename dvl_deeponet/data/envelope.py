@@ -29,18 +29,39 @@ ALL_BEAMS = (1 << BEAMS) - 1  # the pattern of an epoch that measured every beam
 
 
 def patterns_of(mask: np.ndarray) -> np.ndarray:
-    """Each epoch's beam pattern as an int: bit i set where beam i + 1 was measured (15: all four)."""
+    """Each epoch's beam pattern as an int: bit i set where beam i + 1 was measured (15: all four).
+
+    Args:
+        mask: beam availability (N, 4), > 0 where measured.
+
+    Returns:
+        (N,) ints in 0..15.
+    """
     return (np.asarray(mask) > 0).astype(int) @ (1 << np.arange(BEAMS))
 
 
 def shown_pattern(pattern: int) -> str:
-    """A pattern as the beams it measured, e.g. 'beams 1, 3, 4'."""
+    """A pattern as the beams it measured, e.g. 'beams 1, 3, 4'.
+
+    Args:
+        pattern: a beam pattern (`patterns_of`).
+
+    Returns:
+        'beam 2', 'beams 1, 3, 4', or 'beam none'.
+    """
     beams = [str(i + 1) for i in range(BEAMS) if pattern >> i & 1]
     return f"beam{'s' if len(beams) > 1 else ''} {', '.join(beams) or 'none'}"
 
 
 def partial_runs(mask: np.ndarray) -> np.ndarray:
-    """At each epoch, how many consecutive epochs up to it had at least one beam missing (0: all four measured)."""
+    """At each epoch, how many consecutive epochs up to it had at least one beam missing.
+
+    Args:
+        mask: beam availability (N, 4), > 0 where measured.
+
+    Returns:
+        (N,) ints; 0 where all four were measured.
+    """
     runs = np.zeros(len(mask), dtype=int)
     for k, partial in enumerate(patterns_of(mask) != ALL_BEAMS):
         runs[k] = runs[k - 1] + 1 if partial and k else int(partial)
@@ -49,7 +70,15 @@ def partial_runs(mask: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Envelope:
-    """The ranges of the training inputs (see the module's docstring); a checkpoint holds it as `state()`."""
+    """The ranges of the training inputs (see the module's docstring); a checkpoint holds it as `state()`.
+
+    Args:
+        spacing_s: (min, max) DVL epoch spacing t_k - t_{k-1} in training, s.
+        span_s: the longest time since a training trajectory's first epoch, s.
+        imu_rate_hz: (min, max) IMU samples per second within a DVL interval in training, Hz.
+        patterns: the beam patterns training had (`patterns_of`), sorted.
+        partial_run: the longest run of consecutive epochs with a beam missing in training.
+    """
 
     spacing_s: tuple[float, float]
     span_s: float
@@ -59,8 +88,15 @@ class Envelope:
 
     @classmethod
     def fit(cls, inputs: Sequence[dict[str, np.ndarray]], imu_times: Iterable[np.ndarray]) -> Envelope:
-        """The envelope of training trajectories' epoch inputs (t, mask; datamodule.epoch_inputs) and the times of
-        their IMU samples."""
+        """The envelope of the training trajectories.
+
+        Args:
+            inputs: each training trajectory's epoch inputs, with t (s) and mask (N, 4) (data.inputs.epoch_inputs).
+            imu_times: the times of each one's IMU samples (s), in the same order.
+
+        Returns:
+            The Envelope of their spacing, span, IMU rate, beam patterns and longest partial run.
+        """
         spacing = np.concatenate([np.diff(x["t"]) for x in inputs])
         rates = []
         for x, imu_t in zip(inputs, imu_times, strict=True):
@@ -74,32 +110,60 @@ class Envelope:
 
     @cached_property
     def had(self) -> np.ndarray:
-        """had[p]: whether training had beam pattern p (a lookup: np.isin costs a stream step ~30 us)."""
+        """had[p]: whether training had beam pattern p (a lookup table: np.isin would slow every stream step)."""
         had = np.zeros(ALL_BEAMS + 1, dtype=bool)
         had[list(self.patterns)] = True
         return had
 
     def state(self) -> dict:
-        """Plain numbers and lists, what a weights-only checkpoint may hold."""
+        """The envelope as plain numbers and lists, what a weights-only checkpoint may hold.
+
+        Returns:
+            {field: value}, tuples as lists.
+        """
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
     @classmethod
     def from_state(cls, state: dict | None) -> Envelope | None:
-        """The envelope a checkpoint holds (None: a checkpoint written without one, or a model-based run's)."""
+        """The envelope a checkpoint holds.
+
+        Args:
+            state: what `state()` gave; None or empty: a checkpoint without one (a model-based run's).
+
+        Returns:
+            The Envelope, or None.
+        """
         if not state:
             return None
         return cls(tuple(state["spacing_s"]), float(state["span_s"]), tuple(state["imu_rate_hz"]),
                    tuple(int(p) for p in state["patterns"]), int(state["partial_run"]))
 
     def gap(self, dt: float) -> bool:
-        """Whether two epochs `dt` s apart are further apart than any training epochs (within TOLERANCE)."""
+        """Whether two epochs `dt` s apart are further apart than any training epochs (within TOLERANCE).
+
+        Args:
+            dt: the spacing of two epochs, s.
+
+        Returns:
+            True when dt > the largest training spacing x (1 + TOLERANCE).
+        """
         return dt > self.spacing_s[1] * (1 + TOLERANCE)
 
     def outside(self, t: np.ndarray, mask: np.ndarray, reads_time: bool,
                 imu_counts: np.ndarray | None = None) -> tuple[int, str] | None:
-        """The first epoch of one trajectory (times `t` in s, beam `mask` (N, 4)) outside the envelope and how,
-        None if there is none. `reads_time`: the estimator reads the time since the first epoch (a DeepONet's
-        trunk); `imu_counts`: the IMU samples in each interval (t_{k-1}, t_k], where known."""
+        """The first epoch of one trajectory outside the envelope, and how.
+
+        Args:
+            t: the epochs' times (N,), s.
+            mask: beam availability (N, 4).
+            reads_time: whether the estimator reads the time since the first epoch (a DeepONet's trunk); the span
+                is judged only then.
+            imu_counts: the IMU samples in each interval (t_{k-1}, t_k] (N,), where known; None: the IMU rate is
+                not judged.
+
+        Returns:
+            (epoch index, the reason in words), or None if every epoch lies within.
+        """
         t = np.asarray(t, dtype=np.float64)
         dt = np.diff(t, prepend=np.nan)  # unknown before the first epoch
         rates = np.asarray(imu_counts, dtype=np.float64) / dt if imu_counts is not None else np.full(len(t), np.nan)
@@ -107,9 +171,21 @@ class Envelope:
 
     def first_outside(self, dt: np.ndarray, elapsed: np.ndarray, patterns: np.ndarray, runs: np.ndarray,
                       rates: np.ndarray, reads_time: bool) -> tuple[int, str] | None:
-        """The first epoch whose spacing `dt`, time since the first epoch `elapsed` (if `reads_time`), beam pattern,
-        run of epochs with a beam missing or IMU rate leaves the envelope, and how; None if none does. NaN: not
-        known (the first epoch's spacing and rate)."""
+        """The first epoch whose inputs leave the envelope, and how.
+
+        NaN in `dt` or `rates` is not known (the first epoch's spacing and rate) and passes.
+
+        Args:
+            dt: each epoch's spacing from the previous one (N,), s.
+            elapsed: each epoch's time since the first epoch (N,), s; judged only if `reads_time`.
+            patterns: each epoch's beam pattern (N,) (`patterns_of`).
+            runs: each epoch's run of consecutive epochs with a beam missing (N,) (`partial_runs`).
+            rates: each epoch's IMU rate in its interval (N,), Hz.
+            reads_time: whether the estimator reads the time since the first epoch.
+
+        Returns:
+            (epoch index, the reason in words) of the earliest epoch outside, or None if none is.
+        """
         low, high = self.spacing_s[0] / (1 + TOLERANCE), self.spacing_s[1] * (1 + TOLERANCE)
         rate_low, rate_high = self.imu_rate_hz[0] / (1 + TOLERANCE), self.imu_rate_hz[1] * (1 + TOLERANCE)
         reasons = [

@@ -1,19 +1,26 @@
 """The inputs of an estimator, without Lightning: a trajectory's epoch inputs (noisy beams, outages, IMU means), the
 normalizer, the windows and the batches of the batch contract, the input settings and the clocks. The data module
-(datamodule.py) builds a split's samples with them; inference builds a trajectory's, a table's and a stream's."""
+(datamodule.py) builds a split's samples with them; inference builds a trajectory's, a table's and a stream's.
+
+`InputSettings` is what data.* says about an estimator's inputs, read once by `read_input_settings`: the data module
+and a loaded run's inference read the same values from the same keys."""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
+from omegaconf import OmegaConf
 
 from ..errors import ConfigError, DataError
-from ..physics import NoiseModel, epoch_seed, outage_mask
-from .akit import N_TRAJECTORIES, Trajectory
+from ..physics import NoiseModel, beam_matrix, epoch_seed, outage_mask
+from .akit import Trajectory
 from .attitude import Attitude
 from .batch import Batch, BatchBuilder, branch_rows
+from .layout import N_TRAJECTORIES, resolve_checks
 
 NO_ATTITUDE = Attitude()  # the IMU as recorded
 SUBSETS = ("train", "val", "test")
@@ -177,11 +184,120 @@ def chunk_starts(traj: torch.Tensor, chunk: int) -> torch.Tensor:
 
 
 def input_settings(noise: dict | None, outage: dict | None) -> tuple[NoiseModel, int, bool, dict]:
-    """data.noise and data.outage -> (noise model, noise seed, resample_train, outage every/max_missing)."""
+    """The noise and outage part of the input settings.
+
+    Args:
+        noise: data.noise (scale, bias, sigma, seed, resample_train); None: the defaults.
+        outage: data.outage (every, max_missing, subsets); None: OUTAGE_DEFAULTS.
+
+    Returns:
+        (noise model, noise seed, resample_train, outage settings over OUTAGE_DEFAULTS)."""
     noise = dict(noise or {})
     seed = int(noise.pop("seed", 0))
     resample_train = bool(noise.pop("resample_train", False))
     return NoiseModel(**noise), seed, resample_train, OUTAGE_DEFAULTS | dict(outage or {})
+
+
+@dataclass(frozen=True, eq=False)
+class InputSettings:
+    """What data.* says about an estimator's inputs, plain values read once (`read_input_settings`).
+
+    Attributes:
+        window: W, epochs of history per sample (data.window).
+        eval_from: the first epoch k of a trajectory that is scored (data.eval_from).
+        use_imu: whether the branch holds the IMU means (data.use_imu = variant.use_imu).
+        partial_beams: whether beams go missing (data.partial_beams, variant III).
+        beam_angle_deg: the beams' angle from the vertical (data.beam_angle_deg).
+        azimuths_deg: the four beams' azimuths (data.azimuths_deg).
+        H: the beam matrix (4, 3) of eq. 1 from the two above.
+        noise: the beam error model of eq. 44 (data.noise without seed and resample_train).
+        noise_seed: data.noise.seed; a trajectory's draw is seeded by (noise_seed, its id).
+        resample_train: fresh training noise every epoch (data.noise.resample_train; training only).
+        outage: data.outage over OUTAGE_DEFAULTS: every, max_missing, subsets.
+        attitude: data.attitude, with the IMU alignment fitted in training where one was given.
+        clock: tau's clock (data.clock): local or global.
+        imu_interval: the IMU samples of u_k (data.imu_interval): previous or authors.
+        checks: data.checks over akit.DEFAULT_CHECKS (gaps, ranges, gravity), as the files are checked.
+        ranges: the largest plausible |value| of each inference input group and of v_hat (`plausible_ranges`).
+    """
+
+    window: int
+    eval_from: int
+    use_imu: bool
+    partial_beams: bool
+    beam_angle_deg: float
+    azimuths_deg: tuple[float, ...]
+    H: np.ndarray
+    noise: NoiseModel
+    noise_seed: int
+    resample_train: bool
+    outage: dict
+    attitude: Attitude
+    clock: str
+    imu_interval: str
+    checks: dict
+    ranges: dict[str, tuple[float, str]]
+
+    @property
+    def gravity(self) -> dict[str, float]:
+        """data.checks.gravity: tolerance around 9.80665 m/s^2 and the shortest span judged, min_span_s."""
+        return self.checks["gravity"]
+
+
+def read_input_settings(data: Mapping[str, Any], alignment: Mapping | None = None) -> InputSettings:
+    """The input settings of a data config.
+
+    Args:
+        data: the keys of conf/data/akit.yaml (a run's `data` node, or the data module's arguments as a dict);
+            window, eval_from, use_imu, partial_beams, noise, beam_angle_deg and azimuths_deg are required,
+            outage, attitude, checks, clock and imu_interval take their defaults when absent (older runs).
+            Values are converted (int, bool, float) but not range-checked: the data module checks them first
+            (AkitDataModule.check), and a run's config passed those checks when it trained.
+        alignment: the IMU alignment fitted in training ({rotation, bias}, a checkpoint's), over data.attitude's.
+
+    Returns:
+        The settings; a ConfigError where data.checks or data.attitude hold values no input can be built with."""
+    window, eval_from = int(data["window"]), int(data["eval_from"])
+    use_imu, partial_beams = bool(data["use_imu"]), bool(data["partial_beams"])
+    angle, azimuths = float(data["beam_angle_deg"]), tuple(float(a) for a in data["azimuths_deg"])
+    H = beam_matrix(angle, list(azimuths)).numpy()
+    checks = resolve_checks(plain(data.get("checks")) or None)
+    ranges = plausible_ranges(checks, H)
+    attitude = Attitude(**((plain(data.get("attitude")) or {}) | dict(alignment or {})))
+    noise, seed, resample_train, outage = input_settings(plain(data["noise"]), plain(data.get("outage")) or None)
+    return InputSettings(window, eval_from, use_imu, partial_beams, angle, azimuths, H, noise, seed, resample_train,
+                         outage, attitude, str(data.get("clock", "local")),
+                         str(data.get("imu_interval", "previous")), checks, ranges)
+
+
+def plain(node: Any) -> Any:
+    """A config node as plain Python, so that nothing of OmegaConf travels into the settings.
+
+    Args:
+        node: an OmegaConf node (resolved here), or a plain value.
+
+    Returns:
+        dicts and lists of plain values; a plain value as it is."""
+    return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
+
+
+def plausible_ranges(checks: Mapping | None, H: np.ndarray) -> dict[str, tuple[float, str]]:
+    """The plausible inputs and outputs of inference: the ranges of data.checks, which every training file passed.
+
+    Args:
+        checks: data.checks (None: the defaults of akit.DEFAULT_CHECKS).
+        H: the beam matrix (4, 3), which projects the DVL's velocity range onto the beams.
+
+    Returns:
+        {group: (largest plausible |value|, the unit and the option that sets it)} for beam, velocity, acc, gyro."""
+    ranges = resolve_checks(checks)["ranges"]
+    velocity = ranges["dvl_velocity"]
+    # |h . v| <= ||h||_1 max|v_i| for a velocity v inside ±dvl_velocity per axis
+    beam = velocity * float(np.abs(H).sum(axis=1).max())
+    return {"beam": (beam, f"m/s (data.checks.ranges.dvl_velocity={velocity:g} m/s projected onto the beams)"),
+            "velocity": (velocity, "m/s (data.checks.ranges.dvl_velocity)"),
+            "acc": (ranges["acc"], "m/s^2 (data.checks.ranges.acc)"),
+            "gyro": (ranges["gyro"], "rad/s (data.checks.ranges.gyro)")}
 
 
 def clock_origins(trajectories: dict[int, Trajectory], clock: str) -> dict[int, float]:

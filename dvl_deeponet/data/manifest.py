@@ -17,6 +17,16 @@ RELEASES = {
 
 @dataclass(frozen=True)
 class Entry:
+    """One file of an A-KIT release, as the manifest lists it.
+
+    Args:
+        release: "original" or "corrected" (or another pinned source, e.g. "beamsnet").
+        commit: the upstream commit that holds it.
+        path: its path in the upstream repository, e.g. Data/Trajectory1/DVL_trajectory1.csv.
+        blob: its git blob id (`git_blob_sha1`).
+        size: its size in bytes; None where the manifest does not record it.
+    """
+
     release: str
     commit: str
     path: str  # e.g. Data/Trajectory1/DVL_trajectory1.csv
@@ -26,7 +36,11 @@ class Entry:
 
 @cache
 def load_manifest() -> tuple[Entry, ...]:
-    """Every file of both releases, as listed in the packaged manifest.tsv."""
+    """Every file of both releases, as listed in the packaged manifest.tsv (read once).
+
+    Returns:
+        One Entry per row.
+    """
     text = resources.files("dvl_deeponet.data").joinpath("manifest.tsv").read_text()
     rows = csv.DictReader(text.splitlines(), delimiter="\t")
     return tuple(
@@ -37,15 +51,33 @@ def load_manifest() -> tuple[Entry, ...]:
 
 @cache
 def release_of_blob() -> dict[str, str]:
-    """Map a git blob id to the release that holds it."""
+    """Map a git blob id to the release that holds it.
+
+    Returns:
+        {blob id: release}.
+    """
     return {e.blob: e.release for e in load_manifest()}
 
 
 def git_blob_sha1(data: bytes) -> str:
-    """The id `git hash-object` gives: SHA-1 of b"blob <size>\\0" + content."""
+    """The id `git hash-object` gives: SHA-1 of b"blob <size>\\0" + content.
+
+    Args:
+        data: the file's content.
+
+    Returns:
+        The hex digest.
+    """
     return hashlib.sha1(b"blob %d\0" % len(data) + data).hexdigest()
 
 
 def file_blob_sha1(path: Path) -> str:
-    """git blob id of a file on disk."""
+    """git blob id of a file on disk.
+
+    Args:
+        path: the file.
+
+    Returns:
+        The hex digest (`git_blob_sha1` of its bytes).
+    """
     return git_blob_sha1(Path(path).read_bytes())

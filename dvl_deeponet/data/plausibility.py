@@ -42,12 +42,25 @@ NO_GRAVITY = 0.5 / STANDARD_GRAVITY
 
 def check_gravity(acc: np.ndarray, where: str, span_s: float, tolerance: float = DEFAULT_GRAVITY["tolerance"],
                   min_span_s: float = DEFAULT_GRAVITY["min_span_s"], error: type[UserError] = DataError) -> None:
-    """Stop unless the accelerometer samples `acc` (n, 3), spanning `span_s` seconds, have a median |f| of gravity.
+    """Stop unless the accelerometer samples have a median |f| of gravity.
 
     Samples spanning less than `min_span_s` are not judged (a manoeuvre moves the median of 1 s of the real data by
     up to 1.05 m/s^2). `acc` may be raw samples or interval means u_k (a model-input table's): both have gravity's
-    norm. `where` names the file and columns (or the table, the stream) in the message; `error` is the caller's
-    error class (DataError for files, InputError for inference inputs). `acc` must be finite (checked before)."""
+    norm.
+
+    Args:
+        acc: the specific force f (n, 3), m/s^2; finite (checked before).
+        where: the file and columns (or the table, the stream), for the message.
+        span_s: the time the samples span, s.
+        tolerance: how far the median |f| may lie from STANDARD_GRAVITY, m/s^2 (data.checks.gravity.tolerance).
+        min_span_s: the shortest span judged, s (data.checks.gravity.min_span_s).
+        error: the caller's error class (DataError for files, InputError for inference inputs).
+
+    Raises:
+        ValueError: `acc` is not a non-empty (n, 3) array (a caller's bug).
+        UserError: of the class `error`, when the median |f| lies further than `tolerance` from gravity, naming
+            the unit it likely is in (`likely_unit`).
+    """
     acc = np.asarray(acc, dtype=np.float64)
     if acc.ndim != 2 or acc.shape[1] != 3 or not len(acc):
         raise ValueError(f"check_gravity: expected accelerometer samples of shape (n, 3), got {acc.shape}")
@@ -57,7 +70,19 @@ def check_gravity(acc: np.ndarray, where: str, span_s: float, tolerance: float =
 
 def check_gravity_norms(norms: np.ndarray, where: str, span_s: float, tolerance: float = DEFAULT_GRAVITY["tolerance"],
                         min_span_s: float = DEFAULT_GRAVITY["min_span_s"], error: type[UserError] = DataError) -> None:
-    """check_gravity on the samples' norms |f_j| (the stream keeps them, not the samples)."""
+    """check_gravity on the samples' norms |f_j| (the stream keeps them, not the samples).
+
+    Args:
+        norms: |f_j| of the samples (n,), m/s^2.
+        where: what they are, for the message.
+        span_s: the time the samples span, s; below `min_span_s` nothing is judged.
+        tolerance: how far the median may lie from STANDARD_GRAVITY, m/s^2.
+        min_span_s: the shortest span judged, s.
+        error: the caller's error class.
+
+    Raises:
+        UserError: of the class `error`, when the median lies further than `tolerance` from gravity.
+    """
     if not span_s >= min_span_s:
         return
     median = float(np.median(norms))
@@ -69,8 +94,15 @@ def check_gravity_norms(norms: np.ndarray, where: str, span_s: float, tolerance:
 
 
 def likely_unit(norm: float) -> str:
-    """What a typical |f| far from 9.81 m/s^2 looks like: gravity in another unit (and the factor to m/s^2), gravity
-    removed, or no unit known."""
+    """What a typical |f| far from 9.81 m/s^2 looks like.
+
+    Args:
+        norm: the median |f|, in the unit of the samples.
+
+    Returns:
+        Gravity in another unit of UNITS (and the factor to m/s^2) when within 10 % of it, gravity removed (below
+        NO_GRAVITY), not a finite number, or no unit known.
+    """
     if not math.isfinite(norm):
         return "not a finite number"
     if norm < NO_GRAVITY * STANDARD_GRAVITY:

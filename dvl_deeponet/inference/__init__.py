@@ -2,6 +2,10 @@
 DVL epoch at a time, with every input checked against what training saw; export it.
 
     from dvl_deeponet.inference import TrainedEstimator
+
+`TrainedEstimator` (loading) is the loaded estimator; its parts receive it through trajectories.LoadedEstimator:
+`TrajectoryPredictor` (trajectories), `ModelInputTable` (table) and `StreamingEstimator` (stream); guards holds
+what an input may be, export the TorchScript and ONNX files.
 """
 
 from .loading import TrainedEstimator

@@ -1,16 +1,17 @@
-"""What an inference input and output may be: numbers of exact shapes within the ranges of the run's data.checks,
-which every training file passed; refused with one InputError naming the field, never clipped or reshaped."""
+"""What an inference input and output may be: numbers of exact shapes within the ranges of the run's data.checks
+(data.inputs.plausible_ranges), which every training file passed, and epochs like those training saw (its
+envelope); refused with one InputError naming the field, never clipped or reshaped."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import pandas as pd
-from omegaconf import DictConfig, OmegaConf
 
-from ..data.akit import resolve_checks
-from ..errors import InputError
+from ..data.attitude import Attitude
+from ..data.envelope import Envelope
+from ..errors import ConfigError, InputError
 
 IMU_GROUPS = ["acc"] * 3 + ["gyro"] * 3  # the data.checks.ranges group of each IMU column (acc xyz, gyro xyz)
 
@@ -31,19 +32,6 @@ def shown(value) -> str:
     if isinstance(value, int | float | np.number):
         return str(value)
     return repr(str(value)[:60])
-
-
-def plausible_ranges(checks, H: np.ndarray) -> dict[str, tuple[float, str]]:
-    """Largest plausible |value| of each inference input and of v_hat, with the option that sets it: the ranges
-    of the run's data.checks, which every training file passed (beams: the DVL range projected onto them)."""
-    ranges = resolve_checks(OmegaConf.to_container(checks) if isinstance(checks, DictConfig) else checks)["ranges"]
-    velocity = ranges["dvl_velocity"]
-    # |h . v| <= ||h||_1 max|v_i| for a velocity v inside ±dvl_velocity per axis
-    beam = velocity * float(np.abs(H).sum(axis=1).max())
-    return {"beam": (beam, f"m/s (data.checks.ranges.dvl_velocity={velocity:g} m/s projected onto the beams)"),
-            "velocity": (velocity, "m/s (data.checks.ranges.dvl_velocity)"),
-            "acc": (ranges["acc"], "m/s^2 (data.checks.ranges.acc)"),
-            "gyro": (ranges["gyro"], "rad/s (data.checks.ranges.gyro)")}
 
 
 def check_values(values: np.ndarray, fields: Sequence[str], groups: Sequence[str],
@@ -89,3 +77,41 @@ def table_numbers(frame: pd.DataFrame, column: str) -> np.ndarray:
         row = int(np.argmax(bad))
         raise InputError(f"model input: row {row}, column {column}: {shown(cells.iloc[row])} is not a number")
     return values
+
+
+def check_envelope(envelope: Envelope | None, t: np.ndarray, mask: np.ndarray, where: Callable[[int], str],
+                   reads_time: bool, model: str, imu_counts: np.ndarray | None = None) -> None:
+    """Stop on one trajectory's epochs that leave what the estimator's training saw: it would extrapolate, and say
+    nothing of it.
+
+    Args:
+        envelope: what the training inputs were (epoch spacing, time since the first epoch, beam patterns, IMU
+            rate); None: nothing was trained, every epoch passes.
+        t: the epochs' times (N,), s.
+        mask: the beams' availability (N, 4).
+        where: names epoch k in the message.
+        reads_time: whether the estimator reads the time since the first epoch (then that is held to training's).
+        model: the model's name, for the message.
+        imu_counts: the raw IMU samples of each epoch's interval (N,); None: the IMU rate is not checked.
+
+    Returns:
+        None; an InputError naming the first epoch outside and how."""
+    if envelope is not None and (found := envelope.outside(t, mask, reads_time, imu_counts)):
+        k, reason = found
+        raise InputError(f"{where(k)}: {reason}; model={model} was not trained on such inputs "
+                         "(least squares, model=ls, serves any epoch with three beams)")
+
+
+def check_recorded_imu(attitude: Attitude, what: str) -> None:
+    """Stop where the IMU arrives as recorded (tables, streams, exports) but the run compensated it.
+
+    Args:
+        attitude: the run's data.attitude.
+        what: the path that takes the IMU as recorded, for the message (e.g. 'streaming').
+
+    Returns:
+        None; a ConfigError unless data.attitude.source is none."""
+    if attitude.source != "none":
+        raise ConfigError(f"{what}: this run's IMU inputs are gravity-compensated (data.attitude.source="
+                          f"{attitude.source}), which needs the vehicle's attitude beside the IMU; {what} "
+                          "takes the IMU as recorded and cannot serve it yet: predict on A-KIT trajectory files")

@@ -6,44 +6,53 @@
     stream = trained.stream()                                         # on the vehicle, one epoch at a time
     v_hat = stream.step(t, beams, imu)                                # beams (4,) m/s, NaN = missing beam
 
-Loading is here; TrainedEstimator's other parts live beside: predicting.py (whole trajectories), model_input.py
-(the MLflow model's input table) and stream.py (one epoch at a time). Every path builds the batch contract of
-docs/design.md with data/batch.py's BatchBuilder, as `AkitDataModule` does: the same beam matrix,
-the same noise model seeded by (data.noise.seed, trajectory id), the same outage masks, the statistics
-saved with the checkpoint, so for epochs k >= data.eval_from `predict_trajectory` reproduces the run's
-`test_predictions.csv`. Epochs before the first full window (k < W - 1), which the run never scores,
-get a window padded by repeating epoch 0 ([0, .., 0, 1, .., k]); the stream pads the same way, so a
-stream fed a trajectory epoch by epoch returns the batch predictions.
+Loading is here: `TrainedEstimator` is the loaded estimator (its estimator, normalizer, config, the input settings
+of data.* read once by data.inputs.read_input_settings, its envelope). The parts beside receive it through
+trajectories.LoadedEstimator: trajectories.py (whole trajectories), table.py (the MLflow model's input table) and
+stream.py (one epoch at a time). Every path builds the batch contract of docs/design.md with data/batch.py's
+BatchBuilder, as `AkitDataModule` does: the same beam matrix, the same noise model seeded by (data.noise.seed,
+trajectory id), the same outage masks, the statistics saved with the checkpoint, so for epochs k >= data.eval_from
+`predict_trajectory` reproduces the run's `test_predictions.csv`. Epochs before the first full window (k < W - 1),
+which the run never scores, get a window padded by repeating epoch 0 ([0, .., 0, 1, .., k]); the stream pads the
+same way, so a stream fed a trajectory epoch by epoch returns the batch predictions.
 """
 
 from __future__ import annotations
 
 import re
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from functools import cached_property
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
+import torch
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from ..config.checks import load_checkpoint
+from ..config.files import load_checkpoint
 from ..config.stored import read_config
-from ..data.akit import resolve_checks
-from ..data.attitude import Attitude
-from ..data.batch import branch_dim
+from ..data.akit import Trajectory
+from ..data.batch import Batch, BatchBuilder, branch_dim
 from ..data.envelope import Envelope
-from ..data.inputs import INPUTS_KEY, Normalizer, input_settings
+from ..data.inputs import INPUTS_KEY, Normalizer, read_input_settings
 from ..errors import ConfigError
 from ..models.base import Estimator
 from ..models.build import build_estimator
 from ..models.ensemble import SeedEnsemble
-from ..physics import beam_matrix
-from .guards import plausible_ranges
-from .stream import Streaming, StreamingEstimator
-from .table import IMU_COLUMNS, RAW_IMU_COLUMN, ModelInputs
-from .trajectories import Predicting, padded_window_indices
+from .guards import check_recorded_imu
+from .stream import StreamingEstimator, open_stream, replay
+from .table import IMU_COLUMNS, ModelInputTable
+from .trajectories import (
+    RAW_IMU_COLUMN,
+    TrajectoryPredictor,
+    forward,
+    padded_window_indices,
+    reads_imu,
+    reads_raw_imu,
+    reads_time,
+)
 
 __all__ = ["IMU_COLUMNS", "RAW_IMU_COLUMN", "StreamingEstimator", "TrainedEstimator", "identity_normalizer",
            "padded_window_indices"]  # the stream, the table and the windows live beside; imported from here too
@@ -87,24 +96,37 @@ def default_config_path(checkpoint: Path) -> Path:
 def config_difference(a: DictConfig, b: DictConfig) -> str:
     """The first config key (dotted) whose values differ, ignoring the seed and the run's name; '' if none."""
     flat = [pd.json_normalize(OmegaConf.to_container(c), sep=".").iloc[0].to_dict() for c in (a, b)]
-    ignored = {"seed", "logger.mlflow.run_name", "logger.run_name"}  # logger.run_name: runs logged before issue 12
+    ignored = {"seed", "logger.mlflow.run_name", "logger.run_name"}  # logger.run_name: older runs' name
     keys = sorted(k for k in set(flat[0]) | set(flat[1])
                   if k not in ignored and not re.fullmatch(r"callbacks\.\w+\.seed", k))  # seed_each_epoch: ${seed}
     return next((f"{k}={flat[0].get(k)!r} against {flat[1].get(k)!r}" for k in keys
                  if str(flat[0].get(k)) != str(flat[1].get(k))), "")
 
 
-class TrainedEstimator(Predicting, ModelInputs, Streaming):
+def _setting(name: str, doc: str) -> property:
+    """A read-only attribute of TrainedEstimator that is its input settings' `name`."""
+    return property(lambda self: getattr(self.settings, name), doc=doc)
+
+
+class TrainedEstimator:
     """A run's estimator (eval mode) with everything its inputs need: normalizer, beam geometry, window, noise.
 
-    Loading is here; predicting trajectories, the model-input table and the stream are its parts beside."""
+    This is the loaded estimator (trajectories.LoadedEstimator): loading and what was loaded. Its trajectory
+    predictor (`predictor`), model-input table (`table`) and streams receive it as one; the methods below hand
+    each call to them."""
 
     def __init__(self, estimator: Estimator, normalizer: Normalizer, config: DictConfig,
                  run_id: str | None = None, alignment: dict | None = None, envelope: Envelope | None = None):
-        """Hold `estimator` in eval mode and read the input settings (data.*, variant.*) of the resolved config;
-        `alignment`: the IMU alignment fitted in training (its checkpoint's), else the config's; `envelope`: what
-        its training inputs were (its checkpoint's; None: nothing trained, every input its checks pass is served)."""
-        data = config.data
+        """Hold `estimator` in eval mode with the input settings of its resolved config.
+
+        Args:
+            estimator: the run's estimator, weights loaded.
+            normalizer: the input statistics of its checkpoint (an identity for a model-based estimator).
+            config: the run's resolved config; its data.* are read once (data.inputs.read_input_settings).
+            run_id: the MLflow run (comma-separated: a seed ensemble's), None for a checkpoint or config.
+            alignment: the IMU alignment fitted in training (its checkpoint's), else the config's.
+            envelope: what its training inputs were (its checkpoint's); None: nothing trained, every input its
+                checks pass is served."""
         self.estimator = estimator.eval()
         self.normalizer = normalizer
         self.envelope = envelope
@@ -115,19 +137,87 @@ class TrainedEstimator(Predicting, ModelInputs, Streaming):
                         or OmegaConf.select(config, "logger.run_name") or config.model.name)
         self.model = str(config.model.name)
         self.variant = str(config.variant.name)
-        self.window = int(data.window)
-        self.eval_from = int(data.eval_from)
-        self.use_imu = bool(data.use_imu)  # what the data module was built with (= variant.use_imu)
-        self.partial_beams = bool(data.partial_beams)
-        self.H = beam_matrix(data.beam_angle_deg, list(data.azimuths_deg)).numpy()
-        self.ranges = plausible_ranges(data.get("checks"), self.H)
-        self.gravity = resolve_checks(OmegaConf.to_container(data.checks) if data.get("checks") else None)["gravity"]
         # resample_train is training-only: the inputs of validation, test and inference never change.
-        attitude = OmegaConf.to_container(data.attitude) if data.get("attitude") else {}
-        self.attitude = Attitude(**(attitude | (alignment or {})))
-        self.noise, self.noise_seed, _, self.outage = input_settings(
-            OmegaConf.to_container(data.noise, resolve=True),
-            OmegaConf.to_container(data.outage) if data.get("outage") else None)
+        self.settings = read_input_settings(config.data, alignment)
+        self.predictor = TrajectoryPredictor(self)
+        self.table = ModelInputTable(self, self.predictor)
+
+    window = _setting("window", "W, epochs of history per prediction (data.window).")
+    eval_from = _setting("eval_from", "The first epoch of a trajectory the run scores (data.eval_from).")
+    use_imu = _setting("use_imu", "Whether the inputs hold the IMU (data.use_imu = variant.use_imu).")
+    partial_beams = _setting("partial_beams", "Whether beams go missing (data.partial_beams).")
+    H = _setting("H", "The beam matrix (4, 3) of eq. 1 (data.beam_angle_deg, data.azimuths_deg).")
+    ranges = _setting("ranges", "The plausible |value| of each input group and of v_hat (data.checks.ranges).")
+    gravity = _setting("gravity", "data.checks.gravity: the accelerometer's norm around gravity.")
+    attitude = _setting("attitude", "data.attitude, with the IMU alignment fitted in training.")
+    noise = _setting("noise", "The beam error model of eq. 44 (data.noise).")
+    noise_seed = _setting("noise_seed", "data.noise.seed: a trajectory's draw is seeded by (it, trajectory id).")
+    outage = _setting("outage", "data.outage: every, max_missing, subsets.")
+
+    @cached_property
+    def builder(self) -> BatchBuilder:
+        """The batch builder of this run's normalizer and variant (data.batch), the one the data module used."""
+        return BatchBuilder(self.normalizer, self.use_imu)
+
+    @property
+    def reads_time(self) -> bool:
+        """Whether the estimator reads the time since a trajectory's first epoch (trajectories.reads_time)."""
+        return reads_time(self)
+
+    @property
+    def reads_imu(self) -> bool:
+        """Whether the estimator reads the IMU (trajectories.reads_imu)."""
+        return reads_imu(self)
+
+    def reads_raw_imu(self) -> bool:
+        """Whether the estimator reads batch['imu_raw'] (BeamsNetV1 does): its declared `inputs`."""
+        return reads_raw_imu(self)
+
+    def forward(self, batch: Batch) -> torch.Tensor:
+        """v_hat (B, 3) of an inference batch (trajectories.forward)."""
+        return forward(self, batch)
+
+    def check_recorded_imu(self, what: str) -> None:
+        """Stop where `what` takes the IMU as recorded but the run compensated it (guards.check_recorded_imu)."""
+        check_recorded_imu(self.attitude, what)
+
+    # --- whole trajectories, the model-input table, the stream: the parts' methods ---------------------
+
+    def epoch_inputs(self, traj: Trajectory) -> dict[str, np.ndarray]:
+        """Sensor inputs of every epoch (TrajectoryPredictor.epoch_inputs)."""
+        return self.predictor.epoch_inputs(traj)
+
+    def batch(self, inputs: dict[str, np.ndarray], rows: slice | None = None) -> Batch:
+        """The batch contract for epochs `rows` of one trajectory (TrajectoryPredictor.batch)."""
+        return self.predictor.batch(inputs, rows)
+
+    def predict_trajectory(self, traj: Trajectory, batch_size: int = 4096) -> pd.DataFrame:
+        """v_hat at every DVL epoch of a recorded trajectory (TrajectoryPredictor.predict_trajectory)."""
+        return self.predictor.predict_trajectory(traj, batch_size)
+
+    def model_input(self, traj: Trajectory, raw_imu: bool | None = None) -> pd.DataFrame:
+        """The model-input table of a recorded trajectory (ModelInputTable.model_input)."""
+        return self.table.model_input(traj, raw_imu)
+
+    def predict_table(self, frame: pd.DataFrame, batch_size: int = 4096) -> pd.DataFrame:
+        """v_hat for every row of a model-input table (ModelInputTable.predict_table)."""
+        return self.table.predict_table(frame, batch_size)
+
+    def check_table(self, frame: pd.DataFrame) -> pd.DataFrame:
+        """A model-input table checked and as float64 (ModelInputTable.check_table)."""
+        return self.table.check_table(frame)
+
+    def table_inputs(self, rows: pd.DataFrame) -> dict[str, np.ndarray]:
+        """The epoch inputs of one trajectory's rows (ModelInputTable.table_inputs)."""
+        return self.table.table_inputs(rows)
+
+    def replay(self, traj: Trajectory) -> Iterator[tuple[float, np.ndarray, np.ndarray]]:
+        """What a vehicle would feed the stream for a recorded trajectory (stream.replay)."""
+        return replay(self.predictor, traj)
+
+    def stream(self) -> StreamingEstimator:
+        """A fresh epoch-by-epoch estimator sharing this estimator's weights (stream.open_stream)."""
+        return open_stream(self)
 
     # --- loading -------------------------------------------------------------------------------------
 
@@ -187,10 +277,6 @@ class TrainedEstimator(Predicting, ModelInputs, Streaming):
         check_local_clock(loaded.config, loaded.where)
         return cls(loaded.estimator, loaded.normalizer, loaded.config, run_id=loaded.run_id, alignment=loaded.alignment,
                    envelope=loaded.envelope)
-
-    def reads_raw_imu(self) -> bool:
-        """Whether the estimator reads batch['imu_raw'] (BeamsNetV1 does): its declared `inputs`."""
-        return RAW_IMU_COLUMN in self.estimator.inputs
 
 
 def check_local_clock(cfg: DictConfig, where: str) -> None:

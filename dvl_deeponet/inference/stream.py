@@ -1,7 +1,8 @@
 """On the vehicle: one DVL epoch at a time (`StreamingEstimator`), and the epochs a recorded trajectory would feed it.
 
-The stream keeps the last W epochs and builds the batch with the run's builder (data.batch), so a stream fed a
-trajectory epoch by epoch returns the batch predictions; `push` gives the raw window the exported model reads.
+The stream receives a loaded run (trajectories.LoadedEstimator), keeps the last W epochs and builds the batch with
+the run's builder (data.batch), so a stream fed a trajectory epoch by epoch returns the batch predictions; `push`
+gives the raw window the exported model reads.
 """
 
 from __future__ import annotations
@@ -12,36 +13,46 @@ from collections.abc import Iterator
 import numpy as np
 import torch
 
-from ..data.akit import IMU_RAW_SAMPLES, Trajectory
+from ..data.akit import Trajectory
 from ..data.batch import Batch, elapsed
 from ..data.envelope import patterns_of
+from ..data.layout import IMU_RAW_SAMPLES
 from ..data.plausibility import check_gravity_norms
 from ..errors import InputError
 from ..physics import reduced_least_squares
-from .guards import IMU_GROUPS, check_values, check_velocity, numbers
+from .guards import IMU_GROUPS, check_recorded_imu, check_values, check_velocity, numbers
 from .table import IMU_COLUMNS, beam_values
-from .trajectories import Predicting
+from .trajectories import LoadedEstimator, TrajectoryPredictor, forward, reads_imu, reads_time
 
 
-class Streaming:
-    """The stream of a trained run and the feed of a recorded trajectory (a part of inference.TrainedEstimator)."""
+def replay(predictor: TrajectoryPredictor, traj: Trajectory) -> Iterator[tuple[float, np.ndarray, np.ndarray]]:
+    """What a vehicle would feed `StreamingEstimator.step` for a recorded trajectory, epoch by epoch.
 
-    def replay(self, traj: Trajectory) -> Iterator[tuple[float, np.ndarray, np.ndarray]]:
-        """What a vehicle would feed `StreamingEstimator.step` for a recorded trajectory: (t, beams, imu) per epoch.
+    Args:
+        predictor: the run's trajectory predictor, whose epoch inputs the beams are.
+        traj: the trajectory (akit.load_trajectory).
 
-        beams are the synthesised measured beams of `epoch_inputs` with NaN where a beam is missing;
-        imu are the raw samples of (t_{k-1}, t_k], the interval whose mean is the data module's u_k.
-        """
-        inputs = self.epoch_inputs(traj)
-        beams = np.where(inputs["mask"] > 0, inputs["y_full"], np.nan)
-        start, end = traj.intervals()  # the data module's intervals, so the IMU means agree exactly
-        for k, t in enumerate(inputs["t"]):
-            yield float(t), beams[k], traj.imu[start[k]:end[k], 1:]
+    Returns:
+        (t, beams, imu) per epoch: the synthesised measured beams (4,) with NaN where a beam is missing, and the
+        raw IMU samples (n, 6) of (t_{k-1}, t_k], the interval whose mean is the data module's u_k."""
+    inputs = predictor.epoch_inputs(traj)
+    beams = np.where(inputs["mask"] > 0, inputs["y_full"], np.nan)
+    start, end = traj.intervals()  # the data module's intervals, so the IMU means agree exactly
+    for k, t in enumerate(inputs["t"]):
+        yield float(t), beams[k], traj.imu[start[k]:end[k], 1:]
 
-    def stream(self) -> StreamingEstimator:
-        """A fresh epoch-by-epoch estimator (its own window history) sharing this estimator's weights."""
-        self.check_recorded_imu("streaming")
-        return StreamingEstimator(self)
+
+def open_stream(loaded: LoadedEstimator) -> StreamingEstimator:
+    """A fresh epoch-by-epoch estimator of a loaded run.
+
+    Args:
+        loaded: the run; the stream shares its weights and keeps a window history of its own.
+
+    Returns:
+        The stream; a ConfigError where the run's IMU inputs are gravity-compensated (a stream takes them as
+        recorded)."""
+    check_recorded_imu(loaded.settings.attitude, "streaming")
+    return StreamingEstimator(loaded)
 
 
 class StreamingEstimator:
@@ -58,10 +69,15 @@ class StreamingEstimator:
     as at a trajectory's first epoch: nothing is carried across a gap.
     """
 
-    def __init__(self, trained: Predicting):
-        """A stream over `trained` (weights shared, history its own); starts empty."""
-        self.trained = trained
-        self.window = trained.window
+    def __init__(self, loaded: LoadedEstimator):
+        """A stream over `loaded` (weights shared, history its own); starts empty.
+
+        Args:
+            loaded: the run, its estimator, builder, input settings and envelope."""
+        self.loaded = loaded
+        self.settings = loaded.settings
+        self.window = loaded.settings.window
+        self.reads_imu = reads_imu(loaded)
         self.reset()
 
     def reset(self) -> None:
@@ -79,19 +95,28 @@ class StreamingEstimator:
         self.fallback_reason = ""  # why: how the epoch left what training saw
 
     def push(self, t: float, beams, imu=None, mask=None) -> dict[str, np.ndarray]:
-        """Add one epoch to the history; returns the raw window, the inputs of the exported model (export.py).
+        """Add one epoch to the history. Every input is checked before the history changes, so a refused epoch
+        leaves the stream as it was.
 
-        Every input is checked before the history changes, so a refused epoch leaves the stream as it was."""
+        Args:
+            t: the epoch's time, s (any clock).
+            beams: its four beams (4,), m/s, NaN = missing.
+            imu: the raw IMU samples (n, 6) since the previous epoch; None: none (DVL-only variants).
+            mask: the beams' availability (4,), 1 = measured; None: the finite beams.
+
+        Returns:
+            The raw window, the inputs of the exported model (inference.export): beams, mask, imu (1, W, .),
+            t (1, 1) since the stream's first epoch, imu_raw (1, 100, 6)."""
         t, beams, imu, available = self.checked(t, beams, imu, mask)
-        envelope = self.trained.envelope
+        envelope = self.loaded.envelope
         if self.t is not None and envelope is not None and envelope.gap(t - self.t):
             self.reset()  # nothing is carried across a gap: the window starts again, as at a trajectory's start
         self.dt = None if self.t is None else t - self.t
-        self.imu_count = len(imu) if self.trained.use_imu else None
+        self.imu_count = len(imu) if self.settings.use_imu else None
         self.partial_run = self.partial_run + 1 if not available.all() else 0
-        if self.trained.reads_imu and self.trained.use_imu:
+        if self.reads_imu and self.settings.use_imu:
             self.acc.append((t, np.linalg.norm(imu[:, :3], axis=1)))
-            while len(self.acc) > 1 and t - self.acc[1][0] >= self.trained.gravity["min_span_s"]:
+            while len(self.acc) > 1 and t - self.acc[1][0] >= self.settings.gravity["min_span_s"]:
                 self.acc.popleft()  # the shortest stretch that the gravity check judges
         if self.t0 is None:
             self.t0 = t  # the trajectory's first epoch: the estimator sees the time since it (datamodule.elapsed)
@@ -110,9 +135,15 @@ class StreamingEstimator:
         }
 
     def checked(self, t, beams, imu, mask) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
-        """(t, beams, imu samples, availability) of one epoch as float64, exact shapes, finite and plausible values
-        (the run's data.checks.ranges); an InputError naming the field otherwise. Nothing is reshaped or clipped."""
-        trained = self.trained
+        """One epoch's inputs held to exact shapes, finite and plausible values (the run's data.checks.ranges).
+        Nothing is reshaped or clipped.
+
+        Args:
+            t, beams, imu, mask: as `push` takes them.
+
+        Returns:
+            (t, beams, imu samples, availability) as float64; an InputError naming the field otherwise."""
+        settings = self.settings
         t = numbers(t, "t")
         if t.shape != () or not np.isfinite(t):
             raise InputError(f"t={t}: expected one finite time in s")
@@ -130,7 +161,7 @@ class StreamingEstimator:
             available = mask > 0
         # a beam the mask removes never enters (y^p = M y): whatever it holds is not checked
         check_values(np.where(available, beams, np.nan), [f"beams[{i}]" for i in range(4)], ["beam"] * 4,
-                     trained.ranges)
+                     settings.ranges)
         available &= np.isfinite(beams)
         if not available.any():
             raise InputError("beams: all four beams are missing (expected at least one measured beam, as in every "
@@ -140,24 +171,27 @@ class StreamingEstimator:
             raise InputError(f"imu: shape {imu.shape}, expected (n, 6): the n raw IMU samples since the previous "
                              "epoch, one per row (acc xyz m/s^2, gyro xyz rad/s)")
         if len(imu) == 0:
-            if trained.use_imu:
-                raise InputError(f"imu: model={trained.model} (variant {trained.variant}) needs the IMU "
+            if settings.use_imu:
+                raise InputError(f"imu: model={self.loaded.model} (variant {self.loaded.variant}) needs the IMU "
                                  "samples since the previous epoch, got none")
             imu = np.zeros((1, 6))  # DVL-only estimators never read it
-        check_values(imu, [f"{i}] ({c})" for i, c in enumerate(IMU_COLUMNS)], IMU_GROUPS, trained.ranges,
+        check_values(imu, [f"{i}] ({c})" for i, c in enumerate(IMU_COLUMNS)], IMU_GROUPS, settings.ranges,
                      where=lambda i: f"imu[{i[0]}, ")  # e.g. imu[12, 3] (gyro_x): sample 12, column 3
         return t, beams, imu, available
 
     def batch(self) -> Batch:
-        """The batch contract (B = 1) of the current window: the data module's builder (data.batch), in float64."""
+        """The batch contract of the current window, built by the data module's builder (data.batch) in float64.
+
+        Returns:
+            The batch of B = 1 window."""
         window = {name: torch.from_numpy(value)[None] for name, value in self.rows.items()}
         t = torch.from_numpy(elapsed(np.array([[self.t]]), self.t0))
-        return self.trained.builder(window["beams"], window["mask"], window["imu"], t,
+        return self.loaded.builder(window["beams"], window["mask"], window["imu"], t,
                                     torch.from_numpy(self.imu_raw)[None])
 
     @torch.inference_mode()
     def step(self, t: float, beams, imu=None, mask=None) -> np.ndarray:
-        """v_hat (3,) in m/s (body frame) at this epoch; `mask` optionally marks available beams (1) explicitly.
+        """v_hat at this epoch.
 
         An epoch unlike the estimator's training inputs (envelope.Envelope: its spacing, the time since the
         stream's first epoch where the estimator reads it, its beam pattern or run of epochs with a beam missing,
@@ -165,12 +199,18 @@ class StreamingEstimator:
         least squares on the beams present (eq. 4 on y^p = M y, three beams or more), else the last velocity held;
         with neither, an InputError. `fallback_reason` says how the epoch left training's inputs. A v_hat that is
         not finite or beyond data.checks.ranges.dvl_velocity is refused (InputError); the epoch stays in the
-        history, as it was measured."""
+        history, as it was measured.
+
+        Args:
+            t, beams, imu, mask: as `push` takes them (`mask` marks the available beams explicitly).
+
+        Returns:
+            v_hat (3,), m/s, body frame."""
         self.push(t, beams, imu, mask)
         reason = self.outside()
-        v_hat = self.fallback_velocity(reason) if reason else self.trained.forward(self.batch()).numpy()
+        v_hat = self.fallback_velocity(reason) if reason else forward(self.loaded, self.batch()).numpy()
         v_hat = v_hat.astype(np.float64)
-        check_velocity(v_hat, self.trained.ranges, where=lambda i: f"t={self.t}: ")
+        check_velocity(v_hat, self.settings.ranges, where=lambda i: f"t={self.t}: ")
         self.fallback_reason, self.last = reason, v_hat
         if not reason:
             self.fallback = ""
@@ -183,24 +223,24 @@ class StreamingEstimator:
         if self.acc:
             try:
                 check_gravity_norms(np.concatenate([norms for _, norms in self.acc]), "imu[:, 0:3] (acc xyz)",
-                                    self.t - self.acc[0][0], **self.trained.gravity, error=InputError)
+                                    self.t - self.acc[0][0], **self.settings.gravity, error=InputError)
             except InputError as err:
                 return str(err)
-        envelope = self.trained.envelope
+        envelope = self.loaded.envelope
         if envelope is None:
             return ""
         dt = np.nan if self.dt is None else self.dt
         rate = np.nan if self.dt is None or self.imu_count is None else self.imu_count / self.dt
         found = envelope.first_outside(np.array([dt]), np.array([self.t - self.t0]),
                                        patterns_of(self.rows["mask"][-1:]), np.array([self.partial_run]),
-                                       np.array([rate]), self.trained.reads_time)
+                                       np.array([rate]), reads_time(self.loaded))
         return found[1] if found else ""
 
     def fallback_velocity(self, reason: str) -> np.ndarray:
         """The declared fallback's v (1, 3) for the current epoch, and `fallback` set to its name: least squares on
         the beams present where they determine v (three or more), else the last velocity answered."""
         beams, mask = (torch.from_numpy(self.rows[name][-1:]) for name in ("beams", "mask"))
-        v, defined = reduced_least_squares(beams, mask, torch.from_numpy(self.trained.H))
+        v, defined = reduced_least_squares(beams, mask, torch.from_numpy(self.settings.H))
         if bool(defined[0]):
             self.fallback = "least squares"
             return v.numpy()

@@ -1,14 +1,14 @@
 """A trained run's predictions on whole trajectories: its epoch inputs, their batches, v_hat per epoch.
 
-`Predicting` is a part of `inference.TrainedEstimator`: it reads the input settings the loader holds
-(window, normalizer, noise, outages, beam matrix, ranges) and builds the batch with data.batch, as the
-data module does, so for epochs k >= data.eval_from a trajectory's v_hat is the run's test predictions.
+`LoadedEstimator` is what every inference path reads of a loaded run (inference.TrainedEstimator is one): the
+estimator, its batch builder, the input settings of data.*, its envelope. `TrajectoryPredictor` receives one and
+builds the batch with data.batch, as the data module does, so for epochs k >= data.eval_from a trajectory's v_hat
+is the run's test predictions; the model-input table and the stream receive the same loaded estimator.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from functools import cached_property
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 import pandas as pd
@@ -16,11 +16,48 @@ import torch
 
 from ..data.akit import Trajectory
 from ..data.batch import Batch, BatchBuilder
-from ..data.inputs import epoch_inputs
-from ..errors import ConfigError, InputError
+from ..data.inputs import InputSettings, epoch_inputs
+from ..errors import ConfigError
 from ..physics import trajectory_rng
 from ..scoring.predictions import prediction_table
-from .guards import check_velocity
+from .guards import check_envelope, check_velocity
+
+if TYPE_CHECKING:
+    from ..data.envelope import Envelope
+    from ..models.base import Estimator
+
+RAW_IMU_COLUMN = "imu_raw"  # per epoch the last 100 raw IMU samples (100 x 6), for estimators that read them
+
+
+class LoadedEstimator(Protocol):
+    """What the trajectory predictor, the model-input table and the stream read of a loaded run.
+
+    Attributes:
+        estimator: the run's estimator, in eval mode.
+        builder: the batch builder of its normalizer and variant (data.batch), the one the data module used.
+        settings: the input settings of its data.* (data.inputs.read_input_settings).
+        envelope: what its training inputs were (None: nothing trained, every input its checks pass is served).
+        model: the model's name (model.name), for messages.
+        variant: the variant's name (variant.name), for messages.
+    """
+
+    @property
+    def estimator(self) -> Estimator: ...
+
+    @property
+    def builder(self) -> BatchBuilder: ...
+
+    @property
+    def settings(self) -> InputSettings: ...
+
+    @property
+    def envelope(self) -> Envelope | None: ...
+
+    @property
+    def model(self) -> str: ...
+
+    @property
+    def variant(self) -> str: ...
 
 
 def padded_window_indices(n: int, window: int) -> np.ndarray:
@@ -28,77 +65,126 @@ def padded_window_indices(n: int, window: int) -> np.ndarray:
     return np.clip(np.arange(n)[:, None] - window + 1 + np.arange(window)[None, :], 0, None)
 
 
-class Predicting:
-    """Epoch inputs, batches and v_hat of whole trajectories (a part of inference.TrainedEstimator)."""
+def reads_time(loaded: LoadedEstimator) -> bool:
+    """Whether the estimator reads the time since a trajectory's first epoch (tau, eq. 18: a DeepONet's trunk).
 
-    @cached_property
-    def builder(self) -> BatchBuilder:
-        """The batch builder of this run's normalizer and variant (data.batch), the one the data module uses."""
-        return BatchBuilder(self.normalizer, self.use_imu)
+    Args:
+        loaded: the loaded run.
+
+    Returns:
+        True where "tau" is among its declared inputs."""
+    return "tau" in loaded.estimator.inputs
+
+
+def reads_imu(loaded: LoadedEstimator) -> bool:
+    """Whether the estimator reads the IMU: its branch holds it (variants I and III) or it reads the means or raw
+    samples themselves.
+
+    Args:
+        loaded: the loaded run.
+
+    Returns:
+        True where any of its declared inputs carries the IMU."""
+    inputs = loaded.estimator.inputs
+    return bool({"imu", "imu_raw"} & inputs) or (loaded.settings.use_imu and "branch" in inputs)
+
+
+def reads_raw_imu(loaded: LoadedEstimator) -> bool:
+    """Whether the estimator reads batch['imu_raw'] (BeamsNetV1 does).
+
+    Args:
+        loaded: the loaded run.
+
+    Returns:
+        True where "imu_raw" is among its declared inputs."""
+    return RAW_IMU_COLUMN in loaded.estimator.inputs
+
+
+def forward(loaded: LoadedEstimator, batch: Batch) -> torch.Tensor:
+    """The estimator on an inference batch, which holds the inputs of the batch contract but no target.
+
+    Args:
+        loaded: the loaded run.
+        batch: the batch contract of B windows (data.batch.BatchBuilder).
+
+    Returns:
+        v_hat (B, 3); a ConfigError where the estimator reads a key inference does not provide."""
+    try:
+        return loaded.estimator(batch)
+    except KeyError as err:  # e.g. an estimator that reads the target v, which a vehicle never has
+        raise ConfigError(f"model={loaded.model} reads batch[{err.args[0]!r}], which inference does not provide "
+                          f"(it provides {', '.join(batch)})") from None
+
+
+class TrajectoryPredictor:
+    """Epoch inputs, batches and v_hat of whole trajectories of one loaded run."""
+
+    def __init__(self, loaded: LoadedEstimator):
+        """A predictor of `loaded`'s velocities.
+
+        Args:
+            loaded: the run, its estimator, builder, input settings and envelope."""
+        self.loaded = loaded
 
     def epoch_inputs(self, traj: Trajectory) -> dict[str, np.ndarray]:
-        """Sensor inputs of every epoch (beams, mask, IMU mean, raw IMU), seeded by (noise seed, traj.id)."""
-        rng = trajectory_rng(self.noise_seed, traj.id)
-        return epoch_inputs(traj, self.H, self.noise, rng, self.partial_beams,
-                            self.outage["every"], self.outage["max_missing"], self.attitude)
+        """The sensor inputs of every epoch of a recorded trajectory, as the data module synthesises them.
+
+        Args:
+            traj: the trajectory (akit.load_trajectory).
+
+        Returns:
+            t, v, y_full, beams, mask, imu (mean), imu_raw, origin per epoch, the noise and outages seeded by
+            (data.noise.seed, traj.id)."""
+        s = self.loaded.settings
+        rng = trajectory_rng(s.noise_seed, traj.id)
+        return epoch_inputs(traj, s.H, s.noise, rng, s.partial_beams, s.outage["every"], s.outage["max_missing"],
+                            s.attitude)
 
     def batch(self, inputs: dict[str, np.ndarray], rows: slice | None = None) -> Batch:
         """The batch contract for epochs `rows` of one trajectory, windows padded with epoch 0 (as make_samples).
 
-        Without inputs['imu_raw'] (a model-input table without the column) the batch has no imu_raw."""
-        idx = padded_window_indices(len(inputs["t"]), self.window)[rows or slice(None)]
-        return self.builder.windows(inputs, idx)
+        Args:
+            inputs: one trajectory's epoch inputs (`epoch_inputs`, or a table's rows); without inputs['imu_raw']
+                the batch has no imu_raw.
+            rows: the epochs (None: all).
 
-    @torch.inference_mode()
-    def predict_trajectory(self, traj: Trajectory, batch_size: int = 4096) -> pd.DataFrame:
-        """v_hat at every DVL epoch k = 0..N-1 (columns as the run's test_predictions.csv)."""
-        inputs = self.epoch_inputs(traj)
-        start, end = traj.intervals()
-        self.check_envelope(inputs["t"], inputs["mask"], lambda k: f"trajectory {traj.id}, DVL epoch {k}", end - start)
-        v_hat = self.predict_inputs(inputs, batch_size)
-        check_velocity(v_hat, self.ranges, where=lambda i: f"trajectory {traj.id}, DVL epoch {i[0]}: ")
-        return prediction_table(np.full(len(v_hat), traj.id), inputs["t"], inputs["v"], v_hat, inputs["mask"])
-
-    @property
-    def reads_time(self) -> bool:
-        """Whether the estimator reads the time since a trajectory's first epoch (tau, eq. 18: a DeepONet's trunk)."""
-        return "tau" in self.estimator.inputs
-
-    @property
-    def reads_imu(self) -> bool:
-        """Whether the estimator reads the IMU: its branch holds it (variants I and III) or it reads the means or
-        raw samples themselves."""
-        inputs = self.estimator.inputs
-        return bool({"imu", "imu_raw"} & inputs) or (self.use_imu and "branch" in inputs)
-
-    def check_envelope(self, t: np.ndarray, mask: np.ndarray, where: Callable[[int], str],
-                       imu_counts: np.ndarray | None = None) -> None:
-        """Stop on one trajectory's epochs that leave what the estimator's training saw (envelope.Envelope: epoch
-        spacing, time since the first epoch, beam patterns, IMU rate): it would extrapolate, and say nothing of it.
-        `where(k)` names epoch k in the message."""
-        if self.envelope is not None and (found := self.envelope.outside(t, mask, self.reads_time, imu_counts)):
-            k, reason = found
-            raise InputError(f"{where(k)}: {reason}; model={self.model} was not trained on such inputs "
-                             "(least squares, model=ls, serves any epoch with three beams)")
-
-    def check_recorded_imu(self, what: str) -> None:
-        """Stop where the IMU arrives as recorded (tables, streams, exports) but the run compensated it."""
-        if self.attitude.source != "none":
-            raise ConfigError(f"{what}: this run's IMU inputs are gravity-compensated (data.attitude.source="
-                              f"{self.attitude.source}), which needs the vehicle's attitude beside the IMU; {what} "
-                              "takes the IMU as recorded and cannot serve it yet: predict on A-KIT trajectory files")
+        Returns:
+            The batch of those epochs' windows."""
+        idx = padded_window_indices(len(inputs["t"]), self.loaded.settings.window)[rows or slice(None)]
+        return self.loaded.builder.windows(inputs, idx)
 
     @torch.inference_mode()
     def predict_inputs(self, inputs: dict[str, np.ndarray], batch_size: int = 4096) -> np.ndarray:
-        """v_hat (N, 3) of one trajectory's epoch inputs, batched as `predict_trajectory`; imu_raw optional."""
+        """v_hat of one trajectory's epoch inputs, `batch_size` epochs at a time.
+
+        Args:
+            inputs: one trajectory's epoch inputs; imu_raw optional.
+            batch_size: epochs per forward pass.
+
+        Returns:
+            v_hat (N, 3), float32."""
         n = len(inputs["t"])
-        return torch.cat([self.forward(self.batch(inputs, slice(i, i + batch_size)))
+        return torch.cat([forward(self.loaded, self.batch(inputs, slice(i, i + batch_size)))
                           for i in range(0, n, batch_size)]).numpy()
 
-    def forward(self, batch: Batch) -> torch.Tensor:
-        """v_hat (B, 3) of an inference batch, which holds the inputs of the batch contract but no target."""
-        try:
-            return self.estimator(batch)
-        except KeyError as err:  # e.g. an estimator that reads the target v, which a vehicle never has
-            raise ConfigError(f"model={self.model} reads batch[{err.args[0]!r}], which inference does not provide "
-                              f"(it provides {', '.join(batch)})") from None
+    @torch.inference_mode()
+    def predict_trajectory(self, traj: Trajectory, batch_size: int = 4096) -> pd.DataFrame:
+        """v_hat at every DVL epoch k = 0..N-1 of a recorded trajectory.
+
+        Args:
+            traj: the trajectory (akit.load_trajectory).
+            batch_size: epochs per forward pass.
+
+        Returns:
+            The columns of the run's test_predictions.csv; an InputError where an epoch leaves the envelope or a
+            v_hat is implausible."""
+        inputs = self.epoch_inputs(traj)
+        start, end = traj.intervals()
+        check_envelope(self.loaded.envelope, inputs["t"], inputs["mask"],
+                       lambda k: f"trajectory {traj.id}, DVL epoch {k}", reads_time(self.loaded), self.loaded.model,
+                       end - start)
+        v_hat = self.predict_inputs(inputs, batch_size)
+        check_velocity(v_hat, self.loaded.settings.ranges,
+                       where=lambda i: f"trajectory {traj.id}, DVL epoch {i[0]}: ")
+        return prediction_table(np.full(len(v_hat), traj.id), inputs["t"], inputs["v"], v_hat, inputs["mask"])
+

@@ -18,7 +18,14 @@ DT_S = 1.0  # A-KIT's DVL interval: the yaw increment of an epoch is its mean gy
 
 
 def yaw(angle: torch.Tensor) -> torch.Tensor:
-    """R_z(angle) (..., 3, 3): the rotation about the body z axis."""
+    """R_z(angle): the rotation about the body z axis.
+
+    Args:
+        angle: (...), rad.
+
+    Returns:
+        (..., 3, 3) rotations.
+    """
     c, s, zero, one = torch.cos(angle), torch.sin(angle), torch.zeros_like(angle), torch.ones_like(angle)
     return torch.stack([torch.stack([c, -s, zero], -1), torch.stack([s, c, zero], -1),
                         torch.stack([zero, zero, one], -1)], -2)
@@ -30,7 +37,7 @@ class Anchored(Estimator):
     A smoother buys VRMSE with lag, and a network has a bias on trajectories unlike its training ones: both are
     low-frequency errors, which dead reckoning integrates (drift.py). Over a span of A epochs the network's own mean
     is replaced by calibrated LS's, whose errors are white, so that sum_k R_k v_hat_k over a stretch is calibrated LS's
-    up to its ends: its drift tends to calibrated LS's, the floor of white noise (issue 28), while within the span the
+    up to its ends: its drift tends to calibrated LS's, the floor of white noise, while within the span the
     network's smoothing stays. The means are taken in the frame of epoch k: R_k^T R_j is the yaw the gyro turned
     between j and k (`rotate`; a vehicle turns up to ~0.6 rad/s, and a mean in the body frame would leave the turning
     frame's share of the LS noise in the drift); without the IMU (variant II) the body frame. n_j is the network on the
@@ -39,6 +46,18 @@ class Anchored(Estimator):
     The network trains alone (A = 0: its last sub-window only); `tune_trained` chooses A from `spans` on the
     validation trajectories with the kept weights: the lowest VRMSE among the spans whose horizontal drift is at most
     LS's on the same trajectories, else the least drift (as report select=both picks estimators).
+
+    Args:
+        network: the learned estimator; it may not read inputs of the last epoch alone (UNSHIFTABLE).
+        spans: the candidate spans A, in epochs, each from 1 to `window`.
+        window: data.window, W epochs; the network's own window is W - max(spans) + 1.
+        rotate: take the means in the frame of epoch k, turned by the gyro's yaw (needs the IMU); False: the body
+            frame.
+        beam_angle_deg: the beams' angle from the vertical (deg), for calibrated LS's beam matrix.
+        azimuths_deg: the beams' azimuths (deg).
+
+    Raises:
+        ConfigError: a span outside 1..window, or a network that reads an input of the last epoch alone.
     """
 
     tuned_after_training = True
@@ -66,13 +85,29 @@ class Anchored(Estimator):
         self.inputs = network.inputs | {"beams", "mask", "y"} | ({"imu"} if rotate else set())
 
     def tune(self, validation, training=()) -> dict:
-        """Calibrated LS's scale and bias from the training beams, and the network's own tuning."""
+        """Calibrated LS's scale and bias from the training beams, and the network's own tuning.
+
+        Args:
+            validation: the validation batches.
+            training: the training batches (calibrated LS fits eq. 44's scale and bias on them).
+
+        Returns:
+            The network's choice (Estimator.tune); calibrated LS's fit is fitted state, not a choice.
+        """
         self.anchor.tune(validation, training)
         return self.network.tune(validation, training)
 
     def sub_windows(self, batch: dict[str, torch.Tensor], span: int) -> dict[str, torch.Tensor]:
-        """The batch of the `span` sub-windows of `length` epochs ending at each of the last `span` epochs,
-        (B * span, length, .)."""
+        """The batch of the sub-windows of `length` epochs ending at each of the last `span` epochs.
+
+        Args:
+            batch: the batch of full windows (B, W, .).
+            span: how many of the last epochs get a sub-window.
+
+        Returns:
+            The batch keys with a time axis as (B * span, length, .), each window's sub-windows oldest first, and
+            y, each sub-window's last epoch's beams.
+        """
         out = {}
         for key in SUB_WINDOWED:
             if key in batch:  # unfold: (B, span, ., length) -> (B * span, length, .)
@@ -82,10 +117,23 @@ class Anchored(Estimator):
         return out
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """v_hat (B, 3), m/s, with the span chosen (0, the network alone, while training)."""
         return self.anchored(batch, self.span)
 
     def anchored(self, batch: dict[str, torch.Tensor], span: int, n: torch.Tensor | None = None) -> torch.Tensor:
-        """v_hat of the batch with span A (0: the network alone); `n`: the network on the last >= A sub-windows."""
+        """v_hat of the batch with span A.
+
+        Args:
+            batch: the batch of full windows (B, W, .).
+            span: A, in epochs; 0: the network alone.
+            n: the network's velocities on the last >= A sub-windows (B, >= max(A, 1), 3); None: computed here.
+
+        Returns:
+            v_hat (B, 3), m/s.
+
+        Raises:
+            ValueError: the batch's window is not the one the estimator was built for.
+        """
         if batch["beams"].shape[1] != self.window:
             raise ValueError(f"{self.name}: a window of {batch['beams'].shape[1]} epochs, built for {self.window}")
         b = batch["beams"].shape[0]
@@ -106,8 +154,19 @@ class Anchored(Estimator):
         return n[:, -1] + difference.sum(1) / defined.sum(1).clamp_min(1)
 
     def tune_trained(self, validation, training=()) -> Tuned:
-        """A from `spans` on the validation draws (each a whole batch of ordered windows with R_k, dt_k), see the
-        class; the drift is the mean over the draws of the sum over the trajectories of each final drift."""
+        """Choose A from `spans` on the validation draws, as the class says.
+
+        The drift is the mean over the draws of the sum over the trajectories of each final drift.
+
+        Args:
+            validation: the validation draws, each a whole batch of ordered windows with R_k (rotation), dt_k (s),
+                traj and y_full.
+            training: unused.
+
+        Returns:
+            The choice {"span": A}, its validation VRMSE (m/s) and the tags anchor_span, anchor_val_drift_m and
+            anchor_val_ls_drift_m.
+        """
         widest = self.spans[-1]
         errors = {span: [] for span in [0, *self.spans]}
         with torch.no_grad():
@@ -130,14 +189,30 @@ class Anchored(Estimator):
 
 
 def validation_vrmse(errors: list[torch.Tensor]) -> float:
-    """VRMSE (eq. 47) over the batches' errors."""
+    """VRMSE (eq. 47) over the batches' errors.
+
+    Args:
+        errors: each batch's v_hat - v (n, 3), m/s.
+
+    Returns:
+        The VRMSE, m/s.
+    """
     squared = torch.cat(errors).pow(2).sum(1)
     return float(squared.mean().sqrt())
 
 
 def horizontal_drift(batches, errors: list[torch.Tensor]) -> float:
-    """Mean over the batches (draws) of the sum over their trajectories of |sum_k R_k e_k dt_k| (north, east): each
-    one's final drift (drift.py); a batch holds whole trajectories."""
+    """Mean over the batches (draws) of the sum over their trajectories of each one's final drift (drift.py).
+
+    A trajectory's final drift is |sum_k R_k e_k dt_k| (north, east); a batch holds whole trajectories.
+
+    Args:
+        batches: the validation draws, with rotation R_k (n, 3, 3), dt (n,) in s and traj (n,).
+        errors: each batch's velocity errors e_k (n, 3), body frame, m/s.
+
+    Returns:
+        The drift, m.
+    """
     total = 0.0
     for batch, error in zip(batches, errors, strict=True):
         ned = torch.einsum("bij,bj->bi", batch["rotation"].double(), error) * batch["dt"].double()[:, None]

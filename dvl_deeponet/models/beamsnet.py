@@ -12,7 +12,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from ..config.checks import load_error, load_tensors
+from ..config.files import load_error, load_tensors
 from ..errors import ConfigError
 from .base import Estimator
 from .deeponet import mlp
@@ -20,10 +20,23 @@ from .deeponet import mlp
 
 def released_state_dict(path: str | Path, key_map: dict[str, str], expected: dict[str, torch.Tensor],
                         network: str) -> dict[str, torch.Tensor]:
-    """The released state_dict at `path`, renamed by `key_map` (prefix -> prefix) and checked against `expected`.
+    """The released state_dict at `path`, renamed by `key_map` and checked against `expected`.
 
     Every tensor of the file must be used and every parameter of the module set, with the same shapes
-    (strict loading); anything else is a ConfigError naming the file and what was expected.
+    (strict loading).
+
+    Args:
+        path: the released file (model.pretrained), read weights-only.
+        key_map: released key prefix -> this module's key prefix.
+        expected: the module's own state_dict, whose keys and shapes the file must match.
+        network: the network's name, for the message (e.g. BeamsNetV1).
+
+    Returns:
+        The file's tensors under this module's keys.
+
+    Raises:
+        ConfigError: naming the file and what was expected: unreadable, not a state_dict, or tensors missing,
+            unexpected or of other shapes (named by their released keys).
     """
     path = Path(path)
     expected_layout = ", ".join(f"{key} {tuple(value.shape)}"
@@ -52,6 +65,15 @@ def released_state_dict(path: str | Path, key_map: dict[str, str], expected: dic
 
 
 def rename(key: str, key_map: dict[str, str]) -> str:
+    """A released key under this module's name.
+
+    Args:
+        key: a key of the released state_dict.
+        key_map: released key prefix -> this module's key prefix.
+
+    Returns:
+        The key with its first matching released prefix replaced; the key itself when none matches.
+    """
     for old, new in key_map.items():
         if key.startswith(old):
             return new + key[len(old):]
@@ -59,6 +81,15 @@ def rename(key: str, key_map: dict[str, str]) -> str:
 
 
 def original_name(key: str, key_map: dict[str, str]) -> str:
+    """This module's key under its released name (the inverse of `rename`), for messages.
+
+    Args:
+        key: a key of this module's state_dict.
+        key_map: released key prefix -> this module's key prefix.
+
+    Returns:
+        The key with its first matching prefix of this module replaced by the released one; else the key itself.
+    """
     for old, new in key_map.items():
         if key.startswith(new):
             return old + key[len(new):]
@@ -66,6 +97,15 @@ def original_name(key: str, key_map: dict[str, str]) -> str:
 
 
 def original_layout(key_map: dict[str, str], expected: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """The module's state_dict under the released keys: the layout a released file must have.
+
+    Args:
+        key_map: released key prefix -> this module's key prefix.
+        expected: the module's own state_dict.
+
+    Returns:
+        {released key: tensor}.
+    """
     return {original_name(key, key_map): value for key, value in expected.items()}
 
 
@@ -79,6 +119,18 @@ class BeamsNet(Estimator):
     KEY_MAP: dict[str, str] = {}
 
     def load_released(self, pretrained: str | None, frozen: bool) -> None:
+        """Load released weights, and freeze them to be scored as released.
+
+        Args:
+            pretrained: a released state_dict file, "released" (the authors' file of this network, fetched and
+                verified by models/beamsnet_weights.py), or None: the weights as initialised.
+            frozen: take no training (not learnable: the run skips fit and scores the weights as released).
+
+        Raises:
+            ConfigError: a file that does not hold this network's released weights, or `frozen` without
+                `pretrained` (a frozen network with random weights would be scored as it is).
+            DataError: the released file cannot be fetched or does not match its pinned blob id.
+        """
         if pretrained == RELEASED:  # the authors' own file for this network, so no path has to be written down
             from .beamsnet_weights import released_weights  # here: the fetcher pulls in the data layer (pandas)
 
@@ -91,7 +143,7 @@ class BeamsNet(Estimator):
                 raise ConfigError(f"model.frozen=true for model={self.name} needs model.pretrained=<file> "
                                   "(or released, the authors' weights): "
                                   "a frozen network with random weights would be scored as it is")
-            self.requires_grad_(False)  # not learnable: train.py skips fit and scores the weights as released
+            self.requires_grad_(False)  # not learnable: training.job skips fit and scores the weights as released
 
 
 class BeamsNetV1(BeamsNet):
@@ -120,6 +172,15 @@ class BeamsNetV1(BeamsNet):
     Released weights (`pretrained=<file>`, the authors' BeamsNetV1.pkl, or "released" for it), key mapping
     released -> this module: `conv_layer.0.*` -> `imu_conv.*`, `ConvToFc.{0,2,4,6}.*` -> `imu_fc.{0,2,4,6}.*`,
     `FC_output.0.*` -> `output.*`; loaded strictly (all 12 tensors used, shapes checked).
+
+    Args:
+        imu_samples: raw IMU samples per DVL epoch (100 at 100 Hz).
+        conv_channels: the shared Conv1d's output channels.
+        kernel_size: its kernel.
+        hidden: the MLP's layer widths after the flattened features.
+        dropout: the dropout's p.
+        pretrained: released weights (`load_released`).
+        frozen: score the released weights without training.
     """
 
     variants = ("I",)
@@ -140,11 +201,13 @@ class BeamsNetV1(BeamsNet):
         self.load_released(pretrained, frozen)
 
     def why_not(self, variant: str) -> str:
+        """It needs the IMU (not in variant II) and all four current beams (not in variant III)."""
         if variant == "II":
             return "it needs the IMU; the DVL-only BeamsNet is model=beamsnet_v2"
         return "it needs all four current beams; under variant III's outages use model=deeponet"
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """v_hat (B, 3), m/s, from the raw IMU window imu_raw and the current beams y."""
         imu = batch["imu_raw"].transpose(1, 2)  # (B, 6, 100): acc xyz, gyro xyz as channels
         acc, gyro = torch.tanh(self.imu_conv(imu[:, :3])), torch.tanh(self.imu_conv(imu[:, 3:]))
         features = self.imu_fc(self.dropout(torch.cat([acc.flatten(1), gyro.flatten(1)], dim=1)))
@@ -168,6 +231,18 @@ class BeamsNetV2(BeamsNet):
     Released weights (`pretrained=<file>`, the authors' BeamsNetV2.pkl, or "released" for it), key mapping
     released -> this module: `conv_layer.0.*` -> `beam_conv.*`, `FC_ConvToFc.{0,2}.*` -> `beam_fc.{0,2}.*`,
     `FC_output.0.*` -> `output.*`; loaded strictly (all 8 tensors used, shapes checked).
+
+    Args:
+        window: data.window, W epochs; at least past_epochs + 1.
+        past_epochs: T, the previous epochs the convolution reads.
+        conv_channels: the Conv1d's output channels.
+        kernel_size: its kernel, along the beams.
+        hidden: the MLP's layer widths after the flattened features.
+        pretrained: released weights (`load_released`).
+        frozen: score the released weights without training.
+
+    Raises:
+        ConfigError: a window shorter than past_epochs + 1.
     """
 
     variants = ("II",)
@@ -192,18 +267,24 @@ class BeamsNetV2(BeamsNet):
         self.load_released(pretrained, frozen)
 
     def why_not(self, variant: str) -> str:
+        """It is the DVL-only baseline (variant I has BeamsNetV1) and needs all four beams (not in variant III)."""
         if variant == "I":
             return "it is the DVL-only baseline; with the IMU use model=beamsnet_v1"
         return "it needs all four beams at every epoch; under variant III's outages use model=deeponet"
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """v_hat (B, 3), m/s, from the current beams and the T previous epochs' beams."""
         past = batch["beams"][:, -self.past_epochs - 1 : -1]  # (B, T, 4), oldest first
         features = self.beam_fc(torch.tanh(self.beam_conv(past)).flatten(1))
         return self.output(torch.cat([batch["beams"][:, -1], features], dim=1))
 
 
 def init_like_released(module: nn.Module) -> None:
-    """kaiming_uniform_ on every Conv1d and Linear weight, as the released `initialize_weights`."""
+    """kaiming_uniform_ on every Conv1d and Linear weight, as the released `initialize_weights`.
+
+    Args:
+        module: the network, initialised in place (biases keep PyTorch's default).
+    """
     for m in module.modules():
         if isinstance(m, nn.Conv1d | nn.Linear):
             nn.init.kaiming_uniform_(m.weight)

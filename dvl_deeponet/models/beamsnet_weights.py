@@ -41,7 +41,22 @@ def default_cache() -> Path:
 
 def released_weights(name: str, folder: str | os.PathLike[str] | None = None, base_url: str = BASE_URL,
                      timeout: float = 30.0) -> Path:
-    """The verified local path of the released `name` (BeamsNetV1 or BeamsNetV2, .pkl optional), fetched if needed."""
+    """The verified local path of a released BeamsNet weights file, fetched if needed.
+
+    Args:
+        name: BeamsNetV1 or BeamsNetV2, .pkl optional.
+        folder: a folder holding the user's own copy, used or refused, never replaced by a download; None:
+            $DVL_DEEPONET_BEAMSNET if set (no fallback then), else the per-user cache (`default_cache`).
+        base_url: the server holding <commit>/code/<file>.
+        timeout: how long a read may wait for data, s.
+
+    Returns:
+        The file's path, its git blob id checked against PINNED.
+
+    Raises:
+        DataError: an unknown name, $DVL_DEEPONET_BEAMSNET set but empty, a folder without the file, a file that
+            does not match its pinned blob id, or a failed download.
+    """
     file = name if name.endswith(".pkl") else f"{name}.pkl"
     if file not in PINNED:
         raise DataError(f"no released BeamsNet weights named {name!r}; the authors released {FILES}")
@@ -64,7 +79,19 @@ def released_weights(name: str, folder: str | os.PathLike[str] | None = None, ba
 
 
 def checked(path: Path, file: str, advice: str) -> Path:
-    """path, if it holds the pinned content of `file`; else one DataError naming it and both blob ids."""
+    """`path`, if it holds the pinned content of `file`.
+
+    Args:
+        path: the local file.
+        file: its name in PINNED.
+        advice: what to do about a mismatch, ending the message.
+
+    Returns:
+        `path`.
+
+    Raises:
+        DataError: naming the file and both blob ids (or sizes).
+    """
     try:
         verify(str(path), path, entry(file))
     except DataError as err:
@@ -73,7 +100,21 @@ def checked(path: Path, file: str, advice: str) -> Path:
 
 
 def download(file: str, cache: Path, base_url: str, timeout: float) -> Path:
-    """Fetch `file` of COMMIT into cache/ and return its path; only a verified file gets its final name."""
+    """Fetch `file` of COMMIT into `cache`; only a verified file gets its final name.
+
+    Args:
+        file: its name in PINNED.
+        cache: the folder to fetch it into.
+        base_url: the server holding <commit>/code/<file>.
+        timeout: how long a read may wait for data, s.
+
+    Returns:
+        cache/file.
+
+    Raises:
+        DataError: the folder cannot be written, the download fails, or the file does not match its pinned blob
+            id (nothing is then left in `cache`).
+    """
     url = f"{base_url.rstrip('/')}/{COMMIT}/code/{file}"
     try:
         cache.mkdir(parents=True, exist_ok=True)
@@ -97,6 +138,13 @@ def download(file: str, cache: Path, base_url: str, timeout: float) -> Path:
 
 
 def entry(file: str) -> Entry:
-    """The pinned file as a manifest entry, the form download.verify checks."""
+    """The pinned file as a manifest entry, the form download.verify checks.
+
+    Args:
+        file: its name in PINNED.
+
+    Returns:
+        Its Entry (release "beamsnet", COMMIT, code/<file>, blob id and size).
+    """
     blob, size = PINNED[file]
     return Entry(release="beamsnet", commit=COMMIT, path=f"code/{file}", blob=blob, size=size)

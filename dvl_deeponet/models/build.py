@@ -7,14 +7,28 @@ from hydra.errors import InstantiationException
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
-from ..config.checks import check_targets
+from ..config.targets import check_targets
 from ..errors import ConfigError, UserError
 from .base import Estimator
 from .residual import Residual
 
 
 def instantiate_checked(node, option: str = "config", **kwargs):
-    """hydra.utils.instantiate; a constructor's refusal of its arguments is one ConfigError naming `option`."""
+    """hydra.utils.instantiate, a constructor's refusal of its arguments one ConfigError naming `option`.
+
+    Args:
+        node: the config node to instantiate (with its _target_).
+        option: the node's key, for the message (e.g. model.estimator).
+        **kwargs: passed to instantiate (arguments of the target, or Hydra's own such as _convert_).
+
+    Returns:
+        The object built.
+
+    Raises:
+        UserError: the constructor's own (e.g. a ConfigError of an estimator), unwrapped from Hydra's.
+        ConfigError: the constructor raised TypeError, ValueError or RuntimeError (e.g. a negative layer width).
+        InstantiationException: anything else, as Hydra raised it.
+    """
     try:
         return instantiate(node, **kwargs)
     except InstantiationException as err:
@@ -29,12 +43,24 @@ def instantiate_checked(node, option: str = "config", **kwargs):
 
 
 def build_estimator(cfg: DictConfig, where: str = "config", **overrides) -> Estimator:
-    """The estimator of `cfg.model`; with `model.physics`, in residual form around that physics estimate; with
-    `model.anchor`, on calibrated LS's low frequencies (models/anchor.py); with `model.safeguard` (safeguard=gate),
-    behind the filter gate.
+    """The estimator of `cfg.model`, wrapped as its config says.
 
-    The one place an estimator is made from a config, so the allow-list of what `model.*` may instantiate
-    (checks.check_targets) is checked here, for every caller; `where` names the config in its refusal."""
+    With `model.physics`, in residual form around that physics estimate; with `model.anchor`, on calibrated LS's low
+    frequencies (models/anchor.py); with `model.safeguard` (safeguard=gate), behind the filter gate. The one place
+    an estimator is made from a config, so the allow-list of what `model.*` may instantiate
+    (config.targets.check_targets) is checked here, for every caller.
+
+    Args:
+        cfg: a run's config (composed, or read back from a store).
+        where: what the refusal calls the config.
+        **overrides: arguments of model.estimator's target beyond its config (instantiate's keywords).
+
+    Returns:
+        The estimator, wrapped as its config says.
+
+    Raises:
+        ConfigError: a target or Hydra key model.* may not instantiate, or a constructor's refusal of its values.
+    """
     check_targets(cfg, where)
     estimator = instantiate_checked(cfg.model.estimator, "model.estimator", **overrides, _convert_="all")
     if "physics" in cfg.model:

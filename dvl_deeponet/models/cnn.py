@@ -17,6 +17,15 @@ class VanillaCNN(Estimator):
     It isolates what the operator structure (the tau trunk and the product) and the LS constraint add;
     the head keeps DeepONet's 128-64-3 SiLU layers so that the two differ only in those.
     Serves the IMU + DVL (I) and DVL-only (II) scenarios, as in the paper, unless `variants` says more.
+
+    Args:
+        in_channels: D of the branch rows B_k (eq. 15): 10 with the IMU, 4 for DVL only.
+        window: W, the epochs of a window.
+        branch_channels: the branch's Conv1d channels.
+        kernel_size: their kernel, along time.
+        p: the width of the branch's output z_b.
+        head_hidden: the head's hidden widths, SiLU after each.
+        variants: the scenarios it serves (a residual on the Kalman filter serves III too).
     """
 
     name = "cnn"
@@ -38,7 +47,9 @@ class VanillaCNN(Estimator):
         self.head = mlp((p, *head_hidden, 3), nn.SiLU, last_activation=False)
 
     def why_not(self, variant: str) -> str:
+        """The paper compares it in the full-beam scenarios only; `variants` widens it."""
         return "the paper compares it in the full-beam scenarios only; estimator.variants widens it"
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """v_hat = head(branch(B_k)) (B, 3), m/s."""
         return self.head(self.branch(batch["branch"]))

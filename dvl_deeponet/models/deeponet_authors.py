@@ -1,4 +1,4 @@
-"""DVL-DeepONet as the authors' released notebooks build it (ansfl/DVL-DeepONet; protocol=authors, issue 27).
+"""DVL-DeepONet as the authors' released notebooks build it (ansfl/DVL-DeepONet; protocol=authors).
 
 Each of its differences from models/deeponet.py is a switch of its own, so an ablation turns them off one at a time;
 with all of them off it is that network exactly (`batch_norm`, `silu`, `pool`, `head_norm`, `pattern_branches`,
@@ -22,7 +22,11 @@ PATTERNS = ((), *((i,) for i in range(4)), *combinations(range(4), 2))
 
 
 def pattern_table() -> torch.Tensor:
-    """(16,) pattern index of each missing-beam bit code sum_i 2^i [beam i missing]; -1: three or four missing."""
+    """The index in PATTERNS of each missing-beam bit code.
+
+    Returns:
+        (16,) long: entry sum_i 2^i [beam i missing] holds its pattern's index; -1: three or four missing.
+    """
     table = torch.full((16,), -1, dtype=torch.long)
     for index, missing in enumerate(PATTERNS):
         table[sum(1 << i for i in missing)] = index
@@ -30,7 +34,17 @@ def pattern_table() -> torch.Tensor:
 
 
 def head(p: int, hidden: Sequence[int], head_norm: bool, dropout: float) -> nn.Sequential:
-    """H_theta_h: p -> hidden -> 3 with SiLU; `head_norm`: LayerNorm first, dropout after the first layer."""
+    """H_theta_h: p -> hidden -> 3 with SiLU.
+
+    Args:
+        p: the width of z_k.
+        hidden: the hidden widths.
+        head_norm: LayerNorm first, and dropout after the first layer.
+        dropout: the dropout's p (with `head_norm`).
+
+    Returns:
+        The head's layers.
+    """
     layers = mlp((p, *hidden, 3), nn.SiLU, last_activation=False)
     if not head_norm:
         return layers
@@ -48,6 +62,26 @@ class AuthorsDeepONet(Estimator):
       uniformly among the ten), redrawn each time it is seen (with one branch: its missing beams at 0 too);
     - `normalized_target`: the head outputs the velocity standardized with the training targets' mean and std
       (fitted state, `tune`), and its own loss is MSE in that space + lambda_ls MSE(H v_hat - y) (the notebooks').
+
+    Args:
+        in_channels: D of the branch rows B_k (eq. 15): 10 with the IMU, 4 for DVL only.
+        window: W, the epochs of a window.
+        branch_channels: each branch's Conv1d channels.
+        kernel_size: their kernel, along time.
+        p: the width of z_b and z_t.
+        trunk_hidden: the trunk's hidden widths (tanh).
+        head_hidden: the head's hidden widths (SiLU).
+        batch_norm: a BatchNorm1d after each convolution.
+        silu: SiLU in the branch (after each convolution and the projection).
+        pool: the mean over time before the branch's projection.
+        head_norm: LayerNorm before the head and dropout after its first layer.
+        dropout: that dropout's p.
+        pattern_branches: one branch per missing-beam pattern.
+        corrupt_p: the probability that a training window loses 1 or 2 beams.
+        normalized_target: the head outputs the standardized velocity, trained by the notebooks' loss.
+        lambda_ls: the weight of MSE(H v_hat - y) in that loss.
+        beam_angle_deg: the beams' angle from the vertical (deg), for H.
+        azimuths_deg: the beams' azimuths (deg).
     """
 
     name = "deeponet_authors"
@@ -91,7 +125,16 @@ class AuthorsDeepONet(Estimator):
         self.register_fitted("velocity_std", torch.ones(3))
 
     def tune(self, validation, training: Iterable = ()) -> dict:
-        """normalized_target: the training targets' per-axis mean and std (fitted state; nothing is chosen)."""
+        """normalized_target: the training targets' per-axis mean and std (fitted state; nothing is chosen).
+
+        Args:
+            validation: unused.
+            training: the training batches, their targets v; none: the statistics stay as they are (mean 0,
+                std 1).
+
+        Returns:
+            {}: nothing chosen.
+        """
         v = [batch["v"] for batch in training]
         if self.normalized_target and v:  # no training batches: the statistics stay as they are (mean 0, std 1)
             v = torch.cat(v).double()
@@ -100,7 +143,20 @@ class AuthorsDeepONet(Estimator):
         return {}
 
     def route(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
-        """The branch input with missing beams at 0 (normalized), and each window's branch index (B,)."""
+        """The branch input with missing beams at 0 (normalized), and each window's branch.
+
+        In training with `corrupt_p`, the windows' beams are removed first (`corruption`).
+
+        Args:
+            batch: the batch (branch, mask).
+
+        Returns:
+            (the branch rows (B, W, D), each window's branch index (B,) by its current epoch's pattern; -1: three
+            or four beams missing).
+
+        Raises:
+            ValueError: with one branch per pattern, a window whose current epoch has fewer than two beams.
+        """
         x, mask = batch["branch"], batch["mask"] > 0
         if self.training and self.corrupt_p:
             mask = mask & self.corruption(len(x), x.device)[:, None, :]
@@ -112,7 +168,15 @@ class AuthorsDeepONet(Estimator):
         return x, index
 
     def corruption(self, n: int, device) -> torch.Tensor:
-        """(n, 4) beams kept: with probability corrupt_p a window loses one of the ten patterns' beams."""
+        """The beams each window keeps: with probability corrupt_p it loses one of the ten patterns' beams.
+
+        Args:
+            n: the windows.
+            device: the tensors' device.
+
+        Returns:
+            (n, 4) bool, False for a removed beam; the pattern drawn uniformly among the ten.
+        """
         keep = torch.ones(n, 4, dtype=torch.bool, device=device)
         hit = torch.rand(n, device=device) < self.corrupt_p
         drawn = torch.randint(1, len(PATTERNS), (n,), device=device)
@@ -122,7 +186,14 @@ class AuthorsDeepONet(Estimator):
         return keep
 
     def branch(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        """z_b of each window, from its pattern's branch."""
+        """z_b of each window, from its pattern's branch.
+
+        Args:
+            batch: the batch (branch, and mask where the estimator reads it).
+
+        Returns:
+            (B, p).
+        """
         if not self.masked:
             return self.branches[0](batch["branch"])
         x, index = self.route(batch)
@@ -136,14 +207,22 @@ class AuthorsDeepONet(Estimator):
         return z
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """v_hat (B, 3), m/s (eq. 27), taken back from the standardized space with `normalized_target`."""
         out = self.head(self.branch(batch) * self.trunk(batch["tau"]))  # z_k = z_b (.) z_t
         if not self.normalized_target:
             return out
         return out * self.velocity_std.float() + self.velocity_mean.float()
 
     def loss(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor] | None:
-        """normalized_target: MSE of the standardized velocity + lambda_ls MSE(H v_hat - y) over the measured
-        beams (the notebooks' loss); else None, eq. 34."""
+        """The notebooks' loss with `normalized_target`, else None (the module's eq. 34).
+
+        Args:
+            batch: the training batch (with v and the last epoch's y and mask).
+
+        Returns:
+            loss_vel_standardized (the MSE of the standardized velocity), loss_beams (MSE(H v_hat - y) over the
+            measured beams) and loss = the first + lambda_ls the second; None without `normalized_target`.
+        """
         if not self.normalized_target:
             return None
         v_hat = self(batch)

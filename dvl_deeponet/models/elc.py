@@ -23,6 +23,14 @@ def zero_sway_velocity(y: torch.Tensor, mask: torch.Tensor, H: torch.Tensor) -> 
     Unique when the available beams span the x-z plane (two beams that are not mirror images across
     it, or three or more). With only the mirror pair 1-4 or 2-3, or a single beam, only c v_x + C v_z
     is observed and pinv returns the minimum-norm [v_x, v_z]; with no beam it returns 0.
+
+    Args:
+        y: the beams (B, 4), m/s (a missing beam's value is ignored).
+        mask: their availability (B, 4), 1 measured, 0 missing.
+        H: the beam matrix (4, 3) (eq. 1).
+
+    Returns:
+        [v_x, 0, v_z] (B, 3), m/s.
     """
     A = mask[..., None] * H[:, [0, 2]]  # M H_xz (B, 4, 2): a missing beam contributes a zero row
     v_xz = (torch.linalg.pinv(A, rtol=ZERO_SWAY_RTOL) @ (mask * y)[..., None]).squeeze(-1)
@@ -58,6 +66,15 @@ class ELC(Estimator):
     one fed back. An earlier draft of the DVL-DeepONet paper clipped the model-based outputs to the
     ground-truth velocity range of the data (reporting RMSE above 200 m/s without it); that range comes
     from the targets, so it is an option here, never a default.
+
+    Args:
+        assumption: ``zero_sway`` or ``last_velocity``, the virtual velocity's.
+        clip: None, or [lo, hi] bounds of every output component (m/s), scalars or three-element lists.
+        beam_angle_deg: the beams' angle from the vertical (deg), for H.
+        azimuths_deg: the beams' azimuths (deg).
+
+    Raises:
+        ConfigError: an unknown assumption, or a clip that is not [lo, hi] with lo <= hi.
     """
 
     variants = ("III",)
@@ -89,6 +106,7 @@ class ELC(Estimator):
         return lo, hi
 
     def why_not(self, variant: str) -> str:
+        """ELC is a method for missing beams; with four beams it is LS."""
         return "ELC is a method for missing beams; with four beams it is identical to LS, use model=ls"
 
     def _complete(self, y: torch.Tensor, mask: torch.Tensor, v_prev: torch.Tensor | None) -> torch.Tensor:
@@ -98,14 +116,30 @@ class ELC(Estimator):
         return mask * y + (1 - mask) * (v_virt @ H.T)
 
     def velocity(self, y: torch.Tensor, mask: torch.Tensor, v_prev: torch.Tensor | None) -> torch.Tensor:
-        """One epoch (float64): complete the missing beams with virtual ones, then LS (eq. 4)."""
+        """One epoch (float64): complete the missing beams with virtual ones, then LS (eq. 4).
+
+        Args:
+            y: the beams (B, 4), m/s.
+            mask: their availability (B, 4).
+            v_prev: the virtual velocity v_hat_{k-1} (B, 3), m/s; None: the zero-sway velocity.
+
+        Returns:
+            v_hat (B, 3), m/s, clipped where `clip` is set.
+        """
         v = least_squares(self._complete(y, mask, v_prev), self.beam_matrix.double())
         if self.clip is not None:
             v = torch.clamp(v, self.clip[0].to(v), self.clip[1].to(v))
         return v
 
     def previous_velocity(self, batch: dict[str, torch.Tensor]) -> torch.Tensor | None:
-        """v_hat_{k-1} from ELC run sequentially over the window history; None for zero_sway or W = 1."""
+        """v_hat_{k-1} from ELC run sequentially over the window history (zero_sway at its first epoch).
+
+        Args:
+            batch: the batch (beams, mask (B, W, 4)).
+
+        Returns:
+            (B, 3) float64, m/s; None for zero_sway or W = 1.
+        """
         if self.assumption == "zero_sway" or batch["beams"].shape[1] < 2:
             return None
         beams, mask = batch["beams"].double(), batch["mask"].double()
@@ -115,10 +149,18 @@ class ELC(Estimator):
         return v
 
     def complete_beams(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        """The current beam vector (B, 4) with measured beams kept and virtual beams in the gaps."""
+        """The current beam vector with measured beams kept and virtual beams in the gaps.
+
+        Args:
+            batch: the batch (y, mask, and beams for last_velocity).
+
+        Returns:
+            (B, 4), m/s, in y's dtype.
+        """
         y, m = batch["y"].double(), batch["mask"][:, -1].double()
         return self._complete(y, m, self.previous_velocity(batch)).to(batch["y"].dtype)
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """v_hat (B, 3), m/s, of the current epoch's completed beams."""
         v = self.velocity(batch["y"].double(), batch["mask"][:, -1].double(), self.previous_velocity(batch))
         return v.to(batch["y"].dtype)

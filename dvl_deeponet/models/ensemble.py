@@ -15,6 +15,9 @@ class SeedEnsemble(Estimator):
 
     The members share the inputs (normalizer, window, noise model: they come from the training
     trajectories and the noise seed, not the training seed), so one batch serves them all.
+
+    Args:
+        members: the trained members, one per seed; it serves the variants all of them serve.
     """
 
     def __init__(self, members: Sequence[Estimator]):
@@ -25,4 +28,5 @@ class SeedEnsemble(Estimator):
         self.inputs = frozenset().union(*(m.inputs for m in members))
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The members' mean v_hat (B, 3), m/s."""
         return torch.stack([member(batch) for member in self.members]).mean(dim=0)

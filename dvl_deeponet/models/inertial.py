@@ -1,4 +1,4 @@
-"""IMU-aided velocity Kalman filter in beam space: the body-frame velocity propagated by the IMU (issue 28)."""
+"""IMU-aided velocity Kalman filter in beam space: the body-frame velocity propagated by the IMU."""
 
 from __future__ import annotations
 
@@ -33,6 +33,22 @@ class InertialFilter(Estimator):
     scale factor and bias fitted on the training windows as calibrated LS fits them (`calibrate`); then (q_v, q_b)
     are chosen from `grid_q_v` x `grid_q_b` by VRMSE on the validation trajectories (`tune`). Calibration and
     choice are fitted state (buffers, in the checkpoint); the config stays the run's input.
+
+    Args:
+        process_noise: q_v, the velocity's random walk (m/s per epoch), until `tune` chooses one.
+        bias_noise: q_b, the accelerometer bias's random walk (m/s^2 per epoch), until `tune` chooses one.
+        sigma: the beams' noise std (m/s).
+        dt_s: the DVL interval dt (s).
+        prior_std: the velocity prior's std (m/s).
+        bias_std: the bias prior's std (m/s^2).
+        calibrate: fit eq. 44's beam scale factor and bias on the training windows.
+        grid_q_v: candidates for q_v; empty: `process_noise` alone.
+        grid_q_b: candidates for q_b; empty: `bias_noise` alone.
+        beam_angle_deg: the beams' angle from the vertical (deg), for H.
+        azimuths_deg: the beams' azimuths (deg).
+
+    Raises:
+        ConfigError: a noise, std or dt that is not > 0.
     """
 
     name = "ins"
@@ -73,6 +89,7 @@ class InertialFilter(Estimator):
         self.register_buffer("beam_matrix", beam_matrix(beam_angle_deg, azimuths_deg), persistent=False)
 
     def why_not(self, variant: str) -> str:
+        """It propagates with the IMU, which variant II does not have."""
         return "it propagates the velocity with the IMU, which variant II (DVL only) does not have; use model=kf"
 
     @property
@@ -94,22 +111,53 @@ class InertialFilter(Estimator):
         self.fitted_q_b.fill_(q)
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The filtered velocity (B, 3), m/s, at each window's last epoch, with the fitted (q_v, q_b)."""
         v = self.filter(batch["beams"].double(), batch["mask"].double(), batch["imu"].double(),
                         self.process_noise, self.bias_noise)
         return v.to(batch["y"].dtype)
 
     def calibrated(self, beams: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """(y - b) / (1 + s) on the available beams; a missing beam stays 0 (its row is absent anyway)."""
+        """(y - b) / (1 + s) on the available beams; a missing beam stays 0 (its row is absent anyway).
+
+        Args:
+            beams: the beams (..., 4), m/s.
+            mask: their availability (..., 4).
+
+        Returns:
+            The calibrated beams, m/s.
+        """
         return torch.where(mask > 0, (beams - self.fitted_beam_bias) / self.fitted_beam_scale, torch.zeros_like(beams))
 
     def filter(self, beams: torch.Tensor, mask: torch.Tensor, imu: torch.Tensor, q_v: float,
                q_b: float) -> torch.Tensor:
-        """Filtered velocity at the last epoch of each window: beams, mask (B, W, 4), imu (B, W, 6) -> (B, 3)."""
+        """Filtered velocity at the last epoch of each window.
+
+        Args:
+            beams: the beams (B, W, 4), m/s.
+            mask: their availability (B, W, 4).
+            imu: the IMU means u_k (B, W, 6): gravity-compensated acceleration (m/s^2), aligned gyro (rad/s).
+            q_v: the velocity's random walk (m/s per epoch).
+            q_b: the accelerometer bias's random walk (m/s^2 per epoch).
+
+        Returns:
+            v (B, 3), m/s.
+        """
         return self.posterior(beams, mask, imu, q_v, q_b)[0][:, :3]
 
     def posterior(self, beams: torch.Tensor, mask: torch.Tensor, imu: torch.Tensor, q_v: float,
                   q_b: float) -> tuple[torch.Tensor, torch.Tensor]:
-        """Posterior state [v, b] (B, 6) and covariance (B, 6, 6) at the last epoch of each window."""
+        """Posterior state and covariance at the last epoch of each window.
+
+        Args:
+            beams: the beams (B, W, 4), m/s (calibrated here).
+            mask: their availability (B, W, 4).
+            imu: the IMU means u_k (B, W, 6).
+            q_v: the velocity's random walk (m/s per epoch).
+            q_b: the accelerometer bias's random walk (m/s^2 per epoch).
+
+        Returns:
+            (x = [v (m/s), b (m/s^2)] (B, 6), P (B, 6, 6)).
+        """
         H = self.beam_matrix.to(beams.dtype)
         beams = self.calibrated(beams, mask)
         b, dt = beams.shape[0], self.dt
@@ -137,9 +185,17 @@ class InertialFilter(Estimator):
         return x, P
 
     def tune(self, validation: list[dict[str, torch.Tensor]], training: Iterable = ()) -> dict[str, float]:
-        """Fit the beam calibration on the training batches (calibrate), then pick (q_v, q_b) from the grids by VRMSE
-        on the validation batches (before training); returns the choice. Every candidate's VRMSE stays in
-        `tuning_scores`, keyed (q_v, q_b)."""
+        """Fit the beam calibration, then pick (q_v, q_b) from the grids by VRMSE (before training).
+
+        Every candidate's VRMSE stays in `tuning_scores`, keyed (q_v, q_b).
+
+        Args:
+            validation: the validation batches, on which (q_v, q_b) is chosen.
+            training: the training batches, on which the calibration is fitted (with `calibrate`).
+
+        Returns:
+            The choice {"process_noise": q_v, "bias_noise": q_b}.
+        """
         if self.calibrate:
             fitted = fit_beam_errors(training, self.beam_matrix.double())
             if fitted is not None:
@@ -164,7 +220,14 @@ class InertialFilter(Estimator):
 
 
 def skew(w: torch.Tensor) -> torch.Tensor:
-    """[w]_x (..., 3, 3): [w]_x v = w x v."""
+    """[w]_x, the cross-product matrix: [w]_x v = w x v.
+
+    Args:
+        w: (..., 3).
+
+    Returns:
+        (..., 3, 3).
+    """
     zero = torch.zeros_like(w[..., 0])
     return torch.stack([torch.stack([zero, -w[..., 2], w[..., 1]], -1),
                         torch.stack([w[..., 2], zero, -w[..., 0]], -1),

@@ -25,6 +25,17 @@ class KalmanFilter(Estimator):
     (`data.window`, 20 in conf/model/kf.yaml) bounds its memory. `process_noise` is tuned on the
     validation trajectories (`tune`); `grid` holds the candidates. The choice is fitted state (the buffer
     `fitted_q`, in the checkpoint): `process_noise` reads it as the float it was given.
+
+    Args:
+        process_noise: q (m/s per epoch), until `tune` chooses one.
+        sigma: the beams' noise std (m/s).
+        prior_std: the prior's std (m/s).
+        grid: candidates for q; empty: nothing is tuned.
+        beam_angle_deg: the beams' angle from the vertical (deg), for H.
+        azimuths_deg: the beams' azimuths (deg).
+
+    Raises:
+        ConfigError: process_noise or sigma not > 0.
     """
 
     name = "kf"
@@ -58,14 +69,33 @@ class KalmanFilter(Estimator):
         self.fitted_q.fill_(q)
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The filtered velocity (B, 3), m/s, at each window's last epoch, with the fitted q."""
         return self.filter(batch["beams"].double(), batch["mask"].double(), self.process_noise).to(batch["y"].dtype)
 
     def filter(self, beams: torch.Tensor, mask: torch.Tensor, q: float) -> torch.Tensor:
-        """Filtered velocity at the last epoch of each window (B, W, 4) -> (B, 3)."""
+        """Filtered velocity at the last epoch of each window.
+
+        Args:
+            beams: the beams (B, W, 4), m/s.
+            mask: their availability (B, W, 4).
+            q: the process noise (m/s per epoch).
+
+        Returns:
+            v (B, 3), m/s.
+        """
         return self.posterior(beams, mask, q)[0]
 
     def posterior(self, beams: torch.Tensor, mask: torch.Tensor, q: float) -> tuple[torch.Tensor, torch.Tensor]:
-        """Posterior mean (B, 3) and covariance P (B, 3, 3) at the last epoch of each window (B, W, 4)."""
+        """Posterior mean and covariance at the last epoch of each window.
+
+        Args:
+            beams: the beams (B, W, 4), m/s.
+            mask: their availability (B, W, 4).
+            q: the process noise (m/s per epoch).
+
+        Returns:
+            (v (B, 3) in m/s, P (B, 3, 3)).
+        """
         H = self.beam_matrix
         b = beams.shape[0]
         eye = torch.eye(3, dtype=beams.dtype)
@@ -81,9 +111,16 @@ class KalmanFilter(Estimator):
         return v, P
 
     def tune(self, validation: list[dict[str, torch.Tensor]], training=()) -> dict[str, float]:
-        """Pick process_noise from `grid` by VRMSE on validation batches (before training); returns the choice.
+        """Pick process_noise from `grid` by VRMSE on validation batches (before training).
 
         The VRMSE of every candidate stays in `tuning_scores`.
+
+        Args:
+            validation: the validation batches.
+            training: unused.
+
+        Returns:
+            The choice {"process_noise": q}.
         """
         scores = {}
         for q in self.grid:

@@ -13,6 +13,10 @@ class LeastSquares(Estimator):
 
     Serves variants I and II (four beams). Under the outages of variant III, epochs with fewer than
     three beams have no unique LS solution (rank H_p < 3), so the paper reports no LS number there.
+
+    Args:
+        beam_angle_deg: the beams' angle from the vertical (deg), for H.
+        azimuths_deg: the beams' azimuths (deg).
     """
 
     variants = ("I", "II")
@@ -24,10 +28,12 @@ class LeastSquares(Estimator):
         self.register_buffer("beam_matrix", beam_matrix(beam_angle_deg, azimuths_deg).float())
 
     def why_not(self, variant: str) -> str:
+        """LS is undefined at epochs with fewer than three beams (eq. 10)."""
         return ("LS is undefined at epochs with fewer than three beams (rank(H_k^p) < 3, eq. 10); use model=elc "
                 "or model=kf")
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """v_hat (B, 3), m/s, of the current beams (NaN where fewer than three are available)."""
         v, _ = reduced_least_squares(batch["y"].double(), batch["mask"][:, -1], self.beam_matrix.double())
         return v.to(batch["y"].dtype)
 
@@ -39,7 +45,11 @@ class CalibratedLeastSquares(LeastSquares):
     against their true projections H v (`fit_beam_errors`; fitted state in the checkpoint). One beam's projection
     barely varies along a track (std ~0.14 m/s), so a fit per beam confounds its scale with its bias (±0.004);
     pooled, the four beams' different mean projections pin both. What a model fitted on the training data can
-    learn of eq. 44 without memory: its drift is the white noise's alone, the floor of issue 28.
+    learn of eq. 44 without memory: its drift is the white noise's alone, the floor of an estimator without lag.
+
+    Args:
+        beam_angle_deg: the beams' angle from the vertical (deg), for H.
+        azimuths_deg: the beams' azimuths (deg).
     """
 
     name = "ls-calibrated"
@@ -50,7 +60,15 @@ class CalibratedLeastSquares(LeastSquares):
         self.register_fitted("beam_bias", torch.tensor(0.0, dtype=torch.float64))  # b, m/s
 
     def tune(self, validation, training=()) -> dict:
-        """Fit 1 + s and b on the training batches (before training, as every model-based part is tuned)."""
+        """Fit 1 + s and b on the training batches (before training, as every model-based part is tuned).
+
+        Args:
+            validation: unused.
+            training: the training batches; none: 1 + s and b stay as they are.
+
+        Returns:
+            {}: fitted state, no config value (the checkpoint holds it).
+        """
         fitted = fit_beam_errors(training, self.beam_matrix.double())
         if fitted is not None:
             self.beam_scale.fill_(fitted[0])
@@ -58,17 +76,33 @@ class CalibratedLeastSquares(LeastSquares):
         return {}  # fitted state, no config value: the checkpoint holds it
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """v_hat (B, 3), m/s, of the current beams, calibrated."""
         return self.solve(batch["y"], batch["mask"][:, -1])[0].to(batch["y"].dtype)
 
     def solve(self, beams: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(v, defined) of reduced LS (eq. 4 on the available beams, float64) on calibrated beams (..., 4)."""
+        """Reduced LS (eq. 4 on the available beams, float64) on calibrated beams.
+
+        Args:
+            beams: the beams (..., 4), m/s, calibrated here.
+            mask: their availability (..., 4).
+
+        Returns:
+            (v (..., 3) in m/s, NaN where undefined; defined, where at least three beams are available).
+        """
         calibrated = (beams.double() - self.beam_bias) / self.beam_scale
         return reduced_least_squares(calibrated, mask, self.beam_matrix.double())
 
 
 def fit_beam_errors(training, H: torch.Tensor) -> tuple[float, float] | None:
-    """(1 + s, b) of eq. 44, y~_i = (1 + s)(H v)_i + b + noise, by least squares over the available beams of the last
-    epoch of every training window; None without training batches."""
+    """(1 + s, b) of eq. 44, y~_i = (1 + s)(H v)_i + b + noise, fitted by least squares.
+
+    Args:
+        training: the training batches; the available beams of the last epoch of every window enter.
+        H: the beam matrix (4, 3), float64.
+
+    Returns:
+        (1 + s, b in m/s); None without training batches.
+    """
     y, projection = [], []
     for batch in training:
         available = batch["mask"][:, -1] > 0

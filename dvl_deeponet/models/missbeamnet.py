@@ -12,7 +12,16 @@ from .base import Estimator
 
 
 def missing_beam_loss(beams_hat: torch.Tensor, y_full: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Mean squared beam error over the missing beams only (m = 0); zero when none is missing."""
+    """Mean squared beam error over the missing beams only (m = 0); zero when none is missing.
+
+    Args:
+        beams_hat: the regressed beams (B, 4), m/s.
+        y_full: the noisy beams before masking (B, 4), m/s.
+        mask: the current epoch's availability (B, 4).
+
+    Returns:
+        The loss, (m/s)^2.
+    """
     missing = 1 - mask
     return (missing * (beams_hat - y_full) ** 2).sum() / missing.sum().clamp(min=1)
 
@@ -42,6 +51,16 @@ class MissBeamNet(Estimator):
 
     Not vectorized (`members=K`, members.py): its dropout draws come from each seed's own (seed, epoch) stream,
     its loss is its own and vmap has no LSTM batching rule, so its seeds train one after another.
+
+    Args:
+        window: W, the epochs the LSTM runs over.
+        hidden_size: the LSTM's hidden width.
+        num_layers: its layers.
+        bottleneck: the LeakyReLU bottleneck's width.
+        dropout: the dropout's p on the flattened LSTM outputs.
+        beam_scale: the fixed scale (m/s) inputs are divided by and outputs multiplied by.
+        beam_angle_deg: the beams' angle from the vertical (deg), for H.
+        azimuths_deg: the beams' azimuths (deg).
     """
 
     variants = ("III",)
@@ -68,10 +87,18 @@ class MissBeamNet(Estimator):
         self.register_buffer("beam_matrix", beam_matrix(beam_angle_deg, azimuths_deg).float(), persistent=False)
 
     def why_not(self, variant: str) -> str:
+        """It regresses missing beams; with all four beams it is LS."""
         return "it regresses missing beams; with all four beams it is identical to LS, use model=ls"
 
     def regress_beams(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        """Regressed current beams (B, 4) in m/s, at every beam (only the missing ones are used)."""
+        """The regressed current beams, at every beam (only the missing ones are used).
+
+        Args:
+            batch: the batch (beams, mask (B, W, 4), y).
+
+        Returns:
+            (B, 4), m/s.
+        """
         history = torch.cat([batch["beams"] / self.beam_scale, batch["mask"]], dim=-1)  # (B, W, 8)
         out, _ = self.lstm(history)
         z = self.bottleneck(self.dropout(out.flatten(1)))
@@ -79,12 +106,28 @@ class MissBeamNet(Estimator):
         return self.regress(torch.cat([z, current], dim=-1)) * self.beam_scale
 
     def complete_beams(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        """Measured beams where m = 1, regressed beams where m = 0."""
+        """The current beams: measured where m = 1, regressed where m = 0.
+
+        Args:
+            batch: the batch.
+
+        Returns:
+            (B, 4), m/s.
+        """
         return torch.where(batch["mask"][:, -1] > 0, batch["y"], self.regress_beams(batch))
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """v_hat (B, 3), m/s: LS (eq. 4) of the completed beams."""
         return least_squares(self.complete_beams(batch), self.beam_matrix)
 
     def loss(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Its own loss: the missing beams' MSE against y_full (`missing_beam_loss`).
+
+        Args:
+            batch: the training batch (with y_full).
+
+        Returns:
+            {"loss": it, "loss_beams": it}.
+        """
         loss_beams = missing_beam_loss(self.regress_beams(batch), batch["y_full"], batch["mask"][:, -1])
         return {"loss": loss_beams, "loss_beams": loss_beams}

@@ -12,6 +12,10 @@ class Residual(Estimator):
 
     A poor extrapolation of the network can then only move the estimate by what it learned to correct,
     never leave the physics solution far behind. The physics part has no trained parameters.
+
+    Args:
+        network: the learned correction.
+        physics: the physics estimator (its parameters frozen); it serves the variants both serve.
     """
 
     def __init__(self, network: Estimator, physics: Estimator):
@@ -23,10 +27,19 @@ class Residual(Estimator):
         self.inputs = network.inputs | physics.inputs
 
     def tune(self, validation, training=()) -> dict:
-        """The physics part's choice (e.g. the Kalman filter's process noise); the network is trained instead."""
+        """The physics part's choice (e.g. the Kalman filter's process noise); the network is trained instead.
+
+        Args:
+            validation: the validation batches.
+            training: the training batches.
+
+        Returns:
+            The physics part's choice.
+        """
         return self.physics.tune(validation, training)
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """v_physics + network(batch) (B, 3), m/s; no gradient through the physics part."""
         with torch.no_grad():
             v_physics = self.physics(batch)
         return v_physics + self.network(batch)

@@ -90,7 +90,7 @@ class FilterGate(Estimator):
         if any(q is not None and not 0 < q <= 1 for q in self.guard_grid):
             raise ValueError(f"guard_grid={list(guard_grid)}: quantiles must be in (0, 1], or null (no guard)")
         self.guard_quantile = guard_quantile
-        if guard_quantile is not None and guard_threshold is not None:  # given (a run logged before issue 26)
+        if guard_quantile is not None and guard_threshold is not None:  # given: an older run logged them
             self.guard = (torch.tensor(guard_mean, dtype=torch.float64),
                           torch.tensor(guard_precision, dtype=torch.float64), float(guard_threshold))
         self.variants = tuple(v for v in network.variants if v in filter.variants)

@@ -7,6 +7,7 @@ import pandas as pd
 
 from .departures import describe
 from .runs import integer_tag
+from .sentences import sentence
 from .specs import DISPLAY_TAG, display, estimator_keys, rank_of, ranks, with_display
 
 DIGITS = {"vrmse": 3, "vmae": 3, "r2": 3, "vaf": 1, "rmse_x": 3, "rmse_y": 3, "rmse_z": 3, "val_vrmse": 3,
@@ -14,14 +15,9 @@ DIGITS = {"vrmse": 3, "vmae": 3, "r2": 3, "vaf": 1, "rmse_x": 3, "rmse_y": 3, "r
 # The run metric test/drift_pct (drift.py) and its column beside VRMSE in every table.
 DRIFT = "drift_pct"
 DRIFT_COLUMN = "Drift (% of distance)"
-DRIFT_NOTE = ("Drift (% of distance): the horizontal dead-reckoning drift that the velocity error integrates to, "
-              "|∫ R (v̂ − v) dt| with R the GT attitude, at the end of the scored epochs of each test trajectory, "
-              "summed over the test trajectories and divided by the distance they travelled (GT horizontal speed "
-              "integrated), × 100; mean ± std over seeds. '--': runs logged before the metric existed.")
-LS_UNDEFINED = ("fewer than three beams at outage epochs: rank(H_p) < 3 (eq. 10), so LS (eq. 4) on the "
-                "available beams has no unique solution")
-MEAN_STD_NOTE = ("Mean ± std over seeds (std 0 when n = 1: the model-based estimators have one run); "
-                 "'paper' columns: the published value, '--' where it has none.")
+DRIFT_NOTE = sentence("common.drift")
+LS_UNDEFINED = sentence("common.ls_undefined")  # why LS has no row under variant III
+MEAN_STD_NOTE = sentence("common.mean_std")
 
 
 def estimators(runs: pd.DataFrame) -> tuple[pd.DataFrame, list[str]]:

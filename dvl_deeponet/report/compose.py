@@ -74,24 +74,43 @@ def report(cfg: DictConfig, started: float | None = None) -> list[Path]:
     `started` (time.time()): when the command began, the run's start (default: now)."""
     started = time.time() if started is None else started
     configure_mlflow()
-    studies = registry()
-    if cfg.study != "all" and cfg.study not in studies:
-        raise UserError(f"unknown study {cfg.study!r}; choose one of {', '.join(studies)} or all")
+    chosen = _chosen_studies(cfg)
     select_rule(cfg)  # a bad select=... before any store is read or file written
     cfg.tracking_uri = cfg.tracking_uri or mlflow.get_tracking_uri()
     check_existing_store(cfg.tracking_uri)
     mlflow.set_tracking_uri(cfg.tracking_uri)
-    chosen = list(studies.values()) if cfg.study == "all" else [studies[cfg.study]]
+    files, texts, sweeps = _report_studies(chosen, cfg)
+    if not texts:
+        raise UserError(f"no FINISHED runs of any study in experiment {cfg.experiment_name!r} of {cfg.tracking_uri}")
+    files += trajectory_maps(cfg, Path(cfg.out_dir) / "figures")
+    if cfg.study == "all":
+        files.append(_summary(texts, files, cfg))
+    run_id = log_report(cfg.study, files, sweeps, cfg, started)
+    print(f"\nReport of {cfg.study}: {len(files)} files under {Path(cfg.out_dir).resolve()}")
+    for path in files:
+        print(f"  {path}")
+    print(f"MLflow run {run_id} (report-{cfg.study}, experiment {cfg.experiment_name}-reports) in {cfg.tracking_uri}")
+    return files
+
+
+def _chosen_studies(cfg: DictConfig) -> list[Study]:
+    """The studies cfg.study names: one, or every registered one (all); a UserError for a name not registered."""
+    studies = registry()
+    if cfg.study != "all" and cfg.study not in studies:
+        raise UserError(f"unknown study {cfg.study!r}; choose one of {', '.join(studies)} or all")
+    return list(studies.values()) if cfg.study == "all" else [studies[cfg.study]]
+
+
+def _report_studies(chosen: list[Study], cfg: DictConfig) -> tuple[list[Path], list[str], dict[str, str]]:
+    """Each chosen study with runs into OUT_DIR/<study>/: the files written, each table's Markdown with its figure
+    links from OUT_DIR (for the summary README), and each study's sweeps; a study without runs is left out under
+    study=all and a UserError (with what did not finish) otherwise."""
     files, texts, sweeps = [], [], {}
     for study in chosen:
         runs = find_runs(study.name, cfg)
         if runs.empty:
             if cfg.study != "all":
-                unfinished = broken_off(study.name, None, cfg)  # e.g. a sweep KILLED before any job ended
-                raise UserError(f"no FINISHED runs with tag study={study.name} (sweep={cfg.sweep}) in experiment "
-                                f"{cfg.experiment_name!r} of {cfg.tracking_uri}"
-                                + (f" ({unfinished})" if unfinished else "") + "; run `python -m dvl_deeponet.run -m "
-                                f"experiment={study.name}` first, or pass tracking_uri=...")
+                raise _no_runs(study, cfg)
             print(console(f"note: no runs of {study.name} in {cfg.tracking_uri}; left out of the report"))
             continue
         sweeps[study.name] = ",".join(sorted(set(runs["tags.sweep_id"]))) or "-"
@@ -100,17 +119,20 @@ def report(cfg: DictConfig, started: float | None = None) -> list[Path]:
         # The summary README sits one folder above the table: its figure links need the study's folder.
         texts.append("\n".join(f"![{line[2:].replace('](', f']({study.name}/', 1)}" if line.startswith("![")
                                else line for line in text.splitlines()))
-    if not texts:
-        raise UserError(f"no FINISHED runs of any study in experiment {cfg.experiment_name!r} of {cfg.tracking_uri}")
-    files += trajectory_maps(cfg, Path(cfg.out_dir) / "figures")
-    if cfg.study == "all":
-        summary = Path(cfg.out_dir) / "README.md"
-        maps = [figure_link(f.stem, f.relative_to(cfg.out_dir).as_posix()) for f in files if f.parent.name == "figures"]
-        summary.write_text("\n\n".join(["# DVL-DeepONet report: every study", *texts, *maps]) + "\n", encoding="utf-8")
-        files.append(summary)
-    run_id = log_report(cfg.study, files, sweeps, cfg, started)
-    print(f"\nReport of {cfg.study}: {len(files)} files under {Path(cfg.out_dir).resolve()}")
-    for path in files:
-        print(f"  {path}")
-    print(f"MLflow run {run_id} (report-{cfg.study}, experiment {cfg.experiment_name}-reports) in {cfg.tracking_uri}")
-    return files
+    return files, texts, sweeps
+
+
+def _no_runs(study: Study, cfg: DictConfig) -> UserError:
+    """The error of a study asked for by name that has no FINISHED runs, with what of it did not finish."""
+    unfinished = broken_off(study.name, None, cfg)  # e.g. a sweep KILLED before any job ended
+    return UserError(f"no FINISHED runs with tag study={study.name} (sweep={cfg.sweep}) in experiment "
+                     f"{cfg.experiment_name!r} of {cfg.tracking_uri}" + (f" ({unfinished})" if unfinished else "")
+                     + f"; run `python -m dvl_deeponet.run -m experiment={study.name}` first, or pass tracking_uri=...")
+
+
+def _summary(texts: list[str], files: list[Path], cfg: DictConfig) -> Path:
+    """OUT_DIR/README.md of study=all: every table, then the trajectory maps among `files`; returns its path."""
+    path = Path(cfg.out_dir) / "README.md"
+    maps = [figure_link(f.stem, f.relative_to(cfg.out_dir).as_posix()) for f in files if f.parent.name == "figures"]
+    path.write_text("\n\n".join(["# DVL-DeepONet report: every study", *texts, *maps]) + "\n", encoding="utf-8")
+    return path

@@ -6,6 +6,7 @@ import pandas as pd
 
 from .escape import Markdown, markdown_cell
 from .paper import setup
+from .sentences import sentence
 from .specs import trained
 
 PAPER = "paper"  # the Setup cell of a row whose runs used the paper's setup
@@ -15,29 +16,38 @@ def describe(runs: pd.DataFrame, varies: tuple[str, ...] = ()) -> str:
     """The Setup cell of one estimator's runs: 'paper', or e.g. '3 epochs (paper 100); 2 seeds (protocol 5)'."""
     spec = setup()
     learned = bool(trained(runs).any())
+    flags = [_setting_flag(runs, setting) for name, setting in spec["settings"].items()
+             if name not in varies and (learned or not setting.get("learned"))]  # a swept setting is no departure
+    flags += _protocol_flags(runs, spec) if learned else []
+    return "; ".join(flag for flag in flags if flag) or PAPER
+
+
+def _setting_flag(runs: pd.DataFrame, setting: dict) -> str:
+    """How one estimator's runs depart from one setting of paper_setup.yaml, e.g. '3 epochs (paper 100)'; '' where
+    they do not, where the setting is not theirs (models, variants) or where they logged no such param."""
     present = {"models": set(runs.get("model", ())), "variants": set(runs.get("variant", ()))}
+    column = f"params.{setting['param']}"
+    if any(key in setting and not present[key] & set(setting[key]) for key in present) or column not in runs:
+        return ""  # a param the runs did not log: logged before the setting existed, nothing to compare
+    # Runs logged params as text: compare numbers, show them as logged.
+    values = sorted({v for v in runs[column].dropna() if as_number(v) != setting["paper"]}, key=as_number)
+    if not values:
+        return ""
+    shown = ", ".join(values)
+    value = count(shown, setting["unit"]) if "unit" in setting else f"{setting['name']} = {shown}"
+    return f"{value} (paper {setting['paper']})"
+
+
+def _protocol_flags(runs: pd.DataFrame, spec: dict) -> list[str]:
+    """How learned runs depart from the seed protocol of paper_setup.yaml: fewer seeds, stopped early."""
     flags = []
-    for name, setting in spec["settings"].items():
-        if (name in varies or (setting.get("learned") and not learned)
-                or any(key in setting and not present[key] & set(setting[key]) for key in present)):
-            continue
-        column = f"params.{setting['param']}"
-        if column not in runs:  # logged before the setting existed: nothing to compare
-            continue
-        # Runs logged params as text: compare numbers, show them as logged.
-        values = sorted({v for v in runs[column].dropna() if as_number(v) != setting["paper"]}, key=as_number)
-        if values:
-            shown = ", ".join(values)
-            value = count(shown, setting["unit"]) if "unit" in setting else f"{setting['name']} = {shown}"
-            flags.append(f"{value} (paper {setting['paper']})")
-    if learned:
-        seeds = runs["seed"].nunique() if "seed" in runs else len(runs)
-        if seeds < spec["seeds"]:
-            flags.append(f"{count(str(seeds), 'seed')} (protocol {spec['seeds']})")
-        stopping = f"params.{spec['early_stopping']}"
-        if stopping in runs and runs[stopping].notna().any():
-            flags.append("early stopping")
-    return "; ".join(flags) or PAPER
+    seeds = runs["seed"].nunique() if "seed" in runs else len(runs)
+    if seeds < spec["seeds"]:
+        flags.append(f"{count(str(seeds), 'seed')} (protocol {spec['seeds']})")
+    stopping = f"params.{spec['early_stopping']}"
+    if stopping in runs and runs[stopping].notna().any():
+        flags.append("early stopping")
+    return flags
 
 
 def as_number(text: str) -> float:
@@ -61,8 +71,7 @@ def departures(setups: pd.Series) -> list[str]:
 def warning(flags: list[str]) -> Markdown:
     """The line above a table whose rows depart from the paper's setup, in Markdown (its flags hold the runs'
     params as logged: escaped)."""
-    return Markdown(f"**Not the paper's setup:** {markdown_cell('; '.join(flags))} (Setup column): these runs do not "
-                    "repeat the paper's experiment, so their numbers do not test the paper's.")
+    return Markdown(sentence("setup.warning", flags=markdown_cell("; ".join(flags))))
 
 
 def note() -> str:
@@ -71,8 +80,7 @@ def note() -> str:
     settings = [f"{s.get('name') or s['unit'] + 's'} {s['paper']}"
                 + "".join(f" (only {', '.join(s[k])})" for k in ("models", "variants") if k in s)
                 for s in spec["settings"].values()]
-    return (f"Setup: '{PAPER}' where the runs follow the paper's setup ({', '.join(settings)}) and this framework's "
-            f"protocol of {spec['seeds']} seeds per learned estimator, not stopped early; else how they depart.")
+    return sentence("setup.note", paper=PAPER, settings=", ".join(settings), seeds=spec["seeds"])
 
 
 def cell(setup_text) -> str:

@@ -69,43 +69,73 @@ def ensemble_rows(runs: pd.DataFrame, name_of: Callable[[pd.Series], str], cfg: 
                   varies: tuple[str, ...] = ()) -> tuple[pd.DataFrame, list[str]]:
     """A seed ensemble per estimator with >= 2 seeds, scored on test and, where its members logged them, validation.
 
-    name_of: an estimator's name from its keys; returns the rows and notes on what was left out.
+    Args:
+        runs: the study's learned runs.
+        name_of: an estimator's name from its keys (a row of specs.estimator_keys' values).
+        cfg: the report's config (the store the predictions are read from).
+        varies: the settings the study sweeps, no departure from the paper's setup (departures.describe).
+
+    Returns:
+        One row per ensemble (kind 'ensemble', n its members, its scores as <metric>_mean, the estimator named
+        '<name> ensemble (N)'), and the notes on what was left out.
     """
     frame, keys = estimators(runs)
     rows, notes = [], []
     with tempfile.TemporaryDirectory() as tmp:
         for group, members in frame.groupby(keys, dropna=False, sort=False):
-            if len(members) < 2:
-                continue
-            row = pd.Series(dict(zip(keys, group, strict=True)))
-            name = f"{name_of(row)} {row['split']}"
-            scores, per_trajectory = {}, {}
-            for subset, logged in (("test", "vrmse"), ("val", "val_vrmse")):
-                predictions, missing = member_predictions(members, subset, logged, name, tmp, cfg)
-                notes += missing
-                if subset == "test":
-                    seeds = sorted(predictions)
-                elif sorted(predictions) != seeds:
-                    continue  # validation predictions of other members than on test: no validation score
-                mean, why = ensemble_mean(predictions, subset) if len(predictions) >= 2 else (None, "")
-                if why:
-                    notes.append(f"{name}: no {subset} ensemble, {why}.")
-                scores[subset] = np.nan if mean is None else vrmse(mean)
-                if subset == "test" and mean is not None:  # per test trajectory too, as a run has them (its table)
-                    per_trajectory = {f"T{i}/vrmse_mean": vrmse(part) for i, part in mean.groupby("trajectory")}
-            if np.isnan(scores["test"]):
-                continue
-            # Its drift: of the mean prediction of the same members on their shared noise draws.
-            nav, why = ensemble_nav(list(members.loc[members["seed"].isin(seeds), "run_id"]), tmp, cfg)
-            if why:
-                notes.append(f"{name}: no drift score, {why}.")
-            rows.append({**row, "base": name_of(row), "kind": "ensemble", "n": len(seeds), **per_trajectory, **nav,
-                         "vrmse_mean": scores["test"], "val_vrmse_mean": scores.get("val", np.nan),
-                         "setup": describe(members, varies),
-                         "note": f"mean v_pred of seeds {', '.join(map(str, seeds))}"})
-    ensembles = pd.DataFrame(rows)
-    if len(ensembles):  # one row per scenario and estimator: N as one number or a range over the splits
+            if len(members) >= 2:
+                row, left_out = _ensemble_row(pd.Series(dict(zip(keys, group, strict=True))), members, name_of, varies,
+                                             tmp, cfg)
+                notes += left_out
+                if row is not None:
+                    rows.append(row)
+    return _named(pd.DataFrame(rows)), notes
+
+
+def _ensemble_row(keys: pd.Series, members: pd.DataFrame, name_of: Callable[[pd.Series], str],
+                 varies: tuple[str, ...], tmp: str, cfg: DictConfig) -> tuple[dict | None, list[str]]:
+    """The ensemble of one estimator's members (None where their test predictions give no score) and the notes on
+    what it left out; its estimator name still without its size (_named)."""
+    name = f"{name_of(keys)} {keys['split']}"
+    scores, per_trajectory, seeds, notes = _ensemble_scores(members, name, tmp, cfg)
+    if np.isnan(scores["test"]):
+        return None, notes
+    # Its drift: of the mean prediction of the same members on their shared noise draws.
+    nav, why = ensemble_nav(list(members.loc[members["seed"].isin(seeds), "run_id"]), tmp, cfg)
+    if why:
+        notes.append(f"{name}: no drift score, {why}.")
+    return ({**keys, "base": name_of(keys), "kind": "ensemble", "n": len(seeds), **per_trajectory, **nav,
+             "vrmse_mean": scores["test"], "val_vrmse_mean": scores.get("val", np.nan),
+             "setup": describe(members, varies), "note": f"mean v_pred of seeds {', '.join(map(str, seeds))}"}, notes)
+
+
+def _ensemble_scores(members: pd.DataFrame, name: str, tmp: str,
+                    cfg: DictConfig) -> tuple[dict[str, float], dict[str, float], list[int], list[str]]:
+    """The VRMSE of the members' mean prediction on test and on validation (where the same members logged theirs),
+    per test trajectory too, as a run has them; the seeds with test predictions; the notes on what was left out."""
+    scores, per_trajectory, notes = {}, {}, []
+    seeds: list[int] = []
+    for subset, logged in (("test", "vrmse"), ("val", "val_vrmse")):
+        predictions, missing = member_predictions(members, subset, logged, name, tmp, cfg)
+        notes += missing
+        if subset == "test":
+            seeds = sorted(predictions)
+        elif sorted(predictions) != seeds:
+            continue  # validation predictions of other members than on test: no validation score
+        mean, why = ensemble_mean(predictions, subset) if len(predictions) >= 2 else (None, "")
+        if why:
+            notes.append(f"{name}: no {subset} ensemble, {why}.")
+        scores[subset] = np.nan if mean is None else vrmse(mean)
+        if subset == "test" and mean is not None:
+            per_trajectory = {f"T{i}/vrmse_mean": vrmse(part) for i, part in mean.groupby("trajectory")}
+    return scores, per_trajectory, seeds, notes
+
+
+def _named(ensembles: pd.DataFrame) -> pd.DataFrame:
+    """The ensembles with their estimator names: '<name> ensemble (N)', N one number or its range over the splits of
+    one scenario and estimator."""
+    if len(ensembles):
         size = ensembles.groupby(["variant", "base"])["n"].transform(lambda n: seeds_text(n))
         ensembles["estimator"] = ensembles["base"] + " ensemble (" + size + ")"
         ensembles = ensembles.drop(columns="base")
-    return ensembles, notes
+    return ensembles

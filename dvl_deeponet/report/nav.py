@@ -17,36 +17,21 @@ from ..scoring.plots import plt
 from .aggregate import number
 from .escape import figure
 from .runs import logged_draws
+from .sentences import sentence, sentences
 
 SUBSETS = {"test": "", "val": "val_"}  # a subset's prefix of the report's column names
 # Report column -> the run metric: nav_drift_ratio <- test/nav/drift_ratio, val_nav_drift_ratio <- val/nav/...
 COLUMNS = {f"{prefix}nav_{name}": f"metrics.{subset}/nav/{name}" for subset, prefix in SUBSETS.items()
            for name in METRICS}
-SELECT = {"vrmse": "the lowest mean validation VRMSE",
-          "drift": "the lowest mean validation drift ÷ LS",
-          "both": "the lowest mean validation VRMSE among the estimators whose mean validation drift (m) is at most "
-                  "that of full-beam LS on the same validation draws (val/nav/ls_drift_final_m of the same runs)"}
+SELECT = sentences()["nav"]["select"]  # select=<rule> -> how it picks, in the notes
 # An LS run's own drift is the reference's up to float32 rounding (~1e-6 relative): it must count as "at most LS".
 ROUNDING = 1e-4
-NOTE = ("Drift ÷ LS: the drift score (data.drift_draws redraws of the noise on every validation and test trajectory, "
-        "the same seeds for every estimator): the final horizontal dead-reckoning drift |∫ R (v̂ − v) dt| of the "
-        "estimate, mean over the draws, ÷ that of full-beam least squares on the same draws (test/nav/drift_ratio; "
-        "{how}); Final drift (m): that mean final drift (test/nav/drift_final_m). A seed ensemble's comes from "
-        "its members' drift_draws.csv.gz: the drift of their mean prediction (the drift is linear in v̂). Under "
-        "variant III the reference is full-beam LS on the same draws (eq. 4 on all four noisy beams before the "
-        "outage mask), so the drift ratio is defined there although LS as an estimator of the outage epochs is "
-        "not. '--': runs logged before the drift score existed.")
 # The Pareto figure's x axis: against LS's test VRMSE where LS runs, else (variant III) against full-beam LS on the
 # drift score's draws, the reference the drift ratio uses there too.
 XLABELS = {False: "test VRMSE ÷ LS (the table's ÷ LS)",
            True: "test VRMSE ÷ full-beam LS, same draws (test/nav/vrmse ÷ test/nav/ls_vrmse)"}
-FIGURE_NOTE = ("{figure}: per scenario, test VRMSE ÷ LS (x; under variant III, where LS is undefined, test/nav/vrmse ÷ "
-               "test/nav/ls_vrmse: against full-beam LS on the drift score's draws) against test drift ÷ LS (y), one "
-               "point per estimator and seed ensemble ({centre}; whiskers: least to largest over the {over}); the step "
-               "line is the Pareto front (the estimators no other is below on both), the dashed lines LS's 1.")
-
-
 VALIDATION_CELLS = ["Val drift ÷ LS", "Val drift m (LS m)"]
+POINT_COLUMNS = ["variant", "estimator", "ensemble", "xlabel", "x", "x_lo", "x_hi", "y", "y_lo", "y_hi"]  # point()
 
 
 def validation_cells(means) -> dict[str, str]:
@@ -121,24 +106,57 @@ def pick(scores: pd.DataFrame, rule: str) -> tuple[object, str]:
     if len(score):
         return score.idxmin(), ""
     if rule == "vrmse":
-        return None, "no estimator has a validation VRMSE on every fold or split"
+        return None, sentence("nav.no_pick.vrmse")
     if scores["val_nav_drift_ratio_mean"].isna().all():
-        return None, "no estimator has a validation drift score on every fold or split (runs logged before it)"
-    return None, "no estimator drifts at most as far as full-beam LS on validation"
+        return None, sentence("nav.no_pick.unscored")
+    return None, sentence("nav.no_pick.drifts")
 
 
 def rule_note(rule: str, over: str) -> str:
-    """The notes' line on how the validation pick is made."""
-    return (f"The pick (select={rule}): {SELECT[rule]}, means over the {over}; validation trajectories only, no "
-            "test score enters it (select=vrmse|drift|both in the report's config).")
+    """The notes' line on how the validation pick is made.
+
+    Args:
+        rule: the select rule (SELECT).
+        over: what the means are over: 'folds' or 'splits'.
+
+    Returns:
+        The sentence nav.rule of notes.yaml.
+    """
+    return sentence("nav.rule", rule=rule, how=SELECT[rule], over=over)
+
+
+def drift_note(how: str) -> str:
+    """The notes' definition of the drift score's columns.
+
+    Args:
+        how: how a table takes the test drift ratio over its runs, e.g. 'mean over the folds of the mean over seeds'.
+
+    Returns:
+        The sentence nav.drift_score of notes.yaml.
+    """
+    return sentence("nav.drift_score", how=how)
+
+
+def figure_note(name: str, centre: str, over: str) -> str:
+    """The notes' line on a study's Pareto figure (pareto_figure).
+
+    Args:
+        name: its file name.
+        centre: what a point is, e.g. 'LOTO mean'.
+        over: what its whiskers span: 'folds' or 'splits'.
+
+    Returns:
+        The sentence nav.pareto_figure of notes.yaml.
+    """
+    return sentence("nav.pareto_figure", figure=name, centre=centre, over=over)
 
 
 def chosen_drift(row: pd.Series) -> str:
     """'; its mean validation drift 1.20 × LS (12.3 m, LS 10.2 m)' for a pick's note; '' without a drift score."""
     if pd.isna(row.get("val_nav_drift_ratio_mean")):
         return ""
-    return (f"; its mean validation drift {row['val_nav_drift_ratio_mean']:.2f} × LS "
-            f"({row['val_nav_drift_final_m_mean']:.1f} m, LS {row['val_nav_ls_drift_final_m_mean']:.1f} m)")
+    return sentence("nav.chosen_drift", ratio=row["val_nav_drift_ratio_mean"], metres=row["val_nav_drift_final_m_mean"],
+                    ls_metres=row["val_nav_ls_drift_final_m_mean"])
 
 
 def spread(values: pd.Series, centre: float | None = None) -> tuple[float, float, float]:
@@ -161,9 +179,8 @@ def front_notes(points: pd.DataFrame) -> list[str]:
     notes = []
     for variant, rows in points.dropna(subset=["x", "y"]).groupby("variant", sort=False):
         front = rows[pareto_front(rows["x"], rows["y"])].sort_values("x")
-        notes.append(f"Scenario {variant}, Pareto front of test VRMSE ÷ LS and drift ÷ LS (no estimator lower on "
-                     f"both): " + "; ".join(f"{r.estimator} ({r.x:.2f}, {r.y:.2f})" for r in front.itertuples())
-                     + ".")
+        notes.append(sentence("nav.front", variant=variant,
+                              front="; ".join(f"{r.estimator} ({r.x:.2f}, {r.y:.2f})" for r in front.itertuples())))
     return notes
 
 

@@ -21,7 +21,7 @@ from mlflow.protos.databricks_pb2 import RESOURCE_DOES_NOT_EXIST, ErrorCode
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig
 
-from ..data.akit import N_TRAJECTORIES
+from ..data.layout import N_TRAJECTORIES
 from ..errors import DataError
 from ..scoring.navigation import DRAW_COLUMNS, KEYS
 from ..scoring.predictions import PRED, TRUE
@@ -150,6 +150,24 @@ def logged_trajectories(run_id: str, name: str, tmp: str, cfg: DictConfig) -> pd
 def trajectory_table(local: str, run_id: str, name: str) -> pd.DataFrame:
     """The trajectory table at `local` (mlflow.log_table's JSON, TABLE_SHAPE) as a frame with run_id; a DataError
     naming the run and the file where it is not one: a trajectory id a row, a finite number (or null) a score."""
+    columns, data = _table_json(local, run_id, name)
+    odd = next((c for c in columns if not METRIC_NAME.fullmatch(c) or columns.count(c) > 1), None)
+    if "trajectory" not in columns or odd is not None:
+        raise artifact_error(run_id, name, "has no column trajectory" if odd is None else
+                             f"has the column {shown(odd)} {'twice' if columns.count(odd) > 1 else ''}".strip(),
+                             "a column trajectory and a column per score, each once, named by letters, digits and _")
+    _check_cells(columns, data, run_id, name)
+    frame = pd.DataFrame(data, columns=columns, dtype=float)
+    check_ids(frame, run_id, name, "trajectory")
+    if frame["trajectory"].duplicated().any():
+        twice = frame.loc[frame["trajectory"].duplicated(), "trajectory"].iloc[0]
+        raise artifact_error(run_id, name, f"has two rows of trajectory {twice}", "one row per test trajectory")
+    return frame.assign(run_id=run_id)
+
+
+def _table_json(local: str, run_id: str, name: str) -> tuple[list[str], list[list]]:
+    """The columns and rows of the table JSON at `local`; a DataError naming the run and the file where it is no
+    JSON, or not a table of names and rows as long as them."""
     try:
         content = json.loads(Path(local).read_bytes())
     except (ValueError, RecursionError) as err:  # not JSON, bytes that are no text, or nested beyond the parser
@@ -161,22 +179,17 @@ def trajectory_table(local: str, run_id: str, name: str) -> pd.DataFrame:
             or not all(isinstance(row, list) and len(row) == len(columns) for row in data)):
         raise artifact_error(run_id, name, "is not a table", f"MLflow's table JSON {TABLE_SHAPE}, as many values "
                              "in each row as columns")
-    odd = next((c for c in columns if not METRIC_NAME.fullmatch(c) or columns.count(c) > 1), None)
-    if "trajectory" not in columns or odd is not None:
-        raise artifact_error(run_id, name, "has no column trajectory" if odd is None else
-                             f"has the column {shown(odd)} {'twice' if columns.count(odd) > 1 else ''}".strip(),
-                             "a column trajectory and a column per score, each once, named by letters, digits and _")
+    return columns, data
+
+
+def _check_cells(columns: list[str], data: list[list], run_id: str, name: str) -> None:
+    """A DataError naming the first cell of a table's rows that is no finite number (a score may be null, a
+    trajectory id may not)."""
     for row, values in enumerate(data, 1):
         for column, value in zip(columns, values, strict=True):
             if not (value is None and column != "trajectory") and not finite_number(value):
                 raise artifact_error(run_id, name, f"holds {shown(value)} in column {column}, row {row}",
                                      TRAJECTORY if column == "trajectory" else "a finite number, or null")
-    frame = pd.DataFrame(data, columns=columns, dtype=float)
-    check_ids(frame, run_id, name, "trajectory")
-    if frame["trajectory"].duplicated().any():
-        twice = frame.loc[frame["trajectory"].duplicated(), "trajectory"].iloc[0]
-        raise artifact_error(run_id, name, f"has two rows of trajectory {twice}", "one row per test trajectory")
-    return frame.assign(run_id=run_id)
 
 
 def finite_number(value: object) -> bool:

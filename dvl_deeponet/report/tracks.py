@@ -9,9 +9,9 @@ import numpy as np
 import pandas as pd
 from omegaconf import DictConfig
 
-from ..data.akit import COVERAGE_SLACK_S, covers
 from ..data.ground_truth import GT_T
-from ..scoring.drift import drifts
+from ..data.layout import COVERAGE_SLACK_S, covers
+from ..scoring.drift import Drift, drifts
 from ..scoring.plots import plt
 from . import nav
 from .aggregate import estimators, label
@@ -111,26 +111,33 @@ def drift_tracks_figure(predictions: Mapping[str, pd.DataFrame], gts: Mapping[in
     fig, axes = plt.subplots(2, len(ids), figsize=(max(3.6 * len(ids), 9.0), 7.6), layout="constrained",
                              squeeze=False, height_ratios=[3, 2])
     for (top, bottom), i in zip(axes.T, ids, strict=True):
-        reference = next(found[i] for found in tracks.values() if i in found)
-        top.plot(reference.gt_track[:, 1], reference.gt_track[:, 0], color="k", lw=2.0, alpha=0.5, label="GT")
-        others = iter(f"C{n}" for n in range(2, 10))
-        for name, found in tracks.items():
-            colour = (colours or {}).get(name) or next(others)
-            if i in found:
-                track = found[i].gt_track + found[i].drift
-                top.plot(track[:, 1], track[:, 0], color=colour, lw=0.9, label=figure(name))
-                bottom.plot(found[i].t, found[i].horizontal, color=colour, lw=1.0, label=figure(name))
-        top.plot(0.0, 0.0, "o", color="k", ms=4)  # the start
-        top.set_aspect("equal", adjustable="datalim")
-        top.set(title=f"Test trajectory T{i}", xlabel="east [m]", ylabel="north [m]")
-        bottom.set(xlabel="time [s]", ylabel="horizontal drift [m]")
-        for ax in (top, bottom):
-            ax.grid(alpha=0.3)
+        _track_panel(top, bottom, i, tracks, colours or {})
     axes[1][0].legend(loc="upper left", fontsize="x-small")
     axes[0][0].legend(loc="best", fontsize="x-small")
     fig.suptitle(f"{title}\nGT: its velocity dead-reckoned from the first scored epoch; an estimator: GT plus its "
                  "drift ∫ R (v̂ − v) dt", fontsize="medium")
     return fig
+
+
+def _track_panel(top: plt.Axes, bottom: plt.Axes, i: int, tracks: Mapping[str, Mapping[int, Drift]],
+                colours: Mapping[str, str]) -> None:
+    """One test trajectory's panels: the tracks of GT and of each estimator that has it (top), |drift| over time
+    (bottom); an estimator without a colour of its own takes the next free one, in the same order in every panel."""
+    reference = next(found[i] for found in tracks.values() if i in found)
+    top.plot(reference.gt_track[:, 1], reference.gt_track[:, 0], color="k", lw=2.0, alpha=0.5, label="GT")
+    others = iter(f"C{n}" for n in range(2, 10))
+    for name, found in tracks.items():
+        colour = colours.get(name) or next(others)
+        if i in found:
+            track = found[i].gt_track + found[i].drift
+            top.plot(track[:, 1], track[:, 0], color=colour, lw=0.9, label=figure(name))
+            bottom.plot(found[i].t, found[i].horizontal, color=colour, lw=1.0, label=figure(name))
+    top.plot(0.0, 0.0, "o", color="k", ms=4)  # the start
+    top.set_aspect("equal", adjustable="datalim")
+    top.set(title=f"Test trajectory T{i}", xlabel="east [m]", ylabel="north [m]")
+    bottom.set(xlabel="time [s]", ylabel="horizontal drift [m]")
+    for ax in (top, bottom):
+        ax.grid(alpha=0.3)
 
 
 def tracks_figure(runs: pd.DataFrame, cfg: DictConfig, title: str) -> plt.Figure | None:

@@ -18,6 +18,7 @@ from ..data.ground_truth import gt_at
 from ..data.inputs import TensorBatches
 from ..physics import least_squares
 from .drift import drift_vectors, integrate
+from .metrics import squared_errors, vrmse
 from .predictions import PRED, TRUE
 
 LS = [f"v_ls_{a}" for a in "xyz"]
@@ -70,8 +71,15 @@ def with_drift(frame: pd.DataFrame, gts: Mapping[int, np.ndarray]) -> pd.DataFra
 
 
 def navigation_table(draws: pd.DataFrame) -> pd.DataFrame:
-    """Per (subset, trajectory): final and largest |d| of v̂ and of LS (m, means over draws), the distance, the final
-    drift in % of it, drift_ratio (mean final ÷ LS's mean final, the same draws) and VRMSE of v̂ and LS over draws."""
+    """The drift score per trajectory.
+
+    Args:
+        draws: `draw_predictions`' rows (DRAW_COLUMNS).
+
+    Returns:
+        Per (subset, trajectory), TABLE_COLUMNS: final and largest |d| of v̂ and of LS (m, means over draws), the
+        distance, the final drift in % of it, drift_ratio (mean final ÷ LS's mean final, the same draws) and the
+        VRMSE of v̂ and of LS over all draws (metrics.vrmse)."""
     def one_draw(rows: pd.DataFrame) -> pd.Series:
         d, ls = np.hypot(*rows[DRIFT_NE].to_numpy().T), np.hypot(*rows[LS_DRIFT_NE].to_numpy().T)
         return pd.Series({"drift_final_m": d[-1], "drift_max_m": d.max(), "distance_m": rows["distance_m"].iloc[-1],
@@ -82,26 +90,53 @@ def navigation_table(draws: pd.DataFrame) -> pd.DataFrame:
     table = per_draw.groupby(["subset", "trajectory"]).mean()
     table["drift_pct"] = 100.0 * table["drift_final_m"] / table["distance_m"]
     table["drift_ratio"] = table["drift_final_m"] / table["ls_drift_final_m"]
-    squared = ordered.assign(e=squared_error(ordered, PRED), e_ls=squared_error(ordered, LS))
-    rms = squared.groupby(["subset", "trajectory"])[["e", "e_ls"]].mean() ** 0.5
-    table["vrmse"], table["ls_vrmse"] = rms["e"], rms["e_ls"]
+    pooled = ordered.groupby(["subset", "trajectory"])
+    table["vrmse"] = pooled.apply(lambda rows: frame_vrmse(rows, PRED), include_groups=False)
+    table["ls_vrmse"] = pooled.apply(lambda rows: frame_vrmse(rows, LS), include_groups=False)
     return table[TABLE_COLUMNS]
 
 
 def squared_error(frame: pd.DataFrame, estimate: list[str]) -> np.ndarray:
-    """||v_est - v||^2 per row (VAE^2 of eq. 47)."""
-    return ((frame[estimate].to_numpy() - frame[TRUE].to_numpy()) ** 2).sum(axis=1)
+    """VAE^2 per row of an estimate's columns against TRUE (metrics.squared_errors).
+
+    Args:
+        frame: rows holding TRUE and the columns `estimate`.
+        estimate: the estimate's columns, e.g. PRED or LS.
+
+    Returns:
+        ||v_est - v||^2 per row (N,), float64."""
+    return squared_errors(frame[estimate].to_numpy(), frame[TRUE].to_numpy()).numpy()
+
+
+def frame_vrmse(frame: pd.DataFrame, estimate: list[str]) -> float:
+    """The VRMSE (metrics.vrmse, eq. 47) of an estimate's columns against TRUE over every row.
+
+    Args:
+        frame: rows holding TRUE and the columns `estimate`.
+        estimate: the estimate's columns, e.g. PRED or LS.
+
+    Returns:
+        The VRMSE, m/s."""
+    return vrmse(frame[estimate].to_numpy(), frame[TRUE].to_numpy())
 
 
 def navigation_metrics(table: pd.DataFrame, draws: pd.DataFrame) -> dict[str, float]:
-    """<subset>/nav/<name>: the subset's means over its trajectories, its worst drift ratio, VRMSE pooled."""
+    """A run's drift-score metrics.
+
+    Args:
+        table: `navigation_table` of `draws`.
+        draws: `draw_predictions`' rows.
+
+    Returns:
+        {<subset>/nav/<name>: value} for METRICS: the subset's means over its trajectories, its worst drift ratio,
+        the VRMSE of v̂ and of LS over all its rows (metrics.vrmse)."""
     metrics = {}
     for subset, rows in table.groupby(level="subset"):
         scope = draws[draws["subset"] == subset]
         values = {name: rows[name].mean() for name in ("drift_final_m", "drift_max_m", "drift_pct",
                                                        "ls_drift_final_m", "drift_ratio")}
-        values |= {"drift_ratio_worst": rows["drift_ratio"].max(), "vrmse": squared_error(scope, PRED).mean() ** 0.5,
-                   "ls_vrmse": squared_error(scope, LS).mean() ** 0.5}
+        values |= {"drift_ratio_worst": rows["drift_ratio"].max(), "vrmse": frame_vrmse(scope, PRED),
+                   "ls_vrmse": frame_vrmse(scope, LS)}
         metrics |= {f"{subset}/nav/{name}": float(values[name]) for name in METRICS}
     return metrics
 

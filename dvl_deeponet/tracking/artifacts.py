@@ -19,12 +19,13 @@ from mlflow.exceptions import MlflowException
 from omegaconf import DictConfig
 
 from ..config.checks import check_metrics
-from ..models.base import Estimator, Tuned
 from ..scoring.drift import COLUMNS as DRIFT_COLUMNS
 from ..scoring.metrics import NAMES as METRIC_NAMES
 from ..scoring.plots import plt, vae_over_time  # plots selects the Agg backend before pyplot loads
 
 if TYPE_CHECKING:  # the run's Lightning logger: the names of this module are read without Lightning (report)
+    import torch
+
     from .logger import RunLogger
 
 log = logging.getLogger(__name__)
@@ -57,16 +58,11 @@ def log_input(dataset: MetaDataset, context: str, tags: dict[str, str], attempts
             time.sleep(0.2 * (attempt + 1))
 
 
-def tuned_scores(tuned: Tuned, network: float) -> dict[str, float]:
-    """What was chosen after training (build.tune_trained, e.g. the gate's k and guard quantile) scores on
-    validation: the run's val/vrmse_best, beside the network's own, val/vrmse_network."""
-    return {"val/vrmse_best": tuned.validation_vrmse, "val/vrmse_network": network}
-
-
-def log_fitted(estimator: Estimator) -> None:
-    """The fitted scalars (Estimator.fitted_state) as params fitted/<part.name>, e.g. fitted/q, once (NaN: none)."""
+def log_fitted(state: dict[str, torch.Tensor]) -> None:
+    """The fitted scalars of an estimator's fitted state (Estimator.fitted_state) as params fitted/<part.name>,
+    e.g. fitted/q, once (NaN: none)."""
     mlflow.log_params({f"fitted/{key.replace('fitted_', '')}": float(value)
-                       for key, value in estimator.fitted_state().items() if value.numel() == 1})
+                       for key, value in state.items() if value.numel() == 1})
 
 
 DRAWS_ARTIFACT = "drift_draws.csv.gz"

@@ -37,7 +37,7 @@ class RunLogger(MLFlowLogger):
         self.unwritten_step: int | None = None  # the step (epoch) of the metrics not yet written
         self.unwritten: dict[str, float] = {}
         self.datasets: dict[str, MetaDataset] = {}  # subset (train, val, test) -> its MLflow dataset (log_inputs)
-        self.logged: set[str] = set()  # every metric key logged so far (train.test_and_log logs what a run lacks)
+        self.logged: set[str] = set()  # every metric key logged so far (RunRecord.log_result logs what a run lacks)
 
     def write_unwritten(self) -> None:
         """Queue the metrics held back for their step's write."""

@@ -1,5 +1,6 @@
 """A run's MLflow record: opened named, described and tagged, ended FINISHED, KILLED or FAILED (what to do next
-said), whatever ends it."""
+said), whatever ends it; while open, one object (RunRecord) through which the run logs its inputs, its epochs,
+its tested result and its model."""
 
 from __future__ import annotations
 
@@ -8,9 +9,12 @@ import signal
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Protocol
 
 import mlflow
+import pandas as pd
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from mlflow.tracking import MlflowClient
@@ -19,10 +23,20 @@ from omegaconf import DictConfig, OmegaConf
 
 from ..cli import signals
 from ..config import runspec
+from ..scoring.drift import COLUMNS as DRIFT_COLUMNS
+from ..scoring.metrics import NAMES as METRIC_NAMES
 from . import store, ui
+from .artifacts import log_fitted, log_inputs, log_test_artifacts, log_trajectories
 from .logger import RunLogger
 from .store import git_commit, prepare_store, tracking_uri
 from .sweep import sweep_id, sweep_parent
+
+if TYPE_CHECKING:
+    import torch
+    from lightning.pytorch.callbacks import Callback
+    from mlflow.entities import Run
+
+    from ..models.base import Tuned
 
 log = logging.getLogger(__name__)
 
@@ -51,14 +65,24 @@ def run_tags(cfg: DictConfig, trained: bool) -> dict[str, str]:
 
 @contextmanager
 def open_run(cfg: DictConfig, trained: bool, members: list[int] | None = None,
-             started: float | None = None, resume: Path | None = None) -> Iterator[RunLogger]:
+             started: float | None = None, resume: Path | None = None) -> Iterator[RunRecord]:
     """Start the MLflow run of `cfg` (FINISHED on success, KILLED when a stop signal ends it, FAILED on any other
-    error) and yield its logger; the tracking server was probed by the caller (train.check_run), before any data
-    was read. Runs of this host left RUNNING by a dead process are marked KILLED first. `trained`: whether it trains
-    its estimator (train.trains). `members`: the seeds it
-    was trained with as one vectorized model (tag `members`, in the description). `started` (time.time()): the run's
-    start, when its job began (default: now), so that MLflow's duration is the job's and not only its logging. A
-    fault of the store (a server gone, a locked or full SQLite file) ends in store.StoreError, one line."""
+    error) and yield its RunRecord; the tracking server was probed by the caller (job.check_run), before any data
+    was read. Runs of this host left RUNNING by a dead process are marked KILLED first. A fault of the store (a
+    server gone, a locked or full SQLite file) ends in store.StoreError, one line.
+
+    Args:
+        cfg: the run's config (logged as its params and config.yaml).
+        trained: whether it trains its estimator (job.trains).
+        members: the seeds it was trained with as one vectorized model (tag `members`, in the description).
+        started: the run's start (time.time()), when its job began (default: now), so that MLflow's duration is the
+            job's and not only its logging; time/run_s is measured from it.
+        resume: the checkpoint a stopped training resumes from (job.resume_point), named when a stop ends the run.
+
+    Returns:
+        (yields) the run's RunRecord, the one way the run logs while it is open.
+    """
+    started = started or time.time()
     uri = tracking_uri(cfg)
     with store.faults(uri):
         mlflow.set_tracking_uri(uri)
@@ -71,20 +95,157 @@ def open_run(cfg: DictConfig, trained: bool, members: list[int] | None = None,
             note += f"; trained as one vectorized model with seeds {members[0]}-{members[-1]} (members={len(members)})"
         parent = sweep_parent(client, experiment_id, sweep_id())
         tags |= {MLFLOW_RUN_NOTE: note, **({MLFLOW_PARENT_RUN_ID: parent} if parent else {})}
-        run = store.start_run(experiment_id, started or time.time(), run_name(cfg, client, experiment_id), tags)
+        run = store.start_run(experiment_id, started, run_name(cfg, client, experiment_id), tags)
         try:
             logger = instantiate(cfg.logger.mlflow, tracking_uri=uri, run_id=run.info.run_id,  # conf/logger/mlflow
                                  run_name=run.info.run_name)
             logger.log_hyperparams(ui.compare_params(cfg) | OmegaConf.to_container(cfg, resolve=True))
             mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
-            try:
-                yield logger  # ending the run (FINISHED, KILLED or FAILED) first writes every queued metric
+            try:  # ending the run (FINISHED, KILLED or FAILED) first writes every queued metric
+                yield RunRecord(cfg, logger, run, trained, started, uri)
             finally:
                 logger.write_unwritten()
             mlflow.end_run("FINISHED")  # inside the try: a stop signal while it writes ends the run KILLED
         except BaseException:
             end_broken(client, run.info.run_id, resume)
             raise
+
+
+@dataclass
+class RunResult:
+    """What testing a run's kept estimator gave (job.evaluate), logged by RunRecord.log_result in one place.
+
+    Args:
+        scores: test, per-test-trajectory and drift scores, the kept validation score (the tuned one where a
+            choice was tuned after training, beside val/vrmse_network) and best_epoch: what the run returns.
+        predictions: the test predictions table (test_predictions.csv).
+        validation: the kept estimator's validation predictions (val_predictions.csv).
+        kept_epoch: the epoch of the kept checkpoint (0 for an estimator scored as built).
+        checkpoint: the kept checkpoint's path (None: nothing to keep, a model-based estimator without fitted state).
+        fitted: the kept estimator's fitted state (Estimator.fitted_state), its scalars logged as params fitted/*.
+        tuned: what was chosen after training (build.tune_trained), None if nothing was; its tags are the run's.
+        draws: the drift score's redraws of the validation and test noise (None with data.drift_draws=0).
+        navigation: their per-trajectory drift table (None with data.drift_draws=0).
+    """
+
+    scores: dict[str, float]
+    predictions: pd.DataFrame
+    validation: pd.DataFrame
+    kept_epoch: int
+    checkpoint: str | None
+    fitted: dict[str, torch.Tensor]
+    tuned: Tuned | None = None
+    draws: pd.DataFrame | None = None
+    navigation: pd.DataFrame | None = None
+
+
+class LoggableModel(Protocol):
+    """A run's model as the record logs it (mlflow_model.RunModel): logged at a step, its model id returned."""
+
+    def log(self, step: int) -> str | None:
+        """Log the model in the active run, linking the run's metrics of `step` to it; its model id (None: not
+        logged, a tag of the run says why)."""
+
+
+class RunRecord:
+    """The MLflow record of one open run (open_run yields it): what its Trainer logs through, and the one way the
+    run logs its inputs, the epochs it trained elsewhere (members), its tested result and its model.
+
+    Args:
+        cfg: the run's config.
+        logger: the run's Lightning logger (every metric passes through it, checked).
+        run: the active MLflow run.
+        trained: whether the run trains its estimator (its summary names the kept epoch).
+        started: the run's start (time.time()), from which time/run_s is measured.
+        uri: the tracking store's URI.
+    """
+
+    def __init__(self, cfg: DictConfig, logger: RunLogger, run: Run, trained: bool, started: float, uri: str):
+        self.cfg, self.logger, self.run, self.trained, self.started, self.uri = cfg, logger, run, trained, started, uri
+
+    @property
+    def run_id(self) -> str:
+        """The MLflow run's id."""
+        return self.run.info.run_id
+
+    @property
+    def summary_step(self) -> int:
+        """The step after the last epoch, where nothing else is logged: the model and the kept scores go there."""
+        return max(int(self.cfg.trainer.max_epochs), 1)
+
+    def callbacks(self) -> list[Callback]:
+        """The callbacks every Trainer of the run needs beside its own (RunLogger.callbacks)."""
+        return self.logger.callbacks()
+
+    def log_inputs(self, datamodule) -> None:
+        """The data each subset read, as MLflow datasets (artifacts.log_inputs); the model's metrics name them."""
+        log_inputs(datamodule, self.cfg, self.logger)
+
+    def log_epochs(self, history: list[dict[str, float]]) -> None:
+        """The metrics of epochs trained outside the run's Trainer (members.MemberStack), one dict an epoch."""
+        for epoch, row in enumerate(history):
+            self.logger.log_metrics(row, step=epoch)
+
+    def log_model(self, model: LoggableModel | None) -> str | None:
+        """Log `model` at `summary_step` (MLflow links that step's metrics, the kept scores, to it).
+
+        Returns:
+            its model id; None when no model is logged.
+        """
+        return model.log(self.summary_step) if model is not None else None
+
+    def log_result(self, result: RunResult, model: LoggableModel | None) -> None:
+        """Log what testing gave and the model, in the order the store and UI show them: the tuned choice's tags, the
+        fitted params, the predictions, draws, figures and checkpoint, the model, the per-trajectory table, the kept
+        scores linked to the model (val/vrmse_best first), the kept epoch if no validation logged it, the run's
+        duration last; then the run's summary on the console.
+
+        Args:
+            result: what job.evaluate returned.
+            model: the run's model (mlflow_model.RunModel), logged after the artifacts, before the kept scores.
+        """
+        if result.tuned is not None:
+            mlflow.set_tags(result.tuned.tags)
+        log_fitted(result.fitted)
+        log_test_artifacts(result.predictions, result.validation, result.checkpoint, result.draws, result.navigation)
+        step = self.summary_step
+        model_id = self.log_model(model)
+        trajectories = log_trajectories(result.scores)  # the per-trajectory scores: a table of the run, not metrics
+        self.logger.log_kept({k: v for k, v in result.scores.items() if "/" in k and k not in trajectories}, step,
+                             model_id)
+        # The kept epoch is logged by every validation epoch; a run that validated none (resumed from the last.ckpt
+        # of its final epoch: nothing left to train) logs it here, so that it holds every summary metric a run that
+        # trained does. Not one of the model's scores (log_kept): the epoch it was kept at.
+        if "val/best_epoch" not in self.logger.logged:
+            self.logger.log_metrics({"val/best_epoch": float(result.kept_epoch)}, step)
+        self.logger.log_metrics({"time/run_s": time.time() - self.started})  # last: the run's duration to its end
+        log_summary(result.scores, self.uri, self.run, self.trained)
+
+
+def log_summary(scores: dict[str, float], uri: str, run: Run, trained: bool) -> None:
+    """The test metrics overall and per trajectory, the kept epoch's validation score, where the run was logged.
+
+    Args:
+        scores: the run's scores (RunResult.scores).
+        uri: the tracking store's URI.
+        run: the MLflow run they were logged in.
+        trained: whether the run trained its estimator (else it has no kept epoch).
+    """
+    rows = {}
+    for key, value in scores.items():
+        if key.startswith("test/"):
+            scope, _, name = key.removeprefix("test/").rpartition("/")
+            rows.setdefault({"": "all", "nav": "all, K draws"}.get(scope, scope), {})[name] = value
+    # Overall there is no one distance (drift_pct is sum of finals / sum of distances): '-' in that cell.
+    table = pd.DataFrame(rows).T.reindex(columns=[*METRIC_NAMES, *DRIFT_COLUMNS, "drift_ratio"])
+    # An estimator scored as built (model-based, or trainer.max_epochs=0) has no kept epoch.
+    kept = f"of the kept epoch {scores['best_epoch']}" if trained else "(nothing trained: the estimator as built)"
+    log.info("\nTest metrics (m/s; R2 mean over axes; VAF %% mean over axes; drift: dead-reckoning, horizontal, m; "
+             "distance travelled m; drift_pct: final drift %% of distance; all: mean final, largest max; K draws: "
+             "means over data.drift_draws redraws of the test noise, drift_ratio: ÷ LS's on the same draws)\n%s\n\n"
+             "Validation VRMSE %s: %.4f\nMLflow run %s (%s) in %s\n  its page: %s",
+             table.to_string(float_format=lambda x: f"{x:.4f}", na_rep="-"), kept, scores["val/vrmse_best"],
+             run.info.run_id, run.info.run_name, uri, ui.run_url(uri, run.info.experiment_id, run.info.run_id))
 
 
 def end_broken(client: MlflowClient, run_id: str, resume: Path | None = None) -> None:

@@ -36,7 +36,7 @@ from mlflow.utils.git_utils import get_git_commit
 from omegaconf import DictConfig
 from sqlalchemy.engine import make_url
 
-from ..config.checks import not_a_regular_file
+from ..config.files import not_a_regular_file
 from ..errors import ConfigError, UserError, causes
 from .deadline import DEADLINE_ENV, DEFAULT_DEADLINE_S, DeadlineExceeded, bound_http_calls, check_deadline, deadline
 
@@ -147,7 +147,7 @@ ADVICE = (
 STORE_MESSAGES = ("API request to", "The following failures occurred while performing one or more async logging")
 # An OSError of a write the system refused in the store's own code (MLflow's, SQLAlchemy's, its file lock): a full
 # disk, a read-only one, a file or folder that may not be written. Elsewhere such a write is of the run's outputs
-# (entry.write_message, whose advice is the output folder).
+# (cli.messages.write_message, whose advice is the output folder).
 STORE_OS_ERRORS = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM)
 STORE_PACKAGES = ("mlflow", "sqlalchemy", "filelock")
 STORE_OPTION = "logger.mlflow.tracking_uri"  # the option of a run's store (the report's is tracking_uri)
@@ -171,7 +171,7 @@ def fault(err: BaseException) -> str | None:
 def raised_in_store(err: BaseException) -> bool:
     """Whether `err` passed through the store's code (MLflow's store or artifact writes, SQLAlchemy, the store's
     file lock), not only through this package's own writes (a checkpoint on a full disk under the outputs is
-    entry.write_message's, not the store's)."""
+    cli.messages.write_message's, not the store's)."""
     tb = err.__traceback__
     while tb is not None:
         if tb.tb_frame.f_globals.get("__name__", "").split(".")[0] in STORE_PACKAGES:
@@ -260,7 +260,7 @@ def store_lock(uri: str) -> FileLock | nullcontext:
     database = make_url(uri).database if uri.startswith("sqlite:") else None
     if not database or database == ":memory:":
         return nullcontext()
-    return FileLock(f"{database}.lock")  # its folder exists: checks.check_tracking_uri, before any store is used
+    return FileLock(f"{database}.lock")  # its folder exists: config.files.check_tracking_uri, before any store is used
 
 
 # ---------------------------------------------------------------- runs whose process died

@@ -17,7 +17,7 @@ from omegaconf import DictConfig
 
 from ..cli import signals
 from ..cli.edge import refusing
-from ..config.checks import check_tracking_uri
+from ..config.files import check_tracking_uri
 from . import store, ui
 from .store import check_tracking_server, git_commit, prepare_store, tracking_uri
 

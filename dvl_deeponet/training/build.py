@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 
 from omegaconf import DictConfig
 
-from ..config.checks import load_checkpoint
+from ..config.files import load_checkpoint
 from ..models.base import Estimator, Tuned
 from ..models.build import build_estimator, instantiate_checked
 

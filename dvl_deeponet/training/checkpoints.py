@@ -22,6 +22,7 @@ class AtomicCheckpointIO(TorchCheckpointIO):
     """Lightning's checkpoint IO, writing a local checkpoint to a temporary file beside it, renamed over it."""
 
     def save_checkpoint(self, checkpoint: dict[str, Any], path, storage_options: Any | None = None) -> None:
+        """Lightning's; a local path is written whole or not at all, an OSError naming the checkpoint."""
         if "://" in str(path) or storage_options is not None:  # remote storage: Lightning's own transaction
             return super().save_checkpoint(checkpoint, path, storage_options)
         path = Path(path)

@@ -15,7 +15,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 TIP_PREFIX = "💡 Tip:"  # Lightning's advertisements for its cloud loggers and model registry
 LIGHTNING_LINES = (  # what Lightning logs on every run that the config already says
     "GPU available:", "TPU available:",  # once a Trainer: accelerator=cpu (conf/trainer/default.yaml)
-    "`Trainer.fit` stopped: `max_epochs=",  # the bar reads N/N; logged while it is drawn, it broke the bar's line
+    "`Trainer.fit` stopped: `max_epochs=",  # the bar reads N/N; logged while it is drawn, it would break its line
 )
 DEPENDENCY_WARNINGS = (  # what dependencies warn about on every run that a user cannot act on
     r"`isinstance\(treespec, LeafSpec\)` is deprecated",  # Lightning's pytree use on torch 2.13
@@ -30,6 +30,7 @@ class DependencyNoise(logging.Filter):
     """A logging filter (conf/hydra/job_logging/dvl.yaml) that drops the dependencies' tips and LIGHTNING_LINES."""
 
     def filter(self, record: logging.LogRecord) -> bool:
+        """Whether to keep the record: not a tip nor one of LIGHTNING_LINES."""
         return not str(record.msg).startswith((TIP_PREFIX, *LIGHTNING_LINES))
 
 
@@ -40,8 +41,16 @@ def silence_dependency_warnings() -> None:
 
 
 def trainer(*, enable_progress_bar: bool | None = None, callbacks=None, **kwargs) -> L.Trainer:
-    """Lightning's Trainer (conf/trainer/default.yaml) with an EpochProgressBar instead of Lightning's own bar;
-    null: a bar only when the output is a terminal."""
+    """Lightning's Trainer (conf/trainer/default.yaml) with an EpochProgressBar instead of Lightning's own bar.
+
+    Args:
+        enable_progress_bar: show the bar; None (null): only when the output is a terminal.
+        callbacks: a callback or a list of them (None: none), the bar added.
+        **kwargs: Lightning Trainer's other arguments.
+
+    Returns:
+        The Trainer, Lightning's own bar off.
+    """
     shown = sys.stdout.isatty() if enable_progress_bar is None else bool(enable_progress_bar)
     callbacks = [callbacks] if isinstance(callbacks, Callback) else list(callbacks or [])
     if shown:
@@ -54,7 +63,8 @@ class EpochProgressBar(Callback):
 
     A training step here is a whole epoch (module.EpochSteps): Lightning's bars count batches, so they would stand
     still and read 0.00it/s; validation, test and predict are one batch each and get no bar. Built on rich's public
-    Progress, not on Lightning's RichProgressBar, whose per-batch logic it would have to undo."""
+    Progress, not on Lightning's RichProgressBar, whose per-batch logic it would have to undo.
+    """
 
     METRICS = ("train/loss", "val/vrmse")  # logged by module.VelocityModule at each epoch's end
 
@@ -62,6 +72,7 @@ class EpochProgressBar(Callback):
         self.progress: Progress | None = None
 
     def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        """Start the bar, over trainer.max_epochs (none: no total)."""
         self.progress = Progress(TextColumn("Epoch"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                                  TextColumn("•"), TimeRemainingColumn(), TextColumn("{task.fields[metrics]}"))
         total = trainer.max_epochs if trainer.max_epochs and trainer.max_epochs > 0 else None
@@ -69,18 +80,27 @@ class EpochProgressBar(Callback):
         self.progress.start()
 
     def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        """Show the epochs done and the last one's metrics."""
         self.show(trainer)
 
     def on_fit_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        """Show the last epoch, then end the bar."""
         self.show(trainer)
         self.stop()
 
     def on_exception(self, trainer: L.Trainer, pl_module: L.LightningModule, exception: BaseException) -> None:
+        """End the bar."""
         self.stop()
 
     def show(self, trainer: L.Trainer) -> None:
-        """The epochs done (a resumed run's too) and the last one's metrics, together: an epoch's train/loss is
-        logged after every callback's on_train_epoch_end, so an epoch is shown when the next begins or the fit ends."""
+        """Show the epochs done (a resumed run's too) and the last one's metrics, together.
+
+        An epoch's train/loss is logged after every callback's on_train_epoch_end, so an epoch is shown when the next
+        begins or the fit ends.
+
+        Args:
+            trainer: the Trainer (its current epoch and callback metrics).
+        """
         if self.progress is not None:
             metrics = trainer.callback_metrics
             text = " ".join(f"{k}: {float(metrics[k]):.3f}" for k in self.METRICS if k in metrics)

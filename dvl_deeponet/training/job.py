@@ -1,4 +1,5 @@
-"""What one job of `python -m dvl_deeponet.run` does: train, select on validation, test and log its seeds' runs."""
+"""What one job of `python -m dvl_deeponet.run` does: train, select on validation, test and log its seeds' runs
+(each through its run's record, tracking.runs.RunRecord)."""
 
 from __future__ import annotations
 
@@ -8,25 +9,20 @@ import time
 from pathlib import Path
 
 import lightning as L
-import mlflow
-import pandas as pd
 import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
-from ..config.checks import check_config, check_monitors, check_resumes
-from ..config.runspec import TRAINED_TAG
+from ..config.checks import check_config, check_monitors
+from ..config.files import check_resumes
 from ..errors import VariantError
-from ..mlflow_model import log_estimator_model
+from ..mlflow_model import run_model
+from ..models.base import Tuned
 from ..models.build import build_estimator
-from ..scoring.drift import COLUMNS as DRIFT_COLUMNS
 from ..scoring.drift import drift_metrics, drift_table
-from ..scoring.metrics import NAMES as METRIC_NAMES
 from ..scoring.navigation import draw_predictions, navigation_metrics, navigation_table
-from ..tracking.artifacts import log_fitted, log_inputs, log_test_artifacts, log_trajectories, tuned_scores
-from ..tracking.runs import open_run
+from ..tracking.runs import RunRecord, RunResult, open_run
 from ..tracking.store import check_tracking_server, configure_mlflow, tracking_uri
-from ..tracking.ui import run_url
 from .build import build, build_callbacks, build_loggers, build_module, checkpoint_dir, resume_point, tune_trained
 from .callbacks import StopAtBatchEnd
 from .console import silence_dependency_warnings
@@ -137,10 +133,10 @@ def run_one(cfg: DictConfig, datamodule, module, started: float) -> dict[str, fl
     """Fit on the training trajectories, keep the best validation epoch, test it once; log it all. `started`:
     when its job began (time.time()), the run's start in MLflow, so that its duration is the job's."""
     trained = trains(cfg, module)
-    with open_run(cfg, trained, started=started, resume=resume_point(cfg) if trained else None) as logger:
-        log_inputs(datamodule, cfg, logger)
+    with open_run(cfg, trained, started=started, resume=resume_point(cfg) if trained else None) as record:
+        record.log_inputs(datamodule)
         callbacks = build_callbacks(cfg)
-        trainer = run_trainer(cfg, logger, callbacks.values())
+        trainer = run_trainer(cfg, record, callbacks.values())
         if trained:
             trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
             checkpoint = callbacks["best"].best_model_path
@@ -153,13 +149,13 @@ def run_one(cfg: DictConfig, datamodule, module, started: float) -> dict[str, fl
                 checkpoint = str(checkpoint_dir(cfg) / "best-epoch=0-model-based.ckpt")
             if checkpoint:
                 trainer.save_checkpoint(checkpoint)
-        return test_and_log(cfg, trainer, module, datamodule, logger, checkpoint, started)
+        return test_and_log(cfg, trainer, module, datamodule, record, checkpoint)
 
 
-def run_trainer(cfg: DictConfig, logger, callbacks) -> L.Trainer:
+def run_trainer(cfg: DictConfig, record: RunRecord, callbacks) -> L.Trainer:
     """The Lightning Trainer of one run: conf/trainer, the run's loggers and callbacks."""
-    return instantiate(cfg.trainer, logger=[logger, *build_loggers(cfg)],
-                       callbacks=[*callbacks, *logger.callbacks(), StopAtBatchEnd()],
+    return instantiate(cfg.trainer, logger=[record.logger, *build_loggers(cfg)],
+                       callbacks=[*callbacks, *record.callbacks(), StopAtBatchEnd()],
                        enable_progress_bar=show_progress(cfg))
 
 
@@ -189,23 +185,31 @@ def train_members(cfg: DictConfig, datamodule, first, seeds: list[int], started:
     log.info("members=%d: seeds %s trained as one vectorized model in %.1f s", len(seeds), seeds, fitted)
     scores, runs = [], []
     for k, (member, module) in enumerate(zip(configs, modules, strict=True)):
-        with open_run(member, True, members=seeds, started=started, resume=resume_point(member)) as logger:
-            log_inputs(datamodule, member, logger)
-            for epoch, row in enumerate(stack.history[k]):
-                logger.log_metrics(row, step=epoch)
+        with open_run(member, True, members=seeds, started=started, resume=resume_point(member)) as record:
+            record.log_inputs(datamodule)
+            record.log_epochs(stack.history[k])
             stack.unstack(k, module)
             checkpoint = save_member_checkpoint(member, module, datamodule)
-            trainer = run_trainer(member, logger, [])
-            scores.append(test_and_log(member, trainer, module, datamodule, logger, checkpoint, started))
-            runs.append(mlflow.active_run().info.run_id)
+            trainer = run_trainer(member, record, [])
+            scores.append(test_and_log(member, trainer, module, datamodule, record, checkpoint))
+            runs.append(record.run_id)
     log.info("Their seed ensemble: python -m dvl_deeponet.predict run_id=%s tracking_uri=%s input=<trajectory "
              "folder> output=<csv>", ",".join(runs), tracking_uri(cfg))
     return scores
 
 
-def test_and_log(cfg: DictConfig, trainer: L.Trainer, module, datamodule, logger, checkpoint: str | None,
-                 started: float) -> dict[str, float]:
-    """Test the kept checkpoint (behind its gate, if any, tuned on validation first); log scores and artifacts."""
+def test_and_log(cfg: DictConfig, trainer: L.Trainer, module, datamodule, record: RunRecord,
+                 checkpoint: str | None) -> dict[str, float]:
+    """Test the kept checkpoint (evaluate) and log its result and model through the run's record; its scores."""
+    result = evaluate(trainer, module, datamodule, checkpoint)
+    record.log_result(result, run_model(cfg, module.estimator, datamodule, checkpoint))
+    return result.scores
+
+
+def evaluate(trainer: L.Trainer, module, datamodule, checkpoint: str | None) -> RunResult:
+    """Test the kept checkpoint (behind its gate, if any, tuned on validation first): its scores, test and validation
+    predictions, drift draws, the choice tuned and the fitted state, as the RunResult the run's record logs. The
+    module holds the kept weights after it."""
     tuned = tune_trained(module, datamodule, checkpoint)  # with safeguard=gate, else None
     results = trainer.test(module, datamodule=datamodule, ckpt_path=checkpoint, verbose=False)
     # The kept checkpoint's validation predictions: what a seed ensemble is selected on (report).
@@ -222,23 +226,14 @@ def test_and_log(cfg: DictConfig, trainer: L.Trainer, module, datamodule, logger
               | {"val/vrmse_best": float(module.val_vrmse_best.min_value), "best_epoch": kept})
     if tuned is not None:  # the run's estimator is the tuned (gated) one: so is its validation score
         scores |= tuned_scores(tuned, scores["val/vrmse_best"])
-        mlflow.set_tags(tuned.tags)
-    log_fitted(module.estimator)
-    log_test_artifacts(predictions, module.predictions_frame(validation), checkpoint, draws, navigation)
-    # The model and the kept estimator's scores at the step after the last epoch, where nothing else is logged:
-    # log_model links the metrics of its step to the model, and these are the ones that belong to it.
-    summary = max(int(cfg.trainer.max_epochs), 1)
-    model_id = log_estimator_model(cfg, checkpoint, datamodule.trajectories[cfg.split.test[0]], step=summary)
-    trajectories = log_trajectories(scores)  # the per-trajectory scores: a table of the run, not metric keys
-    logger.log_kept({k: v for k, v in scores.items() if "/" in k and k not in trajectories}, summary, model_id)
-    # The kept epoch is logged by every validation epoch; a run that validated none (resumed from the last.ckpt of
-    # its final epoch: nothing left to train) logs it here, so that it holds every summary metric a run that trained
-    # does. Not one of the model's scores (log_kept): the epoch it was kept at.
-    if "val/best_epoch" not in logger.logged:
-        logger.log_metrics({"val/best_epoch": float(kept)}, summary)
-    logger.log_metrics({"time/run_s": time.time() - started})  # last: the run's duration up to its end
-    log_summary(scores, tracking_uri(cfg))
-    return scores
+    return RunResult(scores, predictions, module.predictions_frame(validation), kept, checkpoint,
+                     module.estimator.fitted_state(), tuned, draws, navigation)
+
+
+def tuned_scores(tuned: Tuned, network: float) -> dict[str, float]:
+    """What was chosen after training (build.tune_trained, e.g. the gate's k and guard quantile) scores on
+    validation: the run's val/vrmse_best, beside the network's own, val/vrmse_network."""
+    return {"val/vrmse_best": tuned.validation_vrmse, "val/vrmse_network": network}
 
 
 def navigation_score(module, datamodule):
@@ -255,24 +250,3 @@ def show_progress(cfg: DictConfig) -> bool:
     """trainer.enable_progress_bar, or by default a (rich) bar only when the output is a terminal."""
     shown = cfg.trainer.get("enable_progress_bar")
     return sys.stdout.isatty() if shown is None else bool(shown)
-
-
-def log_summary(scores: dict[str, float], uri: str) -> None:
-    """The test metrics overall and per trajectory, the kept epoch's validation score, where the run was logged."""
-    rows = {}
-    for key, value in scores.items():
-        if key.startswith("test/"):
-            scope, _, name = key.removeprefix("test/").rpartition("/")
-            rows.setdefault({"": "all", "nav": "all, K draws"}.get(scope, scope), {})[name] = value
-    # Overall there is no one distance (drift_pct is sum of finals / sum of distances): '-' in that cell.
-    table = pd.DataFrame(rows).T.reindex(columns=[*METRIC_NAMES, *DRIFT_COLUMNS, "drift_ratio"])
-    run = mlflow.active_run()
-    # An estimator scored as built (model-based, or trainer.max_epochs=0) has no kept epoch: its run's tag says so.
-    kept = (f"of the kept epoch {scores['best_epoch']}" if run.data.tags.get(TRAINED_TAG) == "True"
-            else "(nothing trained: the estimator as built)")
-    log.info("\nTest metrics (m/s; R2 mean over axes; VAF %% mean over axes; drift: dead-reckoning, horizontal, m; "
-             "distance travelled m; drift_pct: final drift %% of distance; all: mean final, largest max; K draws: "
-             "means over data.drift_draws redraws of the test noise, drift_ratio: ÷ LS's on the same draws)\n%s\n\n"
-             "Validation VRMSE %s: %.4f\nMLflow run %s (%s) in %s\n  its page: %s",
-             table.to_string(float_format=lambda x: f"{x:.4f}", na_rep="-"), kept, scores["val/vrmse_best"],
-             run.info.run_id, run.info.run_name, uri, run_url(uri, run.info.experiment_id, run.info.run_id))

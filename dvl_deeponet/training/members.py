@@ -33,7 +33,15 @@ UNSTACKABLE = (nn.Dropout, compat.batch_norm_base(), nn.RNNBase)
 
 
 def not_vectorizable(estimator: Estimator, module=None) -> str | None:
-    """Why the members of `estimator` (trained by the VelocityModule `module`) cannot be stacked, or None."""
+    """Why the members of `estimator` cannot be stacked into one vectorized model.
+
+    Args:
+        estimator: the estimator the members share.
+        module: the VelocityModule that trains it; None: only the estimator is judged.
+
+    Returns:
+        The reason (gradient clipping or a scheduler, an own loss, or a module in UNSTACKABLE); None: they can.
+    """
     if module is not None and (module.gradient_clip_norm or module.scheduler_factory is not None):
         return "module.gradient_clip_norm and module.lr_scheduler act on one model's gradients and loss"
     if estimator.own_loss:
@@ -47,7 +55,12 @@ def not_vectorizable(estimator: Estimator, module=None) -> str | None:
 class MemberBatches:
     """The members' mini-batches of one epoch, stacked (K, B, ...): member k in its own order (seed_k, epoch).
 
-    The samples (and resampled training noise) are the data module's, the same for every member."""
+    The samples (and resampled training noise) are the data module's, the same for every member.
+
+    Args:
+        loaders: one TensorBatches per member, each ordering the same samples by its own seed.
+        epoch: gives the trainer's current epoch.
+    """
 
     def __init__(self, loaders: list[TensorBatches], epoch: Callable[[], int]):
         self.loaders = loaders
@@ -67,8 +80,15 @@ class MemberBatches:
 
 
 class MemberStack(EpochSteps):
-    """K VelocityModules of one estimator trained as one: loss sum_k (lambda_vel L_vel + lambda_LS L_LS)_k (eq. 34
-    per member), validation VRMSE and best epoch per member, each member's epoch history for its MLflow run."""
+    """K VelocityModules of one estimator trained as one.
+
+    Loss sum_k (lambda_vel L_vel + lambda_LS L_LS)_k (eq. 34 per member), validation VRMSE and best epoch per
+    member, each member's epoch history for its MLflow run.
+
+    Args:
+        members: one VelocityModule per seed, each built for its seed (their estimators' fitted state is the
+            first's, tuned once for all).
+    """
 
     def __init__(self, members: list[VelocityModule]):
         super().__init__()
@@ -93,45 +113,80 @@ class MemberStack(EpochSteps):
         self.history: list[list[dict[str, float]]] = [[] for _ in members]  # per member: a dict per epoch, in order
 
     def state(self) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
+        """The stacked parameters and buffers by the estimator's state_dict names, for functional_call."""
         params = dict(zip(self.names, self.stacked, strict=True))
         buffers = {name: getattr(self, f"buffer{i}") for i, name in enumerate(self.buffer_names)}
         return params, buffers
 
     def member_losses(self, params, buffers, batch: Batch) -> dict[str, torch.Tensor]:
-        """One member's loss terms (eq. 34, VelocityModule.losses) and its velocities."""
+        """One member's loss terms (eq. 34, VelocityModule.losses) and its velocities.
+
+        Args:
+            params: the member's parameters by name.
+            buffers: its buffers by name.
+            batch: its batch.
+
+        Returns:
+            Its loss terms and "v_hat" (B, 3).
+        """
         template = self.template[0]
         v_hat = functional_call(template.estimator, (params, buffers), (batch,))
         return template.losses(batch, v_hat) | {"v_hat": v_hat}
 
     def losses(self, batch: Batch, shared: bool) -> dict[str, torch.Tensor]:
-        """Every member's terms (K,) and velocities (K, B, 3); `shared`: one batch for all (validation)."""
+        """Every member's loss terms and velocities, vmapped.
+
+        Args:
+            batch: the members' batches stacked (K, B, ...), or one batch for all.
+            shared: whether `batch` is one batch for all (validation).
+
+        Returns:
+            The terms (K,) and "v_hat" (K, B, 3).
+        """
         return vmap(self.member_losses, in_dims=(0, 0, None if shared else 0))(*self.state(), batch)
 
     def accumulate(self, prefix: str, terms: dict[str, torch.Tensor], n: int) -> None:
-        """The members' loss terms (K,) of a batch of `n` samples into `prefix`'s epoch sums."""
+        """Add the members' loss terms of a batch into `prefix`'s epoch sums.
+
+        Args:
+            prefix: "train" or "val".
+            terms: the members' terms (K,) ("v_hat" is left out).
+            n: the batch's samples.
+        """
         self.sums[prefix].add({name: value for name, value in terms.items() if name != "v_hat"}, n)
 
     def epoch_means(self, prefix: str) -> dict[str, torch.Tensor]:
-        """The epoch's means of `prefix`'s terms, per member (K,), keyed `prefix/term`; its sums start over."""
+        """The epoch's means of `prefix`'s terms, per member; its sums start over.
+
+        Args:
+            prefix: "train" or "val".
+
+        Returns:
+            {prefix/term: (K,)}.
+        """
         return {f"{prefix}/{name}": mean for name, mean in self.sums[prefix].means().items()}
 
     def step_loss(self, batch: Batch) -> torch.Tensor:
+        """The sum of the members' losses: each member's parameters receive the gradient of its own loss alone."""
         terms = self.losses(batch, shared=False)
         self.accumulate("train", terms, batch["v"].shape[1])
         return terms["loss"].sum()  # each member's parameters receive the gradient of its own loss alone
 
     def on_train_epoch_end(self) -> None:
+        """Add the epoch's training means to each member's history."""
         means = self.epoch_means("train")
         for k, history in enumerate(self.history):
             history[-1].update({name: float(value[k]) for name, value in means.items()})
 
     def validation_step(self, batch: Batch, batch_idx: int) -> None:
+        """Every member's validation terms and VRMSE on the one batch."""
         terms = self.losses(batch, shared=True)
         self.accumulate("val", terms, len(batch["v"]))
         for metric, v_hat in zip(self.val_vrmse, terms["v_hat"], strict=True):
             metric.update(v_hat, batch["v"])
 
     def on_validation_epoch_end(self) -> None:
+        """Keep each member's best epoch and weights, and its validation metrics in its history."""
         vrmse = torch.stack([metric.compute().float() for metric in self.val_vrmse])
         for metric in self.val_vrmse:
             metric.reset()
@@ -146,7 +201,15 @@ class MemberStack(EpochSteps):
                            | {name: float(value[k]) for name, value in means.items()})
 
     def unstack(self, k: int, module: VelocityModule) -> VelocityModule:
-        """Member k's best epoch into `module` (built for its seed): weights, kept score and epoch."""
+        """Member k's best epoch into `module`: weights, kept score and epoch.
+
+        Args:
+            k: the member's index.
+            module: a VelocityModule built for its seed.
+
+        Returns:
+            `module`, loaded.
+        """
         state = module.estimator.state_dict()  # its buffers are its own: nothing trains them
         state |= {name: getattr(self, f"best{i}")[k] for i, name in enumerate(self.names)}
         module.estimator.load_state_dict(state)
@@ -155,12 +218,23 @@ class MemberStack(EpochSteps):
         return module
 
     def configure_optimizers(self):
+        """One optimizer over the stacked parameters (the members' factory; AdamW by default)."""
         return (self.optimizer_factory or torch.optim.AdamW)(self.parameters())
 
 
 def save_member_checkpoint(cfg, module: VelocityModule, datamodule) -> str:
-    """Member `cfg.seed`'s best epoch as the Lightning checkpoint a run of that seed alone keeps and tests
-    (weights, kept score and epoch, the data module's input state); trainer.test and predict load it alone."""
+    """Write member `cfg.seed`'s best epoch as the Lightning checkpoint a run of that seed alone keeps and tests.
+
+    trainer.test and predict load it alone.
+
+    Args:
+        cfg: the member's config (its seed).
+        module: its VelocityModule, its best epoch loaded (`MemberStack.unstack`).
+        datamodule: the data module, whose input state the checkpoint holds.
+
+    Returns:
+        The checkpoint's path: weights, kept score and epoch, the data module's input state.
+    """
     path = checkpoint_dir(cfg) / f"best-epoch={int(module.best_epoch)}-seed={cfg.seed}.ckpt"
     # Lightning's keys for a checkpoint it reads back, written by the runs' own writer (whole or not at all)
     AtomicCheckpointIO().save_checkpoint({"epoch": int(module.best_epoch), "global_step": 0,

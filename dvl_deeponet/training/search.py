@@ -42,7 +42,16 @@ _HELD: dict[Path, int] = {}  # this process's study-file locks (fd), held until 
 # hence a file of our own. One search process writes it at a time; a second one that wrote in between is
 # detected at the next save rather than silently overwritten.
 class JsonStorage(InMemoryStorage):
-    """Optuna's in-memory storage that loads its studies from a JSON file and saves it whenever a trial finishes."""
+    """Optuna's in-memory storage that loads its studies from a JSON file and saves it whenever a trial finishes.
+
+    Args:
+        path: the study file (hparams_search.storage), resolved against the launching directory; its lock
+            (`hold_lock`) is held for as long as the process lives.
+
+    Raises:
+        ConfigError: another search holds the file, the path is not a file, or it is not a study file of this
+            program.
+    """
 
     def __init__(self, path: str | os.PathLike):
         super().__init__()
@@ -61,6 +70,7 @@ class JsonStorage(InMemoryStorage):
         return f"{type(self).__name__}({self.path})"
 
     def set_trial_state(self, trial_id: int, state: TrialState) -> bool:
+        """Optuna's; a finished trial saves the file, after checking no other search wrote it."""
         if state.is_finished():
             self._check_unchanged()  # before the state changes: the sweeper's FAIL after this error is refused too
         changed = super().set_trial_state(trial_id, state)
@@ -69,16 +79,19 @@ class JsonStorage(InMemoryStorage):
         return changed
 
     def create_new_study(self, study_name: str | None = None) -> int:
+        """Optuna's; the study is also kept in `studies`."""
         study_id = super().create_new_study(study_name)
         self.studies[study_id] = {}
         return study_id
 
     def delete_study(self, study_id: int) -> None:
+        """Optuna's; the study also leaves `studies`."""
         super().delete_study(study_id)
         del self.studies[study_id]
 
     def set_trial_param(self, trial_id: int, param_name: str, param_value_internal: float,
                         distribution: BaseDistribution) -> None:
+        """Optuna's, checked against the distributions of the trials loaded from the file."""
         # As Optuna checks it against the study's earlier trials: a resumed search whose parameter changed its
         # kind (or its choices) stops instead of mixing two search spaces.
         loaded = self.studies[self.get_study_id_from_trial_id(trial_id)]
@@ -87,6 +100,7 @@ class JsonStorage(InMemoryStorage):
         super().set_trial_param(trial_id, param_name, param_value_internal, distribution)
 
     def create_new_trial(self, study_id: int, template_trial: FrozenTrial | None = None) -> int:
+        """Optuna's; a finished trial added whole (study.add_trial) saves the file, except while loading it."""
         trial_id = super().create_new_trial(study_id, template_trial)
         if template_trial is not None and template_trial.state.is_finished() and not self._loading:
             self._save()  # study.add_trial: a finished trial arrives without a state change
@@ -154,7 +168,16 @@ class JsonStorage(InMemoryStorage):
 
 
 def hold_lock(path: Path) -> None:
-    """Hold `path`.lock for as long as this process lives: a second search on the study file stops at once."""
+    """Hold `path`.lock for as long as this process lives: a second search on the study file stops at once.
+
+    The lock file holds the holder's pid. Without fcntl (Windows) nothing is locked.
+
+    Args:
+        path: the study file.
+
+    Raises:
+        ConfigError: the lock file cannot be written, or another search (named by its pid) holds it.
+    """
     if fcntl is None or path in _HELD:
         return
     lock = path.with_name(path.name + ".lock")
@@ -176,7 +199,16 @@ def hold_lock(path: Path) -> None:
 
 
 def check_trial(trial: FrozenTrial, directions: int) -> None:
-    """A loaded trial is one a search can go on from: finished, its values and parameters consistent."""
+    """Check that a loaded trial is one a search can go on from: finished, its values and parameters consistent.
+
+    Args:
+        trial: the trial as loaded from the study file.
+        directions: the study's number of objectives.
+
+    Raises:
+        ValueError: a trial not finished, a complete one without `directions` finite values, params and
+            distributions naming different parameters, or a value outside its distribution.
+    """
     if not trial.state.is_finished():
         raise ValueError(f"trial {trial.number} is {trial.state.name}, not finished")
     if trial.state == TrialState.COMPLETE:
@@ -194,7 +226,14 @@ def check_trial(trial: FrozenTrial, directions: int) -> None:
 
 
 def trial_to_json(trial: FrozenTrial) -> dict[str, Any]:
-    """A finished trial as plain JSON values (distributions through optuna's own JSON form)."""
+    """A finished trial as plain JSON values (distributions through optuna's own JSON form).
+
+    Args:
+        trial: the finished trial.
+
+    Returns:
+        Its record: number, state, values, params, distributions, attributes, intermediate values and times.
+    """
     return {
         "number": trial.number,
         "state": trial.state.name,
@@ -210,7 +249,14 @@ def trial_to_json(trial: FrozenTrial) -> dict[str, Any]:
 
 
 def trial_from_json(record: dict[str, Any]) -> FrozenTrial:
-    """The FrozenTrial of trial_to_json's record (its id and number are the storage's to assign)."""
+    """The FrozenTrial of trial_to_json's record (its id and number are the storage's to assign).
+
+    Args:
+        record: a record of the study file.
+
+    Returns:
+        The trial.
+    """
     return FrozenTrial(
         number=record["number"],
         state=TrialState[record["state"]],
@@ -230,13 +276,19 @@ def trial_from_json(record: dict[str, Any]) -> FrozenTrial:
 # TPESampler(seed) starts its generators at `seed` in every process: a study resumed within its random
 # start-up trials would repeat the points it already tried.
 class ResumableTPESampler(TPESampler):
-    """TPE whose random draws for trial k come from (seed, k): a resumed study samples as an uninterrupted one."""
+    """TPE whose random draws for trial k come from (seed, k): a resumed study samples as an uninterrupted one.
+
+    Args:
+        seed: the study's seed; None: draws as TPESampler does, unseeded.
+        **kwargs: TPESampler's other arguments.
+    """
 
     def __init__(self, seed: int | None = None, **kwargs):
         super().__init__(seed=seed, **kwargs)
         self.seed = seed
 
     def infer_relative_search_space(self, study, trial):
+        """Optuna's, after reseeding the generators from (seed, trial number)."""
         # Called once per trial, before any of its parameters is sampled.
         if self.seed is not None:
             compat.reseed_tpe(self, [self.seed, trial.number])
@@ -250,6 +302,7 @@ class FailNonFinite(Callback):
     """Hydra callback: a job returning NaN or inf (diverged training) ends FAILED; the sweeper tells Optuna FAIL."""
 
     def on_job_end(self, config, job_return: JobReturn, **kwargs) -> None:
+        """Mark a completed job whose value is NaN or inf as FAILED."""
         if job_return.status != JobStatus.COMPLETED:
             return
         value = job_return.return_value

@@ -24,6 +24,7 @@ from ..departures import cell
 from ..escape import console
 from ..paper import attach, setting
 from ..runs import logged_predictions
+from ..sentences import sentence
 from ..specs import display
 from ..study import Study, Tables
 from ..tracks import tracks_figure
@@ -41,7 +42,7 @@ def comparison_table(runs: pd.DataFrame, paper_table: str) -> pd.DataFrame:
     table["gain"] = np.where(table["model"] == "deeponet", np.nan,
                              (table["vrmse_mean"] - reference) / table["vrmse_mean"] * 100)
     table["note"] = np.where(table["model"].isin(list(PAPER_ROWS)),
-                             "the paper's single ELC row is set beside both assumptions", "")
+                             sentence("comparison.elc_row"), "")
     variant, split = setting(paper_table)
     if variant == "III" and not (table["model"] == "ls").any():  # partial beams: LS has no run to show
         undefined = {"estimator": display(table, "ls"), "model": "ls", "variant": variant, "split": split, "n": 0,
@@ -113,7 +114,7 @@ def comparison(name: str, paper_table: str, title: str, order: int, fig4: bool =
     """The study of one of Tables 4-6 (fig4: with the VAE figure of Table 4's scenario)."""
     def build(runs: pd.DataFrame, cfg: DictConfig) -> Tables:
         numbers = comparison_table(runs, paper_table)
-        notes = [MEAN_STD_NOTE, "VRMSE Gain (%) = (row − DVL-DeepONet) / row × 100, from the VRMSE means.", DRIFT_NOTE]
+        notes = [MEAN_STD_NOTE, sentence("comparison.gain"), DRIFT_NOTE]
         notes += [f"{r.estimator}: {r.note}." for r in numbers.itertuples() if r.note]
         figures = {"fig4_vae_T4_T5.png": vae_figure(runs, cfg)} if fig4 else {}
         figures["fig_tracks.png"] = tracks_figure(runs, cfg, f"{paper_table}: dead-reckoned test tracks")

@@ -9,6 +9,7 @@ from omegaconf import DictConfig
 from ..aggregate import DRIFT, DRIFT_COLUMN, DRIFT_NOTE, MEAN_STD_NOTE, aggregate, mean_std, number
 from ..departures import cell
 from ..paper import attach
+from ..sentences import sentence
 from ..study import Study, Tables
 from ..tracks import tracks_figure
 
@@ -51,8 +52,7 @@ def cross_validation_display(table: pd.DataFrame) -> pd.DataFrame:
 def build(runs: pd.DataFrame, cfg: DictConfig) -> Tables:
     """Table 8, its notes and the dead-reckoned tracks of the test trajectories."""
     numbers = cross_validation_table(runs)
-    notes = [MEAN_STD_NOTE,
-             "Improvement over LS (%) = (LS − row) / LS × 100 from the test VRMSE means of the same split.", DRIFT_NOTE]
+    notes = [MEAN_STD_NOTE, sentence("cross_validation.improvement"), DRIFT_NOTE]
     figures = {"fig_tracks.png": tracks_figure(runs, cfg, "Table 8: dead-reckoned test tracks")}
     return Tables(numbers, cross_validation_display(numbers), notes, figures)
 

@@ -1,4 +1,4 @@
-"""Issue 27: the paper's DVL-DeepONet rows under the authors' released protocol and this project's, beside the
+"""The paper's DVL-DeepONet rows under the authors' released protocol and this project's, beside the
 paper; the ablation that switches the authors' settings back one at a time; the clock leakage check.
 
 The study's runs come from several sweeps (conf/experiment/protocols.yaml): `python -m dvl_deeponet.report
@@ -13,6 +13,7 @@ from omegaconf import DictConfig
 
 from ..paper import entries
 from ..runs import integer_tag
+from ..sentences import sentence
 from ..study import Study, Tables
 
 PROTOCOLS = {"authors": "Authors' protocol", "ours": "This project's protocol"}
@@ -187,11 +188,8 @@ def build(runs: pd.DataFrame, cfg: DictConfig) -> Tables:
     """The rows table, and the ablation, leakage and LOTO tables under it."""
     runs = frame(runs)
     numbers = rows_table(runs)
-    notes = ["Mean ± std over seeds (n runs); the authors' protocol is conf/protocol/authors.yaml (docs/design.md, "
-             "'Two protocols'). Table 8's improvement per seed against the LS run of the same split.",
-             "Table 6's two rows score the same trained weights on two test sets: the run's own, and the other one "
-             "rebuilt by experiments/rescore.py (metrics rescore/*).",
-             "Settings that differ: " + "; ".join(f"{name}: {what}" for name, what in SETTINGS.items()) + "."]
+    notes = [sentence("protocols.protocols"), sentence("protocols.rescored"),
+             sentence("protocols.settings", settings="; ".join(f"{name}: {what}" for name, what in SETTINGS.items()))]
     more = [(title, table) for title, table in (
         ("Ablation: one of the authors' settings switched back to this project's", ablation_table(runs)),
         ("Clock leakage: the kept weights with the trunk's time replaced (experiments/rescore.py)",
@@ -201,5 +199,5 @@ def build(runs: pd.DataFrame, cfg: DictConfig) -> Tables:
     return Tables(numbers, numbers, notes, more=more)
 
 
-PROTOCOLS_STUDY = Study("protocols", "Issue 27. The paper's DeepONet rows under the authors' released protocol and "
+PROTOCOLS_STUDY = Study("protocols", "The paper's DeepONet rows under the authors' released protocol and "
                         "this project's", build, order=20)

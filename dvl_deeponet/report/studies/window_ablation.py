@@ -10,6 +10,7 @@ from ...scoring.plots import plt
 from ..aggregate import DRIFT, DRIFT_COLUMN, DRIFT_NOTE, MEAN_STD_NOTE, aggregate, mean_std, number, seeds_text
 from ..departures import cell
 from ..paper import attach, entries
+from ..sentences import sentence
 from ..study import Study, Tables
 
 PAPER = "Fig. 5"
@@ -42,10 +43,10 @@ def window_note(table: pd.DataFrame) -> str:
     best = table.loc[table["vrmse_mean"].idxmin()]
     paper = entries(PAPER).pivot(index="window", columns="metric", values="value")
     top = paper["vrmse"].idxmin()
-    return (f"Measured: best W = {best['window']} at {best['vrmse_mean']:.3f} m/s "
-            f"({number(best['improvement_vs_w2'], 1)} % better than W = 2). "
-            f"Paper: best W = {top} at {paper.loc[top, 'vrmse']:.3f} m/s, "
-            f"{paper.loc[top, 'improvement_vs_w2']:.0f} % better than W = 2 at {paper.loc[2, 'vrmse']:.3f} m/s.")
+    return sentence("window_ablation.measured", window=best["window"], vrmse=best["vrmse_mean"],
+                    improvement=number(best["improvement_vs_w2"], 1), paper_window=top,
+                    paper_vrmse=paper.loc[top, "vrmse"], paper_improvement=paper.loc[top, "improvement_vs_w2"],
+                    paper_w2=paper.loc[2, "vrmse"])
 
 
 def window_figure(table: pd.DataFrame) -> plt.Figure:
@@ -66,8 +67,7 @@ def window_figure(table: pd.DataFrame) -> plt.Figure:
 def build(runs: pd.DataFrame, cfg: DictConfig) -> Tables:
     """Fig. 5's table, notes and figure."""
     numbers = window_table(runs)
-    notes = [MEAN_STD_NOTE, window_note(numbers),
-             "vs W=2 (%) = (VRMSE(W=2) − VRMSE(W)) / VRMSE(W=2) × 100, from the means.", DRIFT_NOTE]
+    notes = [MEAN_STD_NOTE, window_note(numbers), sentence("window_ablation.change"), DRIFT_NOTE]
     return Tables(numbers, window_display(numbers), notes, {"fig5_window.png": window_figure(numbers)})
 
 
