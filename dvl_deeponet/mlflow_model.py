@@ -124,7 +124,7 @@ def log_estimator_model(cfg: DictConfig, trained: TrainedEstimator, checkpoint: 
     Returns:
         the model id; None when it is not logged (tag `mlflow_model` says why).
     """
-    if cfg.data.get("clock", "local") != "local":  # the trunk read a clock only A-KIT's thirteen files define
+    if cfg.data.clock != "local":  # the trunk read a clock only A-KIT's thirteen files define
         mlflow.set_tag("mlflow_model", f"not logged: data.clock={cfg.data.clock} places each trajectory on one clock "
                        "through A-KIT's trajectories, which a new trajectory is not on")
         return None

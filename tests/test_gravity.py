@@ -17,6 +17,7 @@ from dvl_deeponet.data.layout import COLUMNS, DEFAULT_CHECKS, csv_path, resolve_
 from dvl_deeponet.data.plausibility import STANDARD_GRAVITY, check_gravity
 from dvl_deeponet.errors import ConfigError, DataError, InputError
 
+GRAVITY = DEFAULT_CHECKS["gravity"]  # tolerance and min_span_s, as a run with the default checks passes them
 ACC = slice(1, 4)  # the ACC X/Y/Z columns of an IMU file
 # How each wrong input is made from the m/s^2 samples, and what the message must say it looks like.
 WRONG = {
@@ -104,20 +105,20 @@ def test_the_inference_check_refuses_the_same_inputs_with_the_callers_error(real
     """What the model-input table and the stream call: InputError, named as they name their fields."""
     convert, looks = WRONG[unit]
     where = "model input: columns acc_x, acc_y, acc_z"
-    check_gravity(real_acc, where, span_s=400.0, error=InputError)  # as recorded: accepted
+    check_gravity(real_acc, where, span_s=400.0, **GRAVITY, error=InputError)  # as recorded: accepted
     with pytest.raises(InputError, match=rf"^{where}: median \|acc\| .*{re.escape(looks)}") as err:
-        check_gravity(convert(real_acc), where, span_s=400.0, error=InputError)
+        check_gravity(convert(real_acc), where, span_s=400.0, **GRAVITY, error=InputError)
     assert "\n" not in str(err.value)
-    check_gravity(convert(real_acc[:500]), where, span_s=5.0, error=InputError)  # too short to judge
+    check_gravity(convert(real_acc[:500]), where, span_s=5.0, **GRAVITY, error=InputError)  # too short to judge
 
 
 def test_a_few_absurd_samples_do_not_move_the_judgement(real_acc):
     """The median: three spikes of 1e30 among 40,000 samples leave it at gravity (their range check names them)."""
     spiked = real_acc.copy()
     spiked[[10, 2000, 30000], 2] = 1e30
-    check_gravity(spiked, "spikes", span_s=400.0)
+    check_gravity(spiked, "spikes", span_s=400.0, **GRAVITY)
     with pytest.raises(DataError, match=r"^spikes: median \|acc\| 0 over"):
-        check_gravity(spiked * 0.0, "spikes", span_s=400.0)
+        check_gravity(spiked * 0.0, "spikes", span_s=400.0, **GRAVITY)
 
 
 @pytest.mark.parametrize(("key", "value"), [("tolerance", 0.0), ("tolerance", float("nan")), ("min_span_s", -1.0)])

@@ -16,6 +16,8 @@ from helpers import predictions, runs_in, vrmse_of_mean
 from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
 
+from dvl_deeponet.tracking.versions import upgraded_runs
+
 # Each study shrunk to a few one-epoch runs with two seeds (model-based ones run for seed 0 only).
 # dvl_only is left out on purpose: a study=all report must skip a study without runs.
 STUDIES = {
@@ -310,13 +312,18 @@ def test_an_ensemble_needs_identical_test_rows():
     assert np.isnan(value) and "not the same test epochs" in why
 
 
+def as_read(runs: pd.DataFrame) -> pd.DataFrame:
+    """Runs of an earlier release (no schema tag) as the report reads them: through tracking.versions."""
+    return upgraded_runs(runs.assign(**{"metrics.val/vrmse_best": 0.1}), client=None)
+
+
 def test_gain_is_against_the_deeponet_of_the_same_split_and_window():
     from dvl_deeponet.report.studies.comparison import comparison_table
 
     rows = [("ls", "S1", 2, 0.124), ("deeponet", "S1", 2, 0.100), ("ls", "S2", 2, 0.127), ("deeponet", "S2", 2, 0.070),
             ("deeponet", "S2", 6, 0.060), ("cnn", "S2", 6, 0.080)]
-    runs = pd.DataFrame([{"tags.model": m, "tags.variant": "I", "tags.split": s, "tags.window": str(w),
-                          **{f"metrics.test/{k}": v for k in METRICS}} for m, s, w, v in rows])
+    runs = as_read(pd.DataFrame([{"tags.model": m, "tags.variant": "I", "tags.split": s, "tags.window": str(w),
+                                  **{f"metrics.test/{k}": v for k in METRICS}} for m, s, w, v in rows]))
     table = comparison_table(runs, "Table 4").set_index(["model", "split", "window"])
     assert table.loc[("ls", "S1", 2), "gain"] == pytest.approx((0.124 - 0.100) / 0.124 * 100)
     assert table.loc[("ls", "S2", 2), "gain"] == pytest.approx((0.127 - 0.070) / 0.127 * 100)  # not S1's DeepONet
@@ -343,8 +350,8 @@ def test_every_table_has_the_drift_beside_vrmse_and_the_tracks_are_drawn(store, 
 def test_runs_logged_before_the_drift_show_dashes():
     from dvl_deeponet.report.studies.comparison import comparison_display, comparison_table
 
-    runs = pd.DataFrame([{"tags.model": m, "tags.variant": "I", "tags.split": "S1", "tags.window": "2",
-                          **{f"metrics.test/{k}": 0.1 for k in METRICS}} for m in ("ls", "deeponet")])
+    runs = as_read(pd.DataFrame([{"tags.model": m, "tags.variant": "I", "tags.split": "S1", "tags.window": "2",
+                                  **{f"metrics.test/{k}": 0.1 for k in METRICS}} for m in ("ls", "deeponet")]))
     assert list(comparison_display(comparison_table(runs, "Table 4"))["Drift (% of distance)"]) == ["--", "--"]
     runs["metrics.test/drift_pct"] = [0.31, np.nan]  # one run with the metric, one without
     assert list(comparison_display(comparison_table(runs, "Table 4"))["Drift (% of distance)"]) == ["0.31", "--"]

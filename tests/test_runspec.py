@@ -14,6 +14,7 @@ from dvl_deeponet.report.aggregate import aggregate
 from dvl_deeponet.report.specs import estimator_keys, merged, trained
 from dvl_deeponet.report.studies.beyond import beyond_label
 from dvl_deeponet.report.writers import tidy
+from dvl_deeponet.tracking.versions import upgraded_runs
 
 CONF = str(Path(__file__).resolve().parents[1] / "conf")
 # A toy estimator as a new model config would declare it: its name, display, ranks and a tag of its own.
@@ -67,6 +68,7 @@ def test_runs_logged_before_the_tags_fall_back_to_the_model_name_and_the_end():
     old = pd.DataFrame([{"tags.model": m, "tags.variant": "I", "tags.split": "S1", "tags.window": "2",
                          "metrics.test/vrmse": 0.1, **extra} for m, extra in
                         [("mystery", {}), ("ls", {}), ("deeponet", {"metrics.train/loss": 0.5})]])
+    old = upgraded_runs(old.assign(**{"metrics.val/vrmse_best": 0.1}), client=None)  # as the report reads them
     table = aggregate(old, ["vrmse"])
     assert list(table["estimator"]) == ["Classical LS", "deeponet", "mystery"]  # LS from conf/model/ls.yaml
     assert list(trained(old)) == [False, False, True]  # the one that trained logged a training loss

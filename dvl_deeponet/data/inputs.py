@@ -20,11 +20,11 @@ from ..physics import NoiseModel, beam_matrix, epoch_seed, outage_mask
 from .akit import Trajectory
 from .attitude import Attitude
 from .batch import Batch, BatchBuilder, branch_rows
-from .layout import N_TRAJECTORIES, resolve_checks
+from .layout import N_TRAJECTORIES, packaged_data, resolve_checks
 
 NO_ATTITUDE = Attitude()  # the IMU as recorded
 SUBSETS = ("train", "val", "test")
-OUTAGE_DEFAULTS = {"every": 2, "max_missing": 2, "subsets": list(SUBSETS)}
+OUTAGE_DEFAULTS = packaged_data()["outage"]  # conf/data/akit.yaml's
 CLOCKS = ("local", "global")
 IMU_INTERVALS = ("previous", "authors")
 NAVIGATION_KEYS = {"rotation", "dt"}  # R_k (3 x 3) and t_k - t_{k-1}: the drift draws, training under data.chunk > 1
@@ -250,7 +250,8 @@ def read_input_settings(data: Mapping[str, Any], alignment: Mapping | None = Non
     Args:
         data: the keys of conf/data/akit.yaml (a run's `data` node, or the data module's arguments as a dict);
             window, eval_from, use_imu, partial_beams, noise, beam_angle_deg and azimuths_deg are required,
-            outage, attitude, checks, clock and imu_interval take their defaults when absent (older runs).
+            outage, attitude, checks, clock and imu_interval take conf/data/akit.yaml's values when absent (the
+            data module's arguments left out; a logged run's config has them: tracking.versions).
             Values are converted (int, bool, float) but not range-checked: the data module checks them first
             (AkitDataModule.check), and a run's config passed those checks when it trained.
         alignment: the IMU alignment fitted in training ({rotation, bias}, a checkpoint's), over data.attitude's.
@@ -263,11 +264,12 @@ def read_input_settings(data: Mapping[str, Any], alignment: Mapping | None = Non
     H = beam_matrix(angle, list(azimuths)).numpy()
     checks = resolve_checks(plain(data.get("checks")) or None)
     ranges = plausible_ranges(checks, H)
-    attitude = Attitude(**((plain(data.get("attitude")) or {}) | dict(alignment or {})))
+    defaults = packaged_data()
+    attitude = Attitude(**(defaults["attitude"] | (plain(data.get("attitude")) or {}) | dict(alignment or {})))
     noise, seed, resample_train, outage = input_settings(plain(data["noise"]), plain(data.get("outage")) or None)
     return InputSettings(window, eval_from, use_imu, partial_beams, angle, azimuths, H, noise, seed, resample_train,
-                         outage, attitude, str(data.get("clock", "local")),
-                         str(data.get("imu_interval", "previous")), checks, ranges)
+                         outage, attitude, str(data.get("clock", defaults["clock"])),
+                         str(data.get("imu_interval", defaults["imu_interval"])), checks, ranges)
 
 
 def plain(node: Any) -> Any:

@@ -3,14 +3,17 @@ and the default checks a file is held to (data.checks)."""
 
 from __future__ import annotations
 
+import importlib.util
 import math
 from collections.abc import Mapping
+from functools import cache
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import yaml
 
 from ..errors import ConfigError
-from .plausibility import DEFAULT_GRAVITY
 
 N_TRAJECTORIES = 13
 ENV_ROOT = "DVL_DEEPONET_DATA"
@@ -34,23 +37,23 @@ GROUPS = {
     "IMU": [None, *["acc"] * 3, *["gyro"] * 3],
     "GT": [None, "longitude", "latitude", "altitude", *["gt_velocity"] * 3, "roll_pitch", "roll_pitch", "yaw"],
 }
-# Defaults of data.checks (conf/data/akit.yaml documents them). Measured on all 13 real trajectories:
-# largest spacing of consecutive samples DVL 1.0025 s, IMU 0.0100005 s, GT 1.0025 s; largest |value|:
-# acc 11.02 m/s^2 (gravity, Z), gyro 0.64 rad/s, DVL 2.78 m/s, GT velocity 2.76 m/s, latitude 0.574 rad,
-# longitude 0.610 rad, altitude 35.0 m, roll/pitch 0.458 rad, yaw 6.280 rad (yaw lies in [0, 2 pi)).
-DEFAULT_CHECKS = {
-    # A missing DVL (or GT) epoch is a 2 s gap: stop on it. A few dropped IMU samples barely move a
-    # 100-sample mean, so the IMU limit allows them and stops on anything longer.
-    "max_gap_s": {"DVL": 1.5, "IMU": 0.05, "GT": 1.5},
-    # Largest plausible |value| (the column's unit): a wide margin over the data, or the angle's own bound.
-    "ranges": {
-        "acc": 50.0, "gyro": 5.0, "dvl_velocity": 10.0, "gt_velocity": 10.0,
-        "latitude": 1.5708, "longitude": 3.1416, "altitude": 1000.0, "roll_pitch": 3.1416, "yaw": 6.2832,
-    },
-    # How far the accelerometer's median |f| may lie from gravity (m/s^2), judged on IMU files spanning min_span_s
-    # or more (data.plausibility, beside the real trajectories' numbers).
-    "gravity": dict(DEFAULT_GRAVITY),
-}
+
+
+@cache
+def packaged_data() -> dict[str, Any]:
+    """conf/data/akit.yaml read as plain YAML (its interpolations as text): the one source of data.*'s defaults.
+
+    Found without importing dvl_deeponet.conf, which registers the Hydra schemas.
+
+    Returns:
+        Its keys and values; a caller takes a copy of what it changes."""
+    folder = importlib.util.find_spec("dvl_deeponet.conf").submodule_search_locations[0]
+    return yaml.safe_load((Path(folder) / "data" / "akit.yaml").read_text())
+
+
+# The defaults of data.checks. The YAML gives, beside each, what all 13 real trajectories measure: largest spacing
+# of consecutive samples, largest |value| per column group, the accelerometer's median |f|.
+DEFAULT_CHECKS = packaged_data()["checks"]
 # Nominal sample periods and the relative tolerance on the median spacing.
 PERIOD = {"DVL": 1.0, "IMU": 0.01, "GT": 1.0}
 PERIOD_TOLERANCE = 0.1

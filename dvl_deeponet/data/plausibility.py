@@ -25,8 +25,7 @@ STANDARD_GRAVITY = 9.80665  # m/s^2
 # m/s^2 (the mean 9.7954-9.8000), within 0.011 of standard gravity; the median of every 10 s window lies in
 # 9.665-9.964 (within 0.158), of 1 s windows in 8.76-10.85 (manoeuvres: too short to tell). The tolerance sits
 # between the worst 10 s window (0.158) and the nearest wrong unit (g: |1.0 - 9.81| = 8.8), a factor of 6 and 9
-# from them.
-DEFAULT_GRAVITY = {"tolerance": 1.0, "min_span_s": 10.0}
+# from them: data.checks.gravity.tolerance = 1.0 m/s^2 over min_span_s = 10 s (conf/data/akit.yaml).
 # A typical |f| that is gravity in another unit: (name, gravity in it, the factor to m/s^2).
 UNITS = (
     ("g", 1.0, STANDARD_GRAVITY),
@@ -40,8 +39,8 @@ UNITS = (
 NO_GRAVITY = 0.5 / STANDARD_GRAVITY
 
 
-def check_gravity(acc: np.ndarray, where: str, span_s: float, tolerance: float = DEFAULT_GRAVITY["tolerance"],
-                  min_span_s: float = DEFAULT_GRAVITY["min_span_s"], error: type[UserError] = DataError) -> None:
+def check_gravity(acc: np.ndarray, where: str, span_s: float, tolerance: float, min_span_s: float,
+                  error: type[UserError] = DataError) -> None:
     """Stop unless the accelerometer samples have a median |f| of gravity.
 
     Samples spanning less than `min_span_s` are not judged (a manoeuvre moves the median of 1 s of the real data by
@@ -68,8 +67,8 @@ def check_gravity(acc: np.ndarray, where: str, span_s: float, tolerance: float =
         check_gravity_norms(np.linalg.norm(acc, axis=1), where, span_s, tolerance, min_span_s, error)
 
 
-def check_gravity_norms(norms: np.ndarray, where: str, span_s: float, tolerance: float = DEFAULT_GRAVITY["tolerance"],
-                        min_span_s: float = DEFAULT_GRAVITY["min_span_s"], error: type[UserError] = DataError) -> None:
+def check_gravity_norms(norms: np.ndarray, where: str, span_s: float, tolerance: float,
+                        min_span_s: float, error: type[UserError] = DataError) -> None:
     """check_gravity on the samples' norms |f_j| (the stream keeps them, not the samples).
 
     Args:

@@ -41,6 +41,7 @@ from ..errors import ConfigError
 from ..models.base import Estimator
 from ..models.build import build_estimator
 from ..models.ensemble import SeedEnsemble
+from ..tracking.versions import upgraded_checkpoint, upgraded_config
 from .guards import check_recorded_imu
 from .stream import StreamingEstimator, open_stream, replay
 from .table import IMU_COLUMNS, ModelInputTable
@@ -96,7 +97,7 @@ def default_config_path(checkpoint: Path) -> Path:
 def config_difference(a: DictConfig, b: DictConfig) -> str:
     """The first config key (dotted) whose values differ, ignoring the seed and the run's name; '' if none."""
     flat = [pd.json_normalize(OmegaConf.to_container(c), sep=".").iloc[0].to_dict() for c in (a, b)]
-    ignored = {"seed", "logger.mlflow.run_name", "logger.run_name"}  # logger.run_name: older runs' name
+    ignored = {"seed", "logger.mlflow.run_name"}
     keys = sorted(k for k in set(flat[0]) | set(flat[1])
                   if k not in ignored and not re.fullmatch(r"callbacks\.\w+\.seed", k))  # seed_each_epoch: ${seed}
     return next((f"{k}={flat[0].get(k)!r} against {flat[1].get(k)!r}" for k in keys
@@ -132,9 +133,7 @@ class TrainedEstimator:
         self.envelope = envelope
         self.config = config
         self.run_id = run_id
-        # logger.run_name: runs logged before the loggers became a config group
-        self.name = str(OmegaConf.select(config, "logger.mlflow.run_name")
-                        or OmegaConf.select(config, "logger.run_name") or config.model.name)
+        self.name = str(OmegaConf.select(config, "logger.mlflow.run_name") or config.model.name)
         self.model = str(config.model.name)
         self.variant = str(config.variant.name)
         # resample_train is training-only: the inputs of validation, test and inference never change.
@@ -266,8 +265,8 @@ class TrainedEstimator:
         `shown` names the checkpoint in messages (a run's artifact rather than its downloaded copy); `stored`: the
         config came from a store (resolved when logged: an interpolation is refused)."""
         where = f"run_id={run_id}" if run_id else "config"
-        cfg = resolved(config) if isinstance(config, DictConfig) else load_config(
-            config, stored, f"{where}: config.yaml" if run_id else None)
+        cfg = upgraded_config(resolved(config) if isinstance(config, DictConfig) else load_config(
+            config, stored, f"{where}: config.yaml" if run_id else None))
         check_local_clock(cfg, where)  # before anything is built or read for a run that cannot be served
         return cls.from_loaded(load_estimator(cfg, checkpoint, run_id, shown, stored))
 
@@ -282,7 +281,7 @@ class TrainedEstimator:
 def check_local_clock(cfg: DictConfig, where: str) -> None:
     """Refuse a run whose trunk read the time on one clock through A-KIT's thirteen trajectories: no other
     trajectory is on that clock, so it can be scored by its own run only."""
-    if cfg.data.get("clock", "local") != "local":
+    if cfg.data.clock != "local":
         raise ConfigError(f"{where}: data.clock={cfg.data.clock}, its trunk reads each epoch's time on one clock "
                           "through A-KIT's thirteen trajectories (protocol=authors), which no other trajectory is "
                           "on: it is scored by its own run only")
@@ -344,12 +343,12 @@ def load_estimator(config: str | Path | DictConfig, checkpoint: str | Path | Non
     """The estimator of `config` (a path: read as data, `stored`: from a store, so no interpolation) with the weights,
     fitted state and normalizer of `checkpoint` (None: a model-based estimator, nothing trained)."""
     where = f"run_id={run_id}" if run_id else "config"
-    cfg = resolved(config) if isinstance(config, DictConfig) else load_config(
-        config, stored, f"{where}: config.yaml" if run_id else None)
+    cfg = upgraded_config(resolved(config) if isinstance(config, DictConfig) else load_config(
+        config, stored, f"{where}: config.yaml" if run_id else None))
     node = cfg.model.estimator
     state, overrides, alignment, envelope = None, {}, None, None
     if checkpoint is not None:
-        state = load_checkpoint(Path(checkpoint), shown=shown)
+        state = upgraded_checkpoint(load_checkpoint(Path(checkpoint), shown=shown))
         if node.get("pretrained") and not node.get("frozen"):
             overrides["pretrained"] = None  # the checkpoint holds the trained weights: no released file needed
     estimator = build_estimator(cfg, where, **overrides)
@@ -366,8 +365,7 @@ def load_estimator(config: str | Path | DictConfig, checkpoint: str | Path | Non
         except RuntimeError as err:
             raise ConfigError(f"ckpt={shown or checkpoint} does not match model={cfg.model.name} of its "
                               f"config: {str(err).splitlines()[0]}") from None
-        # "AkitDataModule": Lightning's key of it, what older checkpoints held (alignment: in the config)
-        inputs = state.get(INPUTS_KEY) or state.get("AkitDataModule") or {}
+        inputs = state.get(INPUTS_KEY) or {}
         if not inputs.get("normalizer"):
             raise ConfigError(f"ckpt={shown or checkpoint}: holds no normalizer "
                               f"(expected {INPUTS_KEY}.normalizer)")

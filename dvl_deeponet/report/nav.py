@@ -52,8 +52,7 @@ def select_rule(cfg: DictConfig) -> str:
 
 def with_nav(runs: pd.DataFrame) -> pd.DataFrame:
     """The runs with a column per nav metric (COLUMNS); NaN for runs logged before the drift score."""
-    return runs.assign(**{column: runs[metric].astype(float) if metric in runs else np.nan
-                          for column, metric in COLUMNS.items()})
+    return runs.assign(**{column: runs[metric].astype(float) for column, metric in COLUMNS.items()})
 
 
 def ensemble_nav(run_ids: list[str], tmp: str, cfg: DictConfig) -> tuple[dict[str, float], str]:

@@ -25,12 +25,14 @@ from ..data.layout import N_TRAJECTORIES
 from ..errors import DataError
 from ..scoring.navigation import DRAW_COLUMNS, KEYS
 from ..scoring.predictions import PRED, TRUE
+from ..tracking.versions import upgraded_runs
 from .escape import console, shown
 
 PREDICTION_COLUMNS = ["trajectory", "t", *TRUE, *PRED]  # what the report reads of <subset>_predictions.csv
 SUBSETS = ("val", "test")  # the drift draws' subsets
 TRAJECTORY = f"an A-KIT trajectory id, an integer 1-{N_TRAJECTORIES}"
 TABLE_SHAPE = '{"columns": [names], "data": [[a value per column], ...]}'  # mlflow.log_table's JSON (orient split)
+VAL_BEST = "metrics.val/vrmse_best"  # the kept checkpoint's validation VRMSE (a resumed run's: over both parts)
 METRIC_NAME = re.compile(r"\w+")  # a column of the trajectory table: the <name> of test/T<i>/<name>
 
 
@@ -42,6 +44,7 @@ def find_runs(study: str, cfg: DictConfig) -> pd.DataFrame:
         runs = runs[runs["tags.role"].isna()]
     if runs.empty:
         return runs
+    runs = upgraded_runs(runs, MlflowClient(cfg.tracking_uri))
     runs["tags.sweep_id"] = runs.get("tags.sweep_id", pd.Series("", index=runs.index)).fillna("")
     if cfg.sweep == "latest":
         # Newest sweep by its last run; single runs (no sweep) count only when there is no sweep at all.
@@ -100,17 +103,6 @@ def trajectory_ids(run_id: str, text: object, param: str) -> list[int]:
         raise DataError(f"run {console(run_id)}: its param {param} is {shown(text)} (expected a JSON list of "
                         f"A-KIT trajectory ids, integers 1-{N_TRAJECTORIES}, e.g. [4, 5])")
     return ids
-
-
-def validation_minimum(runs: pd.DataFrame, cfg: DictConfig) -> pd.Series:
-    """val/vrmse_best of each run (the kept checkpoint's score); for runs logged before it, their least val/vrmse."""
-    logged = runs.get("metrics.val/vrmse_best", pd.Series(np.nan, index=runs.index))
-    client = MlflowClient(cfg.tracking_uri)
-    # A resumed run carries its best from before the resume in val/vrmse_best, not in its val/vrmse history.
-    values = [best if np.isfinite(best) else
-              min((m.value for m in client.get_metric_history(run_id, "val/vrmse")), default=np.nan)
-              for run_id, best in zip(runs["run_id"], logged.astype(float), strict=True)]
-    return pd.Series(values, index=runs.index, dtype=float)
 
 
 def with_trajectories(runs: pd.DataFrame, cfg: DictConfig) -> pd.DataFrame:

@@ -14,7 +14,6 @@ from .. import conf
 from ..config.runspec import DISPLAY_TAG, KEYS_TAG, ORDER_TAG, OUTSIDE_KEYS, RUN_KEYS, TRAINED_TAG
 
 UNRANKED = math.inf  # a model without a rank in a table, or a run logged before ranks: after the ranked ones
-TRAIN_LOSS = "metrics.train/loss"  # runs logged before the trained tag: a run that trained logged it
 
 
 @cache
@@ -25,9 +24,8 @@ def least_squares() -> DictConfig:
 
 def trained(runs: pd.DataFrame) -> pd.Series:
     """Whether each run trained its estimator (the tag `trained`, read as logged or unprefixed)."""
-    logged = runs[TRAIN_LOSS].notna() if TRAIN_LOSS in runs else pd.Series(False, runs.index)
-    tag = next((runs[c] for c in (f"tags.{TRAINED_TAG}", TRAINED_TAG) if c in runs), None)
-    return logged if tag is None else tag.map({"True": True, "False": False}).fillna(logged).astype(bool)
+    tag = next((runs[c] for c in (f"tags.{TRAINED_TAG}", TRAINED_TAG) if c in runs), pd.Series(None, runs.index))
+    return tag == "True"
 
 
 def ranks(runs: pd.DataFrame, table: str) -> dict[str, float]:
@@ -55,11 +53,9 @@ def merged(lists: list[list[str]]) -> list[str]:
 
 
 def estimator_keys(runs: pd.DataFrame) -> list[str]:
-    """RUN_KEYS, then the tags that tell estimators apart that the runs hold: every run's list (tag estimator_keys;
-    runs logged before it: OUTSIDE_KEYS) merged in one order, the lists of models ranked first in the paper first."""
-    column = f"tags.{KEYS_TAG}"
-    lists = runs[column].fillna(",".join(OUTSIDE_KEYS)) if column in runs else pd.Series(
-        ",".join(OUTSIDE_KEYS), runs.index, dtype=object)
+    """RUN_KEYS, then the tags that tell estimators apart that the runs hold: every run's list (tag estimator_keys)
+    merged in one order, the lists of models ranked first in the paper first."""
+    lists = runs[f"tags.{KEYS_TAG}"]
     if len(runs):
         lists = lists.iloc[rank_of(runs["tags.model"], ranks(runs, "paper")).argsort(kind="stable")]
     tags = merged([keys.split(",") for keys in dict.fromkeys(lists)] or [list(OUTSIDE_KEYS)])

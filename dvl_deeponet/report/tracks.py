@@ -17,7 +17,7 @@ from . import nav
 from .aggregate import estimators, label
 from .escape import figure
 from .maps import report_trajectories
-from .runs import artifact_error, logged_predictions, validation_minimum
+from .runs import VAL_BEST, artifact_error, logged_predictions
 from .specs import display, trained
 
 REFERENCES = ("ls", "kf")  # drawn beside the learned pick wherever the study ran them
@@ -26,10 +26,10 @@ COLOURS = {"ls": "C0", "kf": "C1"}  # by model, the same in every figure; other 
 PICK_COLUMNS = ["val_vrmse", "val_nav_drift_ratio", "val_nav_drift_final_m", "val_nav_ls_drift_final_m"]
 
 
-def best_per_split(runs: pd.DataFrame, cfg: DictConfig) -> pd.DataFrame:
+def best_per_split(runs: pd.DataFrame) -> pd.DataFrame:
     """Per split, the run of the lowest validation VRMSE (of one estimator: its seed chosen on validation)."""
-    ranked = runs.assign(_val=validation_minimum(runs, cfg)).sort_values("_val", na_position="last")
-    return ranked.groupby("tags.split", sort=True).head(1).drop(columns="_val")
+    ranked = runs.sort_values(VAL_BEST, na_position="last")
+    return ranked.groupby("tags.split", sort=True).head(1)
 
 
 def validation_pick(runs: pd.DataFrame, cfg: DictConfig) -> tuple[str, pd.DataFrame] | None:
@@ -38,7 +38,7 @@ def validation_pick(runs: pd.DataFrame, cfg: DictConfig) -> tuple[str, pd.DataFr
     learned = runs[trained(runs)]
     if learned.empty:
         return None
-    frame, keys = estimators(nav.with_nav(learned.assign(val_vrmse=validation_minimum(learned, cfg))))
+    frame, keys = estimators(nav.with_nav(learned.assign(val_vrmse=learned[VAL_BEST])))
     others = [k for k in keys if k != "split"]
     splits = set(frame["split"])
     scores, groups = [], []
@@ -63,10 +63,10 @@ def reference_names(runs: pd.DataFrame) -> dict[str, str]:
 
 def track_runs(runs: pd.DataFrame, cfg: DictConfig) -> dict[str, pd.DataFrame]:
     """{name: one run per split} of least squares and the Kalman filter (where run) and the learned validation pick."""
-    chosen = {name: best_per_split(runs[runs["tags.model"] == m], cfg) for m, name in reference_names(runs).items()}
+    chosen = {name: best_per_split(runs[runs["tags.model"] == m]) for m, name in reference_names(runs).items()}
     pick = validation_pick(runs, cfg)
     if pick is not None:
-        chosen[f"{pick[0]} (validation pick)"] = best_per_split(pick[1], cfg)
+        chosen[f"{pick[0]} (validation pick)"] = best_per_split(pick[1])
     return chosen
 
 

@@ -30,6 +30,7 @@ from .artifacts import log_fitted, log_inputs, log_test_artifacts, log_trajector
 from .logger import RunLogger
 from .store import git_commit, prepare_store, tracking_uri
 from .sweep import sweep_id, sweep_parent
+from .versions import SCHEMA_TAG, SCHEMA_VERSION
 
 if TYPE_CHECKING:
     import torch
@@ -54,9 +55,11 @@ def run_name(cfg: DictConfig, client: MlflowClient, experiment_id: str) -> str:
 
 
 def run_tags(cfg: DictConfig, trained: bool) -> dict[str, str]:
-    """The run spec's tags (runspec.tags), the checkpoint resumed from, and where and from what code the run ran."""
+    """The run spec's tags (runspec.tags), the checkpoint resumed from, the schema version, and where and from what
+    code the run ran."""
     extra = {"resumed_from": str(Path(cfg.ckpt_path).resolve())} if cfg.get("ckpt_path") else {}
     return runspec.tags(cfg, trained) | extra | {
+        SCHEMA_TAG: SCHEMA_VERSION,  # what tracking.versions upgrades a run logged before it from
         "sweep_id": sweep_id(),
         MLFLOW_GIT_COMMIT: git_commit(),
         **store.process_tags(),  # a run left RUNNING by a dead process is recognised by them

@@ -14,7 +14,7 @@ from omegaconf import DictConfig
 from .. import nav
 from ..aggregate import DRIFT, LS_UNDEFINED, aggregate
 from ..ensemble import ensemble_rows
-from ..runs import validation_minimum, with_trajectories
+from ..runs import VAL_BEST, with_trajectories
 from ..scenarios import in_scenario_order, looked_up, scenario_label
 from ..sentences import sentence
 from ..specs import display, estimator_keys, trained
@@ -42,7 +42,7 @@ def beyond_table(runs: pd.DataFrame, cfg: DictConfig) -> tuple[pd.DataFrame, lis
         The rows (one per scenario, estimator and split; the seed ensembles' after their estimator's) and the notes
         on what an ensemble left out.
     """
-    runs = nav.with_nav(with_trajectories(runs, cfg).assign(val_vrmse=validation_minimum(runs, cfg)))
+    runs = nav.with_nav(with_trajectories(runs, cfg).assign(val_vrmse=runs[VAL_BEST]))
     table = _seed_rows(runs)
     keys = estimator_keys(runs)
     ensembles, notes = ensemble_rows(runs[trained(runs)], lambda row: scenario_label(row, table, keys), cfg)

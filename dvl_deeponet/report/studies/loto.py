@@ -16,7 +16,7 @@ from .. import nav
 from ..aggregate import DRIFT, DRIFT_COLUMN, LS_UNDEFINED, aggregate, mean_std, number, seeds_text
 from ..ensemble import ensemble_rows
 from ..escape import figure
-from ..runs import trajectory_ids, validation_minimum
+from ..runs import VAL_BEST, trajectory_ids
 from ..scenarios import in_scenario_order, looked_up, ratio_cell, scenario_label, scenarios_in, setup_over_splits
 from ..sentences import sentence
 from ..specs import display, estimator_keys, trained
@@ -48,7 +48,7 @@ def _fold_rows(runs: pd.DataFrame, cfg: DictConfig) -> tuple[pd.DataFrame, list[
     left out."""
     trajectory = _held_out(runs)
     runs = runs[runs["tags.split"].isin(list(trajectory))]
-    runs = nav.with_nav(runs.assign(val_vrmse=validation_minimum(runs, cfg)))
+    runs = nav.with_nav(runs.assign(val_vrmse=runs[VAL_BEST]))
     table = aggregate(runs, ["vrmse", "val_vrmse", DRIFT, *nav.COLUMNS])  # runs logged before drift existed: NaN
     keys = estimator_keys(runs)
     table["estimator"] = [scenario_label(row, table, keys) for _, row in table.iterrows()]
