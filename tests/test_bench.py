@@ -1,4 +1,4 @@
-"""experiments/bench_overhead.py and bench_floor.py run end to end and print what issue 14 asks of them (no timing is
+"""experiments/bench_overhead.py and bench_floor.py run end to end and print what they promise (no timing is
 asserted)."""
 
 from __future__ import annotations

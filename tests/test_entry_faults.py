@@ -1,4 +1,4 @@
-"""Faults at the entry point (issue 25, classes 5 and 7): each is one `error:` line and exit 2, never a traceback,
+"""Faults at the entry point: each is one `error:` line and exit 2, never a traceback,
 never a FINISHED run, and nothing of an earlier run replaced: an earlier run's folder as hydra.run.dir, output
 folders that cannot be made, names too long for a file name, a full disk, another model's checkpoint, a monitor
 no metric has, a broken or shared Optuna study file, and Hydra's own composition errors."""

@@ -1,5 +1,5 @@
 """Seeded fuzz of the inference paths: StreamingEstimator.step, TrainedEstimator.predict_table, the MLflow pyfunc
-model and the export wrapper (issue 25, classes 3 and 4).
+model and the export wrapper.
 
 Every mutated input gets one user error naming its field, or a finite velocity within the data checks' range;
 a time shift (UNIX time, a negative or any other clock origin) gets exactly the velocities of the unshifted input.

@@ -1,4 +1,4 @@
-"""Inference refuses what training never saw, and reads time on no particular clock (issue 25, classes 3 and 4).
+"""Inference refuses what training never saw, and reads time on no particular clock.
 
 No training here: LS needs no weights, and a DeepONet with its initial weights and a normalizer of realistic
 time statistics reads tau as a trained one does, which is all the time tests need.

@@ -1,4 +1,4 @@
-"""The drift score (navigation.py), its shared draws, the drift loss and calibrated LS (issue 28)."""
+"""The drift score (scoring/navigation.py), its shared draws, the drift loss and calibrated LS."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""protocol=authors (issue 27): the released notebooks' network, clock, loss, training and test beams, each as the
+"""protocol=authors: the released notebooks' network, clock, loss, training and test beams, each as the
 notebooks have it, and this project's protocol untouched by the switch."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Start-up: the commands that do no work answer without loading torch, pandas or Lightning (issue 14)."""
+"""Start-up: the commands that do no work answer without loading torch, pandas or Lightning."""
 
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 # Beyond the paper: every scenario on every split, the paper's DeepONet against least squares, the
 # Kalman filter and DeepONet in residual form (on LS for I/II; on the KF for any beams, also trained on
 # fresh noise every epoch), and Vanilla-CNN on the KF with fresh noise;
-# DeepONet and that CNN also behind the KF gate and the beam gate (conf/safeguard); for navigation (issue 28)
+# DeepONet and that CNN also behind the KF gate and the beam gate (conf/safeguard); for navigation
 # calibrated LS, the IMU-aided filter and that CNN anchored to calibrated LS. Jobs an estimator cannot serve
 # (LS or the LS residual under variant III's outages) are skipped.
 #   python -m dvl_deeponet.run -m experiment=beyond [seeds=5]

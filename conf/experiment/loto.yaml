@@ -1,9 +1,9 @@
 # @package _global_
-# Leave-one-trajectory-out (issue 13): 13 folds, each trajectory the test trajectory once, validation on the two
+# Leave-one-trajectory-out: 13 folds, each trajectory the test trajectory once, validation on the two
 # before it cyclically, training on the other ten (conf/split/loto.yaml). LS, the Kalman filter, the paper's
 # DeepONet and the best learned estimators of the beyond study (the residuals on the Kalman filter trained on
 # fresh noise), the paper's DeepONet and the Vanilla-CNN residual also behind the KF gate and the beam gate
-# (conf/safeguard); for navigation (issue 28) calibrated LS, the IMU-aided filter and the residual CNN anchored to
+# (conf/safeguard); for navigation calibrated LS, the IMU-aided filter and the residual CNN anchored to
 # calibrated LS. Scenario I by default; `variant=I,II,III` sweeps the three (LS is skipped under III, the IMU filter
 # under II).
 #   python -m dvl_deeponet.run -m experiment=loto [seeds=5] [variant=I,II,III]

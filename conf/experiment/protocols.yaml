@@ -1,5 +1,5 @@
 # @package _global_
-# Issue 27: the paper's DVL-DeepONet rows under this project's protocol and the authors' released notebooks'
+# The paper's DVL-DeepONet rows under this project's protocol and the authors' released notebooks'
 # (conf/protocol/authors.yaml), 5 seeds. Tables 4-6 (S1, scenarios I, II, III):
 #   python -m dvl_deeponet.run -m experiment=protocols
 # Table 8 (S2, S3; S1 is Table 4's row) and Fig. 5 (windows 4 to 20; 2 is Table 4's), the same study:

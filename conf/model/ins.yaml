@@ -1,5 +1,5 @@
 # @package _global_
-# IMU-aided velocity Kalman filter (issue 28): state [v, accelerometer bias], propagated over each DVL interval
+# IMU-aided velocity Kalman filter: state [v, accelerometer bias], propagated over each DVL interval
 # by the gravity-compensated IMU means u_k (dv/dt = a - b - omega x v), updated by the available calibrated beams
 # (R = sigma^2 I). Model-based, serves I and III (it needs the IMU). The beam calibration is fitted on the
 # training trajectories, (q_v, q_b) chosen on the validation trajectories; its memory is the window.

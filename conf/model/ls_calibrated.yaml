@@ -1,5 +1,5 @@
 # Least squares on beams with the scale factor and bias of eq. 44 fitted per beam on the training trajectories:
-# model-based, no training; the drift floor of an estimator without memory (issue 28).
+# model-based, no training; the drift floor of an estimator without memory.
 name: ls-calibrated
 display: Calibrated LS
 order: {paper: 0.5, beyond: 0.5}
