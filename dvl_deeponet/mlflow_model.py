@@ -35,7 +35,10 @@ dvl-deeponet, which is not on PyPI, so the virtualenv/uv/conda managers need the
 from __future__ import annotations
 
 import shutil
+import sys
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import NamedTuple
@@ -55,6 +58,7 @@ from .inference.loading import IMU_COLUMNS, RAW_IMU_COLUMN, TrainedEstimator, id
 from .models.base import Estimator
 from .scoring.predictions import BEAMS, PRED
 from .tracking.store import configure_mlflow
+from .tracking.versions import EARLIER_MODEL_FILES
 
 MODEL_NAME = "model"  # runs:/<id>/model
 # The model's code (MLflow "models from code", no pickle): it names the class of the installed package.
@@ -139,9 +143,21 @@ def log_estimator_model(cfg: DictConfig, trained: TrainedEstimator, checkpoint: 
         code = Path(tmp) / "velocity_model.py"
         code.write_text(MODEL_CODE)
         artifacts = {"config": str(config)} | ({"checkpoint": str(checkpoint)} if checkpoint else {})
-        return mlflow.pyfunc.log_model(name=MODEL_NAME, python_model=str(code), artifacts=artifacts,
-                                       signature=signature(trained, RAW_IMU_COLUMN in example), step=step,
-                                       input_example=example, pip_requirements=pip_requirements()).model_id
+        with no_bytecode():  # MLflow imports the saved code file to check the example: no __pycache__ beside it
+            return mlflow.pyfunc.log_model(name=MODEL_NAME, python_model=str(code), artifacts=artifacts,
+                                           signature=signature(trained, RAW_IMU_COLUMN in example), step=step,
+                                           input_example=example, pip_requirements=pip_requirements()).model_id
+
+
+@contextmanager
+def no_bytecode() -> Iterator[None]:
+    """Write no .pyc while inside: a logged model holds exactly its files (check_model_files), and a __pycache__
+    in it would be code that loading does not check."""
+    before, sys.dont_write_bytecode = sys.dont_write_bytecode, True
+    try:
+        yield
+    finally:
+        sys.dont_write_bytecode = before
 
 
 class RunModel(NamedTuple):
@@ -261,7 +277,7 @@ def check_model_files(folder: Path, shown: str) -> dict:
     paths = {name: mapping(artifacts, name, shown).get("path") for name in artifacts}
     checkpoint = paths.get("checkpoint")
     expected = MODEL_FILES | ({checkpoint} if isinstance(checkpoint, str) else set())
-    files = model_files(folder, shown)
+    files = {name for name in model_files(folder, shown) if not EARLIER_MODEL_FILES.fullmatch(name)}
     problems = [
         *([f"other keys {sorted(map(str, set(meta) - MLMODEL_KEYS))}"] if set(meta) - MLMODEL_KEYS else []),
         *([f"flavors {sorted(map(str, flavors))}"] if set(flavors) != {"python_function"} else []),

@@ -24,7 +24,7 @@ from dvl_deeponet import predict
 from dvl_deeponet.data.akit import load_trajectory
 from dvl_deeponet.errors import ConfigError
 from dvl_deeponet.inference.loading import IMU_COLUMNS, TrainedEstimator, identity_normalizer
-from dvl_deeponet.mlflow_model import log_estimator_model, write_model_input
+from dvl_deeponet.mlflow_model import load_model, log_estimator_model, write_model_input
 from dvl_deeponet.models.build import build_estimator
 
 V_PRED = ["v_pred_x", "v_pred_y", "v_pred_z"]
@@ -170,6 +170,23 @@ def test_an_estimator_reading_the_raw_imu_takes_it_as_an_array_column(store, com
         trained.predict_table(table.drop(columns="imu_raw"))
     with pytest.raises(ConfigError, match="no CSV form"):
         write_model_input(table, tmp_path / "input.csv")
+
+
+def test_a_model_logged_where_python_writes_bytecode_holds_no_pycache(store, compose_cfg, akit_root, parse_cache,
+                                                                      monkeypatch):
+    """MLflow imports the saved code file while logging; Python's default (no PYTHONDONTWRITEBYTECODE) would leave
+    a __pycache__ in the model, which the checked loader refuses as a file of no logged model."""
+    monkeypatch.setattr(sys, "dont_write_bytecode", False)
+    cfg = compose_cfg("model=ls", "split=S2")
+    with open_dict(cfg):
+        del cfg.hydra
+    trained = TrainedEstimator.from_config(cfg)
+    with mlflow.start_run(experiment_id=mlflow.set_experiment("dvl-deeponet").experiment_id) as run:
+        log_estimator_model(cfg, trained, None, load_trajectory(akit_root, TRAJECTORY, parse_cache))
+    files = {Path(f.path).name for f in MlflowClient().list_artifacts(run.info.run_id, "model")}
+    assert "__pycache__" not in files and "velocity_model.py" in files
+    assert sys.dont_write_bytecode is False  # restored
+    load_model(f"runs:/{run.info.run_id}/model", store[0])
 
 
 def test_the_logged_model_holds_the_kept_estimators_scores_with_their_datasets(run_cli):

@@ -22,7 +22,7 @@ from omegaconf import open_dict
 
 from dvl_deeponet.data.inputs import INPUTS_KEY
 from dvl_deeponet.inference.loading import TrainedEstimator, resolved
-from dvl_deeponet.mlflow_model import load_model
+from dvl_deeponet.mlflow_model import download_model, load_model
 from dvl_deeponet.scoring.predictions import PRED
 from dvl_deeponet.tracking.versions import (
     DATA_KEYS,
@@ -100,8 +100,9 @@ def test_report_rows_without_the_schema_tag_gain_what_this_release_logs():
 
 
 def run(cmd: list, cwd: Path, timeout: float = 600) -> subprocess.CompletedProcess:
-    """Run cmd without PYTHONPATH (nothing of this checkout may leak in); fail with its output unless it exits 0."""
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    """Run cmd without PYTHONPATH (nothing of this checkout may leak in) and with Python's default of writing
+    bytecode, as on a user's machine; fail with its output unless it exits 0."""
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONDONTWRITEBYTECODE")}
     done = subprocess.run([str(c) for c in cmd], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
     assert done.returncode == 0, f"{cmd} exited {done.returncode}:\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}"
     return done
@@ -148,6 +149,9 @@ def previous_store(previous_release, akit_root, tmp_path_factory) -> dict:
     runs = {r.data.tags["model"]: r for r in runs_in(uri, jobs_only=True)}
     assert set(runs) == {"ls", "deeponet"} and all(r.info.status == "FINISHED" for r in runs.values())
     assert not any(SCHEMA_TAG in r.data.tags for r in runs.values())  # written before the tag
+    for model, logged in runs.items():  # that release left the bytecode of the model's code file in the model
+        folder = download_model(f"runs:/{logged.info.run_id}/model", uri, tmp / "models" / model)
+        assert list(folder.glob("__pycache__/velocity_model.cpython-*.pyc")), model
     return {"uri": uri, "tmp": tmp, "runs": runs}
 
 
