@@ -58,7 +58,7 @@ from .inference.loading import IMU_COLUMNS, RAW_IMU_COLUMN, TrainedEstimator, id
 from .models.base import Estimator
 from .scoring.predictions import BEAMS, PRED
 from .tracking.store import configure_mlflow
-from .tracking.versions import EARLIER_MODEL_FILES
+from .tracking.versions import EARLIER_MODEL_FILES, EARLIER_MODEL_HINT
 
 MODEL_NAME = "model"  # runs:/<id>/model
 # The model's code (MLflow "models from code", no pickle): it names the class of the installed package.
@@ -277,7 +277,7 @@ def check_model_files(folder: Path, shown: str) -> dict:
     paths = {name: mapping(artifacts, name, shown).get("path") for name in artifacts}
     checkpoint = paths.get("checkpoint")
     expected = MODEL_FILES | ({checkpoint} if isinstance(checkpoint, str) else set())
-    files = {name for name in model_files(folder, shown) if not EARLIER_MODEL_FILES.fullmatch(name)}
+    files = model_files(folder, shown)
     problems = [
         *([f"other keys {sorted(map(str, set(meta) - MLMODEL_KEYS))}"] if set(meta) - MLMODEL_KEYS else []),
         *([f"flavors {sorted(map(str, flavors))}"] if set(flavors) != {"python_function"} else []),
@@ -299,8 +299,9 @@ def check_model_files(folder: Path, shown: str) -> dict:
     if not problems and (folder / CODE_FILE).read_bytes() != MODEL_CODE.encode():
         problems.append("a model code file that is not dvl_deeponet's")
     if problems:
+        earlier = any(EARLIER_MODEL_FILES.fullmatch(name) for name in files)
         raise ConfigError(f"{shown}: not a logged model of dvl_deeponet as it was logged ({'; '.join(problems)}); "
-                          "refusing to load it")
+                          f"refusing to load it{EARLIER_MODEL_HINT if earlier else ''}")
     return meta
 
 

@@ -11,6 +11,7 @@ from hydra.types import RunMode
 from omegaconf import DictConfig
 
 from .cli.edge import as_process, one_line_errors, run_entry
+from .cli.help import answered_help
 from .conf import CONFIG_DIR  # pkg://dvl_deeponet.conf: the top-level conf/, packaged
 
 log = logging.getLogger(__name__)
@@ -62,7 +63,8 @@ def main() -> None:
     """
     global _command_started
     _command_started = time.time()
-    run_entry(task)
+    if not answered_help("config"):  # --help alone: from the config package, without Hydra's composition
+        run_entry(task)
 
 
 def cli() -> None:

@@ -1,6 +1,7 @@
 """Runs logged by earlier releases, upgraded in one place (tracking.versions): their configs, checkpoints and report
 rows gain what this release logs, a run of this release passes unchanged, and a store written by the previous
-release (built at test time from its commit) still loads, predicts and reports."""
+release (built at test time from its commit) still loads, predicts and reports; only its MLflow models, which hold
+the bytecode Python wrote beside their code file, are refused by the checked loader, saying what serves instead."""
 
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ from helpers import assert_reloads_its_test_predictions, runs_in
 from omegaconf import open_dict
 
 from dvl_deeponet.data.inputs import INPUTS_KEY
+from dvl_deeponet.errors import ConfigError
 from dvl_deeponet.inference.loading import TrainedEstimator, resolved
 from dvl_deeponet.mlflow_model import download_model, load_model
 from dvl_deeponet.scoring.predictions import PRED
@@ -163,8 +165,13 @@ def test_a_previous_release_run_loads_and_predicts(previous_store, akit_root, tm
         run_id = logged.info.run_id
         trained = TrainedEstimator.from_run(run_id, uri)
         traj = assert_reloads_its_test_predictions(trained, run_id, uri, akit_root)
-        model_table = load_model(f"runs:/{run_id}/model", uri).predict(trained.model_input(traj))
-        assert np.array_equal(model_table[PRED].to_numpy(), trained.predict_trajectory(traj)[PRED].to_numpy()), model
+        # Its MLflow model holds bytecode Python wrote (see previous_store): refused, one line saying what serves.
+        with pytest.raises(ConfigError, match=r"other files \['__pycache__/velocity_model\.cpython-\d+\.pyc'\]\); "
+                           r"refusing to load it; an earlier release left that bytecode .*\(predict run_id=<id>"):
+            load_model(f"runs:/{run_id}/model", uri)
+        table = trained.model_input(traj)  # the run's files serve the model-input table as the model would
+        assert np.array_equal(trained.predict_table(table)[PRED].to_numpy(),
+                              trained.predict_trajectory(traj)[PRED].to_numpy()), model
     mlflow.set_tracking_uri(None)
 
 

@@ -8,6 +8,7 @@ import hydra
 from omegaconf import DictConfig
 
 from ..cli.edge import one_line_errors, run_entry
+from ..cli.help import answered_help
 from ..conf import CONFIG_DIR  # pkg://dvl_deeponet.conf: the top-level conf/, packaged
 
 
@@ -28,5 +29,6 @@ def task(cfg: DictConfig) -> None:
 
 def main() -> None:
     """`python -m dvl_deeponet.report [OVERRIDES]`: a user error, a store fault or Hydra's own error (a bad
-    override) is one `error:` line and exit status 2 (entry.run_entry)."""
-    run_entry(task)
+    override) is one `error:` line and exit status 2 (cli.edge.run_entry)."""
+    if not answered_help("report"):  # --help alone: from the config package, without Hydra's composition
+        run_entry(task)

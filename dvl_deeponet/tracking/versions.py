@@ -2,7 +2,7 @@
 
 A run this release logs carries the tag `schema_version` (SCHEMA_VERSION). What a run logged before that lacks is
 made here from what it has, and nowhere else: its config (`upgraded_config`) and checkpoint (`upgraded_checkpoint`)
-before an estimator is built from them, the files its MLflow model may hold besides this release's
+before an estimator is built from them, what to say of the bytecode its MLflow model may hold
 (`EARLIER_MODEL_FILES`), and its row of the report's runs (`upgraded_runs`) before a table reads it.
 The rest of the package reads only this release's keys.
 """
@@ -30,9 +30,12 @@ SCHEMA_VERSION = "2"  # 1: every run logged before the tag
 # data.* keys added after the first release: a config without them trained with conf/data/akit.yaml's values
 DATA_KEYS = ("outage", "attitude", "checks", "clock", "imu_interval")
 NAV_METRICS = [f"metrics.{subset}/nav/{name}" for subset in ("test", "val") for name in METRICS]
-# The bytecode Python wrote beside a logged model's code file when MLflow imported it, in earlier releases: never
-# read (loading builds the estimator from copies of the model's config and checkpoint), so passed over.
+# The bytecode Python wrote beside a logged model's code file when MLflow imported it, in earlier releases. It is
+# refused all the same: bytecode cannot be told from a tampered file that MLflow's own loader would run without
+# reading untrusted data as code objects. The run's files (config, checkpoint) still serve.
 EARLIER_MODEL_FILES = re.compile(r"__pycache__/velocity_model\.cpython-\d+\.pyc")
+EARLIER_MODEL_HINT = ("; an earlier release left that bytecode where Python writes it: predict from the run's own "
+                      "files instead (predict run_id=<id>, TrainedEstimator.from_run)")
 
 
 def upgraded_config(cfg: DictConfig) -> DictConfig:
