@@ -2,7 +2,7 @@
 PYTHON ?= python
 ARGS ?=
 
-.PHONY: help install test lint train ls ui study report reproduce loto bench floor server
+.PHONY: help install test test-all lint train ls ui study report reproduce loto bench floor server
 STUDIES := beam_recovery cross_validation window_ablation noise_resilient dvl_only
 LAUNCHER ?= hydra/launcher=joblib
 # make reproduce: each study's jobs in turn, two studies at a time (e.g. REPRODUCE_LAUNCHER=hydra/launcher=slurm)
@@ -20,8 +20,11 @@ help:  ## list the targets
 install:  ## editable install with the dev tools (pytest, ruff)
 	$(PYTHON) -m pip install -e ".[dev]"
 
-test:  ## the whole test suite (data: env DVL_DEEPONET_DATA, else ../shared/akit, else the download cache)
+test:  ## the fast tests (data: env DVL_DEEPONET_DATA, else ../shared/akit, else the download cache)
 	$(PYTHON) -m pytest -q
+
+test-all:  ## every test: the fast set and the end-to-end one (processes, multiruns, stores, servers)
+	$(PYTHON) -m pytest -q -m ""
 
 lint:  ## ruff
 	$(PYTHON) -m ruff check .

@@ -2,7 +2,7 @@
 
 The data is $DVL_DEEPONET_DATA if set, else ../shared/akit beside the repo, else the per-user download
 cache (fetched there when the network allows). Every test that needs it carries the marker `data`; without
-the data those tests fail with one message saying how to get it, and `-m "not data"` runs the rest.
+the data those tests fail with one message saying how to get it, and `-m "not data and not slow"` runs the fast rest.
 A session that leaves a new file in the checkout (untracked or ignored; caches and the venv aside) fails: tests
 write under tmp_path, never into the source tree.
 """
@@ -34,7 +34,7 @@ TREE = pytest.StashKey[set[str] | None]()  # the checkout's untracked and ignore
 WRITTEN = pytest.StashKey[list[str]]()  # the ones the session added
 SCRATCH = {"__pycache__", ".pytest_cache", ".ruff_cache", ".venv"}  # what any run of the tools writes
 HOW = (f"set {ENV_ROOT} to an A-KIT copy, or fetch one with `python -m dvl_deeponet.data.download root=DIR` "
-       f"and set {ENV_ROOT}=DIR, or deselect these tests with -m \"not data\"")
+       f"and set {ENV_ROOT}=DIR, or deselect these tests with -m \"not data and not slow\"")
 
 
 def holds_akit(root: Path) -> bool:

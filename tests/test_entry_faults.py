@@ -24,6 +24,8 @@ from dvl_deeponet.models.build import build_estimator
 from dvl_deeponet.training.build import build_module
 from dvl_deeponet.training.search import JsonStorage, ResumableTPESampler
 
+pytestmark = pytest.mark.slow  # end to end: processes, multiruns, stores, servers (python -m pytest -q -m slow)
+
 STUDY = "deeponet_optuna-I-S1"
 TINY_SEARCH = ("-m", "hparams_search=deeponet_optuna", "model.estimator.branch_channels=[8,8,8]",
                "model.estimator.trunk_hidden=[8,8]", "model.estimator.p=8", "hydra.sweeper.n_trials=1")

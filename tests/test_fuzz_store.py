@@ -36,6 +36,8 @@ from test_server import tracking_server  # noqa: F401 (the fixture: a real `mlfl
 from dvl_deeponet.config.checks import MAX_VELOCITY_ERROR
 from dvl_deeponet.tracking import store
 
+pytestmark = pytest.mark.slow  # end to end: processes, multiruns, stores, servers (python -m pytest -q -m slow)
+
 SEED = 25
 CASES = 8  # SQLite faults: each once on a run (empty: on the report), then random ones on the report
 SERVER_CASES = 4  # tracking-server faults after a random number of requests

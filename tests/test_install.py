@@ -13,6 +13,8 @@ from pathlib import Path
 import pytest
 from helpers import runs_in
 
+pytestmark = pytest.mark.slow  # end to end: processes, multiruns, stores, servers (python -m pytest -q -m slow)
+
 REPO = Path(__file__).resolve().parents[1]
 SOURCES = ("pyproject.toml", "README.md", "dvl_deeponet", "conf")  # everything the build reads
 SCRIPTS = ("dvl-run", "dvl-report", "dvl-predict", "dvl-export", "dvl-download")

@@ -20,6 +20,8 @@ from helpers import only_run, runs_in
 from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
 
+pytestmark = pytest.mark.slow  # end to end: processes, multiruns, stores, servers (python -m pytest -q -m slow)
+
 START_S = 120.0  # bound on the wait for a process to reach a point (its start alone takes 5-10 s here)
 
 

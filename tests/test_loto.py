@@ -16,6 +16,8 @@ from test_studies import sweep_jobs
 
 from dvl_deeponet.data.layout import N_TRAJECTORIES
 
+pytestmark = pytest.mark.slow  # end to end: processes, multiruns, stores, servers (python -m pytest -q -m slow)
+
 ALL = set(range(1, 14))
 SPLITS = Path(__file__).resolve().parents[1] / "conf" / "split"
 

@@ -13,6 +13,8 @@ from dvl_deeponet.inference.loading import TrainedEstimator
 from dvl_deeponet.training.job import seed_block
 from dvl_deeponet.training.members import not_vectorizable
 
+pytestmark = pytest.mark.slow  # end to end: processes, multiruns, stores, servers (python -m pytest -q -m slow)
+
 EPOCHS = 3
 # Float tolerance: vmap batches a member's convolutions and products with the others', which rounds differently;
 # training amplifies it (measured: up to 3e-4 relative after 3 epochs, a loss 2e-6 apart after 34 steps).

@@ -28,7 +28,7 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 
 from dvl_deeponet.config.checks import check_config
 
-pytestmark = pytest.mark.data
+pytestmark = [pytest.mark.data, pytest.mark.slow]
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
 COMMANDS = ("python", "python3", "make", "mlflow")
@@ -79,8 +79,11 @@ def test_the_setup_and_the_test_command_are_what_ci_runs():
     setup = next(c for _, k, cs in code_blocks() if k == "shell" for c in cs if "pip install" in c)
     for step in setup.split(" && ")[:-1]:  # the last one is the main command, run below
         assert step.strip() in ci, f".ci/run does not run the README's setup step {step!r}"
-    assert "python -m pytest -q" in [c for _, k, cs in code_blocks() if k == "shell" for c in cs]
-    assert "\npython -m pytest -q\n" in ci
+    commands = [without_comment(c) for _, k, cs in code_blocks() if k == "shell" for c in cs
+                if c.startswith("python -m pytest")]
+    assert commands == ["python -m pytest -q", "python -m pytest -q -m slow"]  # the fast set, the end-to-end set
+    for command in commands:
+        assert f"\n{command} --durations=25 || status=1\n" in ci, command
 
 
 def free_port() -> int:
@@ -117,7 +120,7 @@ class Readme:
         words = command.split()
         if words[0] == "python3" or words[:2] == ["pip", "install"] or words[0] == ".":
             return False  # the setup: .ci/run runs it (test_the_setup_and_the_test_command_are_what_ci_runs)
-        if command == "python -m pytest -q":
+        if command.startswith("python -m pytest"):
             return False  # the suite itself
         if words[:3] == ["python", "-m", "dvl_deeponet.run"] and "-m" in words[3:]:
             self.studies += check_study(command, compose_cfg)

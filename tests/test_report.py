@@ -18,6 +18,8 @@ from omegaconf import OmegaConf
 
 from dvl_deeponet.tracking.versions import upgraded_runs
 
+pytestmark = pytest.mark.slow  # end to end: processes, multiruns, stores, servers (python -m pytest -q -m slow)
+
 # Each study shrunk to a few one-epoch runs with two seeds (model-based ones run for seed 0 only).
 # dvl_only is left out on purpose: a study=all report must skip a study without runs.
 STUDIES = {

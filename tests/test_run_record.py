@@ -120,8 +120,10 @@ def test_the_record_logs_a_result_in_one_place_in_order(compose_cfg, tmp_path, m
     [(time_step, duration)] = history["time/run_s"]
     assert time_step == 0 and duration >= 5.0
     if not epochs:  # the compared ones first (ui.COMPARED: MLflow's compare page plots the first the runs share)
-        assert list(run.data.metrics) == ["val/vrmse_best", "test/vrmse", "val/vrmse_network", "val/best_epoch",
-                                          "time/run_s"]
+        # (the two written after them go out as separate asynchronous writes: their order is the writer's)
+        keys = list(run.data.metrics)
+        assert keys[:3] == ["val/vrmse_best", "test/vrmse", "val/vrmse_network"]
+        assert set(keys[3:]) == {"val/best_epoch", "time/run_s"}
 
 
 def test_the_job_logs_only_through_its_record():

@@ -19,6 +19,8 @@ from dvl_deeponet.data.layout import COLUMNS, csv_path
 from dvl_deeponet.errors import ConfigError
 from dvl_deeponet.training.search import FailNonFinite, JsonStorage, ResumableTPESampler
 
+pytestmark = pytest.mark.slow  # end to end: processes, multiruns, stores, servers (python -m pytest -q -m slow)
+
 # A tiny search: 1-epoch trainings of a narrow network; lr, lambda_ls and W searched, the rest fixed.
 TINY = ("-m", "hparams_search=deeponet_optuna", "model.estimator.branch_channels=[8,8,8]",
         "model.estimator.trunk_hidden=[8,8]", "model.estimator.p=8", "model.optimizer.weight_decay=0.01",

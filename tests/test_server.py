@@ -22,7 +22,7 @@ import pytest
 from mlflow.entities import LoggedModelStatus, RunStatus
 from mlflow.tracking import MlflowClient
 
-pytestmark = pytest.mark.server
+pytestmark = [pytest.mark.server, pytest.mark.slow]
 
 SEEDS = [0, 1, 2, 3]
 EXPERIMENT = "dvl-deeponet"  # conf/logger/mlflow.yaml

@@ -10,6 +10,8 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from mlflow.artifacts import download_artifacts
 from mlflow.tracking import MlflowClient
 
+pytestmark = pytest.mark.slow  # end to end: processes, multiruns, stores, servers (python -m pytest -q -m slow)
+
 STUDIES = {  # study: (jobs for 3 seeds, variant, models)
     "noise_resilient": (15, "I", {"ls", "kf", "cnn", "beamsnet_v1", "deeponet"}),
     "dvl_only": (15, "II", {"ls", "kf", "cnn", "beamsnet_v2", "deeponet"}),

@@ -20,6 +20,8 @@ from dvl_deeponet.errors import ConfigError
 from dvl_deeponet.tracking import deadline as http_deadline
 from dvl_deeponet.tracking import store
 
+pytestmark = pytest.mark.slow  # end to end: processes, multiruns, stores, servers (python -m pytest -q -m slow)
+
 DEADLINE_S = 3.0  # the deadline the tests set (DEADLINE_ENV): the default, 45 s, would make them slow
 BYTE_EVERY_S = 0.5  # the trickle: far inside MLflow's per-read bound (20 s), so only a deadline ends a call
 MARGIN_S = 4.0  # what a call past its deadline may take more: the watchdog's wake-up, the error's way out
