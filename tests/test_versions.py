@@ -95,7 +95,8 @@ def test_report_rows_without_the_schema_tag_gain_what_this_release_logs():
         "flavour,attitude,safeguard,protocol"]
     assert np.isnan(up.loc["old-ls", "metrics.val/nav/drift_ratio"])  # logged before the drift score
     assert up.loc["new", "metrics.test/nav/vrmse"] == 0.1
-    assert upgraded_runs(runs.iloc[2:], client=None).equals(upgraded_runs(runs.iloc[2:], client=None))  # no reads
+    new = upgraded_runs(runs.iloc[2:], client=None)  # a run of this release alone: no history read, no client
+    assert new["metrics.val/vrmse_best"].tolist() == [0.1] and new["tags.trained"].tolist() == ["True"]
 
 
 # ---------------------------------------------------------------- a store of the previous release
