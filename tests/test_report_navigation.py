@@ -24,9 +24,9 @@ from dvl_deeponet.scoring.navigation import (
     PRED,
     TRUE,
     ensemble_draws,
+    frame_vrmse,
     navigation_metrics,
     navigation_table,
-    squared_error,
     with_drift,
 )
 
@@ -85,7 +85,7 @@ def run_draws(splits: tuple, model: str, seed: int, scale: dict[str, float] | No
 
 
 def vrmse(frame: pd.DataFrame) -> float:
-    return float(squared_error(frame, PRED).mean() ** 0.5)
+    return frame_vrmse(frame, PRED)
 
 
 def run_metrics(draws: pd.DataFrame, with_nav: bool) -> dict[str, float]:

@@ -10,7 +10,7 @@ import torch
 
 from dvl_deeponet.predict import scores
 from dvl_deeponet.scoring.metrics import VMAE, VRMSE, squared_errors, vector_errors, vmae, vrmse
-from dvl_deeponet.scoring.navigation import LS, frame_vrmse, navigation_metrics, squared_error
+from dvl_deeponet.scoring.navigation import LS, frame_vrmse, navigation_metrics
 from dvl_deeponet.scoring.predictions import PRED, TRUE
 
 
@@ -74,7 +74,7 @@ def test_the_drift_scores_vrmse_is_the_function():
     draws = pd.DataFrame({"subset": "test", "draw": np.repeat([0, 1], 20), "trajectory": 4,
                           "t": np.tile(np.arange(20.0), 2)})
     draws[TRUE], draws[PRED], draws[LS] = v, v_hat, v + 0.01
-    assert squared_error(draws, PRED).tolist() == squared_errors(v_hat, v).tolist()
+    assert frame_vrmse(draws, PRED) == vrmse(v_hat, v)
     assert frame_vrmse(draws, LS) == vrmse(v + 0.01, v)
     table = pd.DataFrame({"drift_final_m": [1.0], "drift_max_m": [2.0], "drift_pct": [0.1], "ls_drift_final_m": [1.0],
                           "drift_ratio": [1.0]}, index=pd.MultiIndex.from_tuples([("test", 4)],

@@ -18,7 +18,7 @@ from ..data.ground_truth import gt_at
 from ..data.inputs import TensorBatches
 from ..physics import least_squares
 from .drift import drift_vectors, integrate
-from .metrics import squared_errors, vrmse
+from .metrics import vrmse
 from .predictions import PRED, TRUE
 
 LS = [f"v_ls_{a}" for a in "xyz"]
@@ -94,18 +94,6 @@ def navigation_table(draws: pd.DataFrame) -> pd.DataFrame:
     table["vrmse"] = pooled.apply(lambda rows: frame_vrmse(rows, PRED), include_groups=False)
     table["ls_vrmse"] = pooled.apply(lambda rows: frame_vrmse(rows, LS), include_groups=False)
     return table[TABLE_COLUMNS]
-
-
-def squared_error(frame: pd.DataFrame, estimate: list[str]) -> np.ndarray:
-    """VAE^2 per row of an estimate's columns against TRUE (metrics.squared_errors).
-
-    Args:
-        frame: rows holding TRUE and the columns `estimate`.
-        estimate: the estimate's columns, e.g. PRED or LS.
-
-    Returns:
-        ||v_est - v||^2 per row (N,), float64."""
-    return squared_errors(frame[estimate].to_numpy(), frame[TRUE].to_numpy()).numpy()
 
 
 def frame_vrmse(frame: pd.DataFrame, estimate: list[str]) -> float:
