@@ -95,9 +95,8 @@ def upgraded_runs(runs: pd.DataFrame, client: MlflowClient) -> pd.DataFrame:
         runs.loc[missing, "metrics.val/vrmse_best"] = [
             min((m.value for m in client.get_metric_history(run_id, "val/vrmse")), default=np.nan)
             for run_id in runs.loc[missing, "run_id"]]
-    trained = runs["metrics.train/loss"].notna().map({True: "True", False: "False"})
-    runs[f"tags.{TRAINED_TAG}"] = runs[f"tags.{TRAINED_TAG}"].where(~old | runs[f"tags.{TRAINED_TAG}"].notna(),
-                                                                    trained)
-    runs[f"tags.{KEYS_TAG}"] = runs[f"tags.{KEYS_TAG}"].where(~old | runs[f"tags.{KEYS_TAG}"].notna(),
-                                                              ",".join(OUTSIDE_KEYS))
+    for tag, earlier in ((TRAINED_TAG, runs["metrics.train/loss"].notna().astype(str)),  # "True" / "False"
+                         (KEYS_TAG, ",".join(OUTSIDE_KEYS))):
+        column = runs[f"tags.{tag}"]
+        runs[f"tags.{tag}"] = column.where(~old | column.notna(), earlier)
     return runs
