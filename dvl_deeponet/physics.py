@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import os
+import random
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -89,3 +91,13 @@ def draw_rng(seed: int, trajectory: int, draw: int) -> np.random.Generator:
 def epoch_seed(seed: int, epoch: int) -> int:
     """A torch seed derived from (seed, epoch), so an epoch draws the same whether or not training resumed."""
     return int(np.random.SeedSequence([seed, epoch]).generate_state(1)[0])
+
+
+def seed_everything(seed: int) -> None:
+    """Seed Python's, NumPy's and torch's global generators with `seed`, as Lightning's seed_everything(seed,
+    workers=True) does (its PL_GLOBAL_SEED and PL_SEED_WORKERS tell a Trainer built later), without Lightning."""
+    os.environ["PL_GLOBAL_SEED"] = str(seed)
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+    os.environ["PL_SEED_WORKERS"] = "1"

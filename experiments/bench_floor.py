@@ -32,7 +32,8 @@ from omegaconf import OmegaConf
 from dvl_deeponet.errors import VariantError
 from dvl_deeponet.models.build import build_estimator
 from dvl_deeponet.training.build import build
-from dvl_deeponet.training.job import member_config, member_modules, seed_block, set_cpu
+from dvl_deeponet.training.fit import member_modules
+from dvl_deeponet.training.job import member_config, seed_block, set_cpu
 from dvl_deeponet.training.members import MemberBatches, MemberStack, not_vectorizable
 
 MAKEFILE = Path(__file__).resolve().parents[1] / "Makefile"

@@ -139,9 +139,9 @@ def test_the_batch_norm_base_covers_every_batch_norm_layer_of_torch():
         assert not issubclass(layer, base)
 
 
-def test_lightnings_mlflow_logger_writes_through_its_experiment_property(tmp_path):
-    """tracking.RunLogger relies on it (public API, but what wait_for_writes waits for): every parameter and
-    metric Lightning writes goes through `experiment`, so the PendingWrites client holds its handle."""
+def test_the_run_logger_writes_through_its_pending_writes(tmp_path):
+    """tracking.RunLogger's wait_for_writes waits for what MLflow's asynchronous log_batch returns: every parameter
+    and metric goes through its PendingWrites client, which holds the handle."""
     from mlflow.tracking import MlflowClient
 
     from dvl_deeponet.tracking.logger import RunLogger

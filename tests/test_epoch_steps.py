@@ -10,6 +10,7 @@ from lightning.pytorch.utilities.exceptions import SIGTERMException
 
 from dvl_deeponet import compat
 from dvl_deeponet.training.build import build
+from dvl_deeponet.training.fit import fit as fit_on
 
 
 class Steps(Callback):
@@ -34,7 +35,7 @@ def fit(compose_cfg, steps: Steps, *overrides: str):
     datamodule, module = build(cfg)
     trainer = instantiate(cfg.trainer, logger=False, enable_checkpointing=False, callbacks=[steps],
                           enable_progress_bar=False)
-    trainer.fit(module, datamodule=datamodule)
+    fit_on(trainer, module, datamodule)
     return trainer, len(datamodule.train_dataloader())
 
 

@@ -12,6 +12,7 @@ from torchmetrics import MinMetric
 
 from dvl_deeponet.training.build import build
 from dvl_deeponet.training.epochs import BestScore, EpochSums
+from dvl_deeponet.training.fit import fit
 from dvl_deeponet.training.members import MemberBatches, MemberStack
 
 
@@ -78,8 +79,8 @@ def test_a_stack_of_one_member_keeps_the_epoch_means_and_best_epoch_of_its_run_a
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     datamodule, module = build(cfg)
     alone = Metrics()
-    instantiate(cfg.trainer, logger=alone, enable_checkpointing=False, enable_progress_bar=False).fit(
-        module, datamodule=datamodule)
+    fit(instantiate(cfg.trainer, logger=alone, enable_checkpointing=False, enable_progress_bar=False), module,
+        datamodule)
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     datamodule, member = build(cfg)
     stack = MemberStack([member])

@@ -369,10 +369,10 @@ def test_the_framework_bounds_mlflow_http_calls_a_user_can_raise_them():
     """What every entry point calls before MLflow (store.configure_mlflow) bounds its HTTP calls, unless the user
     set them; importing the package changes nothing (no environment, no warning filter)."""
     bounds = "print(os.environ.get('MLFLOW_HTTP_REQUEST_TIMEOUT'), os.environ.get('MLFLOW_HTTP_REQUEST_MAX_RETRIES'))"
-    silenced = ("print(sum(f[1] is not None and f[1].pattern in console.DEPENDENCY_WARNINGS "
+    silenced = ("print(sum(f[1] is not None and f[1].pattern in noise.DEPENDENCY_WARNINGS "
                 "for f in warnings.filters))")
-    code = ("import os, warnings; from dvl_deeponet import mlflow_model; from dvl_deeponet.training import console, "
-            "job; from dvl_deeponet.tracking import runs, store; "
+    code = ("import os, warnings; from dvl_deeponet import mlflow_model; from dvl_deeponet.cli import noise; "
+            "from dvl_deeponet.training import job; from dvl_deeponet.tracking import runs, store; "
             f"{bounds}; {silenced}; store.configure_mlflow(); {bounds}")
     clean = {k: v for k, v in os.environ.items() if not k.startswith("MLFLOW_")}
     framework = subprocess.run([sys.executable, "-c", code], env=clean, capture_output=True, text=True, check=True)

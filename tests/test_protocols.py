@@ -28,6 +28,7 @@ from dvl_deeponet.models.deeponet import DeepONet
 from dvl_deeponet.models.deeponet_authors import PATTERNS, AuthorsDeepONet
 from dvl_deeponet.report.studies import protocols
 from dvl_deeponet.training.build import build, build_callbacks
+from dvl_deeponet.training.fit import fit
 from dvl_deeponet.training.members import not_vectorizable
 
 # The notebooks' printed parameter counts: I (root copy), II (3339588e) and III (eleven branches).
@@ -190,7 +191,7 @@ def test_the_scheduler_steps_on_the_validation_loss_and_gradients_are_clipped(co
     seen = ValidationLosses()
     trainer = instantiate(cfg.trainer, logger=False, enable_checkpointing=False, callbacks=[seen],
                           enable_progress_bar=False)
-    trainer.fit(module, datamodule=datamodule)
+    fit(trainer, module, datamodule)
     scheduler = module.lr_schedulers()
     assert scheduler.last_epoch == 3 and scheduler.best == pytest.approx(min(seen.losses), rel=1e-6)
     assert seen.norms and max(seen.norms) <= 0.01 * (1 + 1e-4)

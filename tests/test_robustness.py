@@ -16,7 +16,7 @@ from helpers import assert_clean_failure, only_run, runs_in
 from mlflow.tracking import MlflowClient
 
 from dvl_deeponet.data.akit import load_trajectory
-from dvl_deeponet.data.inputs import TensorBatches
+from dvl_deeponet.data.inputs import INPUTS_KEY, TensorBatches
 from dvl_deeponet.errors import DataError
 
 
@@ -178,7 +178,7 @@ def test_test_trajectories_never_shape_the_weights(run_cli, akit_root, tmp_path)
     same, altered = best_checkpoint(tmp_path / "out-same"), best_checkpoint(tmp_path / "out-altered")
     assert same["epoch"] == altered["epoch"]
     assert_same_weights(same, altered)
-    assert same["AkitDataModule"] == altered["AkitDataModule"]  # normalization from training only
+    assert same[INPUTS_KEY] == altered[INPUTS_KEY]  # normalization from training only
     assert metrics["same"]["test/vrmse"] != metrics["altered"]["test/vrmse"]
 
 

@@ -12,6 +12,7 @@ import torch
 from helpers import only_run
 from mlflow.tracking import MlflowClient
 
+from dvl_deeponet.data.inputs import INPUTS_KEY
 from dvl_deeponet.scoring.predictions import PRED, TRUE
 from dvl_deeponet.tracking import sweep as tracking
 
@@ -79,7 +80,7 @@ def test_deeponet_run_logs_everything(run_cli):
     assert ckpt.path.endswith(".ckpt")
     state = torch.load(mlflow.artifacts.download_artifacts(run_id=run.info.run_id, artifact_path=ckpt.path,
                                                            tracking_uri=uri), weights_only=False)
-    normalizer = state["AkitDataModule"]["normalizer"]  # the statistics travel with the weights
+    normalizer = state[INPUTS_KEY]["normalizer"]  # the statistics travel with the weights
     assert len(normalizer["branch_mean"]) == 10 and normalizer["tau_std"] > 0
     frame = pd.read_csv(mlflow.artifacts.download_artifacts(run_id=run.info.run_id,
                                                             artifact_path="test_predictions.csv",

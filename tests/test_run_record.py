@@ -15,6 +15,7 @@ import torch
 from mlflow.tracking import MlflowClient
 from omegaconf import open_dict
 
+import dvl_deeponet.training.fit as fit
 import dvl_deeponet.training.job as job
 from dvl_deeponet.data.inputs import checkpoint_inputs
 from dvl_deeponet.inference.loading import TrainedEstimator
@@ -126,9 +127,10 @@ def test_the_record_logs_a_result_in_one_place_in_order(compose_cfg, tmp_path, m
         assert set(keys[3:]) == {"val/best_epoch", "time/run_s"}
 
 
-def test_the_job_logs_only_through_its_record():
+@pytest.mark.parametrize("part", [job, fit])
+def test_the_job_logs_only_through_its_record(part):
     """Between a run's start and end the job calls no MLflow and no tracking helper: its record logs."""
-    tree = ast.parse(Path(job.__file__).read_text())
+    tree = ast.parse(Path(part.__file__).read_text())
     modules = {node.module or "" for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)}
     names = {alias.name for node in ast.walk(tree) if isinstance(node, ast.Import | ast.ImportFrom)
              for alias in node.names}
@@ -136,4 +138,4 @@ def test_the_job_logs_only_through_its_record():
     assert "tracking.artifacts" not in modules and "tracking.logger" not in modules
     runs = {alias.name for node in ast.walk(tree) if isinstance(node, ast.ImportFrom) and node.module == "tracking.runs"
             for alias in node.names}
-    assert runs == {"RunRecord", "RunResult", "open_run"}
+    assert runs <= {"RunRecord", "RunResult", "open_run"} and "open_run" in runs

@@ -137,5 +137,5 @@ def test_the_schemas_are_no_option_of_a_group(compose_cfg):
 def test_interpolations_keep_resolving(compose_cfg):
     cfg = compose_cfg("split=loto", "split.fold=9", "variant=III")
     assert cfg.data.split.test == [9] and cfg.data.split.val == [7, 8] and cfg.data.split.name == "L9"
-    assert cfg.data.partial_beams is True and cfg.module.test_trajectories == [9]
+    assert cfg.data.partial_beams is True and cfg.module.drift_chunk == cfg.data.chunk
     assert compose_cfg("data.noise.sigma=${data.window}").data.noise.sigma == 2.0  # converted to the field's float

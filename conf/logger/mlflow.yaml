@@ -1,4 +1,4 @@
-# The run's record: one MLflow run per training (dvl_deeponet.tracking.logger.RunLogger, Lightning's MLFlowLogger).
+# The run's record: one MLflow run per training (dvl_deeponet.tracking.logger.RunLogger).
 # Every run needs it; more Lightning loggers go beside it, e.g. `logger=[mlflow,csv]`.
 mlflow:
   _target_: dvl_deeponet.tracking.logger.RunLogger

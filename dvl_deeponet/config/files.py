@@ -1,8 +1,10 @@
-"""The files a config names: checkpoints read as tensors only (no code runs while loading), the MLflow store's file
-and the folders a run writes into."""
+"""The files a config names: checkpoints read as tensors only (no code runs while loading) and written whole or not
+at all, the MLflow store's file and the folders a run writes into."""
 
 from __future__ import annotations
 
+import io
+import os
 import re
 import stat
 import tempfile
@@ -15,6 +17,9 @@ from ..errors import ConfigError
 
 if TYPE_CHECKING:  # torch is imported where a check needs it: the store (the report's) imports this module
     import torch
+
+_UMASK = os.umask(0)
+os.umask(_UMASK)  # read, not changed: a checkpoint gets the permissions an ordinary file would
 
 
 def check_checkpoint(path: Path) -> None:
@@ -93,6 +98,36 @@ def load_checkpoint(path: Path, option: str = "ckpt", shown: str | None = None) 
     if not isinstance(state, dict) or "state_dict" not in state:
         raise ConfigError(f"{option}={shown}: not a Lightning checkpoint (no state_dict)")
     return state
+
+
+def save_checkpoint(checkpoint: dict, path: str | Path) -> None:
+    """Write a checkpoint whole or not at all: to a temporary file beside it, renamed over it (a full disk never
+    leaves a truncated last.ckpt, nor costs the previous one); an OSError names the checkpoint.
+
+    Args:
+        checkpoint: what torch.save writes (tensors and plain values).
+        path: the local checkpoint file; its folder is created.
+    """
+    import torch
+
+    path = Path(path)
+    buffer = io.BytesIO()
+    torch.save(checkpoint, buffer)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as err:
+        raise OSError(err.errno, err.strerror, str(path)) from None
+    try:
+        os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp's own 0600 would hide it from the user's group
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(buffer.getbuffer())
+        os.replace(tmp, path)
+    except BaseException as err:
+        Path(tmp).unlink(missing_ok=True)
+        if isinstance(err, OSError):  # a full disk: name the checkpoint, not the temporary file
+            raise OSError(err.errno, err.strerror, str(path)) from None
+        raise
 
 
 def load_tensors(path: Path):

@@ -1,4 +1,7 @@
-"""AkitDataModule: noisy beams, outages, windows and normalization per split, held as tensors (batch contract)."""
+"""AkitDataModule: noisy beams, outages, windows and normalization per split, held as tensors (batch contract).
+
+A plain class, not Lightning's LightningDataModule: a run that fits nothing reads its data without Lightning; a
+Trainer takes its loaders (training.fit)."""
 
 from __future__ import annotations
 
@@ -7,7 +10,6 @@ from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 
-import lightning as L
 import numpy as np
 
 from ..config.checks import finite, whole
@@ -33,7 +35,7 @@ from .layout import N_TRAJECTORIES, resolve_checks
 from .manifest import RELEASES
 
 
-class AkitDataModule(L.LightningDataModule):
+class AkitDataModule:
     """Windowed IMU/DVL tensors of one cross-validation split of A-KIT (paper section 4.1, Table 7)."""
 
     def __init__(
@@ -62,7 +64,7 @@ class AkitDataModule(L.LightningDataModule):
         chunk: int = 1,
         drift_draws: int = 5,
     ):
-        super().__init__()
+        self.trainer = None  # the Trainer fitting on it (training.fit), whose epoch picks the training noise and order
         self.split = {name: [int(i) for i in split[name]] for name in ("train", "val", "test")}
         self.fold = split.get("fold")  # a LOTO split (conf/split/loto.yaml) derives its lists from it
         self.root = root

@@ -34,7 +34,6 @@ from .versions import SCHEMA_TAG, SCHEMA_VERSION
 
 if TYPE_CHECKING:
     import torch
-    from lightning.pytorch.callbacks import Callback
     from mlflow.entities import Run
 
     from ..models.base import Tuned
@@ -151,12 +150,13 @@ class LoggableModel(Protocol):
 
 
 class RunRecord:
-    """The MLflow record of one open run (open_run yields it): what its Trainer logs through, and the one way the
-    run logs its inputs, the epochs it trained elsewhere (members), its tested result and its model.
+    """The MLflow record of one open run (open_run yields it): what its Trainer logs through (`logger`), and the one
+    way the run logs its inputs, the epochs it trained elsewhere (members), its tested result and its model.
 
     Args:
         cfg: the run's config.
-        logger: the run's Lightning logger (every metric passes through it, checked).
+        logger: the run's logger (every metric passes through it, checked; training.record.TrainerLogger is it for
+            a Trainer).
         run: the active MLflow run.
         trained: whether the run trains its estimator (its summary names the kept epoch).
         started: the run's start (time.time()), from which time/run_s is measured.
@@ -175,10 +175,6 @@ class RunRecord:
     def summary_step(self) -> int:
         """The step after the last epoch, where nothing else is logged: the model and the kept scores go there."""
         return max(int(self.cfg.trainer.max_epochs), 1)
-
-    def callbacks(self) -> list[Callback]:
-        """The callbacks every Trainer of the run needs beside its own (RunLogger.callbacks)."""
-        return self.logger.callbacks()
 
     def log_inputs(self, datamodule) -> None:
         """The data each subset read, as MLflow datasets (artifacts.log_inputs); the model's metrics name them."""

@@ -9,12 +9,12 @@ from typing import TYPE_CHECKING
 
 from omegaconf import DictConfig
 
-from ..config.files import load_checkpoint
+from ..config.files import load_checkpoint, save_checkpoint
+from ..data.datamodule import AkitDataModule
 from ..models.base import Estimator, Tuned
 from ..models.build import build_estimator, instantiate_checked
 
-if TYPE_CHECKING:  # Lightning takes seconds to import: loading a trained run (predict, export) needs none of it
-    import lightning as L
+if TYPE_CHECKING:  # Lightning takes a second to import: a run that fits nothing needs none of it
     from lightning.pytorch.callbacks import Callback
     from lightning.pytorch.loggers import Logger
 
@@ -31,35 +31,48 @@ def tune_on_validation(estimator: Estimator, datamodule) -> None:
         log.info("tuned on validation: %s", chosen)
 
 
-def tune_trained(module: VelocityModule, datamodule, checkpoint: str | None) -> Tuned | None:
+def tune_trained(estimator: Estimator, datamodule, checkpoint: str | None) -> Tuned | None:
     """What is chosen with the trained weights (Estimator.tune_trained: the filter gate's k and input guard) on the
     validation trajectories with the kept checkpoint's weights (the guard's statistics from the training inputs);
     the checkpoint is rewritten with the choice, so testing and loading it use it. None when nothing is tuned
     after training."""
-    estimator = module.estimator
     if not estimator.tuned_after_training:
         return None
     state = load_checkpoint(Path(checkpoint), "callbacks.best") if checkpoint else None
     if state is not None:
-        module.load_state_dict(state["state_dict"])
+        estimator.load_state_dict(estimator_state(state["state_dict"]))
     # An estimator that scores drift on validation gets the drift score's K redraws, one batch each (navigation.py).
     validation = ([datamodule.draw_samples("val", d) for d in range(max(datamodule.drift_draws, 1))]
                   if estimator.tunes_on_draws else list(datamodule.val_dataloader()))
     tuned = estimator.tune_trained(validation, datamodule.train_dataloader())
     if state is not None:
-        from .checkpoints import AtomicCheckpointIO  # Lightning: a training process has it loaded
-
-        AtomicCheckpointIO().save_checkpoint(state | {"state_dict": module.state_dict()}, checkpoint)
+        weights = state["state_dict"] | {f"{ESTIMATOR}{k}": v for k, v in estimator.state_dict().items()}
+        save_checkpoint(state | {"state_dict": weights}, checkpoint)
     return tuned
 
 
-def build(cfg: DictConfig) -> tuple[L.LightningDataModule, VelocityModule]:
-    """Data module (set up) and module of a run; every config and data error surfaces here, before MLflow."""
+ESTIMATOR = "estimator."  # the prefix of the estimator's weights in a checkpoint (VelocityModule.estimator)
+
+
+def estimator_state(weights: dict) -> dict:
+    """The estimator's own weights in a checkpoint's state_dict (the module's other buffers left out)."""
+    return {k.removeprefix(ESTIMATOR): v for k, v in weights.items() if k.startswith(ESTIMATOR)}
+
+
+def build_parts(cfg: DictConfig) -> tuple[AkitDataModule, Estimator]:
+    """Data module (set up) and estimator (tuned on validation) of a run; every config and data error surfaces
+    here, before MLflow. Without Lightning: an estimator that is not trained needs no module."""
     datamodule = instantiate_checked(cfg.data, "data", seed=cfg.seed, _convert_="all")  # the seed orders the batches
     estimator = build_estimator(cfg)
     estimator.check_variant(cfg.variant.name)
     datamodule.setup()
     tune_on_validation(estimator, datamodule)
+    return datamodule, estimator
+
+
+def build(cfg: DictConfig) -> tuple[AkitDataModule, VelocityModule]:
+    """Data module (set up) and module of a run (build_parts, and the module that trains its estimator)."""
+    datamodule, estimator = build_parts(cfg)
     return datamodule, build_module(cfg, estimator)
 
 

@@ -1,32 +1,32 @@
-"""What one job of `python -m dvl_deeponet.run` does: train, select on validation, test and log its seeds' runs
-(each through its run's record, tracking.runs.RunRecord)."""
+"""What one job of `python -m dvl_deeponet.run` does: build, train where there is something to fit (training.fit,
+the only part that imports Lightning), select on validation, test and log its seeds' runs (each through its run's
+record, tracking.runs.RunRecord)."""
 
 from __future__ import annotations
 
 import logging
-import sys
 import time
-from pathlib import Path
 
-import lightning as L
 import torch
-from hydra.utils import instantiate
 from omegaconf import DictConfig
 
-from ..config.checks import check_config, check_monitors
-from ..config.files import check_resumes
+from ..cli.noise import silence_dependency_warnings
+from ..config.checks import check_config
+from ..data.datamodule import AkitDataModule
+from ..data.inputs import checkpoint_inputs
 from ..errors import VariantError
+from ..inference.loading import CHECKPOINT_PREFIX
 from ..mlflow_model import run_model
-from ..models.base import Tuned
-from ..models.build import build_estimator
+from ..models.base import Estimator, Tuned
+from ..physics import seed_everything
 from ..scoring.drift import drift_metrics, drift_table
+from ..scoring.metrics import NAMES as METRIC_NAMES
 from ..scoring.navigation import draw_predictions, navigation_metrics, navigation_table
+from ..scoring.testing import evaluating, predict, predictions_table, test_pass, validation_vrmse
 from ..tracking.runs import RunRecord, RunResult, open_run
 from ..tracking.store import check_tracking_server, configure_mlflow, tracking_uri
-from .build import build, build_callbacks, build_loggers, build_module, checkpoint_dir, resume_point, tune_trained
-from .callbacks import StopAtBatchEnd
-from .console import silence_dependency_warnings
-from .members import MemberBatches, MemberStack, not_vectorizable, save_member_checkpoint
+from .build import build_module, build_parts, checkpoint_dir, tune_trained
+from .epochs import BestScore, EpochSums
 
 log = logging.getLogger(__name__)
 
@@ -45,57 +45,29 @@ def train_and_test(cfg: DictConfig, started: float | None = None) -> list[dict[s
     configure_mlflow()
     check_run(cfg)
     set_cpu(cfg)
-    L.seed_everything(cfg.seed, workers=True, verbose=False)
+    seed_everything(cfg.seed)
     try:
-        datamodule, module = build(cfg)
+        datamodule, estimator = build_parts(cfg)
     except VariantError as err:
         if cfg.study == "single":
             raise
         log.info("%s: skipped, %s", cfg.logger.mlflow.run_name, err)  # a study sweeping scenarios x estimators
         return []
-    check_built(cfg, datamodule, module)
-    if not trains(cfg, module):
-        if not module.estimator.learnable and cfg.study != "single" and cfg.seed != 0:
+    if not trains(cfg, estimator):
+        if not estimator.learnable and cfg.study != "single" and cfg.seed != 0:
             # A model-based estimator has no training seed and the noise seed is the study's: one run is enough.
             log.info("%s: model-based, identical for every seed; its run is seed 0", cfg.logger.mlflow.run_name)
             return []
-        return [run_one(cfg, datamodule, module, started)]
-    seeds, why_not = seed_block(cfg), not_vectorizable(module.estimator, module)
-    if len(seeds) == 1:
-        return [run_one(cfg, datamodule, module, started)]
-    if why_not:  # the fallback: one seed after another, each exactly the run it is alone
-        log.info("members=%d: %s, so its seeds %s train one after another", cfg.members, why_not, seeds)
-        return [run_one(cfg, datamodule, module, started)] + [train_alone(member_config(cfg, s)) for s in seeds[1:]]
-    return train_members(cfg, datamodule, module, seeds, started)
+        return [score_as_built(cfg, datamodule, estimator, started)]
+    from .fit import train_seeds  # Lightning (a second to import): only a job with something to fit needs it
+
+    return train_seeds(cfg, datamodule, build_module(cfg, estimator), started)
 
 
-def trains(cfg: DictConfig, module) -> bool:
+def trains(cfg: DictConfig, estimator: Estimator) -> bool:
     """Whether the run trains its estimator: it has parameters to train and trainer.max_epochs > 0 (else the
     estimator as built, e.g. released weights or a model-based one, is what is scored)."""
-    return module.estimator.learnable and cfg.trainer.max_epochs > 0
-
-
-def check_built(cfg: DictConfig, datamodule, module) -> None:
-    """What only the built module tells, checked before the MLflow run opens: each callback monitors a metric
-    the validation logs, and ckpt_path is a checkpoint of this model and optimizer."""
-    if not trains(cfg, module):
-        return  # nothing is fitted: no checkpoint is monitored or resumed
-    check_monitors(cfg, validation_metrics(module, datamodule))
-    if cfg.ckpt_path is not None:
-        check_resumes(Path(cfg.ckpt_path), module)
-
-
-def validation_metrics(module, datamodule) -> set[str]:
-    """The metrics a validation epoch logs (VelocityModule.validation_step and on_validation_epoch_end), from
-    one validation batch; in eval mode and a forked RNG, so that the training draws what it draws unchecked."""
-    batch = next(iter(datamodule.val_dataloader()))
-    with torch.random.fork_rng(devices=[]), torch.no_grad():
-        module.eval()
-        try:
-            terms = module.losses(batch)
-        finally:
-            module.train()
-    return {f"val/{k}" for k in terms} | {"val/vrmse", "val/vrmse_best", "val/best_epoch"}
+    return estimator.learnable and cfg.trainer.max_epochs > 0
 
 
 def set_cpu(cfg: DictConfig) -> None:
@@ -121,113 +93,93 @@ def member_config(cfg: DictConfig, seed: int) -> DictConfig:
     return member
 
 
-def train_alone(cfg: DictConfig) -> dict[str, float]:
-    """One seed's run from scratch, as a job of its own would train it."""
-    started = time.time()
-    L.seed_everything(cfg.seed, workers=True, verbose=False)
-    datamodule, module = build(cfg)
-    return run_one(cfg, datamodule, module, started)
-
-
-def run_one(cfg: DictConfig, datamodule, module, started: float) -> dict[str, float]:
-    """Fit on the training trajectories, keep the best validation epoch, test it once; log it all. `started`:
-    when its job began (time.time()), the run's start in MLflow, so that its duration is the job's."""
-    trained = trains(cfg, module)
-    with open_run(cfg, trained, started=started, resume=resume_point(cfg) if trained else None) as record:
+def score_as_built(cfg: DictConfig, datamodule: AkitDataModule, estimator: Estimator,
+                   started: float) -> dict[str, float]:
+    """Score the estimator as built (model-based, or trainer.max_epochs=0: e.g. released weights): one validation
+    pass, logged as a trained run's epoch 0 is, then the test; no Trainer. `started`: when its job began."""
+    with open_run(cfg, False, started=started) as record:
         record.log_inputs(datamodule)
-        callbacks = build_callbacks(cfg)
-        trainer = run_trainer(cfg, record, callbacks.values())
-        if trained:
-            trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
-            checkpoint = callbacks["best"].best_model_path
-        else:  # model-based, or max_epochs=0: the estimator as built (e.g. released weights) is what is scored
-            trainer.validate(module, datamodule=datamodule, verbose=False)
-            checkpoint = None
-            if module.estimator.learnable:  # the weights scored, as a checkpoint a trained run would keep
-                checkpoint = str(checkpoint_dir(cfg) / "best-epoch=0-untrained.ckpt")
-            elif module.estimator.fitted_state() or datamodule.state_dict()["alignment"]:  # e.g. the filter's q
-                checkpoint = str(checkpoint_dir(cfg) / "best-epoch=0-model-based.ckpt")
-            if checkpoint:
-                trainer.save_checkpoint(checkpoint)
-        return test_and_log(cfg, trainer, module, datamodule, record, checkpoint)
+        best = BestScore()
+        best_epoch = torch.tensor(0)
+        terms = validation_terms(cfg, estimator, datamodule)
+        best.keep(torch.tensor(terms["val/vrmse"]), 0, best_epoch)
+        record.logger.log_metrics(terms | {"val/vrmse_best": float(best.min_value), "val/best_epoch": 0.0}, step=0)
+        checkpoint = None
+        if estimator.learnable:  # the weights scored, as a checkpoint a trained run would keep
+            checkpoint = checkpoint_dir(cfg) / "best-epoch=0-untrained.ckpt"
+        elif estimator.fitted_state() or datamodule.state_dict()["alignment"]:  # e.g. the filter's q
+            checkpoint = checkpoint_dir(cfg) / "best-epoch=0-model-based.ckpt"
+        if checkpoint:
+            save_as_built(estimator, datamodule, best, best_epoch, checkpoint)
+        return test_and_log(cfg, estimator, datamodule, record, str(checkpoint) if checkpoint else None,
+                            kept_epoch=0, validation_best=float(best.min_value))
 
 
-def run_trainer(cfg: DictConfig, record: RunRecord, callbacks) -> L.Trainer:
-    """The Lightning Trainer of one run: conf/trainer, the run's loggers and callbacks."""
-    return instantiate(cfg.trainer, logger=[record.logger, *build_loggers(cfg)],
-                       callbacks=[*callbacks, *record.callbacks(), StopAtBatchEnd()],
-                       enable_progress_bar=show_progress(cfg))
+def validation_terms(cfg: DictConfig, estimator: Estimator, datamodule: AkitDataModule) -> dict[str, float]:
+    """val/vrmse of the estimator as built and, for one with weights, its validation loss terms (the epoch means
+    VelocityModule.validation_step logs: the module is built for them)."""
+    records = predict(estimator, datamodule.val_dataloader())
+    terms = {"val/vrmse": validation_vrmse(records)}
+    if estimator.learnable:
+        module, sums = build_module(cfg, estimator), EpochSums()
+        with evaluating(module):
+            for batch, record in zip(datamodule.val_dataloader(), records, strict=True):
+                sums.add(module.losses(batch, record["v_hat"]), len(batch["v"]))
+        terms = {f"val/{k}": float(v) for k, v in sums.means().items()} | terms
+    return terms
 
 
-def member_modules(cfg: DictConfig, first, seeds: list[int]) -> tuple[list[DictConfig], list]:
-    """The configs and VelocityModules of `seeds`, each initialized as that seed's run alone; `first` is seeds[0]'s."""
-    configs, modules = [cfg], [first]
-    for seed in seeds[1:]:
-        configs.append(member_config(cfg, seed))
-        L.seed_everything(seed, workers=True, verbose=False)  # the initialization of that seed's run alone
-        modules.append(build_module(configs[-1], build_estimator(configs[-1])))
-        modules[-1].estimator.load_fitted(first.estimator.fitted_state())  # what the job tuned on validation
-    return configs, modules
+def save_as_built(estimator: Estimator, datamodule: AkitDataModule, best: BestScore, best_epoch: torch.Tensor,
+                  path) -> None:
+    """The checkpoint a run of the estimator as built keeps: its weights or fitted state under the module's keys,
+    the kept score and epoch, and the data module's input state, as a trained run's best checkpoint holds them."""
+    from ..config.files import save_checkpoint
+
+    weights = ({f"{CHECKPOINT_PREFIX}{k}": v for k, v in estimator.state_dict().items()}
+               | {"best_epoch": best_epoch} | {f"val_vrmse_best.{k}": v for k, v in best.state_dict().items()})
+    save_checkpoint({"epoch": 0, "global_step": 0, "state_dict": weights} | checkpoint_inputs(datamodule), path)
 
 
-def train_members(cfg: DictConfig, datamodule, first, seeds: list[int], started: float) -> list[dict[str, float]]:
-    """The seeds trained as one vectorized model (members.MemberStack), then each member's run: its epoch history,
-    its best checkpoint, test, predictions and artifacts, as a run of that seed alone would log them. Every
-    member's run starts when the job did (`started`): each was trained from then on."""
-    start = time.perf_counter()
-    configs, modules = member_modules(cfg, first, seeds)
-    stack = MemberStack(modules)
-    fitting = instantiate(cfg.trainer, logger=False, enable_checkpointing=False, callbacks=[StopAtBatchEnd()],
-                          enable_progress_bar=show_progress(cfg))
-    batches = MemberBatches([datamodule.train_batches(s) for s in seeds], epoch=lambda: fitting.current_epoch)
-    fitting.fit(stack, train_dataloaders=batches, val_dataloaders=datamodule.val_dataloader())
-    fitted = time.perf_counter() - start
-    log.info("members=%d: seeds %s trained as one vectorized model in %.1f s", len(seeds), seeds, fitted)
-    scores, runs = [], []
-    for k, (member, module) in enumerate(zip(configs, modules, strict=True)):
-        with open_run(member, True, members=seeds, started=started, resume=resume_point(member)) as record:
-            record.log_inputs(datamodule)
-            record.log_epochs(stack.history[k])
-            stack.unstack(k, module)
-            checkpoint = save_member_checkpoint(member, module, datamodule)
-            trainer = run_trainer(member, record, [])
-            scores.append(test_and_log(member, trainer, module, datamodule, record, checkpoint))
-            runs.append(record.run_id)
-    log.info("Their seed ensemble: python -m dvl_deeponet.predict run_id=%s tracking_uri=%s input=<trajectory "
-             "folder> output=<csv>", ",".join(runs), tracking_uri(cfg))
-    return scores
-
-
-def test_and_log(cfg: DictConfig, trainer: L.Trainer, module, datamodule, record: RunRecord,
-                 checkpoint: str | None) -> dict[str, float]:
-    """Test the kept checkpoint (evaluate) and log its result and model through the run's record; its scores."""
-    result = evaluate(trainer, module, datamodule, checkpoint)
-    record.log_result(result, run_model(cfg, module.estimator, datamodule, checkpoint))
+def test_and_log(cfg: DictConfig, estimator: Estimator, datamodule: AkitDataModule, record: RunRecord,
+                 checkpoint: str | None, kept_epoch: int, validation_best: float) -> dict[str, float]:
+    """Test the kept estimator (evaluate) and log its result and model through the run's record; its scores."""
+    result = evaluate(estimator, datamodule, checkpoint, kept_epoch, validation_best)
+    # The test scores at the kept epoch's step too, as its validation scores are: a run's curves end where it was kept.
+    record.logger.log_metrics({f"test/{name}": result.scores[f"test/{name}"] for name in METRIC_NAMES}, kept_epoch)
+    record.log_result(result, run_model(cfg, estimator, datamodule, checkpoint))
     return result.scores
 
 
-def evaluate(trainer: L.Trainer, module, datamodule, checkpoint: str | None) -> RunResult:
-    """Test the kept checkpoint (behind its gate, if any, tuned on validation first): its scores, test and validation
-    predictions, drift draws, the choice tuned and the fitted state, as the RunResult the run's record logs. The
-    module holds the kept weights after it."""
-    tuned = tune_trained(module, datamodule, checkpoint)  # with safeguard=gate, else None
-    results = trainer.test(module, datamodule=datamodule, ckpt_path=checkpoint, verbose=False)
-    # The kept checkpoint's validation predictions: what a seed ensemble is selected on (report).
-    validation = trainer.predict(module, dataloaders=datamodule.val_dataloader())
-    predictions = module.predictions_frame()
+def evaluate(estimator: Estimator, datamodule: AkitDataModule, checkpoint: str | None, kept_epoch: int,
+             validation_best: float) -> RunResult:
+    """Test the kept estimator (behind its gate, if any, tuned on validation first): its scores, test and validation
+    predictions, drift draws, the choice tuned and the fitted state, as the RunResult the run's record logs.
+
+    Args:
+        estimator: the kept estimator (a trained one holds its kept checkpoint's weights).
+        datamodule: the run's data.
+        checkpoint: the kept checkpoint (None: nothing to keep); rewritten with what is tuned after training.
+        kept_epoch: its epoch (0 for an estimator as built).
+        validation_best: its validation VRMSE, the run's val/vrmse_best.
+    """
+    tuned = tune_trained(estimator, datamodule, checkpoint)  # with safeguard=gate, else None
+    estimator.eval()  # from here on it only predicts, and its model is logged as it predicts
+    tested = test_pass(estimator, datamodule.test_dataloader(), datamodule.split["test"])
+    predictions = predictions_table(tested.records)
+    # The kept estimator's validation predictions: what a seed ensemble is selected on (report).
+    validation = predictions_table(predict(estimator, datamodule.val_dataloader()))
     # The dead-reckoning drift of the test velocity errors, in metres (drift.py; checked like every metric).
     drift = drift_metrics(drift_table(predictions, {i: t.gt for i, t in datamodule.trajectories.items()}))
     # The drift score over K redraws of the validation and test noise, beside LS on the same draws (navigation.py).
-    draws, navigation = navigation_score(module, datamodule)
+    draws, navigation = navigation_score(estimator, datamodule)
     if draws is not None:
         drift |= navigation_metrics(navigation, draws)
-    kept = int(module.best_epoch)
-    scores = (results[0] | module.trajectory_scores | drift
-              | {"val/vrmse_best": float(module.val_vrmse_best.min_value), "best_epoch": kept})
+    scores = (tested.scores | tested.trajectories | drift
+              | {"val/vrmse_best": validation_best, "best_epoch": kept_epoch})
     if tuned is not None:  # the run's estimator is the tuned (gated) one: so is its validation score
         scores |= tuned_scores(tuned, scores["val/vrmse_best"])
-    return RunResult(scores, predictions, module.predictions_frame(validation), kept, checkpoint,
-                     module.estimator.fitted_state(), tuned, draws, navigation)
+    return RunResult(scores, predictions, validation, kept_epoch, checkpoint, estimator.fitted_state(), tuned, draws,
+                     navigation)
 
 
 def tuned_scores(tuned: Tuned, network: float) -> dict[str, float]:
@@ -236,17 +188,11 @@ def tuned_scores(tuned: Tuned, network: float) -> dict[str, float]:
     return {"val/vrmse_best": tuned.validation_vrmse, "val/vrmse_network": network}
 
 
-def navigation_score(module, datamodule):
+def navigation_score(estimator: Estimator, datamodule: AkitDataModule):
     """The drift score of the kept estimator over data.drift_draws redraws of the validation and test noise
     (navigation.py): its draws and per-trajectory table; (None, None) with data.drift_draws=0."""
     if not datamodule.drift_draws:
         return None, None
-    module.eval()
-    draws = draw_predictions(module, datamodule)
+    with evaluating(estimator):
+        draws = draw_predictions(estimator, datamodule)
     return draws, navigation_table(draws)
-
-
-def show_progress(cfg: DictConfig) -> bool:
-    """trainer.enable_progress_bar, or by default a (rich) bar only when the output is a terminal."""
-    shown = cfg.trainer.get("enable_progress_bar")
-    return sys.stdout.isatty() if shown is None else bool(shown)

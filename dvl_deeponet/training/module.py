@@ -1,19 +1,17 @@
-"""VelocityModule: the one LightningModule that trains, selects and tests every estimator."""
+"""VelocityModule: the one LightningModule that trains and selects every trained estimator (scoring.testing tests
+it, as it tests an estimator that is not trained)."""
 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Sequence
 
 import lightning as L
-import pandas as pd
 import torch
-from torch import nn
 
 from ..data.inputs import checkpoint_inputs
 from ..models.base import Estimator
 from ..physics import beam_matrix
-from ..scoring.metrics import VRMSE, velocity_metrics
-from ..scoring.predictions import prediction_table
+from ..scoring.metrics import VRMSE
 from .epochs import BestScore, EpochSums
 
 
@@ -72,7 +70,8 @@ class EpochSteps(L.LightningModule):
 
 class VelocityModule(EpochSteps):
     """Loss lambda_vel L_vel + lambda_LS L_LS (eq. 34; eq. 42), with module.lambda_drift also + lambda_d L_d (the
-    displacement error of runs of consecutive epochs, `displacement_loss`), metrics and predictions for any estimator.
+    displacement error of runs of consecutive epochs, `displacement_loss`), and the validation score it is selected
+    on, for any estimator.
 
     An estimator's own `Estimator.loss(batch) -> dict` (terms and a "loss" key), e.g. one that is trained on
     beams rather than velocities, replaces eq. 34; the base estimator's (None) keeps it.
@@ -86,7 +85,6 @@ class VelocityModule(EpochSteps):
         optimizer: Callable | None = None,
         beam_angle_deg: float = 20.0,
         azimuths_deg: Sequence[float] = (45.0, 135.0, 225.0, 315.0),
-        test_trajectories: Sequence[int] = (),
         gradient_clip_norm: float | None = None,
         lr_scheduler: Callable | None = None,
         lambda_drift: float = 0.0,
@@ -108,12 +106,7 @@ class VelocityModule(EpochSteps):
         # checkpoint, so a resumed run goes on from its best so far.
         self.val_vrmse_best = BestScore()
         self.register_buffer("best_epoch", torch.tensor(0))
-        self.test_metrics = velocity_metrics("test/")
-        # Per test trajectory: computed, not logged (the run's trajectory table holds them: tracking.log_trajectories)
-        self.per_trajectory = nn.ModuleDict({str(i): velocity_metrics(f"test/T{i}/") for i in test_trajectories})
-        self.trajectory_scores: dict[str, float] = {}
-        self.predictions: list[dict[str, torch.Tensor]] = []
-        self.tested: set[str] = set()  # the test trajectories seen in this test
+        self.datamodule = None  # the data it is fitted on (training.fit): its input state goes into every checkpoint
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         return self.estimator(batch)
@@ -165,38 +158,6 @@ class VelocityModule(EpochSteps):
         self.log_dict({"val/vrmse_best": self.val_vrmse_best.min_value.clone(),
                        "val/best_epoch": self.best_epoch.float(), "step": float(self.current_epoch)})
 
-    def on_test_epoch_end(self) -> None:
-        self.log("step", self.best_epoch.float())  # test scores are the kept epoch's
-        self.trajectory_scores = {key: float(value) for traj in sorted(self.tested, key=int)
-                                  for key, value in self.per_trajectory[traj].compute().items()}
-
-    def test_step(self, batch, batch_idx):
-        v_hat = self(batch)
-        self.test_metrics.update(v_hat, batch["v"])
-        self.log_dict(self.test_metrics, batch_size=len(v_hat))
-        for traj, metrics in self.per_trajectory.items():
-            rows = batch["traj"] == int(traj)
-            if rows.any():
-                metrics.update(v_hat[rows], batch["v"][rows])
-                self.tested.add(traj)
-        self.predictions.append(self.predict_step(batch, batch_idx, v_hat))
-
-    def predict_step(self, batch, batch_idx, v_hat: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
-        """v_hat with what identifies each epoch: trajectory, t, v and the beam mask."""
-        v_hat = self(batch) if v_hat is None else v_hat
-        return {"v_hat": v_hat.detach()} | {k: batch[k] for k in ("traj", "t", "v", "mask")}
-
-    def on_test_start(self) -> None:
-        self.predictions, self.tested = [], set()
-        for metrics in self.per_trajectory.values():
-            metrics.reset()
-
-    def predictions_frame(self, records: list[dict[str, torch.Tensor]] | None = None) -> pd.DataFrame:
-        """Predictions (the test ones by default) as the predictions table, with the current beam mask."""
-        records = self.predictions if records is None else records
-        p = {k: torch.cat([b[k] for b in records]).numpy() for k in records[0]}
-        return prediction_table(p["traj"], p["t"], p["v"], p["v_hat"], p["mask"][:, -1])
-
     def configure_optimizers(self):
         factory = self.optimizer_factory or torch.optim.AdamW
         optimizer = factory(self.parameters())
@@ -206,5 +167,5 @@ class VelocityModule(EpochSteps):
 
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         """Beside the weights (and fitted state), what the inputs need: the data module's input state."""
-        if self.trainer.datamodule is not None:
-            checkpoint.update(checkpoint_inputs(self.trainer.datamodule))
+        if self.datamodule is not None:
+            checkpoint.update(checkpoint_inputs(self.datamodule))

@@ -1,6 +1,6 @@
 # Logging of a run: plain messages on the console, timestamped ones in the run folder's run.log.
 # Lightning's and MLflow's loggers write to both (they keep their own handlers otherwise); the dependencies'
-# tips and Lightning's lines that the config already says are filtered out (dvl_deeponet.training.console.DependencyNoise).
+# tips and Lightning's lines that the config already says are filtered out (dvl_deeponet.cli.noise.DependencyNoise).
 version: 1
 formatters:
   plain:
@@ -9,7 +9,7 @@ formatters:
     format: '[%(asctime)s][%(name)s][%(levelname)s] %(message)s'
 filters:
   no_noise:
-    (): dvl_deeponet.training.console.DependencyNoise
+    (): dvl_deeponet.cli.noise.DependencyNoise
 handlers:
   console:
     class: logging.StreamHandler
