@@ -88,6 +88,7 @@ def open_run(cfg: DictConfig, trained: bool, members: list[int] | None = None,
     uri = tracking_uri(cfg)
     with store.faults(uri):
         mlflow.set_tracking_uri(uri)
+        store.warmed(uri)  # opened while the data loaded (store.warm_store), if it existed
         experiment_id = prepare_store(uri, cfg.logger.mlflow.experiment_name, ui.training_tags())
         client = MlflowClient(uri)
         store.end_dead_runs(client)

@@ -21,6 +21,7 @@ import os
 import re
 import socket
 import sqlite3
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager, nullcontext
 from pathlib import Path
@@ -241,6 +242,38 @@ def prepare_store(uri: str, experiment_name: str, tags: dict[str, str] | None = 
             if key not in experiment.tags:
                 client.set_experiment_tag(experiment.experiment_id, key, value)
         return experiment.experiment_id
+
+
+_warming: dict[str, threading.Thread] = {}  # SQLite stores being opened in the background (warm_store)
+
+
+def warm_store(uri: str) -> None:
+    """Begin opening an existing SQLite store in a thread of its own, while the run's data loads: MLflow's engine
+    and schema check take 0.5-3 s, and MLflow keeps the store it opened for every later call on the URI.
+
+    Reads only: a store that does not exist yet is created by the run itself (prepare_store, under its lock), and
+    none is created for a run that fails on its data first. A fault here is left to the run's own opening, which
+    meets it again and ends in its one line (`faults`). A tracking server needs no warming.
+    """
+    database = make_url(uri).database if uri.startswith("sqlite:") else None
+    if not database or not Path(database).is_file() or uri in _warming:
+        return
+
+    def open_store() -> None:
+        try:
+            MlflowClient(uri).search_experiments(max_results=1)
+        except Exception:  # the run's own opening meets it again, and says it
+            pass
+
+    _warming[uri] = threading.Thread(target=open_store, name="mlflow-store", daemon=True)
+    _warming[uri].start()
+
+
+def warmed(uri: str) -> None:
+    """Wait for the background opening of `uri` (warm_store), if one was begun: the run then uses what it opened."""
+    thread = _warming.pop(uri, None)
+    if thread is not None:
+        thread.join()
 
 
 def start_run(experiment_id: str, started: float, run_name: str, tags: dict[str, str]) -> mlflow.ActiveRun:

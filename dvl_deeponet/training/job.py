@@ -24,7 +24,7 @@ from ..scoring.metrics import NAMES as METRIC_NAMES
 from ..scoring.navigation import draw_predictions, navigation_metrics, navigation_table
 from ..scoring.testing import evaluating, predict, predictions_table, test_pass, validation_vrmse
 from ..tracking.runs import RunRecord, RunResult, open_run
-from ..tracking.store import check_tracking_server, configure_mlflow, tracking_uri
+from ..tracking.store import check_tracking_server, configure_mlflow, tracking_uri, warm_store
 from .build import build_module, build_parts, checkpoint_dir, tune_trained
 from .epochs import BestScore, EpochSums
 
@@ -44,6 +44,7 @@ def train_and_test(cfg: DictConfig, started: float | None = None) -> list[dict[s
     silence_dependency_warnings()
     configure_mlflow()
     check_run(cfg)
+    warm_store(tracking_uri(cfg))  # an existing store opens while the data loads; the run waits on it where it logs
     set_cpu(cfg)
     seed_everything(cfg.seed)
     try:
