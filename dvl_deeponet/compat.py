@@ -94,3 +94,27 @@ def batch_norm_base() -> type:
     from torch import nn
 
     return nn.modules.batchnorm._BatchNorm
+
+
+# ---------------------------------------------------------------- MLflow (checked: mlflow 3.18.2)
+
+
+def end_async_logging_now(run_id: str) -> None:
+    """Stop the active store's asynchronous-logging thread at once, every batch queued so far still written.
+
+    Ending a run (MlflowClient.set_terminated) stops that thread and joins it, but the thread sleeps in
+    queue.get(timeout=1) between batches, so every run's end waited up to a second for nothing. Set its stop
+    event, then wake it with an empty batch of the run (written as a no-op): it drains its queue and ends, and
+    MLflow's own stop finds it done. Call it right before mlflow.end_run, with nothing logged in between.
+
+    Args:
+        run_id: the active run (the empty batch is logged to it).
+    """
+    from mlflow.tracking import MlflowClient
+    from mlflow.utils.async_logging.run_batch import RunBatch
+
+    queue = MlflowClient()._tracking_client.store._async_logging_queue
+    if queue.is_active():
+        with queue._lock:
+            queue._stop_data_logging_thread_event.set()
+            queue._queue.put(RunBatch(run_id=run_id, metrics=[], params=[], tags=[]))

@@ -21,6 +21,7 @@ from mlflow.tracking import MlflowClient
 from mlflow.utils.mlflow_tags import MLFLOW_GIT_COMMIT, MLFLOW_PARENT_RUN_ID, MLFLOW_RUN_NOTE
 from omegaconf import DictConfig, OmegaConf
 
+from .. import compat
 from ..cli import signals
 from ..config import runspec
 from ..scoring.drift import COLUMNS as DRIFT_COLUMNS
@@ -108,6 +109,7 @@ def open_run(cfg: DictConfig, trained: bool, members: list[int] | None = None,
                 yield RunRecord(cfg, logger, run, trained, started, uri)
             finally:
                 logger.write_unwritten()
+            compat.end_async_logging_now(run.info.run_id)  # MLflow's own stop waits up to 1 s for its thread
             mlflow.end_run("FINISHED")  # inside the try: a stop signal while it writes ends the run KILLED
         except BaseException:
             end_broken(client, run.info.run_id, resume)
