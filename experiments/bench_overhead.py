@@ -38,7 +38,7 @@ import dvl_deeponet.mlflow_model as mlflow_model
 import dvl_deeponet.tracking.artifacts as artifacts
 import dvl_deeponet.tracking.runs as runs
 import dvl_deeponet.training.job as training
-from dvl_deeponet.scoring.metrics import VRMSE
+from dvl_deeponet.scoring.batched import VRMSE
 from dvl_deeponet.tracking.store import prepare_store
 from dvl_deeponet.training.build import build
 from dvl_deeponet.training.module import physics_loss, velocity_loss

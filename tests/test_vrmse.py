@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from dvl_deeponet.predict import scores
-from dvl_deeponet.scoring.metrics import VMAE, VRMSE, squared_errors, vector_errors, vmae, vrmse
+from dvl_deeponet.scoring.batched import VMAE, VRMSE
+from dvl_deeponet.scoring.metrics import squared_errors, vector_errors, vmae, vrmse
 from dvl_deeponet.scoring.navigation import LS, frame_vrmse, navigation_metrics
 from dvl_deeponet.scoring.predictions import PRED, TRUE
 

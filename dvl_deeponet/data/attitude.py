@@ -12,7 +12,6 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
-from scipy.signal import lfilter
 
 from ..config.checks import finite
 from ..errors import ConfigError
@@ -80,6 +79,8 @@ def ahrs_attitude(imu: np.ndarray, time_constant_s: float) -> tuple[np.ndarray, 
     roll_rate = w[:, 0] + (w[:, 1] * s + w[:, 2] * c) * np.tan(pitch_acc)  # Euler kinematics
     pitch_rate = w[:, 1] * c - w[:, 2] * s
     a = time_constant_s / (time_constant_s + np.median(dt))
+
+    from scipy.signal import lfilter  # ~0.4-1.4 s to import: only the attitude's estimate needs it
 
     def blend(rate: np.ndarray, tilt: np.ndarray) -> np.ndarray:
         drive = a * rate * dt + (1 - a) * tilt

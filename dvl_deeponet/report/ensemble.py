@@ -10,7 +10,7 @@ import pandas as pd
 import torch
 from omegaconf import DictConfig
 
-from ..scoring.metrics import VRMSE
+from ..scoring.batched import VRMSE
 from ..scoring.predictions import PRED, TRUE
 from .aggregate import estimators, seeds_text
 from .departures import describe

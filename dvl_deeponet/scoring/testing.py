@@ -12,7 +12,7 @@ import pandas as pd
 import torch
 from torch import nn
 
-from .metrics import VRMSE, velocity_metrics
+from .batched import VRMSE, velocity_metrics
 from .predictions import prediction_table
 
 Batch = dict[str, torch.Tensor]
@@ -64,7 +64,7 @@ class Tested:
     """What the test pass gave.
 
     Args:
-        scores: test/<metric> over every test epoch (scoring.metrics.velocity_metrics).
+        scores: test/<metric> over every test epoch (scoring.batched.velocity_metrics).
         trajectories: test/T<i>/<metric> of each test trajectory.
         records: the predictions, one record a batch (`predict`).
     """

@@ -21,7 +21,7 @@ from .. import compat
 from ..data.batch import Batch
 from ..data.inputs import TensorBatches, checkpoint_inputs
 from ..models.base import Estimator
-from ..scoring.metrics import VRMSE
+from ..scoring.batched import VRMSE
 from .build import checkpoint_dir
 from .checkpoints import AtomicCheckpointIO
 from .epochs import BestScore, EpochSums

@@ -11,7 +11,7 @@ import torch
 from ..data.inputs import checkpoint_inputs
 from ..models.base import Estimator
 from ..physics import beam_matrix
-from ..scoring.metrics import VRMSE
+from ..scoring.batched import VRMSE
 from .epochs import BestScore, EpochSums
 
 
