@@ -12,6 +12,7 @@ from omegaconf import DictConfig
 
 from ..cli.noise import silence_dependency_warnings
 from ..config.checks import check_config
+from ..config.files import save_checkpoint
 from ..data.datamodule import AkitDataModule
 from ..data.inputs import checkpoint_inputs
 from ..errors import VariantError
@@ -98,11 +99,14 @@ def score_as_built(cfg: DictConfig, datamodule: AkitDataModule, estimator: Estim
                    started: float) -> dict[str, float]:
     """Score the estimator as built (model-based, or trainer.max_epochs=0: e.g. released weights): one validation
     pass, logged as a trained run's epoch 0 is, then the test; no Trainer. `started`: when its job began."""
+    # An estimator with weights is validated on its loss terms too, which its module (Lightning's) computes: built
+    # before the run opens, so that a config error surfaces before MLflow
+    module = build_module(cfg, estimator) if estimator.learnable else None
     with open_run(cfg, False, started=started) as record:
         record.log_inputs(datamodule)
         best = BestScore()
         best_epoch = torch.tensor(0)
-        terms = validation_terms(cfg, estimator, datamodule)
+        terms = validation_terms(estimator, datamodule, module)
         best.keep(torch.tensor(terms["val/vrmse"]), 0, best_epoch)
         record.logger.log_metrics(terms | {"val/vrmse_best": float(best.min_value), "val/best_epoch": 0.0}, step=0)
         checkpoint = None
@@ -116,13 +120,13 @@ def score_as_built(cfg: DictConfig, datamodule: AkitDataModule, estimator: Estim
                             kept_epoch=0, validation_best=float(best.min_value))
 
 
-def validation_terms(cfg: DictConfig, estimator: Estimator, datamodule: AkitDataModule) -> dict[str, float]:
-    """val/vrmse of the estimator as built and, for one with weights, its validation loss terms (the epoch means
-    VelocityModule.validation_step logs: the module is built for them)."""
+def validation_terms(estimator: Estimator, datamodule: AkitDataModule, module=None) -> dict[str, float]:
+    """val/vrmse of the estimator as built and, with its VelocityModule (one with weights), its validation loss
+    terms: the epoch means VelocityModule.validation_step logs."""
     records = predict(estimator, datamodule.val_dataloader())
     terms = {"val/vrmse": validation_vrmse(records)}
-    if estimator.learnable:
-        module, sums = build_module(cfg, estimator), EpochSums()
+    if module is not None:
+        sums = EpochSums()
         with evaluating(module):
             for batch, record in zip(datamodule.val_dataloader(), records, strict=True):
                 sums.add(module.losses(batch, record["v_hat"]), len(batch["v"]))
@@ -134,8 +138,6 @@ def save_as_built(estimator: Estimator, datamodule: AkitDataModule, best: BestSc
                   path) -> None:
     """The checkpoint a run of the estimator as built keeps: its weights or fitted state under the module's keys,
     the kept score and epoch, and the data module's input state, as a trained run's best checkpoint holds them."""
-    from ..config.files import save_checkpoint
-
     weights = ({f"{CHECKPOINT_PREFIX}{k}": v for k, v in estimator.state_dict().items()}
                | {"best_epoch": best_epoch} | {f"val_vrmse_best.{k}": v for k, v in best.state_dict().items()})
     save_checkpoint({"epoch": 0, "global_step": 0, "state_dict": weights} | checkpoint_inputs(datamodule), path)
