@@ -23,6 +23,22 @@ def stop_at_batch_end(trainer) -> None:
     trainer._signal_connector.received_sigterm = True  # read back by the public trainer.received_sigterm
 
 
+def dump_checkpoint(trainer) -> dict:
+    """The checkpoint `trainer.save_checkpoint` would write now, as a dict, not written.
+
+    The public save_checkpoint dumps and writes in one call; an epoch's checkpoint kept in memory, to be written
+    later or never (training.checkpoints), needs the dump alone. The dump holds references to the live weights and
+    optimizer state: copy it to keep it.
+
+    Args:
+        trainer: the Lightning Trainer whose fit runs.
+
+    Returns:
+        Lightning's checkpoint dict (weights, optimizer and loop states, callbacks' states, the module's additions).
+    """
+    return trainer._checkpoint_connector.dump_checkpoint(weights_only=False)
+
+
 # ---------------------------------------------------------------- Optuna (checked: optuna 2.10.1)
 
 

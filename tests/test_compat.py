@@ -83,6 +83,21 @@ def test_the_stop_flag_ends_a_validation_at_the_batch_end():
     assert stop.seen == [*(("train", i) for i in range(8)), ("val", 0), ("val", 1)]
 
 
+def test_the_dump_is_the_checkpoint_save_checkpoint_writes(tmp_path):
+    trainer = L.Trainer(max_epochs=2, logger=False, enable_checkpointing=False, enable_progress_bar=False,
+                        enable_model_summary=False, num_sanity_val_steps=0)
+    trainer.fit(Tiny())
+    dumped = compat.dump_checkpoint(trainer)
+    trainer.save_checkpoint(tmp_path / "written.ckpt", weights_only=False)
+    written = torch.load(tmp_path / "written.ckpt", weights_only=True)
+    assert dumped.keys() == written.keys() and {"state_dict", "optimizer_states", "loops", "epoch"} <= dumped.keys()
+    assert (dumped["epoch"], dumped["global_step"], dumped["loops"]) == (written["epoch"], written["global_step"],
+                                                                        written["loops"])
+    assert all(torch.equal(v, written["state_dict"][k]) for k, v in dumped["state_dict"].items())
+    # references to the live weights: what keeps a dump must copy it
+    assert dumped["state_dict"]["layer.weight"].data_ptr() == trainer.lightning_module.layer.weight.data_ptr()
+
+
 def test_reseeding_a_tpe_sampler_fixes_both_its_generators():
     """Two samplers started at different seeds draw alike once reseeded alike, in the random start-up trials
     (the RandomSampler's generator) and after them (TPE's own)."""
