@@ -3,17 +3,19 @@ command line, and a run without its MLflow record or its kept checkpoint stops b
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pandas as pd
 import pytest
 from conftest import call_main
 from helpers import assert_clean_failure, only_run
 from hydra.utils import instantiate
-from lightning.pytorch.callbacks import ModelCheckpoint
 from mlflow.tracking import MlflowClient
 
 from dvl_deeponet.models.least_squares import LeastSquares
 from dvl_deeponet.training.build import build_callbacks, build_loggers
 from dvl_deeponet.training.callbacks import SeedEachEpoch
+from dvl_deeponet.training.checkpoints import BestCheckpoint, LastCheckpoint
 
 
 def test_default_groups_build_the_paper_run(compose_cfg):
@@ -21,7 +23,9 @@ def test_default_groups_build_the_paper_run(compose_cfg):
     callbacks = build_callbacks(cfg)
     assert callbacks["best"].dirpath == callbacks["last"].dirpath == "/runs/x/checkpoints"  # beside the resumed
     assert list(callbacks) == ["best", "last", "seed_each_epoch"]  # last after best: it holds the best so far
-    assert isinstance(callbacks["best"], ModelCheckpoint) and callbacks["best"].monitor == "val/vrmse"
+    assert isinstance(callbacks["best"], BestCheckpoint) and callbacks["best"].monitor == "val/vrmse"
+    assert isinstance(callbacks["last"], LastCheckpoint) and callbacks["last"].every_n_epochs == 10
+    assert callbacks["last"].path == Path("/runs/x/checkpoints/last.ckpt")  # what a stopped run advises
     assert isinstance(callbacks["seed_each_epoch"], SeedEachEpoch)
     assert build_loggers(cfg) == []  # the MLflow run is opened by tracking.open_run, not here
     module = instantiate(cfg.module, estimator=LeastSquares(), _convert_="all")
