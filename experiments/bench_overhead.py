@@ -31,12 +31,12 @@ from dvl_deeponet.conf import CONFIG_MODULE
 from hydra import compose, initialize_config_module
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
-from lightning.pytorch.callbacks import ModelCheckpoint
 from omegaconf import open_dict
 
 import dvl_deeponet.mlflow_model as mlflow_model
 import dvl_deeponet.tracking.artifacts as artifacts
 import dvl_deeponet.tracking.runs as runs
+import dvl_deeponet.training.checkpoints as checkpoints
 import dvl_deeponet.training.job as training
 from dvl_deeponet.scoring.metrics import VRMSE
 from dvl_deeponet.tracking.store import prepare_store
@@ -84,11 +84,16 @@ def plain_loop(cfg, phases: dict[str, float] | None = None) -> float:
 
 
 # Where a framework run's time goes: (owner, attribute, part). What Lightning's loops, validation and per-epoch
-# logging cost is what is left of trainer.fit after the checkpoints and the plain loop's training time.
+# logging cost is what is left of trainer.fit after the checkpoints and the plain loop's training time. The
+# checkpoints: each epoch's copied in memory (training.checkpoints.snapshot), the few written (last.ckpt every
+# n-th epoch through Trainer.save_checkpoint, the kept ones at the end through checkpoints.write).
+CHECKPOINTS = ("checkpoint writes", "checkpoint copies in memory")
 PARTS = (
     (training, "build", "data (read, inputs, windows)"),
     (L.Trainer, "fit", "fit"),
-    (ModelCheckpoint, "_save_checkpoint", "checkpoint writes"),
+    (L.Trainer, "save_checkpoint", "checkpoint writes"),
+    (checkpoints, "write", "checkpoint writes"),
+    (checkpoints, "snapshot", "checkpoint copies in memory"),
     (mlflow, "start_run", "MLflow calls (run, params, config, datasets, end)"),
     (runs, "log_inputs", "MLflow calls (run, params, config, datasets, end)"),
     (mlflow.tracking.fluent, "end_run", "MLflow calls (run, params, config, datasets, end)"),
@@ -189,7 +194,7 @@ def main() -> None:
     print(f"ratio framework / plain, one run, per repeat:          {min(one):.2f}-{max(one):.2f}")
     print(f"ratio {args.members} vectorized / ({args.members} x plain), per repeat:      "
           f"{min(five):.2f}-{max(five):.2f}")
-    lightning = spent["fit"] - spent["checkpoint writes"] - phases["training"]
+    lightning = spent["fit"] - sum(spent[part] for part in CHECKPOINTS) - phases["training"]
     rows = {"start-up: " + k: v for k, v in start_up(cfg.logger.mlflow.tracking_uri).items()} | {
         "data (plain loop: same)": spent["data (read, inputs, windows)"],
         f"Lightning, validation, logging ({steps} steps; fit - checkpoints - plain training)": lightning,
