@@ -120,7 +120,7 @@ def test_processes_started_together_share_a_new_store_and_keep_their_own_folders
 def test_killed_run_keeps_its_metrics_and_the_next_run_marks_it(start, tmp_path):
     proc = start("killed", "trainer.max_epochs=500", f"hydra.run.dir={tmp_path}/killed")
     last = tmp_path / "killed" / "checkpoints" / "last.ckpt"
-    wait_for_epoch(proc, last, 3)
+    wait_for_epoch(proc, last, 9)  # its first write (every 10 epochs)
     time.sleep(1.0)  # a moment into later epochs: what was logged then must be stored too
     killed_at_ms = time.time() * 1000
     proc.send_signal(signal.SIGKILL)
@@ -150,7 +150,8 @@ def test_killed_run_keeps_its_metrics_and_the_next_run_marks_it(start, tmp_path)
 def test_stop_signal_ends_the_run_killed_and_it_resumes(start, tmp_path, signum):
     proc = start("stopped", "trainer.max_epochs=500", f"hydra.run.dir={tmp_path}/part")
     last = tmp_path / "part" / "checkpoints" / "last.ckpt"
-    wait_for_epoch(proc, last, 2)
+    wait_for_epoch(proc, last, 9)  # its first write (every 10 epochs)
+    wait_for_logged(proc, tmp_path / "mlflow.db", 11)  # epochs on: the stop writes the last of them
     proc.send_signal(signum)
     assert finish(proc) == 128 + signum
     uri = store(tmp_path)
@@ -158,6 +159,7 @@ def test_stop_signal_ends_the_run_killed_and_it_resumes(start, tmp_path, signum)
     assert stopped.info.status == "KILLED"
     assert stopped.data.tags["killed_reason"] == signal.Signals(signum).name
     epoch = saved_epoch(last)  # the last whole epoch: Lightning stops at the end of a batch, saves no part epoch
+    assert epoch > 9  # written by the stop, not the last 10th epoch's
     assert steps(uri, stopped, "val/vrmse") == list(range(epoch + 1))  # every epoch it finished, flushed
     assert steps(uri, stopped, "train/loss") == list(range(epoch + 1))
     if signum == signal.SIGINT:
@@ -194,6 +196,27 @@ def logged(database: Path, key: str) -> int:
             return con.execute("SELECT COUNT(DISTINCT run_uuid) FROM metrics WHERE key = ?", (key,)).fetchone()[0]
         except sqlite3.OperationalError:  # no tables yet
             return 0
+
+
+def logged_epoch(database: Path, key: str = "val/vrmse") -> int:
+    """The latest epoch with metric `key` in the store (-1: none yet), read with sqlite3 as `logged` reads it."""
+    if not database.is_file():
+        return -1
+    with sqlite3.connect(database, timeout=5) as con:
+        try:
+            [latest] = con.execute("SELECT MAX(step) FROM metrics WHERE key = ?", (key,)).fetchone()
+        except sqlite3.OperationalError:  # no tables yet
+            return -1
+    return -1 if latest is None else latest
+
+
+def wait_for_logged(proc: subprocess.Popen, database: Path, epoch: int) -> None:
+    """Wait until the store holds the validation of `epoch` (or a later one)."""
+    deadline = time.monotonic() + START_S
+    while logged_epoch(database) < epoch:
+        if proc.poll() is not None or time.monotonic() > deadline:
+            pytest.fail(f"{proc.name} logged no epoch {epoch} (status {proc.poll()}):\n{proc.log.read_text()[-3000:]}")
+        time.sleep(0.05)
 
 
 # 3b. A multirun (joblib launcher) stopped by SIGTERM: non-zero, no run FINISHED or left RUNNING
