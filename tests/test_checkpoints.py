@@ -149,6 +149,14 @@ def test_a_resume_with_nothing_left_to_train_writes_the_kept_checkpoint(tmp_path
     assert_same_checkpoint(load(tmp_path / "best-epoch=3.ckpt"), kept)
 
 
+def test_a_fit_resumed_from_the_kept_checkpoint_itself_keeps_it(tmp_path):
+    fit(tmp_path, 6, ours(tmp_path))
+    kept = load(tmp_path / "best-epoch=3.ckpt")
+    again = fit(tmp_path, 6, ours(tmp_path), ckpt_path=tmp_path / "best-epoch=3.ckpt")  # epochs 4 and 5 again
+    assert best_of(again).best_epoch == 3
+    assert_same_checkpoint(load(tmp_path / "best-epoch=3.ckpt"), kept)
+
+
 @pytest.mark.filterwarnings("ignore:Be aware that when using `ckpt_path`")  # its ModelCheckpoints are gone: so meant
 def test_a_last_ckpt_of_model_checkpoint_resumes_with_its_best(tmp_path):
     """A last.ckpt an earlier release wrote (Lightning's ModelCheckpoint, its best a file) keeps its best."""

@@ -79,7 +79,8 @@ def snapshot(trainer) -> dict:
 def copied(value: Any, shared: set[int] = frozenset()) -> Any:
     """A copy of a checkpoint's containers and tensors; a plain value is itself, anything else deep-copied.
 
-    copy.deepcopy of a checkpoint costs ~10 times this (its memo, a tensor's storage copied through Python).
+    copy.deepcopy of a checkpoint costs ~20 times this (0.24 ms for DeepONet-I: its memo, each tensor's storage
+    copied through Python).
 
     Args:
         value: a checkpoint or part of one.
@@ -92,8 +93,11 @@ def copied(value: Any, shared: set[int] = frozenset()) -> Any:
         return value
     if isinstance(value, torch.Tensor):
         return value.detach().clone()
-    if type(value) is dict:
-        return {key: copied(item, shared) for key, item in value.items()}
+    if isinstance(value, dict):  # also a state_dict's OrderedDict, with its _metadata (copy.copy keeps both)
+        new = copy.copy(value)
+        for key, item in value.items():
+            new[key] = copied(item, shared)
+        return new
     if type(value) in (list, tuple):
         return type(value)(copied(item, shared) for item in value)
     return copy.deepcopy(value)
@@ -118,7 +122,7 @@ def stopped(exception: BaseException) -> bool:
 
 def file_name(pattern: str, metrics: dict[str, Any]) -> str:
     """A checkpoint's file name as Lightning's ModelCheckpoint names it: each `{name}` or `{name:format}` of
-    `pattern` is `name=value` (a metric it lacks is 0), a / of a metric's name a _.
+    `pattern` is `name=value` (a metric it lacks is 0; a / of its name a _).
 
     Args:
         pattern: e.g. best-{epoch}.
@@ -130,9 +134,9 @@ def file_name(pattern: str, metrics: dict[str, Any]) -> str:
     def field(match: re.Match) -> str:
         value = metrics.get(match[1], 0)
         value = value.item() if isinstance(value, torch.Tensor) else value
-        return f"{match[1]}={format(value, match[2] or '')}"
+        return f"{match[1].replace('/', '_')}={format(value, match[2] or '')}"
 
-    return re.sub(r"\{([^{}:]+)(?::([^{}]*))?\}", field, pattern).replace("/", "_")
+    return re.sub(r"\{([^{}:]+)(?::([^{}]*))?\}", field, pattern)
 
 
 class BestCheckpoint(Checkpoint):
