@@ -1,12 +1,12 @@
 """How a run's process ends on a stop signal, so that a scheduler and the MLflow store can trust it.
 
 A SIGTERM (what SLURM sends at a time limit) or SIGINT (Ctrl+C) stops a run cleanly: inside a trainer stage
-at the end of the current batch (Lightning's own SIGTERM handling, so no checkpoint of a part epoch is
-written and last.ckpt stays the last whole epoch), elsewhere at once. The MLflow run then ends KILLED (its
-queued metrics written first) and the process exits with 128+signal (143, 130), as a shell reports a
-killed process, within EXIT_BOUND_S of the signal even when the store hangs (a scheduler's grace before its
-SIGKILL, SLURM's KillWait, is 30 s by default). A run whose process died without a signal it could catch, or
-that the store could not be told of in time: store.end_dead_runs.
+at the end of the current batch (Lightning's own SIGTERM handling: no checkpoint of a part epoch is written;
+last.ckpt is written with the last whole epoch, training.checkpoints), elsewhere at once. The MLflow run then
+ends KILLED (its queued metrics written first) and the process exits with 128+signal (143, 130), as a shell
+reports a killed process, within EXIT_BOUND_S of the signal even when the store hangs (a scheduler's grace
+before its SIGKILL, SLURM's KillWait, is 30 s by default). A run whose process died without a signal it could
+catch, or that the store could not be told of in time: store.end_dead_runs.
 """
 
 from __future__ import annotations
