@@ -1,7 +1,7 @@
 """How a training writes its checkpoints: each one whole or not at all, so that a full disk never costs a resume;
 and when: the best epoch once it is final, last.ckpt every few epochs, at the end and on a stop signal.
 
-A checkpoint write (~5 ms) costs more than an epoch's bookkeeping, and a file per improvement and per epoch added
+A checkpoint write (~4 ms) costs more than an epoch's bookkeeping, and a file per improvement and per epoch added
 up to ~4 % of a run. So the best epoch's checkpoint is kept in memory until the training ends (BestCheckpoint),
 and the last whole epoch's is copied in memory every epoch but written every `every_n_epochs` (LastCheckpoint).
 Lightning's own ModelCheckpoint writes each checkpoint when it is taken, and its save_on_exception writes the
