@@ -115,7 +115,7 @@ def batch_norm_base() -> type:
 # ---------------------------------------------------------------- MLflow (checked: mlflow 3.18.2)
 
 
-def end_async_logging_now(run_id: str) -> None:
+def end_async_logging_now(uri: str, run_id: str) -> None:
     """Stop the active store's asynchronous-logging thread at once, every batch queued so far still written.
 
     Ending a run (MlflowClient.set_terminated) stops that thread and joins it, but the thread sleeps in
@@ -124,12 +124,13 @@ def end_async_logging_now(run_id: str) -> None:
     MLflow's own stop finds it done. Call it right before mlflow.end_run, with nothing logged in between.
 
     Args:
+        uri: the tracking store's URI (MLflow keeps one store, and its queue, per URI).
         run_id: the active run (the empty batch is logged to it).
     """
     from mlflow.tracking import MlflowClient
     from mlflow.utils.async_logging.run_batch import RunBatch
 
-    queue = MlflowClient()._tracking_client.store._async_logging_queue
+    queue = MlflowClient(uri)._tracking_client.store._async_logging_queue
     if queue.is_active():
         with queue._lock:
             queue._stop_data_logging_thread_event.set()

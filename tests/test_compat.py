@@ -176,23 +176,22 @@ def test_the_run_logger_writes_through_its_pending_writes(tmp_path):
 def test_ending_mlflows_async_logging_at_once_keeps_every_queued_batch(tmp_path, monkeypatch):
     """compat.end_async_logging_now: the queue's lock, stop event and queue are where it expects them; the thread it
     wakes writes every batch queued before, then ends, and ending the run after it loses nothing."""
-    import mlflow
     from mlflow.entities import Metric
     from mlflow.tracking import MlflowClient
 
     from dvl_deeponet import compat
 
     monkeypatch.chdir(tmp_path)
-    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
-    client = MlflowClient()
-    with mlflow.start_run() as run:
-        for step in range(20):
-            client.log_batch(run.info.run_id, [Metric("m", float(step), 0, step)], synchronous=False)
-        queue = client._tracking_client.store._async_logging_queue
-        assert queue.is_active()
-        compat.end_async_logging_now(run.info.run_id)
-        queue._batch_logging_thread.join()  # it ends on its own, its queue drained
-        assert queue._queue.empty()
-    history = MlflowClient().get_metric_history(run.info.run_id, "m")
-    assert sorted(m.step for m in history) == list(range(20))
-    assert MlflowClient().get_run(run.info.run_id).info.status == "FINISHED"
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    client = MlflowClient(uri)
+    run_id = client.create_run(client.create_experiment("e")).info.run_id
+    for step in range(20):
+        client.log_batch(run_id, [Metric("m", float(step), 0, step)], synchronous=False)
+    queue = client._tracking_client.store._async_logging_queue
+    assert queue.is_active()
+    compat.end_async_logging_now(uri, run_id)
+    queue._batch_logging_thread.join()  # it ends on its own, its queue drained
+    assert queue._queue.empty()
+    client.set_terminated(run_id)
+    assert sorted(m.step for m in client.get_metric_history(run_id, "m")) == list(range(20))
+    assert client.get_run(run_id).info.status == "FINISHED"

@@ -109,7 +109,7 @@ def open_run(cfg: DictConfig, trained: bool, members: list[int] | None = None,
                 yield RunRecord(cfg, logger, run, trained, started, uri)
             finally:
                 logger.write_unwritten()
-            compat.end_async_logging_now(run.info.run_id)  # MLflow's own stop waits up to 1 s for its thread
+            compat.end_async_logging_now(uri, run.info.run_id)  # MLflow's own stop waits up to 1 s for its thread
             mlflow.end_run("FINISHED")  # inside the try: a stop signal while it writes ends the run KILLED
         except BaseException:
             end_broken(client, run.info.run_id, resume)
