@@ -134,9 +134,19 @@ def pytest_sessionfinish(session) -> None:
             session.exitstatus = pytest.ExitCode.TESTS_FAILED
 
 
+def shared_tmp(tmp_path_factory) -> Path:
+    """The folder every xdist worker of this session shares: the one above each worker's basetemp (popen-gwN), the
+    basetemp itself without xdist."""
+    base = tmp_path_factory.getbasetemp()
+    return base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+
+
 @pytest.fixture(scope="session")
 def parse_cache(tmp_path_factory) -> Path:
-    return tmp_path_factory.mktemp("parse-cache")
+    """The session's parse cache, one for every xdist worker: an entry is written atomically (cache.write_atomic)."""
+    folder = shared_tmp(tmp_path_factory) / "parse-cache"
+    folder.mkdir(mode=0o700, exist_ok=True)  # private, else the loader distrusts it (cache.cache_distrust)
+    return folder
 
 
 @pytest.fixture
