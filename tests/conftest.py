@@ -9,14 +9,19 @@ write under tmp_path, never into the source tree.
 
 from __future__ import annotations
 
+import json
 import os
+import shutil
+import sqlite3
 import subprocess
 import sys
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 
 import mlflow
 import pytest
 import torch
+from filelock import FileLock
 from helpers import runs_in
 from hydra import compose, initialize_config_module
 from hydra.core.global_hydra import GlobalHydra
@@ -75,6 +80,20 @@ def outside_the_checkout(tmp_path_factory) -> None:
     """Every test and fixture runs in a scratch folder, so what a library writes to the working directory (MLflow's
     ./mlruns beside a new SQLite store, Hydra's outputs/) stays out of the checkout (pytest_sessionfinish)."""
     os.chdir(tmp_path_factory.mktemp("cwd"))
+
+
+def forget_artifact_repos() -> None:
+    """Empty MLflow's cache of artifact repositories, which it keeps for the whole process by run (or model) id alone,
+    whatever the store: the runs of a copied store (copy_store) have their original's ids."""
+    from mlflow.tracking._tracking_service import utils
+
+    utils._artifact_repos_cache.clear()
+
+
+@pytest.fixture(autouse=True)
+def fresh_artifact_repos() -> None:
+    """Every test resolves the runs it reads in its own store, the original or a copy of it (forget_artifact_repos)."""
+    forget_artifact_repos()
 
 
 @pytest.fixture(scope="session")
@@ -139,6 +158,26 @@ def shared_tmp(tmp_path_factory) -> Path:
     basetemp itself without xdist."""
     base = tmp_path_factory.getbasetemp()
     return base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+
+
+def built_once(folder: Path, build: Callable[[Path], dict]) -> dict:
+    """build(folder)'s result, built into the new folder by the first worker of the session that asks, read by the
+    others (a file lock beside the folder; the result is JSON). A build that failed is not tried again."""
+    done, failed = folder.with_name(f"{folder.name}.json"), folder.with_name(f"{folder.name}.failed")
+    with FileLock(folder.with_name(f"{folder.name}.lock")):
+        if failed.is_file():
+            pytest.fail(failed.read_text(), pytrace=False)
+        if done.is_file():
+            return json.loads(done.read_text())
+        folder.mkdir()
+        try:
+            result = build(folder)
+        except BaseException as err:
+            failed.write_text(f"building {folder} failed ({type(err).__name__}); the first test that needed it says "
+                              "why")
+            raise
+        done.write_text(json.dumps(result))
+        return result
 
 
 @pytest.fixture(scope="session")
@@ -216,3 +255,62 @@ def one_epoch_store(akit_root: Path, parse_cache: Path, tmp: Path,
                               "trainer.enable_progress_bar=false", *overrides]) == 0
             ids[name] = runs_in(uri)[-1].info.run_id  # the newest run: this one
     return uri, ids, tmp
+
+
+# The runs many modules read: DeepONet-I (and its seed 1, an ensemble with it), DeepONet-III, LS on variants I and
+# II, 1 epoch on S1 each.
+CANONICAL_RUNS = {"I": ["variant=I"], "I-seed1": ["variant=I", "seed=1"], "III": ["variant=III"], "ls": ["model=ls"],
+                  "ls-II": ["model=ls", "variant=II"]}
+
+
+def store_files(folder: Path) -> list[str]:
+    """The files under a store's folder (its database, artifacts and run folders), relative, sorted."""
+    return sorted(p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file())
+
+
+@pytest.fixture(scope="session")
+def canonical_store(akit_root, parse_cache, tmp_path_factory):
+    """CANONICAL_RUNS in one store, trained once for the session by the first xdist worker that asks and read by
+    all: (uri, {name: run id}, folder). Read-only: a test that adds a run, an artifact or a file takes its own
+    copy_store. A session whose tests changed it fails at its end."""
+    folder = shared_tmp(tmp_path_factory) / "canonical-store"
+
+    def build(folder: Path) -> dict:
+        _, ids, _ = one_epoch_store(akit_root, parse_cache, folder, CANONICAL_RUNS)
+        return {"ids": ids, "files": store_files(folder)}
+
+    built = built_once(folder, build)
+    uri = f"sqlite:///{folder}/mlflow.db"
+    yield uri, built["ids"], folder
+    changed = sorted(set(store_files(folder)) ^ set(built["files"]))
+    runs = sorted(r.info.run_id for r in runs_in(uri))
+    assert not changed and runs == sorted(built["ids"].values()), (
+        f"a test wrote into the shared canonical_store ({len(runs)} runs; files added or removed: {changed[:10]}): "
+        "take copy_store(canonical_store, folder) to change a store")
+
+
+def subset(store: tuple[str, dict[str, str], Path], names: Iterable[str] | Mapping[str, str]):
+    """The store with only the runs `names` listed (the others stay in it); {name: the store's name} renames them."""
+    uri, ids, folder = store
+    names = names if isinstance(names, Mapping) else {name: name for name in names}
+    return uri, {name: ids[theirs] for name, theirs in names.items()}, folder
+
+
+def copy_store(store: tuple[str, dict[str, str], Path], folder: Path) -> tuple[str, dict[str, str], Path]:
+    """A copy of the store (uri, {name: run id}, folder) in the empty folder, a store of its own: its database's
+    artifact locations (absolute paths into the first folder) point into the copy, so the copy's artifacts are the
+    ones read and changed, and a new run's land there too (forget_artifact_repos). Its runs' logged configs still
+    name the first store, as those of run folders copied elsewhere do."""
+    _, ids, source = store
+    shutil.copytree(source, folder, dirs_exist_ok=True)
+    old, new = f"{source}/", f"{folder}/"
+    with sqlite3.connect(folder / "mlflow.db") as db:
+        tables = [row[0] for row in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")]
+        for table in tables:
+            for column in (row[1] for row in db.execute(f'PRAGMA table_info("{table}")')
+                           if any(t in row[2].upper() for t in ("CHAR", "TEXT", "CLOB"))):
+                db.execute(f'UPDATE "{table}" SET "{column}" = replace("{column}", ?, ?) WHERE instr("{column}", ?)',
+                           (old, new, old))
+    db.close()
+    forget_artifact_repos()
+    return f"sqlite:///{folder}/mlflow.db", dict(ids), folder

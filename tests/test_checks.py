@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 import torch
 import yaml
-from conftest import one_epoch_store
+from conftest import copy_store, subset
 from helpers import assert_clean_failure, only_run
 from mlflow.tracking import MlflowClient
 
@@ -102,8 +102,9 @@ def test_diverged_training_fails_loudly_never_finished(run_cli, capsys):
 
 
 @pytest.fixture(scope="module")
-def store(akit_root, parse_cache, tmp_path_factory):
-    return one_epoch_store(akit_root, parse_cache, tmp_path_factory.mktemp("checks"), {"I": ["variant=I"]})
+def store(canonical_store, tmp_path_factory):
+    """DeepONet-I in a copy of the canonical store: the forged runs go into the copy."""
+    return copy_store(subset(canonical_store, ["I"]), tmp_path_factory.mktemp("checks"))
 
 
 def forged_run(store, status: str = "FINISHED", config=None, checkpoint: bytes | None = None) -> str:

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import one_epoch_store
+from conftest import subset
 
 from dvl_deeponet.data.akit import load_trajectory
 from dvl_deeponet.data.envelope import TOLERANCE, Envelope, partial_runs, patterns_of
@@ -77,9 +77,9 @@ def test_inputs_like_training_are_inside(envelope):
 
 
 @pytest.fixture(scope="module")
-def store(akit_root, parse_cache, tmp_path_factory):
-    return one_epoch_store(akit_root, parse_cache, tmp_path_factory.mktemp("envelope"),
-                           {"I": ["variant=I"], "III": ["variant=III"], "ls": ["variant=I", "model=ls"]})
+def store(canonical_store):
+    """DeepONet-I and -III and LS of the canonical store, which the tests here only read."""
+    return subset(canonical_store, ["I", "III", "ls"])
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from conftest import one_epoch_store
+from conftest import subset
 from mlflow.exceptions import MlflowException
 
 from dvl_deeponet.data.akit import load_trajectory
@@ -31,7 +31,7 @@ TABLE_CASES = 80  # per run
 PYFUNC_CASES = 25  # MLflow's schema enforcement costs ~20 ms a call
 EXPORT_CASES = 40
 EPOCHS = 30  # the prefix of trajectory 4 the cases mutate
-RUNS = {"III": ["variant=III"], "II": ["model=ls", "variant=II"]}  # DeepONet (reads tau, IMU); LS without IMU
+RUNS = {"III": "III", "II": "ls-II"}  # the canonical store's runs: DeepONet (reads tau, IMU); LS without IMU
 BOUND = DEFAULT_CHECKS["ranges"]["dvl_velocity"]  # a plausible velocity, per axis (the runs keep the default)
 MARKER = "PWNED"  # a string that creates this file if anything evaluates it
 CODE = f"__import__('pathlib').Path('{MARKER}').touch()"
@@ -44,9 +44,10 @@ SHIFT_TOL = dict(rtol=0, atol=1e-5)
 
 
 @pytest.fixture(scope="module")
-def store(akit_root, parse_cache, tmp_path_factory):
-    """The 1-epoch runs of RUNS in one MLflow store: (uri, {name: run id}, folder)."""
-    return one_epoch_store(akit_root, parse_cache, tmp_path_factory.mktemp("fuzz-inference"), RUNS)
+def store(canonical_store):
+    """The 1-epoch runs of RUNS in the canonical store, which the tests here only read: (uri, {name: run id},
+    folder)."""
+    return subset(canonical_store, RUNS)
 
 
 @pytest.fixture(scope="module")

@@ -12,8 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from conftest import call_main, one_epoch_store
-from helpers import runs_in
+from conftest import copy_store, subset
 from mlflow.tracking import MlflowClient
 
 from dvl_deeponet import predict
@@ -27,7 +26,7 @@ TEST_TRAJECTORIES = (4, 5)  # split S1
 MASKS = ["mask_beam1", "mask_beam2", "mask_beam3", "mask_beam4"]  # 1/0, not the model input's beam1..4 (m/s)
 COLUMNS = ["trajectory", "t", "v_true_x", "v_true_y", "v_true_z", "v_pred_x", "v_pred_y", "v_pred_z", *MASKS]
 V_PRED = ["v_pred_x", "v_pred_y", "v_pred_z"]
-RUNS = {"I": ["variant=I"], "III": ["variant=III"], "ls": ["model=ls"]}
+RUNS = ("I", "III", "ls")  # of the canonical store
 # One epoch alone and inside a batch of 400 go through different BLAS/oneDNN kernels, and the stream's u_k is the
 # mean of the raw samples (the data module's a difference of cumulative sums): a few float32 ulps. What is equal bit
 # for bit (the batch builder's part) tests/test_batch.py pins.
@@ -35,9 +34,10 @@ STREAM_TOL = dict(rtol=1e-6, atol=1e-6)
 
 
 @pytest.fixture(scope="module")
-def store(akit_root, parse_cache, tmp_path_factory):
-    """Three 1-epoch runs on S1 (DeepONet-I, DeepONet-III, LS) in one MLflow store: (uri, {name: run id}, dir)."""
-    return one_epoch_store(akit_root, parse_cache, tmp_path_factory.mktemp("inference"), RUNS)
+def store(canonical_store):
+    """Three 1-epoch runs on S1 (DeepONet-I, DeepONet-III, LS) of the canonical store, which the tests here read
+    (the export's into a copy): (uri, {name: run id}, dir)."""
+    return subset(canonical_store, RUNS)
 
 
 @pytest.fixture(scope="module")
@@ -133,15 +133,9 @@ def test_from_run_with_a_missing_run_id(store):
 
 
 @pytest.fixture(scope="module")
-def second_seed(store, akit_root, parse_cache):
+def second_seed(canonical_store):
     """The run id of DeepONet-I with seed 1 in the same store: a seed ensemble with runs['I']."""
-    uri, _, tmp = store
-    with pytest.MonkeyPatch.context() as mp:
-        mp.chdir(tmp)
-        assert call_main(["dvl_deeponet.run", f"data.root={akit_root}", f"data.cache_dir={parse_cache}",
-                          f"logger.mlflow.tracking_uri={uri}", f"hydra.run.dir={tmp}/I-seed1", "trainer.max_epochs=1",
-                          "trainer.enable_progress_bar=false", "variant=I", "seed=1"]) == 0
-    return runs_in(uri)[-1].info.run_id  # the newest run
+    return canonical_store[1]["I-seed1"]
 
 
 def test_seed_ensemble_is_the_mean_of_its_members(store, trained, trajectories, second_seed, akit_root, parse_cache,
@@ -214,8 +208,9 @@ def exported_outputs(model: TrainedEstimator, paths, traj) -> tuple[np.ndarray, 
     return np.array(ts), np.array(ort)
 
 
-def test_export_cli_logs_files_that_agree_with_the_framework(store, trained, trajectories, tmp_path, monkeypatch):
-    uri, runs, _ = store
+def test_export_cli_logs_files_that_agree_with_the_framework(store, trained, trajectories, tmp_path, monkeypatch,
+                                                             tmp_path_factory):
+    uri, runs, _ = copy_store(store, tmp_path_factory.mktemp("exported"))  # the export logs into the run
     monkeypatch.setenv("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
     assert export_main([f"run_id={runs['I']}", f"tracking_uri={uri}", f"out={tmp_path}"]) == 0
     logged = {a.path for a in MlflowClient(uri).list_artifacts(runs["I"], "exported")}

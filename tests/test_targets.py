@@ -15,7 +15,7 @@ import mlflow
 import pytest
 import torch
 import yaml
-from conftest import REPO, one_epoch_store
+from conftest import REPO, copy_store, subset
 from mlflow.tracking import MlflowClient
 
 import dvl_deeponet.models
@@ -125,8 +125,9 @@ def traversal_target() -> str:
 
 
 @pytest.fixture(scope="module")
-def store(akit_root, parse_cache, tmp_path_factory):
-    return one_epoch_store(akit_root, parse_cache, tmp_path_factory.mktemp("targets"), {"I": ["variant=I"]})
+def store(canonical_store, tmp_path_factory):
+    """DeepONet-I in a copy of the canonical store: the forged runs go into the copy."""
+    return copy_store(subset(canonical_store, ["I"]), tmp_path_factory.mktemp("targets"))
 
 
 def tamper_config(cfg: dict, victim: Path) -> dict:

@@ -18,7 +18,7 @@ import mlflow
 import numpy as np
 import pytest
 import yaml
-from conftest import REPO, call_main, one_epoch_store
+from conftest import REPO, call_main, copy_store, subset
 from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
 
@@ -36,8 +36,9 @@ SEED = 36
 
 
 @pytest.fixture(scope="module")
-def store(akit_root, parse_cache, tmp_path_factory):
-    return one_epoch_store(akit_root, parse_cache, tmp_path_factory.mktemp("trust"), {"I": ["variant=I"]})
+def store(canonical_store, tmp_path_factory):
+    """DeepONet-I in a copy of the canonical store: forged runs and exports go into the copy."""
+    return copy_store(subset(canonical_store, ["I"]), tmp_path_factory.mktemp("trust"))
 
 
 @pytest.fixture(scope="module")
@@ -60,8 +61,8 @@ def pristine(store, tmp_path_factory) -> Path:
 def model_location(uri: str, run_id: str) -> Path:
     """Where a SQLite store keeps the run's logged model's files."""
     client = MlflowClient(uri)
-    [model] = client.search_logged_models([client.get_run(run_id).info.experiment_id],
-                                          filter_string="name = 'model'")
+    models = client.search_logged_models([client.get_run(run_id).info.experiment_id], filter_string="name = 'model'")
+    [model] = [m for m in models if m.source_run_id == run_id]  # the store holds other runs' models too
     return Path(model.artifact_location)
 
 
