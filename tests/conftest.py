@@ -223,26 +223,33 @@ def call_main(argv: list[str], main=None) -> int:
 def run_cli(akit_root, parse_cache, tmp_path, monkeypatch):
     """Run `python -m dvl_deeponet.run OVERRIDES` in-process (short training), into a temporary MLflow store.
 
-    Returns (exit code, tracking uri); the code is 0 when the run returned normally.
+    Returns (exit code, tracking uri); the code is 0 when the run returned normally. draws: data.drift_draws, one
+    where the config has five, since every redraw of the noise adds to a finished run's time; a test of the drift
+    score itself gives its own, or None for the config's.
     """
     uri = f"sqlite:///{tmp_path}/mlflow.db"
     monkeypatch.chdir(tmp_path)  # MLflow puts a SQLite store's artifacts in ./mlruns
 
-    def _run(*overrides: str, epochs: int = 2):
+    def _run(*overrides: str, epochs: int = 2, draws: int | None = 1):
         flags = [o for o in overrides if o.startswith("-")]  # e.g. -m: argparse wants flags before overrides
         overrides = [o for o in overrides if not o.startswith("-")]
         argv = ["dvl_deeponet.run", *flags, f"data.root={akit_root}", f"data.cache_dir={parse_cache}",
                 f"logger.mlflow.tracking_uri={uri}", f"hydra.run.dir={tmp_path}/outputs",
                 f"hydra.sweep.dir={tmp_path}/multirun", f"trainer.max_epochs={epochs}",
-                "trainer.enable_progress_bar=false", *overrides]
+                "trainer.enable_progress_bar=false", *quick_drift(draws), *overrides]
         return call_main(argv), uri
 
     return _run
 
 
+def quick_drift(draws: int | None) -> list[str]:
+    """The override of data.drift_draws a test run takes (none for None: the config's K draws)."""
+    return [] if draws is None else [f"data.drift_draws={draws}"]
+
+
 def one_epoch_store(akit_root: Path, parse_cache: Path, tmp: Path,
                     runs: dict[str, list[str]]) -> tuple[str, dict[str, str], Path]:
-    """1-epoch runs of the entry point (one torch thread), one per {name: overrides}, into
+    """1-epoch runs of the entry point (one torch thread, one drift draw), one per {name: overrides}, into
     sqlite:///tmp/mlflow.db: (uri, {name: run id}, tmp)."""
     torch.set_num_threads(1)
     uri, ids = f"sqlite:///{tmp}/mlflow.db", {}
@@ -251,8 +258,8 @@ def one_epoch_store(akit_root: Path, parse_cache: Path, tmp: Path,
         for name, overrides in runs.items():
             assert call_main(["dvl_deeponet.run", f"data.root={akit_root}", f"data.cache_dir={parse_cache}",
                               f"logger.mlflow.tracking_uri={uri}", f"hydra.run.dir={tmp}/{name}",
-                              "trainer.max_epochs=1",
-                              "trainer.enable_progress_bar=false", *overrides]) == 0
+                              "trainer.max_epochs=1", "trainer.enable_progress_bar=false", *quick_drift(1),
+                              *overrides]) == 0
             ids[name] = runs_in(uri)[-1].info.run_id  # the newest run: this one
     return uri, ids, tmp
 

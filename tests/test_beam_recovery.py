@@ -225,8 +225,8 @@ def test_unserved_variant_exits_2_before_mlflow(run_cli, capsys, model, variant)
 
 @pytest.mark.parametrize("overrides, name", [
     (("model=missbeamnet", "variant=III", "model.estimator.hidden_size=32"),
-     "III-missbeamnet-S1-W6-s0-max_epochs=1-hidden_size=32"),
-    (("model=elc", "elc.assumption=last_velocity", "variant=III"), "III-elc-last_velocity-S1-W2-s0"),
+     "III-missbeamnet-S1-W6-s0-max_epochs=1-drift_draws=1-hidden_size=32"),  # run_cli's overrides first
+    (("model=elc", "elc.assumption=last_velocity", "variant=III"), "III-elc-last_velocity-S1-W2-s0-drift_draws=1"),
 ])
 def test_run_through_the_entry_point(run_cli, overrides, name):
     code, uri = run_cli(*overrides, epochs=1)

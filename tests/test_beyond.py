@@ -27,7 +27,7 @@ def test_kalman_filter_run_is_tuned_on_validation_and_logs_its_choice(run_cli):
     code, uri = run_cli("model=kf", "variant=III")
     assert code == 0
     run = only_run(uri)
-    assert run.info.run_name == "III-kf-S1-W20-s0" and run.info.status == "FINISHED"
+    assert run.info.run_name == "III-kf-S1-W20-s0-drift_draws=1" and run.info.status == "FINISHED"
     config = yaml.safe_load(open(download_artifacts(run_id=run.info.run_id, artifact_path="config.yaml",
                                                     tracking_uri=uri)))
     assert config["model"]["estimator"]["process_noise"] == 0.05  # conf/model/kf.yaml: the config is the input
@@ -44,6 +44,6 @@ def test_beyond_study_skips_what_an_estimator_cannot_serve(run_cli, capsys):
     assert "III-ls-S1-W2-s0: skipped, model=ls cannot serve variant=III" in capsys.readouterr().out
     runs = runs_in(uri, jobs_only=True)
     # Vanilla-CNN serves III in residual form on the Kalman filter, which takes any number of beams.
-    assert {r.info.run_name for r in runs} == {"III-deeponet-kf-S1-W10-s0-max_epochs=1",
-                                               "III-cnn-kf-aug-S1-W10-s0-max_epochs=1"}
+    assert {r.info.run_name for r in runs} == {"III-deeponet-kf-S1-W10-s0-max_epochs=1-drift_draws=1",
+                                               "III-cnn-kf-aug-S1-W10-s0-max_epochs=1-drift_draws=1"}
     assert {r.data.tags["study"] for r in runs} == {"beyond"}

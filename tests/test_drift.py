@@ -9,7 +9,7 @@ import mlflow
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import call_main
+from conftest import call_main, quick_drift
 from helpers import runs_in
 from mlflow.tracking import MlflowClient
 
@@ -132,6 +132,7 @@ def ls_store(akit_root, parse_cache, tmp_path_factory):
                               f"data.root={akit_root}", f"data.cache_dir={parse_cache}",
                               f"logger.mlflow.tracking_uri={uri}", f"hydra.run.dir={tmp}/outputs",
                               f"hydra.sweep.dir={tmp}/multirun", "trainer.enable_progress_bar=false",
+                              *quick_drift(1),  # the drift here is the test noise's, not the drift score's draws
                               *[o for o in overrides if not o.startswith("-")]])
 
     assert run("-m", "model=ls", "split=S1,S2,S3") == 0

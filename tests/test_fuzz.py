@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import call_main
+from conftest import call_main, quick_drift
 from helpers import runs_in
 
 from dvl_deeponet.data.akit import load_trajectory
@@ -130,7 +130,7 @@ def run(store: str, akit_root: Path, parse_cache: Path, tmp: Path, capsys, *over
         mp.chdir(tmp)
         code = call_main(["dvl_deeponet.run", f"data.root={akit_root}", f"data.cache_dir={parse_cache}",
                           f"logger.mlflow.tracking_uri={store}", f"hydra.run.dir={tmp}/outputs", "trainer.max_epochs=1",
-                          "trainer.enable_progress_bar=false", *overrides])
+                          "trainer.enable_progress_bar=false", *quick_drift(1), *overrides])
     return code, capsys.readouterr().err, [r for r in runs_in(store) if r.info.run_id not in before]
 
 

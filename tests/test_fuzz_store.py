@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import one_epoch_store
+from conftest import one_epoch_store, quick_drift
 from helpers import forward
 from mlflow.tracking import MlflowClient
 from test_server import tracking_server  # noqa: F401 (the fixture: a real `mlflow server` on a free port)
@@ -58,7 +58,7 @@ def entry(kind: str, uri: str, tmp: Path, akit_root: Path, cache: Path, experime
         return [sys.executable, "-m", "dvl_deeponet.run", f"data.root={akit_root}", f"data.cache_dir={cache}",
                 f"logger.mlflow.tracking_uri={uri}", f"logger.mlflow.experiment_name={experiment}",
                 f"hydra.run.dir={tmp}/outputs", "trainer.max_epochs=1", "trainer.enable_progress_bar=false",
-                "threads=1"]
+                "threads=1", *quick_drift(1)]
     return [sys.executable, "-m", "dvl_deeponet.report", f"tracking_uri={uri}", f"experiment_name={experiment}",
             f"out_dir={tmp}/report", f"data_root={akit_root}", f"cache_dir={cache}"]
 

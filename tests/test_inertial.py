@@ -158,7 +158,7 @@ def test_tune_picks_from_the_grid_on_validation_and_its_choice_is_fitted_state()
 
 
 def test_a_run_on_s1_is_tuned_on_validation_and_beats_least_squares(run_cli):
-    code, uri = run_cli("model=ins", "split=S1")
+    code, uri = run_cli("model=ins", "split=S1", draws=None)  # the drift score of the config's K draws
     assert code == 0
     run = only_run(uri)
     assert run.info.run_name == "I-ins-S1-W20-s0" and run.info.status == "FINISHED"

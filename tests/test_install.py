@@ -11,6 +11,7 @@ import zipfile
 from pathlib import Path
 
 import pytest
+from conftest import quick_drift
 from helpers import runs_in
 
 pytestmark = pytest.mark.slow  # end to end: processes, multiruns, stores, servers (python -m pytest -q -m slow)
@@ -104,5 +105,6 @@ def test_fresh_install_trains_outside_the_repo(fresh, akit_root, parse_cache, tm
     assert all(Path(f).resolve().is_relative_to(fresh.resolve()) for f in files), files  # not the repo's copy
     uri = f"sqlite:///{tmp_path}/mlflow.db"
     run([fresh / "bin" / "dvl-run", "trainer.max_epochs=1", f"data.root={akit_root}", f"data.cache_dir={parse_cache}",
-         f"logger.mlflow.tracking_uri={uri}", "trainer.enable_progress_bar=false"], cwd=tmp_path, timeout=300)
+         f"logger.mlflow.tracking_uri={uri}", "trainer.enable_progress_bar=false", *quick_drift(1)], cwd=tmp_path,
+        timeout=300)
     assert [r.info.status for r in runs_in(uri)] == ["FINISHED"]

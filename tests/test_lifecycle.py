@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from conftest import quick_drift
 from helpers import only_run, runs_in
 from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
@@ -35,7 +36,8 @@ def start(akit_root, parse_cache, tmp_path):
         command = [sys.executable, "-m", "dvl_deeponet.run", *[o for o in overrides if o.startswith("-")],
                    f"data.root={akit_root}", f"data.cache_dir={parse_cache}",
                    f"logger.mlflow.tracking_uri={store(tmp_path)}",
-                   "trainer.enable_progress_bar=false", *[o for o in overrides if not o.startswith("-")]]
+                   "trainer.enable_progress_bar=false", *quick_drift(1),
+                   *[o for o in overrides if not o.startswith("-")]]
         with open(tmp_path / f"{name}.log", "w") as log:
             proc = subprocess.Popen(command, cwd=tmp_path, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
         proc.name, proc.log = name, tmp_path / f"{name}.log"

@@ -8,7 +8,7 @@ from pathlib import Path
 import mlflow
 import pandas as pd
 import pytest
-from conftest import call_main
+from conftest import call_main, quick_drift
 from dvl_deeponet.conf import LOTO_TRAJECTORIES
 from helpers import assert_clean_failure, predictions, runs_in, vrmse_of_mean
 from omegaconf import OmegaConf
@@ -72,7 +72,7 @@ def loto(akit_root, tmp_path_factory):
     with pytest.MonkeyPatch.context() as mp:
         mp.chdir(tmp)  # MLflow puts a new experiment's artifacts under ./mlruns
         assert call_main(["dvl_deeponet.run", "-m", "experiment=loto", "split.fold=1,9", "model=ls,kf,deeponet",
-                          "seeds=2", "trainer.max_epochs=1", "trainer.enable_progress_bar=false",
+                          "seeds=2", "trainer.max_epochs=1", "trainer.enable_progress_bar=false", *quick_drift(1),
                           f"logger.mlflow.tracking_uri={uri}", f"hydra.sweep.dir={tmp}/multirun", *common]) == 0
         from dvl_deeponet.report import main
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from conftest import call_main
+from conftest import call_main, quick_drift
 from helpers import assert_reloads_its_test_predictions, runs_in
 from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
@@ -32,7 +32,8 @@ def train(akit_root, parse_cache, tmp, name: str, *overrides: str) -> str:
         mp.chdir(tmp)
         assert call_main(["dvl_deeponet.run", f"data.root={akit_root}", f"data.cache_dir={parse_cache}",
                           f"logger.mlflow.tracking_uri={uri}", f"hydra.run.dir={tmp}/{name}",
-                          f"trainer.max_epochs={EPOCHS}", "trainer.enable_progress_bar=false", *overrides]) == 0
+                          f"trainer.max_epochs={EPOCHS}", "trainer.enable_progress_bar=false", *quick_drift(1),
+                          *overrides]) == 0
     return uri
 
 

@@ -11,7 +11,7 @@ import mlflow
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import call_main
+from conftest import call_main, quick_drift
 from helpers import predictions, runs_in, vrmse_of_mean
 from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
@@ -47,7 +47,7 @@ def store(akit_root, tmp_path_factory):
             code = call_main(["dvl_deeponet.run", "-m", f"experiment={study}", "seeds=2", "trainer.max_epochs=1",
                               "trainer.enable_progress_bar=false", f"logger.mlflow.tracking_uri={uri}",
                               f"hydra.sweep.dir={tmp}/multirun/{study}", f"data.root={akit_root}",
-                              f"data.cache_dir={tmp}/cache", *overrides])
+                              f"data.cache_dir={tmp}/cache", *quick_drift(1), *overrides])
             assert code == 0, study
     yield {"tmp": tmp, "uri": uri, "akit": akit_root}
     mlflow.set_tracking_uri(previous)
@@ -533,7 +533,8 @@ def test_a_study_module_dropped_into_the_registry_is_reported(store, tmp_path, m
         mp.chdir(store["tmp"])
         assert call_main(["dvl_deeponet.run", "model=ls", "study=extra", f"logger.mlflow.tracking_uri={store['uri']}",
                           f"hydra.run.dir={tmp_path}/run", f"data.root={store['akit']}",
-                          f"data.cache_dir={store['tmp']}/cache", "trainer.enable_progress_bar=false"]) == 0
+                          f"data.cache_dir={store['tmp']}/cache", "trainer.enable_progress_bar=false",
+                          *quick_drift(1)]) == 0
     code, stdout, _ = run_report(store, "study=extra", f"out_dir={tmp_path}/reports")
     assert code == 0 and "warning:" not in stdout  # LS in the paper's setup
     [run] = runs_in(store["uri"], "tags.study = 'extra'")

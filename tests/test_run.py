@@ -21,7 +21,7 @@ def test_deeponet_run_logs_everything(run_cli):
     assert code == 0
     client, run = MlflowClient(uri), only_run(uri)
     assert run.info.status == "FINISHED"
-    assert run.info.run_name == "III-deeponet-S2-W2-s0-max_epochs=2"  # what differs from the defaults
+    assert run.info.run_name == "III-deeponet-S2-W2-s0-max_epochs=2-drift_draws=1"  # what differs from the defaults
     tags = run.data.tags
     assert (tags["variant"], tags["model"], tags["split"], tags["window"], tags["seed"]) == ("III", "deeponet", "S2",
                                                                                             "2", "0")
@@ -112,7 +112,7 @@ def test_vanilla_cnn_run(run_cli):
     code, uri = run_cli("model=cnn", "variant=II", epochs=1)
     assert code == 0
     run = only_run(uri)
-    assert run.info.run_name == "II-cnn-S1-W2-s0-max_epochs=1" and run.info.status == "FINISHED"
+    assert run.info.run_name == "II-cnn-S1-W2-s0-max_epochs=1-drift_draws=1" and run.info.status == "FINISHED"
     assert run.data.params["model/loss/lambda_ls"] == "0.0"
     assert "test/vrmse" in run.data.metrics
 

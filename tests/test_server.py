@@ -19,6 +19,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
+from conftest import quick_drift
 from mlflow.entities import LoggedModelStatus, RunStatus
 from mlflow.tracking import MlflowClient
 
@@ -100,7 +101,7 @@ def ray_multirun(tmp_path: Path, akit_root: Path, parse_cache: Path, uri: str, *
     command = [sys.executable, "-m", "dvl_deeponet.run", "-m", "hydra/launcher=ray",
                f"data.root={akit_root}", f"data.cache_dir={parse_cache}", f"logger.mlflow.tracking_uri={uri}",
                f"hydra.sweep.dir={tmp_path}/multirun", "trainer.max_epochs=1", "trainer.enable_progress_bar=false",
-               *overrides]
+               *quick_drift(1), *overrides]
     env = {k: v for k, v in os.environ.items() if k not in ("MLFLOW_TRACKING_URI", "RAY_ADDRESS")}
     env |= {"RAY_DEDUP_LOGS": "0", "RAY_USAGE_STATS_ENABLED": "0", "HYDRA_FULL_ERROR": "1"}
     output = tmp_path / "multirun.log"

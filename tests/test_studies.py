@@ -71,8 +71,9 @@ def test_tiny_multirun_lands_in_mlflow(run_cli, capsys):
     first, second = sorted((r for r in found if "deeponet" in r.info.run_name), key=lambda r: r.info.run_name)
     assert abs(first.info.start_time - second.info.start_time) < 1000 < second.info.end_time - first.info.start_time
     # LS is model-based: one run for the study; DeepONet one per seed.
-    assert sorted(r.info.run_name for r in found) == ["I-deeponet-S1-W2-s0-max_epochs=1",
-                                                      "I-deeponet-S1-W2-s1-max_epochs=1", "I-ls-S1-W2-s0"]
+    assert sorted(r.info.run_name for r in found) == ["I-deeponet-S1-W2-s0-max_epochs=1-drift_draws=1",
+                                                      "I-deeponet-S1-W2-s1-max_epochs=1-drift_draws=1",
+                                                      "I-ls-S1-W2-s0-drift_draws=1"]
     assert {r.data.tags["study"] for r in found} == {"noise_resilient"}
     assert len({r.data.tags["sweep_id"] for r in found}) == 1 and found[0].data.tags["sweep_id"]
     assert all(r.info.status == "FINISHED" and "test/vrmse" in r.data.metrics for r in found)
