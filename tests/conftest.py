@@ -10,6 +10,7 @@ write under tmp_path, never into the source tree.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import shutil
 import sqlite3
@@ -206,6 +207,7 @@ def call_main(argv: list[str], main=None) -> int:
     if main is None:
         from dvl_deeponet.run import main
     GlobalHydra.instance().clear()
+    disabled = {name for name, lg in logging.root.manager.loggerDict.items() if getattr(lg, "disabled", False)}
     try:
         with pytest.MonkeyPatch.context() as mp:
             mp.setattr(sys, "argv", argv)
@@ -217,6 +219,11 @@ def call_main(argv: list[str], main=None) -> int:
         GlobalHydra.instance().clear()
         if mlflow.active_run():
             mlflow.end_run()
+        # The report's logging config (hydra/*_logging: disabled) disables every logger that exists by then: in its own
+        # process that is the report's choice, here it would hide the package's warnings from the tests that follow.
+        for name, lg in logging.root.manager.loggerDict.items():
+            if isinstance(lg, logging.Logger) and name not in disabled:
+                lg.disabled = False
 
 
 @pytest.fixture
