@@ -168,8 +168,13 @@ def test_predict_and_export_refuse_a_traversal_target(store, akit_root, tmp_path
 def model_copy(store, tmp_path) -> Path:
     """A local copy of the run's MLflow model, to tamper with."""
     uri, runs, _ = store
-    return Path(mlflow.artifacts.download_artifacts(artifact_uri=f"runs:/{runs['I']}/model", tracking_uri=uri,
-                                                    dst_path=str(tmp_path / "copy")))
+    previous = mlflow.get_tracking_uri()
+    mlflow.set_tracking_uri(uri)  # MLflow looks the run's logged model up in the default store, whatever tracking_uri
+    try:
+        return Path(mlflow.artifacts.download_artifacts(artifact_uri=f"runs:/{runs['I']}/model", tracking_uri=uri,
+                                                        dst_path=str(tmp_path / "copy")))
+    finally:
+        mlflow.set_tracking_uri(previous)
 
 
 def test_the_checked_model_loads_and_predicts_as_the_run(store, akit_root, model_copy):
