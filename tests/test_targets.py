@@ -15,7 +15,7 @@ import mlflow
 import pytest
 import torch
 import yaml
-from conftest import REPO, one_epoch_store
+from conftest import REPO, copy_store, subset
 from mlflow.tracking import MlflowClient
 
 import dvl_deeponet.models
@@ -125,8 +125,9 @@ def traversal_target() -> str:
 
 
 @pytest.fixture(scope="module")
-def store(akit_root, parse_cache, tmp_path_factory):
-    return one_epoch_store(akit_root, parse_cache, tmp_path_factory.mktemp("targets"), {"I": ["variant=I"]})
+def store(canonical_store, tmp_path_factory):
+    """DeepONet-I in a copy of the canonical store: the forged runs go into the copy."""
+    return copy_store(subset(canonical_store, ["I"]), tmp_path_factory.mktemp("targets"))
 
 
 def tamper_config(cfg: dict, victim: Path) -> dict:
@@ -167,8 +168,13 @@ def test_predict_and_export_refuse_a_traversal_target(store, akit_root, tmp_path
 def model_copy(store, tmp_path) -> Path:
     """A local copy of the run's MLflow model, to tamper with."""
     uri, runs, _ = store
-    return Path(mlflow.artifacts.download_artifacts(artifact_uri=f"runs:/{runs['I']}/model", tracking_uri=uri,
-                                                    dst_path=str(tmp_path / "copy")))
+    previous = mlflow.get_tracking_uri()
+    mlflow.set_tracking_uri(uri)  # MLflow looks the run's logged model up in the default store, whatever tracking_uri
+    try:
+        return Path(mlflow.artifacts.download_artifacts(artifact_uri=f"runs:/{runs['I']}/model", tracking_uri=uri,
+                                                        dst_path=str(tmp_path / "copy")))
+    finally:
+        mlflow.set_tracking_uri(previous)
 
 
 def test_the_checked_model_loads_and_predicts_as_the_run(store, akit_root, model_copy):
