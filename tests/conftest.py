@@ -92,6 +92,16 @@ def forget_artifact_repos() -> None:
 
 
 @pytest.fixture(autouse=True)
+def package_loggers_enabled() -> None:
+    """Every test starts with the package's loggers enabled. The report's logging config (conf/report.yaml:
+    hydra/*_logging: disabled) disables every logger that exists when it is applied: in the report's own process that
+    is its choice, in this one (call_main, run_entry) it would hide the package's records from the tests after it."""
+    for name, logger in logging.root.manager.loggerDict.items():
+        if name.startswith("dvl_deeponet") and isinstance(logger, logging.Logger):
+            logger.disabled = False
+
+
+@pytest.fixture(autouse=True)
 def fresh_artifact_repos() -> None:
     """Every test resolves the runs it reads in its own store, the original or a copy of it (forget_artifact_repos)."""
     forget_artifact_repos()
@@ -207,7 +217,6 @@ def call_main(argv: list[str], main=None) -> int:
     if main is None:
         from dvl_deeponet.run import main
     GlobalHydra.instance().clear()
-    disabled = {name for name, lg in logging.root.manager.loggerDict.items() if getattr(lg, "disabled", False)}
     try:
         with pytest.MonkeyPatch.context() as mp:
             mp.setattr(sys, "argv", argv)
@@ -219,11 +228,6 @@ def call_main(argv: list[str], main=None) -> int:
         GlobalHydra.instance().clear()
         if mlflow.active_run():
             mlflow.end_run()
-        # The report's logging config (hydra/*_logging: disabled) disables every logger that exists by then: in its own
-        # process that is the report's choice, here it would hide the package's warnings from the tests that follow.
-        for name, lg in logging.root.manager.loggerDict.items():
-            if isinstance(lg, logging.Logger) and name not in disabled:
-                lg.disabled = False
 
 
 @pytest.fixture
