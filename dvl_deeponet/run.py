@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 import time
 
 import hydra
@@ -13,6 +14,7 @@ from omegaconf import DictConfig
 from .cli.edge import as_process, one_line_errors, run_entry
 from .cli.help import answered_help
 from .conf import CONFIG_DIR  # pkg://dvl_deeponet.conf: the top-level conf/, packaged
+from .config import runspec
 
 log = logging.getLogger(__name__)
 _command_started: float | None = None  # set by main(): a run's MLflow duration counts the command's startup too
@@ -37,8 +39,15 @@ def task(cfg: DictConfig) -> float | None:
     # jobs start here, after the sweep's.
     single = HydraConfig.get().mode == RunMode.RUN
     started = _command_started if single and _command_started else time.time()
+    # A first line at once: what runs and where it writes, before the seconds of imports and data.
+    hydra_cfg = HydraConfig.get()
+    log.info("%s %s (%.1f s): output in %s", "run" if single else f"job {hydra_cfg.job.num}:",
+             "-".join(runspec.name_parts(cfg, list(hydra_cfg.overrides.task))), time.time() - started,
+             hydra_cfg.runtime.output_dir)
     # Imported here, not above: --help, --cfg and --info only compose the config, and the training side
-    # (torch, Lightning, MLflow) takes seconds to import.
+    # (torch, Lightning, MLflow) takes seconds to import. The job's logging is Hydra's (conf/hydra/job_logging):
+    # MLflow, imported after it was set up, would add a handler of its own and say its lines twice, on stderr.
+    os.environ.setdefault("MLFLOW_CONFIGURE_LOGGING", "false")
     import mlflow
 
     from .cli.signals import stop_signals

@@ -14,7 +14,7 @@ from conftest import call_main
 from mlflow.tracking import MlflowClient
 
 from dvl_deeponet.tracking.ui import run_url, runs_view_url
-from dvl_deeponet.training.console import EpochProgressBar, trainer
+from dvl_deeponet.training.console import EpochLines, EpochProgressBar, trainer
 
 ANSI = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]")
 UI_HINT = "mlflow ui --backend-store-uri"
@@ -51,13 +51,44 @@ def test_the_bar_counts_epochs_and_shows_the_loss_and_validation_score(run_cli, 
     assert not re.search(r"(Testing|Predicting|Validation) +━", out)  # one batch each: no bar
 
 
-def test_the_trainer_has_the_epoch_bar_only_where_it_shows_one():
-    def bars(trainer):
-        return [c for c in trainer.callbacks if isinstance(c, EpochProgressBar)]
+def test_the_trainer_has_the_epoch_bar_where_it_shows_one_and_lines_elsewhere():
+    def kinds(trainer):
+        return [type(c) for c in trainer.callbacks if isinstance(c, (EpochProgressBar, EpochLines))]
 
     shown = trainer(enable_progress_bar=True, logger=False, enable_checkpointing=False)
-    assert len(bars(shown)) == 1 and shown.progress_bar_callback is None  # Lightning's own bar counts batches
-    assert not bars(trainer(enable_progress_bar=False, logger=False, enable_checkpointing=False))
+    assert kinds(shown) == [EpochProgressBar] and shown.progress_bar_callback is None  # Lightning's counts batches
+    assert kinds(trainer(enable_progress_bar=False, logger=False, enable_checkpointing=False)) == [EpochLines]
+
+
+@pytest.mark.slow
+def test_the_main_command_into_a_file_says_each_stage_and_a_line_every_tenth_of_the_epochs(akit_root, tmp_path):
+    """The README's main command (20 epochs), its output a file: a line at once, one per stage before the first
+    epoch, a progress line every 2 epochs, and a summary no wider than 120 characters with a legend in words."""
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    log_file = tmp_path / "out.txt"
+    argv = [sys.executable, "-m", "dvl_deeponet.run", "variant=III", "split=S2", "trainer.max_epochs=20",
+            "data.drift_draws=1", f"data.root={akit_root}", f"logger.mlflow.tracking_uri={uri}",
+            f"hydra.run.dir={tmp_path}/outputs"]
+    with log_file.open("w") as out:
+        assert subprocess.run(argv, cwd=tmp_path, stdout=out, stderr=subprocess.STDOUT, timeout=600).returncode == 0
+    lines = log_file.read_text().splitlines()
+    assert re.match(r"run III-deeponet-S2-W2-s0-\S+ \(\d\.\d s\): output in ", lines[0]), lines
+    stages = [next(i for i, line in enumerate(lines) if line.startswith(f"{stage}: ")) for stage in
+              ("start", "data", "build", "store")]
+    epochs = [(i, line) for i, line in enumerate(lines) if line.startswith("epoch ")]
+    assert stages == sorted(stages) and stages[-1] < epochs[0][0], lines
+    assert all(re.search(r" \(\d+\.\d s\)$", lines[i]) for i in stages), lines  # each with its time
+    assert [line.split()[1] for _, line in epochs] == [f"{e}/20" for e in range(2, 21, 2)], lines
+    assert all(re.fullmatch(r"epoch \d+/20  train loss \d+\.\d{4}  val VRMSE \d+\.\d{4}  \d+\.\d s", line)
+               for _, line in epochs), epochs
+    summary = lines[lines.index(next(line for line in lines if line.startswith("Test scores of the kept epoch"))):]
+    table = summary[:summary.index(next(line for line in summary if line.startswith("Validation VRMSE")))]
+    assert max(map(len, table)) <= 120, table
+    for column in ("vrmse", "drift_final_m", "×LS", "rows"):
+        assert any(line.split()[:1] == [column] and len(line.split()) > 3 for line in table), (column, table)
+    assert any("multiple of least squares'" in line for line in table), table
+    for noise in ("Validating input example", "Running upgrade", "alembic"):
+        assert not any(noise in line for line in lines), (noise, lines)
 
 
 def test_a_first_run_says_only_what_it_did(akit_root, parse_cache, tmp_path):
@@ -87,7 +118,7 @@ def test_a_multirun_gives_the_ui_hint_once_after_its_jobs(run_cli, capsys):
     code, uri = run_cli("-m", "model=ls", "seed=0,1", "data.drift_draws=0")
     assert code == 0
     out = capsys.readouterr().out
-    assert out.count("Test metrics") == 2 and out.count(UI_HINT) == 1, out
+    assert out.count("Test scores") == 2 and out.count(UI_HINT) == 1, out
     assert out.index("Jobs of this multirun") < out.index(UI_HINT)
 
 

@@ -12,6 +12,9 @@ LIGHTNING_LINES = (  # what Lightning logs on every run that the config already 
     "GPU available:", "TPU available:",  # once a Trainer: accelerator=cpu (conf/trainer/default.yaml)
     "`Trainer.fit` stopped: `max_epochs=",  # the bar reads N/N; logged while it is drawn, it would break its line
 )
+MLFLOW_LINES = (  # what MLflow logs on every run that says nothing of it
+    "Validating input example against model signature",  # logging the run's model checks its own example
+)
 DEPENDENCY_WARNINGS = (  # what dependencies warn about on every run that a user cannot act on
     r"`isinstance\(treespec, LeafSpec\)` is deprecated",  # Lightning's pytree use on torch 2.13
     r"You are using the `dataloader_iter` step flavor",  # module.EpochSteps: an epoch per training_step
@@ -22,11 +25,12 @@ DEPENDENCY_WARNINGS = (  # what dependencies warn about on every run that a user
 
 
 class DependencyNoise(logging.Filter):
-    """A logging filter (conf/hydra/job_logging/dvl.yaml) that drops the dependencies' tips and LIGHTNING_LINES."""
+    """A logging filter (conf/hydra/job_logging/dvl.yaml) that drops the dependencies' tips, LIGHTNING_LINES and
+    MLFLOW_LINES."""
 
     def filter(self, record: logging.LogRecord) -> bool:
-        """Whether to keep the record: not a tip nor one of LIGHTNING_LINES."""
-        return not str(record.msg).startswith((TIP_PREFIX, *LIGHTNING_LINES))
+        """Whether to keep the record: not a tip nor one of LIGHTNING_LINES and MLFLOW_LINES."""
+        return not str(record.msg).startswith((TIP_PREFIX, *LIGHTNING_LINES, *MLFLOW_LINES))
 
 
 def silence_dependency_warnings() -> None:

@@ -209,6 +209,13 @@ class AkitDataModule:
             self.samples[name] = make_samples({i: inputs[i] for i in split_ids}, self.normalizer,
                                               self.window, start, self.use_imu)
 
+    def describe(self) -> str:
+        """What setup read, in one line: each subset's trajectories and windows, and the folder they came from."""
+        windows = [len(self.samples[name]["v"]) for name in SUBSETS]
+        subsets = ", ".join(f"{name} {','.join(map(str, self.split[name]))} ({n}{' windows' * (not k)})"
+                            for k, (name, n) in enumerate(zip(SUBSETS, windows, strict=True)))
+        return f"{subsets} from {self.data_root}"
+
     def digest(self, subset: str) -> str:
         """What one subset (train/val/test) read, byte for byte: sha1 over its trajectories' file digests."""
         return hashlib.sha1("".join(self.trajectories[i].digest for i in self.split[subset]).encode()).hexdigest()

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import logging
 import signal
+import textwrap
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -86,6 +87,7 @@ def open_run(cfg: DictConfig, trained: bool, members: list[int] | None = None,
         (yields) the run's RunRecord, the one way the run logs while it is open.
     """
     started = started or time.time()
+    opening = time.perf_counter()
     uri = tracking_uri(cfg)
     with store.faults(uri):
         mlflow.set_tracking_uri(uri)
@@ -105,6 +107,7 @@ def open_run(cfg: DictConfig, trained: bool, members: list[int] | None = None,
                                  run_name=run.info.run_name)
             logger.log_hyperparams(ui.compare_params(cfg) | OmegaConf.to_container(cfg, resolve=True))
             mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
+            log.info("store: MLflow run %s in %s (%.1f s)", run.info.run_name, uri, time.perf_counter() - opening)
             try:  # ending the run (FINISHED, KILLED or FAILED) first writes every queued metric
                 yield RunRecord(cfg, logger, run, trained, started, uri)
             finally:
@@ -224,8 +227,40 @@ class RunRecord:
         log_summary(result.scores, self.uri, self.run, self.trained)
 
 
+# The run's summary: each column of its two tables in words, the velocity error first.
+LEGEND = {
+    "vrmse": "root-mean-square of the velocity error vector, m/s (eq. 47)",
+    "vmae": "mean length of the velocity error vector, m/s (eq. 46)",
+    "rmse_x": "root-mean-square error of the x velocity, m/s (and y, z beside it)",
+    "r2": "coefficient of determination, mean over the axes",
+    "vaf": "variance accounted for, %, mean over the axes",
+    "drift_final_m": "horizontal position error at the end, dead-reckoning with these velocities, m",
+    "drift_max_m": "its largest value along the trajectory, m",
+    "distance_m": "distance travelled, m",
+    "drift_pct": "final drift, % of the distance travelled",
+    "×LS": "final drift as a multiple of least squares' on the same noise draws (1: as LS; below 1: less drift)",
+    "rows": "T<i>: a test trajectory; all: every test epoch (drift: the mean final, the largest max); all, K draws: "
+            "means over the data.drift_draws redraws of the test noise",
+}
+WIDTH = 120  # the longest line of the summary's tables and legend
+
+
+def summary_tables(scores: dict[str, float]) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The test scores overall and per trajectory (RunResult.scores) as two tables: velocity error, drift.
+    Overall there is no one distance (drift_pct is sum of finals / sum of distances): NaN, shown '-'."""
+    rows = {}
+    for key, value in scores.items():
+        if key.startswith("test/"):
+            scope, _, name = key.removeprefix("test/").rpartition("/")
+            rows.setdefault({"": "all", "nav": "all, K draws"}.get(scope, scope), {})[name] = value
+    table = pd.DataFrame(rows).T.rename(columns={"drift_ratio": "×LS"})
+    return (table.reindex(columns=list(METRIC_NAMES)).dropna(how="all"),
+            table.reindex(columns=[*DRIFT_COLUMNS, "×LS"]).dropna(how="all"))
+
+
 def log_summary(scores: dict[str, float], uri: str, run: Run, trained: bool) -> None:
-    """The test metrics overall and per trajectory, the kept epoch's validation score, where the run was logged.
+    """The test metrics overall and per trajectory, each column in words, the kept epoch's validation score, where
+    the run was logged; no line over 120 characters.
 
     Args:
         scores: the run's scores (RunResult.scores).
@@ -233,21 +268,18 @@ def log_summary(scores: dict[str, float], uri: str, run: Run, trained: bool) -> 
         run: the MLflow run they were logged in.
         trained: whether the run trained its estimator (else it has no kept epoch).
     """
-    rows = {}
-    for key, value in scores.items():
-        if key.startswith("test/"):
-            scope, _, name = key.removeprefix("test/").rpartition("/")
-            rows.setdefault({"": "all", "nav": "all, K draws"}.get(scope, scope), {})[name] = value
-    # Overall there is no one distance (drift_pct is sum of finals / sum of distances): '-' in that cell.
-    table = pd.DataFrame(rows).T.reindex(columns=[*METRIC_NAMES, *DRIFT_COLUMNS, "drift_ratio"])
+    velocity, drift = summary_tables(scores)
+    shown = [name for name in LEGEND if name in velocity or name in drift or name == "rows"]
+    legend = "\n".join(textwrap.fill(LEGEND[name], WIDTH, initial_indent=f"  {name:<14}", subsequent_indent=" " * 16)
+                       for name in shown)
+    tables = "\n\n".join(frame.to_string(float_format=lambda x: f"{x:.4f}", na_rep="-")
+                         for frame in (velocity, drift) if not frame.empty)
     # An estimator scored as built (model-based, or trainer.max_epochs=0) has no kept epoch.
     kept = f"of the kept epoch {scores['best_epoch']}" if trained else "(nothing trained: the estimator as built)"
-    log.info("\nTest metrics (m/s; R2 mean over axes; VAF %% mean over axes; drift: dead-reckoning, horizontal, m; "
-             "distance travelled m; drift_pct: final drift %% of distance; all: mean final, largest max; K draws: "
-             "means over data.drift_draws redraws of the test noise, drift_ratio: ÷ LS's on the same draws)\n%s\n\n"
-             "Validation VRMSE %s: %.4f\nMLflow run %s (%s) in %s\n  its page: %s",
-             table.to_string(float_format=lambda x: f"{x:.4f}", na_rep="-"), kept, scores["val/vrmse_best"],
-             run.info.run_id, run.info.run_name, uri, ui.run_url(uri, run.info.experiment_id, run.info.run_id))
+    log.info("\nTest scores %s: velocity error, then position drift\n%s\n%s\n\n"
+             "Validation VRMSE %s: %.4f m/s\nMLflow run %s (%s) in %s\n  its page: %s",
+             kept, tables, legend, kept, scores["val/vrmse_best"], run.info.run_id, run.info.run_name, uri,
+             ui.run_url(uri, run.info.experiment_id, run.info.run_id))
 
 
 def end_broken(client: MlflowClient, run_id: str, resume: Path | None = None) -> None:

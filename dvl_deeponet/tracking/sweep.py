@@ -6,22 +6,25 @@ import atexit
 import logging
 import signal
 from datetime import datetime
+from typing import TYPE_CHECKING
 
-import pandas as pd
 from hydra.core.hydra_config import HydraConfig
 from hydra.experimental.callback import Callback
 from hydra.types import RunMode
-from mlflow.tracking import MlflowClient
-from mlflow.utils.mlflow_tags import MLFLOW_GIT_COMMIT, MLFLOW_PARENT_RUN_ID, MLFLOW_RUN_NOTE
 from omegaconf import DictConfig
 
 from ..cli import signals
 from ..cli.edge import refusing
 from ..config.files import check_tracking_uri
-from . import store, ui
-from .store import check_tracking_server, git_commit, prepare_store, tracking_uri
+
+if TYPE_CHECKING:
+    import pandas as pd
+    from mlflow.tracking import MlflowClient
 
 log = logging.getLogger(__name__)
+# MLflow's tag mlflow.parentRunId (mlflow.utils.mlflow_tags): named here, since Hydra builds this callback for every
+# command and MLflow takes a second to import; a single run, which has no parent, never imports it for this.
+PARENT_TAG = "mlflow.parentRunId"
 
 
 SWEEP_ROLE = "sweep"  # tag role=sweep marks the parent run of a multirun; its jobs are its child runs
@@ -45,8 +48,10 @@ def sweep_parent(client: MlflowClient, experiment_id: str, sweep: str) -> str | 
 
 def job_table(client: MlflowClient, experiment_id: str, parent: str) -> pd.DataFrame:
     """One row per job of a sweep (its child runs): name, status, validation best, test VRMSE, duration."""
+    import pandas as pd
+
     runs = client.search_runs([experiment_id], max_results=50000,
-                              filter_string=f"tags.`{MLFLOW_PARENT_RUN_ID}` = '{parent}'", order_by=["start_time"])
+                              filter_string=f"tags.`{PARENT_TAG}` = '{parent}'", order_by=["start_time"])
     return pd.DataFrame([{"run": r.info.run_name, "status": r.info.status,
                           "val_vrmse_best": r.data.metrics.get("val/vrmse_best"),
                           "test_vrmse": r.data.metrics.get("test/vrmse"),
@@ -68,6 +73,9 @@ class SweepRun(Callback):
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
         # The launcher's own process: a stop signal ends the sweep at once (joblib then kills its workers).
+        from . import store
+        from .store import tracking_uri
+
         store.configure_mlflow()
         self.handlers = signals.catch_stop_signals()
         try:
@@ -79,6 +87,12 @@ class SweepRun(Callback):
 
     def start(self, config: DictConfig) -> None:
         """Check the store, create it and the experiment, and open the sweep's parent run."""
+        from mlflow.tracking import MlflowClient
+        from mlflow.utils.mlflow_tags import MLFLOW_GIT_COMMIT, MLFLOW_RUN_NOTE
+
+        from . import store, ui
+        from .store import check_tracking_server, git_commit, prepare_store, tracking_uri
+
         uri = tracking_uri(config)
         check_tracking_uri(config.logger.mlflow.tracking_uri)  # as every job does: no store folder created silently
         check_tracking_server(uri)  # once for the sweep: a server that does not answer fails before any job
@@ -97,6 +111,9 @@ class SweepRun(Callback):
         atexit.register(self.end, None)  # undone by a normal end; a crashed sweep must not look RUNNING
 
     def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
+        from . import ui
+        from .store import tracking_uri
+
         table = job_table(self.client, self.experiment_id, self.parent)
         if not table.empty:
             log.info("\nJobs of this multirun (MLflow parent run %s):\n%s\n%s", self.parent,
@@ -111,6 +128,8 @@ class SweepRun(Callback):
     def end(self, status: str | None) -> None:
         """Set the parent's final status once; None: the multirun broke off (KILLED after a stop signal, else
         FAILED), and the runs of the jobs it took down with it (joblib kills its workers) end KILLED too."""
+        from . import store
+
         atexit.unregister(self.end)
         signals.restore_signals(self.handlers)
         if status is None:

@@ -4,6 +4,7 @@ for training (run) and the benchmarks; and what is tuned on validation before an
 from __future__ import annotations
 
 import logging
+import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -62,12 +63,25 @@ def estimator_state(weights: dict) -> dict:
 def build_parts(cfg: DictConfig) -> tuple[AkitDataModule, Estimator]:
     """Data module (set up) and estimator (tuned on validation) of a run; every config and data error surfaces
     here, before MLflow. Without Lightning: an estimator that is not trained needs no module."""
+    start = time.perf_counter()
     datamodule = instantiate_checked(cfg.data, "data", seed=cfg.seed, _convert_="all")  # the seed orders the batches
     estimator = build_estimator(cfg)
-    estimator.check_variant(cfg.variant.name)
+    estimator.check_variant(cfg.variant.name)  # before the data is read: a wrong variant fails at once
+    built = time.perf_counter() - start
+    start = time.perf_counter()
     datamodule.setup()
+    log.info("data: %s (%.1f s)", datamodule.describe(), time.perf_counter() - start)
+    start = time.perf_counter()
     tune_on_validation(estimator, datamodule)
+    log.info("build: %s, %s (%.1f s)", type(estimator).__name__, parameters(estimator),
+             built + time.perf_counter() - start)
     return datamodule, estimator
+
+
+def parameters(estimator: Estimator) -> str:
+    """How many weights `estimator` trains, in words ("model-based" when none)."""
+    count = sum(p.numel() for p in estimator.parameters() if p.requires_grad)
+    return f"{count:,} trainable parameters" if count else "model-based (nothing to train)"
 
 
 def build(cfg: DictConfig) -> tuple[AkitDataModule, VelocityModule]:

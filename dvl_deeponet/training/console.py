@@ -1,16 +1,22 @@
-"""The console a user reads while a model trains: a bar over epochs; Lightning's Trainer with it."""
+"""The console a user reads while a model trains: a bar over epochs on a terminal, else a line every tenth of
+them (a log file, CI, a cluster job); Lightning's Trainer with either."""
 
 from __future__ import annotations
 
+import logging
 import sys
+import time
 
 import lightning as L
 from lightning.pytorch.callbacks import Callback
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+log = logging.getLogger(__name__)
+
 
 def trainer(*, enable_progress_bar: bool | None = None, callbacks=None, **kwargs) -> L.Trainer:
-    """Lightning's Trainer (conf/trainer/default.yaml) with an EpochProgressBar instead of Lightning's own bar.
+    """Lightning's Trainer (conf/trainer/default.yaml) with an EpochProgressBar instead of Lightning's own bar, or
+    EpochLines where there is no bar.
 
     Args:
         enable_progress_bar: show the bar; None (null): only when the output is a terminal.
@@ -22,8 +28,7 @@ def trainer(*, enable_progress_bar: bool | None = None, callbacks=None, **kwargs
     """
     shown = sys.stdout.isatty() if enable_progress_bar is None else bool(enable_progress_bar)
     callbacks = [callbacks] if isinstance(callbacks, Callback) else list(callbacks or [])
-    if shown:
-        callbacks.append(EpochProgressBar())
+    callbacks.append(EpochProgressBar() if shown else EpochLines())
     return L.Trainer(callbacks=callbacks, enable_progress_bar=False, **kwargs)
 
 
@@ -80,3 +85,40 @@ class EpochProgressBar(Callback):
         if self.progress is not None:
             self.progress.stop()
             self.progress = None
+
+
+class EpochLines(Callback):
+    """A plain line every tenth of the epochs, and at the last: epoch, train loss, validation VRMSE, time elapsed.
+
+    What a file, a CI log or a cluster job's output shows of a fit instead of the bar, which draws on a terminal
+    only. An epoch's train/loss is logged after every callback's on_train_epoch_end (EpochProgressBar.show), so an
+    epoch is written when the next begins or the fit ends.
+    """
+
+    SHARES = 10  # lines per fit
+
+    def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        """Start the clock; every `every` epochs get a line (each one when max_epochs is not set)."""
+        self.started, self.written = time.perf_counter(), trainer.current_epoch
+        self.every = max(1, round(trainer.max_epochs / self.SHARES)) if (trainer.max_epochs or 0) > 0 else 1
+
+    def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        """The epochs done so far, when they end a tenth."""
+        if trainer.current_epoch and trainer.current_epoch % self.every == 0:
+            self.show(trainer)
+
+    def on_fit_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        """The last epoch, unless its line was written."""
+        self.show(trainer)
+
+    def show(self, trainer: L.Trainer) -> None:
+        """One line for the epochs done (trainer.current_epoch): the last one's metrics and the time since the start."""
+        done = trainer.current_epoch
+        if done <= self.written:
+            return
+        self.written = done
+        metrics = trainer.callback_metrics
+        total = f"/{trainer.max_epochs}" if (trainer.max_epochs or 0) > 0 else ""
+        words = {"train/loss": "train loss", "val/vrmse": "val VRMSE"}
+        text = "  ".join(f"{word} {float(metrics[key]):.4f}" for key, word in words.items() if key in metrics)
+        log.info("epoch %d%s  %s  %.1f s", done, total, text, time.perf_counter() - self.started)

@@ -46,6 +46,7 @@ def train_and_test(cfg: DictConfig, started: float | None = None) -> list[dict[s
     configure_mlflow()
     check_run(cfg)
     warm_store(tracking_uri(cfg))  # an existing store opens while the data loads; the run waits on it where it logs
+    log.info("start: libraries loaded, config checked (%.1f s)", time.time() - started)
     set_cpu(cfg)
     seed_everything(cfg.seed)
     try:

@@ -33,6 +33,8 @@ loggers:
     level: INFO
     handlers: [console, file]
     propagate: false
+  alembic:   # the schema migrations of a new SQLite store, some sixty lines: MLflow says it creates the tables
+    level: WARNING
   matplotlib.font_manager:   # "Matplotlib is building the font cache": once per machine, no news on the run
     level: ERROR
 disable_existing_loggers: false
