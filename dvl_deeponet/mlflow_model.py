@@ -1,12 +1,14 @@
 """A run's estimator as an MLflow model (pyfunc): a table of DVL epochs in, body-frame velocities out.
 
-Every run logs it as `runs:/<id>/model` (`log_estimator_model` of the objects the run built, `run_model`, at
-the run's end by its record; an MLflow 3 LoggedModel of the run), with the run's resolved config.yaml and its
-kept checkpoint (weights and normalization statistics; none for model-based estimators) as artifacts, so that
+Every run logs it (`log_estimator_model` of the objects the run built, `run_model`, at the run's end by its
+record; an MLflow 3 LoggedModel of the run, named after the run, at its kept epoch), with the run's resolved
+config.yaml and its kept checkpoint (weights and normalization statistics; none for model-based estimators) as
+artifacts. It is `models:/<model id>` (the run's summary prints it) or `runs:/<id>/<its name>`; this package's
+loaders also take `runs:/<id>/model`. So
 
     python -m dvl_deeponet.predict run_id=<id> input=<folder> output=pred.csv inputs=input.json
-    mlflow models predict -m runs:/<id>/model -i input.json -t json -o out.json --env-manager local
-    mlflow.pyfunc.load_model("runs:/<id>/model").predict(trained.model_input(traj))
+    mlflow models predict -m models:/<model id> -i input.json -t json -o out.json --env-manager local
+    mlflow.pyfunc.load_model("models:/<model id>").predict(trained.model_input(traj))
 
 give the same velocities. The input has one row per DVL epoch (`TrainedEstimator.model_input`):
 
@@ -58,6 +60,7 @@ from .inference.loading import IMU_COLUMNS, RAW_IMU_COLUMN, TrainedEstimator, id
 from .models.base import Estimator
 from .scoring.predictions import BEAMS, PRED
 from .tracking.store import configure_mlflow
+from .tracking.ui import NOTE_TAG
 from .tracking.versions import EARLIER_MODEL_FILES, EARLIER_MODEL_HINT
 
 MODEL_NAME = "model"  # runs:/<id>/model
@@ -111,8 +114,10 @@ def pip_requirements() -> list[str]:
 
 
 def log_estimator_model(cfg: DictConfig, trained: TrainedEstimator, checkpoint: str | None,
-                        example_trajectory: Trajectory, step: int = 0) -> str | None:
-    """Log a run's estimator as the MLflow model `model` of the active run (a LoggedModel of MLflow 3).
+                        example_trajectory: Trajectory, step: int = 0, name: str = MODEL_NAME,
+                        description: str | None = None) -> str | None:
+    """Log a run's estimator as an MLflow model of the active run (a LoggedModel of MLflow 3), `runs:/<id>/<name>`;
+    `runs:/<id>/model` finds it whatever its name (download_model).
 
     Args:
         cfg: the run's config, written as the model's config.yaml (resolved): what the model is rebuilt from.
@@ -121,9 +126,10 @@ def log_estimator_model(cfg: DictConfig, trained: TrainedEstimator, checkpoint: 
         checkpoint: the kept checkpoint, the model's weights and input statistics (None: a model-based estimator
             without fitted state).
         example_trajectory: its first epochs are the input example (the run passes its first test trajectory).
-        step: the step MLflow links the run's metrics of to the model; the run passes the step after its last
-            epoch, where none lies yet, and then logs the kept estimator's scores there with the model id and their
-            datasets (tracking.RunLogger.log_kept).
+        step: the step MLflow links the run's metrics of to the model; the run passes its kept epoch, and then logs
+            the kept estimator's scores with the model id and their datasets (tracking.RunLogger.log_kept).
+        name: the model's name (the run passes its own, tracking.ui.model_name).
+        description: what the UI shows as the model's description (None: none).
 
     Returns:
         the model id; None when it is not logged (tag `mlflow_model` says why).
@@ -144,9 +150,10 @@ def log_estimator_model(cfg: DictConfig, trained: TrainedEstimator, checkpoint: 
         code.write_text(MODEL_CODE)
         artifacts = {"config": str(config)} | ({"checkpoint": str(checkpoint)} if checkpoint else {})
         with no_bytecode():  # MLflow imports the saved code file to check the example: no __pycache__ beside it
-            return mlflow.pyfunc.log_model(name=MODEL_NAME, python_model=str(code), artifacts=artifacts,
+            return mlflow.pyfunc.log_model(name=name, python_model=str(code), artifacts=artifacts,
                                            signature=signature(trained, RAW_IMU_COLUMN in example), step=step,
-                                           input_example=example, pip_requirements=pip_requirements()).model_id
+                                           input_example=example, pip_requirements=pip_requirements(),
+                                           tags={NOTE_TAG: description} if description else None).model_id
 
 
 @contextmanager
@@ -175,9 +182,9 @@ class RunModel(NamedTuple):
     checkpoint: str | None
     example: Trajectory
 
-    def log(self, step: int) -> str | None:
-        """log_estimator_model at `step`; the model id (None: not logged)."""
-        return log_estimator_model(self.config, self.trained, self.checkpoint, self.example, step)
+    def log(self, step: int, name: str, description: str) -> str | None:
+        """log_estimator_model at `step`, named `name`, with `description`; the model id (None: not logged)."""
+        return log_estimator_model(self.config, self.trained, self.checkpoint, self.example, step, name, description)
 
 
 def run_model(cfg: DictConfig, estimator: Estimator, datamodule, checkpoint: str | None) -> RunModel:
@@ -328,7 +335,10 @@ def download_model(model_uri: str, tracking_uri: str | None, folder: Path) -> Pa
     try:
         if scheme == "runs" and first and second and "/" not in second:
             run = client.get_run(first)
-            models = client.search_logged_models([run.info.experiment_id], filter_string=f"name = '{second}'")
+            # runs:/<id>/model: the run's model, whatever its name (each run logs one, named after the run)
+            by = f"source_run_id = '{first}'" if second == MODEL_NAME else f"name = '{second}'"
+            models = client.search_logged_models([run.info.experiment_id], filter_string=by, order_by=[
+                {"field_name": "creation_timestamp", "ascending": False}])
             source = next((m.artifact_location for m in models if m.source_run_id == first), None)
             if source is None:
                 raise ConfigError(f"{model_uri}: run {first} has no logged model named {second}")

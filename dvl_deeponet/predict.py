@@ -15,7 +15,8 @@ padded with epoch 0). VRMSE and VMAE are printed per trajectory and overall, sco
 k >= data.eval_from, beside each trajectory's role in the run (train, val, test of its split; other: in none):
 only a test trajectory's score is a test score. An error prints one line `error: ...` and exits with status 2.
 `inputs` also writes the epochs as the input of the run's MLflow model (dvl_deeponet/mlflow_model.py):
-`mlflow models predict -m runs:/<id>/model -i <inputs> -t json` (or csv) gives the CSV's velocities.
+`mlflow models predict -m models:/<model id> -i <inputs> -t json` (or csv; the run prints its model id) gives the
+CSV's velocities.
 """
 
 from __future__ import annotations

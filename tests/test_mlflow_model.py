@@ -56,6 +56,13 @@ def predicted(store, akit_root, parse_cache):
     return out
 
 
+def model_uri(uri: str, run_id: str) -> str:
+    """models:/<id> of the run's one logged model, as MLflow's own loaders take it."""
+    [logged] = MlflowClient(uri).search_logged_models(
+        [MlflowClient(uri).get_run(run_id).info.experiment_id], filter_string=f"source_run_id = '{run_id}'")
+    return f"models:/{logged.model_id}"
+
+
 @pytest.fixture(autouse=True)
 def tracking(store, monkeypatch):
     """runs:/ URIs resolve against the test store."""
@@ -69,9 +76,9 @@ def test_every_run_logs_its_model(store, name, tmp_path):
     run = MlflowClient(uri).get_run(runs[name])
     [logged] = mlflow.search_logged_models(experiment_ids=[run.info.experiment_id], output_format="list",
                                            filter_string=f"source_run_id = '{run.info.run_id}'")
-    assert logged.name == "model"
+    assert logged.name == run.info.run_name  # in the UI's list of the experiment's models, and runs:/<id>/<name>
     assert [m.model_id for m in run.outputs.model_outputs] == [logged.model_id]  # the runs table's Models column
-    info = mlflow.models.get_model_info(f"runs:/{run.info.run_id}/model")
+    info = mlflow.models.get_model_info(f"runs:/{run.info.run_id}/{run.info.run_name}")
     assert info.model_id == logged.model_id and info.saved_input_example_info["type"] == "dataframe"
     inputs = info.signature.inputs
     assert inputs.input_names()[:6] == ["trajectory", "t", "beam1", "beam2", "beam3", "beam4"]
@@ -92,7 +99,7 @@ def test_every_run_logs_its_model(store, name, tmp_path):
 def test_pyfunc_predicts_what_predict_writes(store, predicted, akit_root, parse_cache, name):
     uri, runs, _ = store
     reference, _ = predicted[name]
-    model = mlflow.pyfunc.load_model(f"runs:/{runs[name]}/model")
+    model = mlflow.pyfunc.load_model(model_uri(uri, runs[name]))
     trained = TrainedEstimator.from_run(runs[name], uri)
     table = trained.model_input(load_trajectory(akit_root, TRAJECTORY, parse_cache))
     assert len(table) == len(reference) == 400
@@ -112,7 +119,7 @@ def test_mlflow_models_predict_cli_gives_predicts_velocities(store, predicted):
     reference, inputs = predicted["deeponet"]
     output = tmp / "cli-output.json"
     mlflow_cli = Path(sys.executable).with_name("mlflow")
-    proc = subprocess.run([str(mlflow_cli), "models", "predict", "-m", f"runs:/{runs['deeponet']}/model",
+    proc = subprocess.run([str(mlflow_cli), "models", "predict", "-m", model_uri(uri, runs["deeponet"]),
                            "-i", str(inputs), "-t", "json", "-o", str(output), "--env-manager", "local"],
                           capture_output=True, text=True, timeout=300, cwd=tmp,
                           env=os.environ | {"MLFLOW_TRACKING_URI": uri})
@@ -130,9 +137,9 @@ def test_csv_input_optional_imu_and_input_errors(store, predicted, tmp_path):
     table.to_csv(tmp_path / "input.csv", index=False)  # as `mlflow models predict -t csv` reads it: NaN = empty
     from_csv = pd.read_csv(tmp_path / "input.csv")
     assert from_csv[["beam1", "beam2", "beam3", "beam4"]].isna().any(axis=None)
-    model = mlflow.pyfunc.load_model(f"runs:/{runs['deeponet']}/model")
+    model = mlflow.pyfunc.load_model(model_uri(uri, runs["deeponet"]))
     np.testing.assert_allclose(model.predict(from_csv)[V_PRED], reference[V_PRED], **TOL)
-    dvl_only = mlflow.pyfunc.load_model(f"runs:/{runs['kf']}/model")  # variant II: the IMU columns are optional
+    dvl_only = mlflow.pyfunc.load_model(model_uri(uri, runs["kf"]))  # variant II: the IMU columns are optional
     kf_table = json.loads(predicted["kf"][1].read_text())["dataframe_split"]
     kf_table = pd.DataFrame(kf_table["data"], columns=kf_table["columns"]).drop(columns=IMU_COLUMNS)
     np.testing.assert_allclose(dvl_only.predict(kf_table)[V_PRED], predicted["kf"][0][V_PRED], **TOL)
@@ -189,22 +196,37 @@ def test_a_model_logged_where_python_writes_bytecode_holds_no_pycache(store, com
     load_model(f"runs:/{run.info.run_id}/model", store[0])
 
 
-def test_the_logged_model_holds_the_kept_estimators_scores_with_their_datasets(run_cli):
-    """The model's page shows the kept checkpoint's validation, test and drift scores (not epoch 0's), each with the
-    dataset it was computed on, and they equal the run's own."""
+def test_the_logged_model_is_named_after_its_run_described_and_holds_the_kept_epochs_scores(run_cli):
+    """The model's page (MLflow's client reads what the UI shows): the run's name, a description of what it is and
+    scores, the kept epoch as its step; its metrics the kept epoch's and the test and drift scores, each logged
+    once, with the dataset it was computed on; a single run has no `seeds` param."""
     code, uri = run_cli("data.drift_draws=1", epochs=4)
     assert code == 0
     client = MlflowClient(uri)
     [run] = client.search_runs([e.experiment_id for e in client.search_experiments()])
     [logged] = client.search_logged_models([run.info.experiment_id])
+    kept = int(run.data.metrics["val/best_epoch"])
+    assert logged.name == run.info.run_name
+    scores = run.data.metrics
+    assert logged.tags["mlflow.note.content"] == (
+        f"deeponet (scenario I, split S1), kept epoch {kept}: validation VRMSE {scores['val/vrmse_best']:.4f} m/s; "
+        f"test VRMSE {scores['test/vrmse']:.4f} m/s, final drift {scores['test/nav/drift_ratio']:.2f} × least "
+        "squares' on trajectories 4, 5")
+    [output] = run.outputs.model_outputs
+    assert (output.model_id, output.step) == (logged.model_id, kept)  # the runs table's Models column, its step
+    for key in [k for k in scores if k.startswith("test/")]:  # each test score once, at the kept epoch
+        assert [m.step for m in client.get_metric_history(run.info.run_id, key)] == [kept], key
     metrics = {m.key: m for m in logged.metrics}
     assert len(metrics) == len(logged.metrics)  # one value per key
-    kept = min(m.value for m in client.get_metric_history(run.info.run_id, "val/vrmse"))
-    assert metrics["val/vrmse_best"].value == run.data.metrics["val/vrmse_best"] == pytest.approx(kept, rel=1e-6)
-    assert {"test/vrmse", "test/r2", "test/drift_final_m", "test/nav/drift_ratio", "val/nav/drift_ratio"} <= {*metrics}
-    assert not [k for k in metrics if k.startswith("train/") or k in ("val/loss", "val/vrmse")]  # no epoch's curve
-    assert all(m.value == run.data.metrics[k] for k, m in metrics.items())
-    assert {k.split("/")[0]: m.dataset_name for k, m in metrics.items()} == {
+    assert {m.step for m in metrics.values()} == {kept}
+    history = client.get_metric_history(run.info.run_id, "val/vrmse")
+    assert metrics["val/vrmse"].value == min(m.value for m in history) == pytest.approx(scores["val/vrmse_best"],
+                                                                                        rel=1e-6)
+    assert {"test/vrmse", "test/r2", "test/drift_final_m", "test/nav/drift_ratio", "val/nav/drift_ratio",
+            "train/loss"} <= {*metrics}
+    assert all(m.value == scores[k] for k, m in metrics.items() if not k.startswith(("train/", "val/v", "val/l")))
+    assert {k.split("/")[0]: m.dataset_name for k, m in metrics.items() if k.startswith(("test/", "val/nav/"))} == {
         "val": "A-KIT-original-S1-val", "test": "A-KIT-original-S1-test"}
     digests = {d.dataset.name: d.dataset.digest for d in run.inputs.dataset_inputs}
-    assert all(m.dataset_digest == digests[m.dataset_name] for m in metrics.values())
+    assert all(m.dataset_digest == digests[m.dataset_name] for m in metrics.values() if m.dataset_name)
+    assert "seeds" not in run.data.params and run.data.params["Seed"] == "0"

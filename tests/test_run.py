@@ -31,9 +31,12 @@ def test_deeponet_run_logs_everything(run_cli):
     params = run.data.params
     assert params["data/window"] == "2" and params["split/test"] == "[2, 3]" and params["model/optimizer/lr"] == "0.001"
     # MLflow's compare page plots the first three params that differ, by name, against the first metric the runs
-    # share, in the order first written: what the run is, against its kept validation score.
-    assert sorted(params)[:3] == ["Estimator", "Scenario", "Split"]
-    assert [params[k] for k in ("Estimator", "Scenario", "Split")] == ["deeponet", "III", "S2"]
+    # share, in the order first written: what the run's name says (capitalized: before every config key), against
+    # its kept validation score.
+    named = {k: v for k, v in params.items() if k[0].isupper()}
+    assert named == {"Estimator": "deeponet", "Scenario": "III", "Split": "S2", "Window": "2", "Seed": "0",
+                     "Max_epochs": "2", "Drift_draws": "1"}
+    assert sorted(params)[:len(named)] == sorted(named)
     metrics = run.data.metrics
     assert list(metrics)[:2] == ["val/vrmse_best", "val/best_epoch"]
     for key in ("test/vrmse", "test/vmae", "test/rmse_x", "test/rmse_y", "test/rmse_z", "test/r2", "test/vaf"):

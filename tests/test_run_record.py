@@ -71,9 +71,10 @@ class StubModel:
     def __init__(self, client: MlflowClient):
         self.client, self.logged = client, []
 
-    def log(self, step: int) -> str | None:
+    def log(self, step: int, name: str, description: str) -> str | None:
         run = self.client.get_run(mlflow.active_run().info.run_id)
-        self.logged.append((step, {a.path for a in self.client.list_artifacts(run.info.run_id)}, set(run.data.metrics)))
+        self.logged.append((step, {a.path for a in self.client.list_artifacts(run.info.run_id)}, set(run.data.metrics),
+                            name, description))
         return None
 
 
@@ -104,16 +105,19 @@ def test_the_record_logs_a_result_in_one_place_in_order(compose_cfg, tmp_path, m
         record.log_result(result(tuned), model)
     run = client.get_run(record.run_id)
     assert run.info.status == "FINISHED"
-    [(step, artifacts, metrics)] = model.logged
-    assert step == 3  # the step after the last epoch
+    [(step, artifacts, metrics, name, description)] = model.logged
+    assert step == 1  # the kept epoch
+    assert name == run.info.run_name
+    assert description.startswith(f"{cfg.model.name} (scenario I, split S1), kept epoch 1: ")
     assert {"test_predictions.csv", "val_predictions.csv", "figures"} <= artifacts  # logged before the model...
     assert "test/vrmse" not in metrics  # ...and the kept scores after it, linked to it
     assert run.data.tags["gate_k"] == "2" and run.data.params["fitted/q"] == "0.5" and "fitted/weights" not in [
         *run.data.params]
     history = {key: [(m.step, m.value) for m in client.get_metric_history(run.info.run_id, key)]
                for key in run.data.metrics}
-    assert history["val/vrmse_best"] == ([(0, 0.3), (1, 0.25)] if epochs else []) + [(3, 0.24)]
-    assert history["val/vrmse_network"] == [(3, 0.25)] and history["test/vrmse"] == [(3, 0.2)]
+    # Each score once: the test ones at the kept epoch; the kept value of what every epoch logs at the last step
+    assert history["val/vrmse_best"] == ([(0, 0.3), (1, 0.25), (3, 0.24)] if epochs else [(1, 0.24)])
+    assert history["val/vrmse_network"] == [(1, 0.25)] and history["test/vrmse"] == [(1, 0.2)]
     assert history["val/best_epoch"] == ([(0, 0.0), (1, 1.0)] if epochs else [(3, 1.0)])
     assert "test/T2/vrmse" not in history and "best_epoch" not in history  # a table of the run; the console's
     table = client.load_table(run.info.experiment_id, "test_trajectories.json", [run.info.run_id])

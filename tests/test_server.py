@@ -156,10 +156,10 @@ def test_ray_multirun_logs_every_job_into_the_server(tracking_server, tmp_path, 
         config = Path(client.download_artifacts(run_id, "config.yaml", str(tmp_path / run_id))).read_text()
         assert f"\nseed: {run.data.tags['seed']}\n" in f"\n{config}", name  # and they come back through it
 
-        # The run's estimator as an MLflow 3 model, name "model", with this run as its source.
+        # The run's estimator as an MLflow 3 model, named after the run, with this run as its source.
         logged = client.search_logged_models([experiment.experiment_id], filter_string=f"source_run_id = '{run_id}'")
-        models = [m for m in logged if m.name == "model"]
-        assert len(models) == 1, f"{name}: logged models {[m.name for m in logged]}, expected one named 'model'"
+        models = [m for m in logged if m.name == run.info.run_name]
+        assert len(models) == 1, f"{name}: logged models {[m.name for m in logged]}, expected one named as its run"
         [model] = models
         assert model.status == LoggedModelStatus.READY, (name, model.status)
         assert "MLmodel" in {a.path for a in client.list_logged_model_artifacts(model.model_id)}, name

@@ -171,7 +171,9 @@ def model_copy(store, tmp_path) -> Path:
     previous = mlflow.get_tracking_uri()
     mlflow.set_tracking_uri(uri)  # MLflow looks the run's logged model up in the default store, whatever tracking_uri
     try:
-        return Path(mlflow.artifacts.download_artifacts(artifact_uri=f"runs:/{runs['I']}/model", tracking_uri=uri,
+        run = mlflow.get_run(runs["I"])
+        return Path(mlflow.artifacts.download_artifacts(artifact_uri=f"runs:/{runs['I']}/{run.info.run_name}",
+                                                        tracking_uri=uri,
                                                         dst_path=str(tmp_path / "copy")))
     finally:
         mlflow.set_tracking_uri(previous)

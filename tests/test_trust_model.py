@@ -61,8 +61,8 @@ def pristine(store, tmp_path_factory) -> Path:
 def model_location(uri: str, run_id: str) -> Path:
     """Where a SQLite store keeps the run's logged model's files."""
     client = MlflowClient(uri)
-    models = client.search_logged_models([client.get_run(run_id).info.experiment_id], filter_string="name = 'model'")
-    [model] = [m for m in models if m.source_run_id == run_id]  # the store holds other runs' models too
+    [model] = client.search_logged_models([client.get_run(run_id).info.experiment_id],
+                                          filter_string=f"source_run_id = '{run_id}'")  # the store holds others too
     return Path(model.artifact_location)
 
 

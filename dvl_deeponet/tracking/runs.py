@@ -46,13 +46,27 @@ log = logging.getLogger(__name__)
 MAX_NAME = 120
 
 
-def run_name(cfg: DictConfig, client: MlflowClient, experiment_id: str) -> str:
-    """The run spec's name (runspec.name_parts of the command's overrides), cut to MAX_NAME; -r2, -r3 on a rerun."""
+def name_parts(cfg: DictConfig) -> list[str]:
+    """The run spec's name parts (runspec.name_parts) of the command's overrides."""
     overrides = HydraConfig.get().overrides.task if HydraConfig.initialized() else []
-    name = "-".join(runspec.name_parts(cfg, list(overrides)))[:MAX_NAME]
+    return runspec.name_parts(cfg, list(overrides))
+
+
+def run_name(cfg: DictConfig, client: MlflowClient, experiment_id: str) -> str:
+    """The run spec's name (name_parts), cut to MAX_NAME; -r2, -r3 on a rerun."""
+    name = "-".join(name_parts(cfg))[:MAX_NAME]
     taken = {r.info.run_name for r in client.search_runs(
         [experiment_id], filter_string=f"attributes.run_name LIKE '{name.replace(chr(39), '_')}%'", max_results=5000)}
     return next(n for n in (name, *(f"{name}-r{i}" for i in range(2, len(taken) + 3))) if n not in taken)
+
+
+def logged_config(cfg: DictConfig) -> dict:
+    """The config as the run's params: resolved, without `seeds` where the run is not one of several (a single
+    run's `seeds: 5` would say it has siblings)."""
+    config = OmegaConf.to_container(cfg, resolve=True)
+    if cfg.study == "single" and cfg.members == 1:
+        config.pop("seeds", None)
+    return config
 
 
 def run_tags(cfg: DictConfig, trained: bool) -> dict[str, str]:
@@ -105,7 +119,7 @@ def open_run(cfg: DictConfig, trained: bool, members: list[int] | None = None,
         try:
             logger = instantiate(cfg.logger.mlflow, tracking_uri=uri, run_id=run.info.run_id,  # conf/logger/mlflow
                                  run_name=run.info.run_name)
-            logger.log_hyperparams(ui.compare_params(cfg) | OmegaConf.to_container(cfg, resolve=True))
+            logger.log_hyperparams(ui.compare_params(cfg, name_parts(cfg)) | logged_config(cfg))
             mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
             log.info("store: MLflow run %s in %s (%.1f s)", run.info.run_name, uri, time.perf_counter() - opening)
             try:  # ending the run (FINISHED, KILLED or FAILED) first writes every queued metric
@@ -150,9 +164,9 @@ class RunResult:
 class LoggableModel(Protocol):
     """A run's model as the record logs it (mlflow_model.RunModel): logged at a step, its model id returned."""
 
-    def log(self, step: int) -> str | None:
-        """Log the model in the active run, linking the run's metrics of `step` to it; its model id (None: not
-        logged, a tag of the run says why)."""
+    def log(self, step: int, name: str, description: str) -> str | None:
+        """Log the model in the active run as `name` with `description`, linking the run's metrics of `step` to
+        it; its model id (None: not logged, a tag of the run says why)."""
 
 
 class RunRecord:
@@ -179,7 +193,8 @@ class RunRecord:
 
     @property
     def summary_step(self) -> int:
-        """The step after the last epoch, where nothing else is logged: the model and the kept scores go there."""
+        """The step after the last epoch: the kept value of what every validation epoch logs (val/vrmse_best) goes
+        there, so that the value MLflow shows of it, its latest, is the kept one."""
         return max(int(self.cfg.trainer.max_epochs), 1)
 
     def log_inputs(self, datamodule) -> None:
@@ -191,13 +206,16 @@ class RunRecord:
         for epoch, row in enumerate(history):
             self.logger.log_metrics(row, step=epoch)
 
-    def log_model(self, model: LoggableModel | None) -> str | None:
-        """Log `model` at `summary_step` (MLflow links that step's metrics, the kept scores, to it).
+    def log_model(self, model: LoggableModel | None, result: RunResult) -> str | None:
+        """Log `model` at the kept epoch (MLflow links that epoch's metrics to it), named after the run and
+        described by model_description.
 
         Returns:
             its model id; None when no model is logged.
         """
-        return model.log(self.summary_step) if model is not None else None
+        if model is None:
+            return None
+        return model.log(result.kept_epoch, ui.model_name(self.run.info.run_name), model_description(self.cfg, result))
 
     def log_result(self, result: RunResult, model: LoggableModel | None) -> None:
         """Log what testing gave and the model, in the order the store and UI show them: the tuned choice's tags, the
@@ -213,18 +231,33 @@ class RunRecord:
             mlflow.set_tags(result.tuned.tags)
         log_fitted(result.fitted)
         log_test_artifacts(result.predictions, result.validation, result.checkpoint, result.draws, result.navigation)
-        step = self.summary_step
-        model_id = self.log_model(model)
+        model_id = self.log_model(model, result)
         trajectories = log_trajectories(result.scores)  # the per-trajectory scores: a table of the run, not metrics
-        self.logger.log_kept({k: v for k, v in result.scores.items() if "/" in k and k not in trajectories}, step,
-                             model_id)
+        kept = {k: v for k, v in result.scores.items() if "/" in k and k not in trajectories}
+        # Each score once: the test and drift scores at the kept epoch, linked to the model logged there (which MLflow
+        # links that epoch's own metrics to); the kept value of a running one that every validation epoch logs
+        # (val/vrmse_best) at the summary step, the last, so that the value MLflow shows of it is the kept one.
+        running = {k: v for k, v in kept.items() if k in self.logger.logged}
+        self.logger.log_kept({k: v for k, v in kept.items() if k not in running}, result.kept_epoch, model_id)
+        self.logger.log_metrics(running, self.summary_step)
         # The kept epoch is logged by every validation epoch; a run that validated none (resumed from the last.ckpt
         # of its final epoch: nothing left to train) logs it here, so that it holds every summary metric a run that
         # trained does. Not one of the model's scores (log_kept): the epoch it was kept at.
         if "val/best_epoch" not in self.logger.logged:
-            self.logger.log_metrics({"val/best_epoch": float(result.kept_epoch)}, step)
+            self.logger.log_metrics({"val/best_epoch": float(result.kept_epoch)}, self.summary_step)
         self.logger.log_metrics({"time/run_s": time.time() - self.started})  # last: the run's duration to its end
-        log_summary(result.scores, self.uri, self.run, self.trained)
+        log_summary(result.scores, self.uri, self.run, self.trained, model_id)
+
+
+def model_description(cfg: DictConfig, result: RunResult) -> str:
+    """What the UI shows of a run's model: estimator, scenario, split, kept epoch, and its validation and test
+    scores (VRMSE; the drift's ratio to least squares where the drift score was drawn)."""
+    scores = result.scores
+    drift = (f", final drift {scores['test/nav/drift_ratio']:.2f} × least squares'"
+             if "test/nav/drift_ratio" in scores else "")
+    return (f"{cfg.model.name} (scenario {cfg.variant.name}, split {cfg.split.name}), kept epoch {result.kept_epoch}:"
+            f" validation VRMSE {scores['val/vrmse_best']:.4f} m/s; test VRMSE {scores['test/vrmse']:.4f} m/s{drift}"
+            f" on trajectories {', '.join(map(str, cfg.split.test))}")
 
 
 # The run's summary: each column of its two tables in words, the velocity error first.
@@ -258,7 +291,7 @@ def summary_tables(scores: dict[str, float]) -> tuple[pd.DataFrame, pd.DataFrame
             table.reindex(columns=[*DRIFT_COLUMNS, "×LS"]).dropna(how="all"))
 
 
-def log_summary(scores: dict[str, float], uri: str, run: Run, trained: bool) -> None:
+def log_summary(scores: dict[str, float], uri: str, run: Run, trained: bool, model_id: str | None = None) -> None:
     """The test metrics overall and per trajectory, each column in words, the kept epoch's validation score, where
     the run was logged; no line over 120 characters.
 
@@ -267,6 +300,7 @@ def log_summary(scores: dict[str, float], uri: str, run: Run, trained: bool) -> 
         uri: the tracking store's URI.
         run: the MLflow run they were logged in.
         trained: whether the run trained its estimator (else it has no kept epoch).
+        model_id: its logged model (None: none).
     """
     velocity, drift = summary_tables(scores)
     shown = [name for name in LEGEND if name in velocity or name in drift or name == "rows"]
@@ -277,9 +311,10 @@ def log_summary(scores: dict[str, float], uri: str, run: Run, trained: bool) -> 
     # An estimator scored as built (model-based, or trainer.max_epochs=0) has no kept epoch.
     kept = f"of the kept epoch {scores['best_epoch']}" if trained else "(nothing trained: the estimator as built)"
     log.info("\nTest scores %s: velocity error, then position drift\n%s\n%s\n\n"
-             "Validation VRMSE %s: %.4f m/s\nMLflow run %s (%s) in %s\n  its page: %s",
+             "Validation VRMSE %s: %.4f m/s\nMLflow run %s (%s) in %s\n  its page: %s%s",
              kept, tables, legend, kept, scores["val/vrmse_best"], run.info.run_id, run.info.run_name, uri,
-             ui.run_url(uri, run.info.experiment_id, run.info.run_id))
+             ui.run_url(uri, run.info.experiment_id, run.info.run_id),
+             f"\n  its model: models:/{model_id}" if model_id else "")
 
 
 def end_broken(client: MlflowClient, run_id: str, resume: Path | None = None) -> None:

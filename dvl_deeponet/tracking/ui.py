@@ -10,6 +10,7 @@ prints its link.
 from __future__ import annotations
 
 import json
+import re
 from urllib.parse import urlparse
 
 VIEW_KEY = "dvl-deeponet-runs"  # the share key of the runs view; any string the URL carries as it is
@@ -24,7 +25,9 @@ TRAINING_MODE = "workflowType=machine_learning"
 # test VRMSE, the drift score's ratio to LS on validation and test, the kept epoch and the run's time.
 COMPARED = ["val/vrmse_best", "test/vrmse", "val/nav/drift_ratio", "test/nav/drift_ratio", "val/best_epoch",
             "time/run_s"]
-COLUMNS = [*(f"metrics.`{key}`" for key in COMPARED), "tags.`study`"]
+# What a run is (compare_params) beside its numbers: runs of several splits or estimators in one table.
+IDENTITY = ["Estimator", "Scenario", "Split"]
+COLUMNS = [*(f"params.`{key}`" for key in IDENTITY), *(f"metrics.`{key}`" for key in COMPARED), "tags.`study`"]
 # In this order (the table sorts metric columns by name otherwise), after the run's name and start.
 ORDER = ["attributes.`Run Name`", "attributes.`Created`", *COLUMNS, "attributes.`Duration`"]
 RUNS_VIEW = {"orderByKey": "metrics.`val/vrmse_best`", "orderByAsc": True, "selectedColumns": COLUMNS,
@@ -48,10 +51,28 @@ def compared_first(metrics: dict[str, float]) -> dict[str, float]:
     return {k: metrics[k] for k in COMPARED if k in metrics} | metrics
 
 
-def compare_params(cfg) -> dict[str, str]:
-    """What a run is, as the params MLflow's compare page plots first: its parallel-coordinates plot opens on the
-    first three params that differ, sorted by name, and these capitalized names sort before every config key."""
-    return {"Estimator": str(cfg.model.name), "Scenario": str(cfg.variant.name), "Split": str(cfg.split.name)}
+def compare_params(cfg, name_parts: list[str]) -> dict[str, str]:
+    """What a run is, in the words of its name, as the params MLflow's compare page plots first: its
+    parallel-coordinates plot opens on the first three params that differ, sorted by name, and capitalized names
+    sort before every config key. So compared runs open on what their names differ in: estimator, scenario,
+    split, window, seed, and each override the name holds (runspec.name_parts: `max_epochs=20` is `Max_epochs`).
+
+    Args:
+        cfg: the run's config.
+        name_parts: its name's parts (runspec.name_parts): the run spec's name, then `key=value` overrides.
+    """
+    params = {"Estimator": str(cfg.model.name), "Scenario": str(cfg.variant.name), "Split": str(cfg.split.name),
+              "Window": str(cfg.data.window), "Seed": str(cfg.seed)}
+    for part in name_parts[1:]:
+        key, _, value = part.partition("=")
+        params[key.capitalize()] = value
+    return params
+
+
+def model_name(run_name: str) -> str:
+    """A run's model's name in MLflow: the run's name (e.g. III-deeponet-S2-W2-s0), with '_' for each character a
+    logged model's name may not hold (/ : . % " ', e.g. lr=0_001)."""
+    return re.sub(r"""[/:.%"']""", "_", run_name) or "model"
 
 
 def training_tags() -> dict[str, str]:

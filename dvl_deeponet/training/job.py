@@ -21,7 +21,6 @@ from ..mlflow_model import run_model
 from ..models.base import Estimator, Tuned
 from ..physics import seed_everything
 from ..scoring.drift import drift_metrics, drift_table
-from ..scoring.metrics import NAMES as METRIC_NAMES
 from ..scoring.navigation import draw_predictions, navigation_metrics, navigation_table
 from ..scoring.testing import evaluating, predict, predictions_table, test_pass, validation_vrmse
 from ..tracking.runs import RunRecord, RunResult, open_run
@@ -148,8 +147,6 @@ def test_and_log(cfg: DictConfig, estimator: Estimator, datamodule: AkitDataModu
                  checkpoint: str | None, kept_epoch: int, validation_best: float) -> dict[str, float]:
     """Test the kept estimator (evaluate) and log its result and model through the run's record; its scores."""
     result = evaluate(estimator, datamodule, checkpoint, kept_epoch, validation_best)
-    # The test scores at the kept epoch's step too, as its validation scores are: a run's curves end where it was kept.
-    record.logger.log_metrics({f"test/{name}": result.scores[f"test/{name}"] for name in METRIC_NAMES}, kept_epoch)
     record.log_result(result, run_model(cfg, estimator, datamodule, checkpoint))
     return result.scores
 
