@@ -10,7 +10,7 @@ import sys
 
 import pytest
 import rich
-from conftest import call_main
+from conftest import call_main, copy_store
 from mlflow.tracking import MlflowClient
 
 from dvl_deeponet.tracking.ui import run_url, runs_view_url
@@ -134,3 +134,14 @@ def test_help_says_what_the_command_does_and_its_main_options(module, options, c
     out = capsys.readouterr().out
     assert all(option in out for option in options), out
     assert len(out.splitlines()) < 80 and "_target_" not in out  # not the whole config
+
+
+def test_a_report_of_a_store_of_single_runs_says_which_command_makes_a_study_in_one_line(canonical_store, tmp_path):
+    uri, _, _ = copy_store(canonical_store, tmp_path / "store")
+    done = subprocess.run([sys.executable, "-m", "dvl_deeponet.report", f"tracking_uri={uri}",
+                           f"out_dir={tmp_path}/report"], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and done.stdout == "", done.stdout
+    [line] = done.stderr.splitlines()  # no Hydra "Error executing job" line, no note per study
+    assert line.startswith("error: no FINISHED runs of any study") and (
+        "`python -m dvl_deeponet.run -m experiment=noise_resilient`" in line and "`make reproduce`" in line), line
+    assert not (tmp_path / "report").exists()

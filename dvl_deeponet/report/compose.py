@@ -81,7 +81,10 @@ def report(cfg: DictConfig, started: float | None = None) -> list[Path]:
     mlflow.set_tracking_uri(cfg.tracking_uri)
     files, texts, sweeps = _report_studies(chosen, cfg)
     if not texts:
-        raise UserError(f"no FINISHED runs of any study in experiment {cfg.experiment_name!r} of {cfg.tracking_uri}")
+        raise UserError(f"no FINISHED runs of any study in experiment {cfg.experiment_name!r} of {cfg.tracking_uri}"
+                        " (a study is a multirun; single runs are in no study's tables): make one with `python -m "
+                        f"dvl_deeponet.run -m experiment={chosen[0].name}`, or every study with `make reproduce`, "
+                        "then report again")
     files += trajectory_maps(cfg, Path(cfg.out_dir) / "figures")
     if cfg.study == "all":
         files.append(_summary(texts, files, cfg))
@@ -105,13 +108,13 @@ def _report_studies(chosen: list[Study], cfg: DictConfig) -> tuple[list[Path], l
     """Each chosen study with runs into OUT_DIR/<study>/: the files written, each table's Markdown with its figure
     links from OUT_DIR (for the summary README), and each study's sweeps; a study without runs is left out under
     study=all and a UserError (with what did not finish) otherwise."""
-    files, texts, sweeps = [], [], {}
+    files, texts, sweeps, missing = [], [], {}, []
     for study in chosen:
         runs = find_runs(study.name, cfg)
         if runs.empty:
             if cfg.study != "all":
                 raise _no_runs(study, cfg)
-            print(console(f"note: no runs of {study.name} in {cfg.tracking_uri}; left out of the report"))
+            missing.append(study.name)
             continue
         sweeps[study.name] = ",".join(sorted(set(runs["tags.sweep_id"]))) or "-"
         study_files, text = report_study(study, runs, cfg)
@@ -119,6 +122,9 @@ def _report_studies(chosen: list[Study], cfg: DictConfig) -> tuple[list[Path], l
         # The summary README sits one folder above the table: its figure links need the study's folder.
         texts.append("\n".join(f"![{line[2:].replace('](', f']({study.name}/', 1)}" if line.startswith("![")
                                else line for line in text.splitlines()))
+    if missing and texts:  # none at all is the report's error
+        print(console(f"note: no runs of {', '.join(missing)} in {cfg.tracking_uri}: left out of the report (each is "
+                      "made by `python -m dvl_deeponet.run -m experiment=<study>`)"))
     return files, texts, sweeps
 
 
