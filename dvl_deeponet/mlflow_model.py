@@ -116,8 +116,7 @@ def pip_requirements() -> list[str]:
 def log_estimator_model(cfg: DictConfig, trained: TrainedEstimator, checkpoint: str | None,
                         example_trajectory: Trajectory, step: int = 0, name: str = MODEL_NAME,
                         description: str | None = None) -> str | None:
-    """Log a run's estimator as an MLflow model of the active run (a LoggedModel of MLflow 3), `runs:/<id>/<name>`;
-    `runs:/<id>/model` finds it whatever its name (download_model).
+    """Log a run's estimator as the MLflow model `name` of the active run (a LoggedModel of MLflow 3).
 
     Args:
         cfg: the run's config, written as the model's config.yaml (resolved): what the model is rebuilt from.

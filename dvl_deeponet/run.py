@@ -9,7 +9,7 @@ import time
 import hydra
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from .cli.edge import as_process, one_line_errors, run_entry
 from .cli.help import answered_help
@@ -39,11 +39,13 @@ def task(cfg: DictConfig) -> float | None:
     # jobs start here, after the sweep's.
     single = HydraConfig.get().mode == RunMode.RUN
     started = _command_started if single and _command_started else time.time()
-    # A first line at once: what runs and where it writes, before the seconds of imports and data.
+    # A first line at once: what runs and where it writes, before the seconds of imports and data (a config
+    # without its run name, logger.mlflow, is refused below: check_config).
     hydra_cfg = HydraConfig.get()
-    log.info("%s %s (%.1f s): output in %s", "run" if single else f"job {hydra_cfg.job.num}:",
-             "-".join(runspec.name_parts(cfg, list(hydra_cfg.overrides.task))), time.time() - started,
-             hydra_cfg.runtime.output_dir)
+    if OmegaConf.select(cfg, "logger.mlflow.run_name"):
+        log.info("%s %s (%.1f s): output in %s", "run" if single else f"job {hydra_cfg.job.num}:",
+                 "-".join(runspec.name_parts(cfg, list(hydra_cfg.overrides.task))), time.time() - started,
+                 hydra_cfg.runtime.output_dir)
     # Imported here, not above: --help, --cfg and --info only compose the config, and the training side
     # (torch, Lightning, MLflow) takes seconds to import. The job's logging is Hydra's (conf/hydra/job_logging):
     # MLflow, imported after it was set up, would add a handler of its own and say its lines twice, on stderr.
