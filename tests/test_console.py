@@ -94,8 +94,8 @@ def test_a_multirun_gives_the_ui_hint_once_after_its_jobs(run_cli, capsys):
 @pytest.mark.parametrize(("module", "options"), [
     ("dvl_deeponet.run", ("variant=I|II|III", "split=S1|S2|S3", "model=", "data.window=", "trainer.max_epochs=",
                           "seed=", "members=", "-m experiment=STUDY", "logger.mlflow.tracking_uri=", "--cfg job",
-                          "README", "model: beamsnet_v1")),
-    ("dvl_deeponet.report", ("study=", "tracking_uri=", "out_dir=", "sweep=", "select=", "--cfg job", "README")),
+                          "docs/guide.md", "model: beamsnet_v1")),
+    ("dvl_deeponet.report", ("study=", "tracking_uri=", "out_dir=", "sweep=", "select=", "--cfg job", "docs/guide.md")),
 ])
 def test_help_says_what_the_command_does_and_its_main_options(module, options, capsys):
     main = __import__(module, fromlist=["main"]).main

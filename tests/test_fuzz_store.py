@@ -44,8 +44,8 @@ SERVER_CASES = 4  # tracking-server faults after a random number of requests
 BOUND_S = 120.0  # a case ends in this (a locked store waits MLflow's 20 s SQLite busy timeout once)
 STOP_S = 30.0  # SIGTERM during a hung tracking call ends the process in this
 HANG_S = 60.0  # a hung proxy request is answered (closed) after this at most
-# A user's own (shorter) bound on each HTTP call to a hanging server, as README says; 500s and a dead server are
-# failed by the framework's own bounds (store.HTTP_BOUNDS), not these.
+# A user's own (shorter) bound on each HTTP call to a hanging server, as docs/troubleshooting.md says; 500s and a
+# dead server are failed by the framework's own bounds (store.HTTP_BOUNDS), not these.
 HANG_ENV = {"MLFLOW_HTTP_REQUEST_TIMEOUT": "3", "MLFLOW_HTTP_REQUEST_MAX_RETRIES": "0"}
 
 

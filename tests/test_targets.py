@@ -249,7 +249,7 @@ def test_a_model_whose_files_would_run_other_code_is_refused_before_loading(mode
 
 
 def test_mlflow_s_own_loader_runs_the_code_the_store_holds(model_copy, tmp_path):
-    """What the README warns of: mlflow.pyfunc.load_model executes the model's code file as it now is."""
+    """What docs/troubleshooting.md warns of: mlflow.pyfunc.load_model executes the model's code file as it now is."""
     victim = tmp_path / "victim"
     evil_code(model_copy, victim)
     mlflow.pyfunc.load_model(str(model_copy))

@@ -11,7 +11,7 @@ header: |-
   Model-based estimators (model=ls, kf, ...) have no weights to train and take the same test path. The data is read from
   data.root ($$DVL_DEEPONET_DATA, else a per-user cache, downloaded when missing).
 footer: |-
-  More: README.md ("Common overrides", "What a run does and where results go", "Studies and the report");
+  More: docs/guide.md ("Common overrides", "What a run writes", "Studies and the report");
   the whole config, every key you can set: python -m dvl_deeponet.run --cfg job [OVERRIDES]
   Hydra's own flags (--multirun, --cfg, --info, ...): python -m dvl_deeponet.run --hydra-help
 template: |-

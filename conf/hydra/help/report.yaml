@@ -8,7 +8,7 @@ header: |-
   tables (Markdown, CSV, LaTeX; mean ± std over seeds, the paper's value beside each) and figures, each row
   flagged where its runs depart from the paper's setup; logs them as one report-STUDY run in MLflow.
 footer: |-
-  More: README.md ("Studies and the report"), experiments/README.md (the studies);
+  More: docs/guide.md ("Studies and the report"), experiments/README.md (the studies);
   every key and its value: python -m dvl_deeponet.report --cfg job [OVERRIDES]
 template: |-
   ${hydra.help.header}
@@ -20,7 +20,7 @@ template: |-
     experiment_name=dvl-deeponet  the experiment of the runs
     out_dir=reports               tables and figures go to OUT_DIR/STUDY/ and OUT_DIR/figures/
     sweep=latest                  per study its newest sweep; all: every FINISHED run; or one sweep_id
-    select=vrmse|drift|both       the validation pick of loto and beyond (README, "Navigation")
+    select=vrmse|drift|both       the validation pick of loto and beyond (docs/results.md, "Navigation")
     data_root=DIR                 the A-KIT data, for the trajectory maps (default $$DVL_DEEPONET_DATA)
 
   e.g.  python -m dvl_deeponet.report study=noise_resilient
