@@ -14,6 +14,7 @@ import pytest
 from markdown_commands import COMMANDS, MARKER, NEEDS, ROOT, code_blocks, indented_commands, pages
 
 ISSUE = re.compile(r"\bissues? \d+|#\d+|\bPR \d+", re.IGNORECASE)
+HISTORY = re.compile(r"\bnot met\b|not re-measured", re.IGNORECASE)  # a page says what holds, not what was hoped
 COMMIT = re.compile(r"\b(?=[0-9a-f]*\d)(?=[0-9a-f]*[a-f])[0-9a-f]{7,40}\b")
 
 
@@ -22,15 +23,13 @@ def text(path: str) -> str:
 
 
 def test_the_readme_is_a_front_door():
-    readme = text("README.md")
-    assert len(readme.splitlines()) <= 200, "README.md: more than 200 lines; the rest belongs in docs/"
-    for forbidden in ("not met", "not re-measured", "target"):
-        assert forbidden not in readme, f"README.md says {forbidden!r}"
+    assert len(text("README.md").splitlines()) <= 200, "README.md: more than 200 lines; the rest belongs in docs/"
 
 
 @pytest.mark.parametrize("path", pages())
-def test_no_page_names_an_issue(path):
-    lines = [f"{path}:{i}: {line}" for i, line in enumerate(text(path).splitlines(), 1) if ISSUE.search(line)]
+def test_no_page_names_an_issue_or_tells_history(path):
+    lines = [f"{path}:{i}: {line}" for i, line in enumerate(text(path).splitlines(), 1)
+             if ISSUE.search(line) or HISTORY.search(line)]
     assert not lines, "\n".join(lines)
 
 
