@@ -74,3 +74,16 @@ def test_the_site_builds_without_a_warning(tmp_path: Path):
     built = {p.relative_to(tmp_path / "site").as_posix() for p in (tmp_path / "site").rglob("index.html")}
     assert {"index.html", "guide/index.html", "results/index.html", "deploying/index.html",
             "troubleshooting/index.html", "speed/index.html", "design/index.html"} <= built
+
+
+@pytest.mark.parametrize("path", [p for p in pages() if p.startswith("docs/")])
+def test_every_list_of_a_page_is_one_mkdocs_renders(path):
+    """Python-Markdown, unlike GitHub, takes a list that follows a paragraph without a blank line for its text."""
+    lines, fenced, glued = text(path).splitlines(), False, []
+    for i, line in enumerate(lines):
+        fenced = fenced != line.startswith("```")
+        previous = lines[i - 1] if i else ""
+        if (not fenced and re.match(r"(- |\d+\. )", line) and previous.strip()
+                and not re.match(r"(- |\d+\. |  |\|)", previous)):
+            glued.append(f"{path}:{i + 1}: {line[:60]}")
+    assert not glued, "a list without a blank line before it:\n" + "\n".join(glued)
