@@ -87,3 +87,10 @@ def test_every_list_of_a_page_is_one_mkdocs_renders(path):
                 and not re.match(r"(- |\d+\. |  |\|)", previous)):
             glued.append(f"{path}:{i + 1}: {line[:60]}")
     assert not glued, "a list without a blank line before it:\n" + "\n".join(glued)
+
+
+@pytest.mark.parametrize("path", [p for p in pages() if p.startswith("docs/")])
+def test_no_page_escapes_a_pipe(path):
+    """Python-Markdown's tables take a pipe inside a code span as text, and show the backslash of `\\|`."""
+    escaped = [i for i, line in enumerate(text(path).splitlines(), 1) if "\\|" in line]
+    assert not escaped, f"{path}: `\\|` on lines {escaped}"
