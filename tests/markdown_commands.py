@@ -44,9 +44,10 @@ NEEDS = {"cluster": "a Ray or Slurm cluster", "server": "a running MLflow tracki
 TRAINING_QUICK = ["trainer.max_epochs=2", "data.drift_draws=1"]
 BENCH_QUICK = ["--steps", "50", "--warmup", "5"]
 RUN_ID = re.compile(r"MLflow run ([0-9a-f]{32}) ")
-# A placeholder for a run id -> the overrides of the training command that printed it.
+MODEL_ID = re.compile(r"its model: models:/(m-[0-9a-f]{32})")
+# A placeholder for a run id (or its logged model's id) -> the overrides of the training command that printed it.
 TRAINED = {"<run of seed 1>": "variant=III split=S2 seed=1", "<run>": "variant=III split=S2",
-           "<DeepONet-I run>": "variant=I split=S1"}
+           "<DeepONet-I run>": "variant=I split=S1", "<model id>": "model of variant=III split=S2"}
 ONE_TRAJECTORY = "<a folder with one trajectory>"
 FENCE = re.compile(r"^```(\w*)\s*$")
 MARKER = re.compile(r"^<!--\s*needs:\s*([\w-]+)\s*-->$")
@@ -229,7 +230,9 @@ class Runner:
 
     def train(self, command: str) -> None:
         output = self.shell(f"{command} {' '.join(TRAINING_QUICK)} {self.cache}")
-        self.ids[" ".join(command.split()[3:])] = RUN_ID.findall(output)[-1]
+        overrides = " ".join(command.split()[3:])
+        self.ids[overrides] = RUN_ID.findall(output)[-1]
+        self.ids[f"model of {overrides}"] = MODEL_ID.findall(output)[-1]
 
 
 # Where a study's jobs run and log: a study checked once is checked again under another of these with its first job.
