@@ -23,7 +23,7 @@ from pathlib import Path
 import torch
 
 from .errors import UserError
-from .inference.export import FORMATS, export
+from .inference.export import FORMATS, check_formats, export
 from .inference.loading import TrainedEstimator
 
 
@@ -42,6 +42,8 @@ def main(argv: list[str] | None = None) -> int:
                           optional=("out", "tracking_uri", "formats"), usage=__doc__)
         if args is None:
             return 0
+        formats = (args.get("formats") or ",".join(FORMATS)).split(",")
+        check_formats(formats)  # before the run is loaded
         import mlflow
         from mlflow.tracking import MlflowClient
 
@@ -52,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
         uri = args.get("tracking_uri") or mlflow.get_tracking_uri()
         trained = TrainedEstimator.from_run(args["run_id"], uri)
         out = Path(args.get("out") or Path("exported") / args["run_id"])
-        paths = export(trained, out, formats=(args.get("formats") or ",".join(FORMATS)).split(","))
+        paths = export(trained, out, formats=formats)
         client = MlflowClient(uri)
         for path in paths.values():  # this export's files, never anything else in the folder
             client.log_artifact(args["run_id"], str(path), artifact_path="exported")

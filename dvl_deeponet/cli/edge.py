@@ -17,6 +17,7 @@ from hydra.errors import HydraException
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
+from .extras import check_plugins
 from .folders import (
     Output,
     check_name_lengths,
@@ -115,8 +116,9 @@ class OutputFolder(Callback):
             check_output_dir(resolved(config, "hydra.run.dir"), "hydra.run.dir")
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
-        """Check hydra.sweep.dir, the length of its jobs' folder names, and a search's study file."""
+        """Check the launcher's and sweeper's extras, hydra.sweep.dir, its jobs' folder names and a study file."""
         with refusing():
+            check_plugins(config)  # Hydra would find a missing plugin only after the sweep's MLflow run has opened
             sweep = resolved(config, "hydra.sweep.dir")
             run_name = str(OmegaConf.select(config, "logger.mlflow.run_name", default="run"))
             check_name_lengths(Path(sweep, f"0-{run_name}"), "hydra.sweep.dir")  # a job's folder: <num>-<name>

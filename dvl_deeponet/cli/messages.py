@@ -10,6 +10,7 @@ from hydra.errors import HydraException, InstantiationException, MissingConfigEx
 from omegaconf.errors import OmegaConfBaseException, ValidationError
 
 from ..errors import UserError, causes
+from .extras import missing_extra_message
 from .folders import Output
 
 # A write refused by the system: a full disk or quota, a read-only or unsuitable folder, a name too long.
@@ -38,12 +39,15 @@ def user_message(err: BaseException) -> str | None:
         err: the exception a command raised.
 
     Returns:
-        The message of a UserError anywhere in its chain, of Hydra's or OmegaConf's composition error, of a write
-        the system refused, or of a malformed override; None for an error that is no user's (a bug).
+        The message of a UserError anywhere in its chain, of an extra of the install that is missing (cli.extras),
+        of Hydra's or OmegaConf's composition error, of a write the system refused, or of a malformed override; None
+        for an error that is no user's (a bug).
     """
     # a UserError anywhere in the chain (e.g. inside Hydra's instantiate) is the cause
     if user := next((e for e in causes(err) if isinstance(e, UserError)), None):
         return str(user)
+    if extra := missing_extra_message(err):  # e.g. Hydra's "Could not load 'hydra/launcher/submitit_slurm'"
+        return extra
     if isinstance(err, (HydraException, OmegaConfBaseException)):
         return hydra_message(err)
     if isinstance(err, OSError) and err.errno in WRITE_ERRNOS:

@@ -27,6 +27,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ..cli.extras import require
 from ..config.files import writable_folder
 from ..data.batch import BEAM_CHANNELS, measured
 from ..data.envelope import TOLERANCE
@@ -205,9 +206,7 @@ def export(trained: TrainedEstimator, folder: str | Path, formats=FORMATS) -> di
     Returns:
         {format or "signature": the file written}; an ExportError (and no file left) where a format fails."""
     check_recorded_imu(trained.settings.attitude, "export")
-    unknown = set(formats) - set(FORMATS)
-    if unknown:
-        raise ConfigError(f"formats={sorted(unknown)}: expected some of {', '.join(FORMATS)}")
+    check_formats(formats)
     folder = Path(folder)
     check_own_folder(folder)
     writable_folder(folder, f"out={folder}", create=True)
@@ -233,6 +232,21 @@ def export(trained: TrainedEstimator, folder: str | Path, formats=FORMATS) -> di
     paths["signature"] = folder / SIGNATURE
     paths["signature"].write_text(json.dumps(signature(trained), indent=2) + "\n")
     return paths
+
+
+def check_formats(formats) -> None:
+    """Stop unless every format is one of FORMATS and its packages are installed (onnx: the extra 'export').
+
+    Args:
+        formats: the formats asked for.
+
+    Returns:
+        None; a ConfigError naming the option."""
+    unknown = set(formats) - set(FORMATS)
+    if unknown:
+        raise ConfigError(f"formats={sorted(unknown)}: expected some of {', '.join(FORMATS)}")
+    if "onnx" in formats:
+        require("export", f"formats={','.join(formats)}", "formats=torchscript exports without it")
 
 
 def check_own_folder(folder: Path) -> None:
