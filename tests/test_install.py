@@ -13,6 +13,9 @@ from pathlib import Path
 import pytest
 from conftest import quick_drift
 from helpers import runs_in
+from packaging.requirements import Requirement
+
+from dvl_deeponet.cli.extras import EXTRAS
 
 pytestmark = pytest.mark.slow  # end to end: processes, multiruns, stores, servers (python -m pytest -q -m slow)
 
@@ -87,6 +90,26 @@ def test_wheel_holds_every_package_and_config(wheel):
     configs = {f"dvl_deeponet/conf/{p.relative_to(REPO / 'conf').as_posix()}" for p in (REPO / "conf").rglob("*.yaml")}
     assert len(configs) > 20 and not configs - names
     assert {"dvl_deeponet/conf/__init__.py", "dvl_deeponet/data/manifest.tsv"} <= names
+
+
+def test_the_wheel_leaves_the_extras_out_of_the_default_install(wheel):
+    """What pip reads from the wheel: no launcher of a cluster, search or ONNX package unless an extra is asked for,
+    and [all] and [dev] take every extra."""
+    archive = zipfile.ZipFile(wheel)
+    metadata = archive.read(next(n for n in archive.namelist() if n.endswith(".dist-info/METADATA"))).decode()
+    fields = [line.split(": ", 1) for line in metadata.splitlines() if ": " in line]
+    assert {v for k, v in fields if k == "Provides-Extra"} == {*EXTRAS, "all", "dev"}
+    requires = [Requirement(v) for k, v in fields if k == "Requires-Dist"]
+
+    def taken(extra: str | None) -> set[str]:
+        return {r.name for r in requires if r.marker is None or (extra and r.marker.evaluate({"extra": extra}))}
+
+    assert not taken(None) & {"hydra-ray-launcher", "hydra-submitit-launcher", "hydra-optuna-sweeper", "onnx",
+                              "onnxscript", "onnxruntime"}
+    assert all(taken(extra) > taken(None) for extra in EXTRAS)
+    own = {r.name: r.extras for r in requires if r.name == "dvl-deeponet" and r.marker.evaluate({"extra": "all"})}
+    assert own == {"dvl-deeponet": set(EXTRAS)}
+    assert "dvl-deeponet" in taken("dev") and {"pytest", "ruff", "mkdocs-material"} <= taken("dev")
 
 
 def test_installed_scripts_point_at_the_mains(fresh, tmp_path):
