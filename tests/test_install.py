@@ -106,10 +106,8 @@ def test_the_wheel_leaves_the_extras_out_of_the_default_install(wheel):
 
     assert not taken(None) & {"hydra-ray-launcher", "hydra-submitit-launcher", "hydra-optuna-sweeper", "onnx",
                               "onnxscript", "onnxruntime"}
-    assert all(taken(extra) > taken(None) for extra in EXTRAS)
-    own = {r.name: r.extras for r in requires if r.name == "dvl-deeponet" and r.marker.evaluate({"extra": "all"})}
-    assert own == {"dvl-deeponet": set(EXTRAS)}
-    assert "dvl-deeponet" in taken("dev") and {"pytest", "ruff", "mkdocs-material"} <= taken("dev")
+    assert all(taken(None) < taken(extra) <= taken("all") for extra in EXTRAS)
+    assert taken("all") <= taken("dev") and {"pytest", "ruff", "mkdocs-material"} <= taken("dev")
 
 
 def test_installed_scripts_point_at_the_mains(fresh, tmp_path):
