@@ -31,7 +31,7 @@ from dvl_deeponet.config.checks import check_config
 pytestmark = [pytest.mark.data, pytest.mark.slow]
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
-COMMANDS = ("python", "python3", "make", "mlflow")
+COMMANDS = ("python", "python3", "make", "mlflow", "pip")  # pip: an install line, e.g. of an extra (not run)
 TRAINING_QUICK = ["trainer.max_epochs=2", "data.drift_draws=1"]
 BENCH_QUICK = ["--steps", "50", "--warmup", "5"]
 RUN_ID = re.compile(r"MLflow run ([0-9a-f]{32}) ")
@@ -76,7 +76,8 @@ def test_the_readme_has_the_blocks_this_test_runs():
 
 def test_the_setup_and_the_test_command_are_what_ci_runs():
     ci = (ROOT / ".ci" / "run").read_text()
-    setup = next(c for _, k, cs in code_blocks() if k == "shell" for c in cs if "pip install" in c)
+    # the test setup: the install with [dev] (a quick start may show the default install, which tests cannot use)
+    setup = next(c for _, k, cs in code_blocks() if k == "shell" for c in cs if 'pip install -e ".[dev]"' in c)
     for step in setup.split(" && ")[:-1]:  # the last one is the main command, run below
         assert step.strip() in ci, f".ci/run does not run the README's setup step {step!r}"
     commands = [without_comment(c) for _, k, cs in code_blocks() if k == "shell" for c in cs
