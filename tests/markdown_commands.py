@@ -28,6 +28,7 @@ import socket
 import subprocess
 import sys
 import time
+import tomllib
 import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,7 +40,7 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from dvl_deeponet.config.checks import check_config
 
 ROOT = Path(__file__).resolve().parents[1]
-COMMANDS = ("python", "python3", "make", "mlflow", "export", "mkdocs")
+COMMANDS = ("python", "python3", "make", "mlflow", "export", "mkdocs", "pip")
 NEEDS = {"cluster": "a Ray or Slurm cluster", "server": "a running MLflow tracking server"}
 TRAINING_QUICK = ["trainer.max_epochs=2", "data.drift_draws=1"]
 BENCH_QUICK = ["--steps", "50", "--warmup", "5"]
@@ -191,6 +192,11 @@ class Runner:
         if words[0] == "export":
             assert words[1].startswith("DVL_DEEPONET_DATA="), f"{where}: {command!r}"
             return False  # the data folder: this test's environment holds the one the session found
+        if words[:3] == ["pip", "install", "-e"] and words[3] not in (".", '".[dev]"'):
+            extras = re.fullmatch(r'"\.\[([\w,]+)\]"', words[3])
+            declared = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
+            assert extras and set(extras.group(1).split(",")) <= set(declared), f"{where}: {command!r}: no such extra"
+            return False  # an extra: what it installs and what asks for it, tests/test_extras.py
         if words[0] == "python3" or words[:2] == ["pip", "install"] or words[0] == ".":
             return False  # the setup: .ci/run runs it (test_the_setup_and_the_test_command_are_what_ci_runs)
         if command.startswith("python -m pytest"):

@@ -26,7 +26,12 @@ def test_the_setup_and_the_test_command_are_what_ci_runs():
             for line in block.lines if block.kind == "shell" else ():
                 if "pip install" in line:  # the setup: each step but the last, the main command, run below
                     for step in line.split(" && ")[:-1]:
+                        if step.strip().startswith("pip install"):  # the default install, or an extra: not the
+                            continue                                 # tests' (below), which .ci/run takes
                         assert step.strip() in ci, f"{block.where}: .ci/run does not run the setup step {step!r}"
+    installs = [c for b in code_blocks("README.md") if b.kind == "shell" for c in commands_of(b)
+                if c.startswith("pip install")]
+    assert 'pip install -e ".[dev]"' in installs and '\npip install -e ".[dev]"\n' in ci  # what the tests need
     tests = [c for b in code_blocks("README.md") if b.kind == "shell" for c in commands_of(b)
              if c.startswith("python -m pytest")]
     assert tests == ["python -m pytest -q", "python -m pytest -q -m slow"]  # the fast set, the end-to-end set
