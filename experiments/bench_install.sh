@@ -13,7 +13,9 @@ for _ in $(seq "$repeats"); do
     python3 -m venv "$work/venv"
     load="$(cut -d' ' -f1 /proc/loadavg)"
     start="$(date +%s.%N)"
-    PIP_CACHE_DIR="$work/cache" "$work/venv/bin/pip" install -q -e "$work/clone${extras:+[$extras]}"
+    # pip's warnings (e.g. of an index folder a machine's pip config names) to a log, shown if it fails
+    PIP_CACHE_DIR="$work/cache" "$work/venv/bin/pip" install -q -e "$work/clone${extras:+[$extras]}" \
+        2> "$work/pip.log" || { cat "$work/pip.log"; exit 1; }
     end="$(date +%s.%N)"
     size="$(du -sm "$work/venv" | cut -f1)"
     python3 -c "print(f'pip install -e .${extras:+[$extras]}: {$end - $start:.0f} s, $size MB in the venv (load $load before)')"
