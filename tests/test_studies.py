@@ -100,10 +100,13 @@ def test_a_sweep_creates_a_new_store_only_under_its_lock(tmp_path, monkeypatch):
     (under the store's lock), or two sweeps starting on one new store race (make reproduce runs two at once)."""
     from omegaconf import OmegaConf
 
+    import mlflow.tracking
+
+    from dvl_deeponet.tracking import store
     from dvl_deeponet.tracking import sweep as tracking
 
     db, inside, made = tmp_path / "mlflow.db", [False], []
-    client, prepare = tracking.MlflowClient, tracking.prepare_store
+    client, prepare = mlflow.tracking.MlflowClient, store.prepare_store
 
     def recording_client(uri):
         made.append(db.exists() or inside[0])  # the store exists already, or prepare_store is making it
@@ -116,8 +119,9 @@ def test_a_sweep_creates_a_new_store_only_under_its_lock(tmp_path, monkeypatch):
         finally:
             inside[0] = False
 
-    monkeypatch.setattr(tracking, "MlflowClient", recording_client)
-    monkeypatch.setattr(tracking, "prepare_store", locked_prepare)
+    # what the sweep's callback imports when a multirun starts (a single run imports neither for it)
+    monkeypatch.setattr(mlflow.tracking, "MlflowClient", recording_client)
+    monkeypatch.setattr(store, "prepare_store", locked_prepare)
     config = OmegaConf.create({"logger": {"mlflow": {"tracking_uri": f"sqlite:///{db}", "experiment_name": "x"}},
                                "study": "noise_resilient", "hydra": {"sweep": {"dir": str(tmp_path / "sweep")}}})
     sweep = tracking.SweepRun()
