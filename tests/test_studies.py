@@ -98,9 +98,8 @@ def test_parallel_runs_into_one_store_lose_nothing(run_cli, launcher, n):
 def test_a_sweep_creates_a_new_store_only_under_its_lock(tmp_path, monkeypatch):
     """An MlflowClient creates a missing SQLite store at once: a sweep must not make one before prepare_store
     (under the store's lock), or two sweeps starting on one new store race (make reproduce runs two at once)."""
-    from omegaconf import OmegaConf
-
     import mlflow.tracking
+    from omegaconf import OmegaConf
 
     from dvl_deeponet.tracking import store
     from dvl_deeponet.tracking import sweep as tracking
