@@ -52,9 +52,9 @@ def name_parts(cfg: DictConfig) -> list[str]:
     return runspec.name_parts(cfg, list(overrides))
 
 
-def run_name(cfg: DictConfig, client: MlflowClient, experiment_id: str) -> str:
-    """The run spec's name (name_parts), cut to MAX_NAME; -r2, -r3 on a rerun."""
-    name = "-".join(name_parts(cfg))[:MAX_NAME]
+def run_name(parts: list[str], client: MlflowClient, experiment_id: str) -> str:
+    """The run spec's name (its name_parts joined), cut to MAX_NAME; -r2, -r3 on a rerun."""
+    name = "-".join(parts)[:MAX_NAME]
     taken = {r.info.run_name for r in client.search_runs(
         [experiment_id], filter_string=f"attributes.run_name LIKE '{name.replace(chr(39), '_')}%'", max_results=5000)}
     return next(n for n in (name, *(f"{name}-r{i}" for i in range(2, len(taken) + 3))) if n not in taken)
@@ -115,11 +115,12 @@ def open_run(cfg: DictConfig, trained: bool, members: list[int] | None = None,
             note += f"; trained as one vectorized model with seeds {members[0]}-{members[-1]} (members={len(members)})"
         parent = sweep_parent(client, experiment_id, sweep_id())
         tags |= {MLFLOW_RUN_NOTE: note, **({MLFLOW_PARENT_RUN_ID: parent} if parent else {})}
-        run = store.start_run(experiment_id, started, run_name(cfg, client, experiment_id), tags)
+        parts = name_parts(cfg)
+        run = store.start_run(experiment_id, started, run_name(parts, client, experiment_id), tags)
         try:
             logger = instantiate(cfg.logger.mlflow, tracking_uri=uri, run_id=run.info.run_id,  # conf/logger/mlflow
                                  run_name=run.info.run_name)
-            logger.log_hyperparams(ui.compare_params(cfg, name_parts(cfg)) | logged_config(cfg))
+            logger.log_hyperparams(ui.compare_params(cfg, parts) | logged_config(cfg))
             mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
             log.info("store: MLflow run %s in %s (%.1f s)", run.info.run_name, uri, time.perf_counter() - opening)
             try:  # ending the run (FINISHED, KILLED or FAILED) first writes every queued metric
@@ -292,8 +293,8 @@ def summary_tables(scores: dict[str, float]) -> tuple[pd.DataFrame, pd.DataFrame
 
 
 def log_summary(scores: dict[str, float], uri: str, run: Run, trained: bool, model_id: str | None = None) -> None:
-    """The test metrics overall and per trajectory, each column in words, the kept epoch's validation score, where
-    the run was logged; no line over 120 characters.
+    """The test metrics overall and per trajectory, each column in words (tables and legend within WIDTH), the kept
+    epoch's validation score, where the run was logged and its model.
 
     Args:
         scores: the run's scores (RunResult.scores).
@@ -303,9 +304,9 @@ def log_summary(scores: dict[str, float], uri: str, run: Run, trained: bool, mod
         model_id: its logged model (None: none).
     """
     velocity, drift = summary_tables(scores)
-    shown = [name for name in LEGEND if name in velocity or name in drift or name == "rows"]
-    legend = "\n".join(textwrap.fill(LEGEND[name], WIDTH, initial_indent=f"  {name:<14}", subsequent_indent=" " * 16)
-                       for name in shown)
+    # every column is in the tables (reindexed), '-' where a score is missing: each gets its line
+    legend = "\n".join(textwrap.fill(text, WIDTH, initial_indent=f"  {name:<14}", subsequent_indent=" " * 16)
+                       for name, text in LEGEND.items())
     tables = "\n\n".join(frame.to_string(float_format=lambda x: f"{x:.4f}", na_rep="-")
                          for frame in (velocity, drift) if not frame.empty)
     # An estimator scored as built (model-based, or trainer.max_epochs=0) has no kept epoch.

@@ -100,7 +100,8 @@ class EpochLines(Callback):
     def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         """Start the clock; every `every` epochs get a line (each one when max_epochs is not set)."""
         self.started, self.written = time.perf_counter(), trainer.current_epoch
-        self.every = max(1, round(trainer.max_epochs / self.SHARES)) if (trainer.max_epochs or 0) > 0 else 1
+        self.total = trainer.max_epochs if (trainer.max_epochs or 0) > 0 else None
+        self.every = max(1, round(self.total / self.SHARES)) if self.total else 1
 
     def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         """The epochs done so far, when they end a tenth."""
@@ -118,7 +119,7 @@ class EpochLines(Callback):
             return
         self.written = done
         metrics = trainer.callback_metrics
-        total = f"/{trainer.max_epochs}" if (trainer.max_epochs or 0) > 0 else ""
         words = {"train/loss": "train loss", "val/vrmse": "val VRMSE"}
         text = "  ".join(f"{word} {float(metrics[key]):.4f}" for key, word in words.items() if key in metrics)
-        log.info("epoch %d%s  %s  %.1f s", done, total, text, time.perf_counter() - self.started)
+        log.info("epoch %d%s  %s  %.1f s", done, f"/{self.total}" if self.total else "", text,
+                 time.perf_counter() - self.started)
