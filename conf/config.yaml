@@ -8,6 +8,7 @@ defaults:
   - split: S1
   - model: deeponet
   - safeguard: null        # safeguard=gate: a learned estimator behind the Kalman filter's gate (conf/safeguard/)
+  - uncertainty: null      # uncertainty=head: a learned estimator with a variance head (conf/uncertainty/)
   - module: velocity       # the LightningModule: loss weights, optimizer, beam geometry (conf/module/)
   - trainer: default
   - callbacks: default     # best and last checkpoints, seeding; e.g. callbacks=early_stopping

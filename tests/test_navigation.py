@@ -18,12 +18,13 @@ from dvl_deeponet.physics import beam_matrix
 from dvl_deeponet.scoring.navigation import (
     DRAW_COLUMNS,
     LS,
+    POSITION_COV,
     ensemble_draws,
     navigation_metrics,
     navigation_table,
     with_drift,
 )
-from dvl_deeponet.scoring.predictions import PRED, TRUE
+from dvl_deeponet.scoring.predictions import COV, PRED, TRUE
 from dvl_deeponet.training.module import displacement_loss, velocity_loss
 
 
@@ -157,7 +158,7 @@ def test_calibrated_ls_recovers_the_beam_errors_and_removes_them():
     v = torch.randn(20_000, 3, generator=g, dtype=torch.float64) * spread + torch.tensor([1.2, 0.0, 0.1]).double()
     y = 1.007 * v @ H.T + 0.001 + 0.042 * torch.randn(20_000, 4, generator=g, dtype=torch.float64)
     batch = {"y": y.float(), "v": v.float(), "mask": torch.ones(20_000, 2, 4)}
-    scale, bias = fit_beam_errors([batch], H)
+    scale, bias, _ = fit_beam_errors([batch], H)
     assert scale == pytest.approx(1.007, abs=1e-3) and bias == pytest.approx(0.001, abs=5e-4)
     calibrated, plain = CalibratedLeastSquares(), LeastSquares()
     calibrated.tune([], [batch])
@@ -193,7 +194,8 @@ def test_a_run_logs_its_drift_score_and_draws(akit_root, parse_cache, tmp_path):
     local = mlflow.artifacts.download_artifacts(run_id=scored.info.run_id, dst_path=str(tmp_path / "a"),
                                                 tracking_uri=uri)
     draws = pd.read_csv(f"{local}/drift_draws.csv.gz")
-    assert list(draws.columns) == DRAW_COLUMNS and sorted(draws["draw"].unique()) == [0, 1]
+    # LS reports a covariance: its entries and the drift's covariance follow the draw columns
+    assert list(draws.columns) == [*DRAW_COLUMNS, *COV, *POSITION_COV] and sorted(draws["draw"].unique()) == [0, 1]
     assert set(draws["trajectory"]) == set(S1["val"] + S1["test"])
     table = navigation_table(draws)
     assert metrics["test/nav/drift_final_m"] == pytest.approx(table.loc["test", "drift_final_m"].mean(), rel=1e-5)

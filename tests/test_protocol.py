@@ -132,7 +132,9 @@ def test_fitted_state_round_trips_through_the_state_dict(compose_cfg, model):
     assert set(fitted) <= set(estimator.state_dict()) and set(fitted) == set(before)
     model_based = any(type(m).__name__ in FITTED for m in estimator.modules())
     standardizes = cfg.model.estimator.get("normalized_target", False)  # the authors' DeepONet: target statistics
-    assert bool(fitted) == (model_based or standardizes)  # a filter's noise, a calibration, a gate's k; nothing else
+    # a filter's noise, a calibration, a gate's k, a covariance's recalibration; nothing else
+    assert bool(fitted) == (model_based or standardizes or estimator.calibrated)
+    assert estimator.calibrated == estimator.reports_covariance
     loaded = build_estimator(cfg).eval()  # the config was not written to: it builds the untuned estimator
     assert all(same(v, before[k]) for k, v in loaded.fitted_state().items())
     loaded.load_weights(estimator.state_dict())

@@ -6,3 +6,4 @@ estimator:
   _target_: dvl_deeponet.models.least_squares.LeastSquares
   beam_angle_deg: ${data.beam_angle_deg}
   azimuths_deg: ${data.azimuths_deg}
+  sigma: ${data.noise.sigma}   # the beams' noise std of the analytic covariance sigma^2 (H^T M H)^-1

@@ -370,7 +370,8 @@ def load_estimator(config: str | Path | DictConfig, checkpoint: str | Path | Non
             raise ConfigError(f"ckpt={shown or checkpoint}: holds no normalizer "
                               f"(expected {INPUTS_KEY}.normalizer)")
         normalizer, alignment = Normalizer(**inputs["normalizer"]), inputs.get("alignment")
-        envelope = Envelope.from_state(inputs.get("envelope"))  # none in checkpoints written before it was kept
+        if estimator.learnable:  # what training saw; a model-based estimator serves every input its checks pass
+            envelope = Envelope.from_state(inputs.get("envelope"))  # none in checkpoints written before it was kept
     return Loaded(cfg, estimator.eval(), normalizer, alignment, envelope, run_id, where)
 
 

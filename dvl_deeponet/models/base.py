@@ -39,7 +39,9 @@ class Estimator(nn.Module):
     - `tune_trained(validation, training)`: parts chosen after training, with the kept weights
       (`tuned_after_training` says whether there are any; `tunes_on_draws`: on the drift score's K validation draws);
     - `fitted_state()`: what tuning chose, as buffers of its state_dict (`register_fitted`), so a checkpoint holds
-      it and the config stays the run's input.
+      it and the config stays the run's input;
+    - `estimate(batch)`: v_hat and its covariance (B, 3, 3), recalibrated on validation (`add_calibration`), or
+      None: `reports_covariance` says whether it has one (`velocity_covariance` is its own, before recalibration).
     """
 
     variants: tuple[str, ...] = VARIANTS
@@ -48,6 +50,8 @@ class Estimator(nn.Module):
     tuned_after_training: bool = False
     tunes_on_draws: bool = False  # tune_trained gets the validation trajectories' K noise draws, a whole batch each
     fitted_names: tuple[str, ...] = ()  # its own fitted buffers (register_fitted); its parts keep theirs
+    reports_covariance: bool = False  # velocity_covariance gives a covariance; False: None, never a made-up one
+    trains_covariance: bool = False  # its covariance has weights, trained by the Gaussian NLL (models.variance)
 
     def check_variant(self, variant: str) -> None:
         """Stop before training when asked for a scenario the estimator cannot serve."""
@@ -85,6 +89,30 @@ class Estimator(nn.Module):
         """Choose the settings that depend on the trained weights (with the kept checkpoint loaded); None when
         there are none (`tuned_after_training` is False)."""
         return None
+
+    def velocity_covariance(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """v_hat (B, 3) and its own covariance (B, 3, 3), (m/s)^2, before recalibration; None: it reports none."""
+        return self(batch), None
+
+    def estimate(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """v_hat (B, 3), m/s, and its covariance (B, 3, 3), (m/s)^2, times the scale recalibrated on validation
+        (`add_calibration`; eq. of docs/design.md "Uncertainty"); None when the estimator reports none."""
+        v, P = self.velocity_covariance(batch)
+        if P is not None and self.calibrated:
+            P = P * self.covariance_scale.to(P.dtype)
+        return v, P
+
+    def add_calibration(self) -> None:
+        """The recalibration fitted on the validation trajectories (scoring.uncertainty.fit_calibration), as fitted
+        state: `covariance_scale` c (P -> c P) and `error_correlation` rho, the first-order Gauss-Markov correlation
+        of consecutive epochs' whitened errors, which the position covariance integrates."""
+        self.register_fitted("covariance_scale", torch.tensor(1.0, dtype=torch.float64))
+        self.register_fitted("error_correlation", torch.tensor(0.0, dtype=torch.float64))
+
+    @property
+    def calibrated(self) -> bool:
+        """Whether it holds a recalibration (`add_calibration`)."""
+        return "covariance_scale" in self.fitted_names
 
     def register_fitted(self, name: str, value: torch.Tensor) -> None:
         """A buffer of fitted state (chosen on validation or training data): saved with the weights."""

@@ -46,7 +46,8 @@ def build_estimator(cfg: DictConfig, where: str = "config", **overrides) -> Esti
     """The estimator of `cfg.model`, wrapped as its config says.
 
     With `model.physics`, in residual form around that physics estimate; with `model.anchor`, on calibrated LS's low
-    frequencies (models/anchor.py); with `model.safeguard` (safeguard=gate), behind the filter gate. The one place
+    frequencies (models/anchor.py); with `model.safeguard` (safeguard=gate), behind the filter gate; with
+    `model.variance` (uncertainty=head), beside a variance head (models/variance.py). The one place
     an estimator is made from a config, so the allow-list of what `model.*` may instantiate
     (config.targets.check_targets) is checked here, for every caller.
 
@@ -69,4 +70,8 @@ def build_estimator(cfg: DictConfig, where: str = "config", **overrides) -> Esti
         estimator = instantiate_checked(cfg.model.anchor, "model.anchor", network=estimator, _convert_="all")
     if cfg.model.get("safeguard"):
         estimator = instantiate_checked(cfg.model.safeguard, "model.safeguard", network=estimator, _convert_="all")
+    if cfg.model.get("variance"):
+        estimator = instantiate_checked(cfg.model.variance, "model.variance", network=estimator, _convert_="all")
+    if estimator.reports_covariance:
+        estimator.add_calibration()  # fitted on validation once the estimator is kept (scoring.uncertainty)
     return estimator

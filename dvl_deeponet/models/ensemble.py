@@ -26,7 +26,21 @@ class SeedEnsemble(Estimator):
         self.variants = tuple(v for v in members[0].variants if all(v in m.variants for m in members))
         self.name = f"{members[0].name} ensemble of {len(members)}"
         self.inputs = frozenset().union(*(m.inputs for m in members))
+        self.reports_covariance = all(m.reports_covariance for m in members)
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """The members' mean v_hat (B, 3), m/s."""
         return torch.stack([member(batch) for member in self.members]).mean(dim=0)
+
+    def velocity_covariance(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The members' mean v_hat and the covariance of their equal mixture (deep ensembles): the mean of the
+        members' covariances plus their estimates' spread, (1/N) sum_n (v_n - v_hat)(v_n - v_hat)^T; None unless
+        every member reports one."""
+        estimates = [member.estimate(batch) for member in self.members]
+        v = torch.stack([e[0] for e in estimates])
+        v_hat = v.mean(dim=0)
+        if not self.reports_covariance:
+            return v_hat, None
+        spread = v - v_hat
+        P = torch.stack([e[1] for e in estimates]).mean(dim=0) + torch.einsum("nbi,nbj->bij", spread, spread) / len(v)
+        return v_hat, P

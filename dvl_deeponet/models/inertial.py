@@ -9,6 +9,7 @@ import torch
 from ..errors import ConfigError
 from ..physics import beam_matrix, normal_equations
 from .base import Estimator
+from .covariance import symmetric
 from .least_squares import fit_beam_errors
 
 
@@ -52,6 +53,7 @@ class InertialFilter(Estimator):
     """
 
     name = "ins"
+    reports_covariance = True  # the velocity block of its posterior P
     variants = ("I", "III")  # it propagates with the IMU: the DVL-only variant II has none
     inputs = frozenset({"beams", "mask", "imu", "y"})  # y: the output dtype
 
@@ -116,7 +118,14 @@ class InertialFilter(Estimator):
                         self.process_noise, self.bias_noise)
         return v.to(batch["y"].dtype)
 
-    def calibrated(self, beams: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    def velocity_covariance(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """The filtered velocity and the velocity block of its posterior covariance P at each window's last epoch."""
+        x, P = self.posterior(batch["beams"].double(), batch["mask"].double(), batch["imu"].double(),
+                              self.process_noise, self.bias_noise)
+        dtype = batch["y"].dtype
+        return x[:, :3].to(dtype), symmetric(P[:, :3, :3], dtype)
+
+    def calibrated_beams(self, beams: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """(y - b) / (1 + s) on the available beams; a missing beam stays 0 (its row is absent anyway).
 
         Args:
@@ -159,7 +168,7 @@ class InertialFilter(Estimator):
             (x = [v (m/s), b (m/s^2)] (B, 6), P (B, 6, 6)).
         """
         H = self.beam_matrix.to(beams.dtype)
-        beams = self.calibrated(beams, mask)
+        beams = self.calibrated_beams(beams, mask)
         b, dt = beams.shape[0], self.dt
         eye3 = torch.eye(3, dtype=beams.dtype)
         Q = torch.block_diag(q_v**2 * eye3, q_b**2 * eye3)

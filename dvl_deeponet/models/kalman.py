@@ -9,6 +9,7 @@ import torch
 from ..errors import ConfigError
 from ..physics import beam_matrix, normal_equations
 from .base import Estimator
+from .covariance import symmetric
 
 
 class KalmanFilter(Estimator):
@@ -39,6 +40,7 @@ class KalmanFilter(Estimator):
     """
 
     name = "kf"
+    reports_covariance = True  # its posterior P
     inputs = frozenset({"beams", "mask", "y"})  # y: the output dtype
 
     def __init__(
@@ -71,6 +73,12 @@ class KalmanFilter(Estimator):
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """The filtered velocity (B, 3), m/s, at each window's last epoch, with the fitted q."""
         return self.filter(batch["beams"].double(), batch["mask"].double(), self.process_noise).to(batch["y"].dtype)
+
+    def velocity_covariance(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """The filtered velocity and its posterior covariance P at each window's last epoch."""
+        v, P = self.posterior(batch["beams"].double(), batch["mask"].double(), self.process_noise)
+        dtype = batch["y"].dtype
+        return v.to(dtype), symmetric(P, dtype)
 
     def filter(self, beams: torch.Tensor, mask: torch.Tensor, q: float) -> torch.Tensor:
         """Filtered velocity at the last epoch of each window.

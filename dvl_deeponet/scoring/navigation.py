@@ -8,7 +8,7 @@ variant III too), so a seed ensemble's drift is the mean of its members' (d_k is
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 
 import numpy as np
 import pandas as pd
@@ -19,32 +19,38 @@ from ..data.inputs import TensorBatches
 from ..physics import least_squares
 from .drift import drift_vectors, integrate
 from .metrics import vrmse
-from .predictions import PRED, TRUE
+from .predictions import COV, PRED, TRUE, covariance_columns, covariance_matrices
+from .uncertainty import inside_ellipse, position_covariance
 
 LS = [f"v_ls_{a}" for a in "xyz"]
 DRIFT_NE = ["drift_n", "drift_e"]
 LS_DRIFT_NE = ["ls_drift_n", "ls_drift_e"]
+POSITION_COV = ["pos_cov_nn", "pos_cov_ne", "pos_cov_ee"]  # Cov(d_k) (m^2) of an estimate with a covariance
 KEYS = ["subset", "draw", "trajectory", "t"]
-DRAW_COLUMNS = [*KEYS, *TRUE, *PRED, *LS, *DRIFT_NE, *LS_DRIFT_NE, "distance_m"]
+DRAW_COLUMNS = [*KEYS, *TRUE, *PRED, *LS, *DRIFT_NE, *LS_DRIFT_NE, "distance_m"]  # then COV and POSITION_COV, if any
 # Per (subset, trajectory), means over the draws; drift_ratio = mean final drift / LS's mean final drift.
 TABLE_COLUMNS = ["drift_final_m", "drift_max_m", "distance_m", "drift_pct", "ls_drift_final_m", "ls_drift_max_m",
-                 "drift_ratio", "vrmse", "ls_vrmse"]
+                 "drift_ratio", "vrmse", "ls_vrmse"]  # and "consistency" (%), with a covariance
 # A run's metrics <subset>/nav/<name>: means over the subset's trajectories, the worst ratio, VRMSE pooled over draws.
 METRICS = ["drift_final_m", "drift_max_m", "drift_pct", "ls_drift_final_m", "drift_ratio", "drift_ratio_worst",
            "vrmse", "ls_vrmse"]
 
 
-def draw_predictions(predict: Callable[[dict], torch.Tensor], datamodule, subsets=("val", "test")) -> pd.DataFrame:
-    """v̂, v, full-beam LS and their drift vectors at every scored epoch of each subset's trajectories, per draw."""
+def draw_predictions(estimator, datamodule, subsets=("val", "test")) -> pd.DataFrame:
+    """v̂, v, full-beam LS and their drift vectors at every scored epoch of each subset's trajectories, per draw; with
+    the estimator's covariance (Estimator.estimate) also its entries and the drift's covariance, integrated with its
+    recalibrated error correlation (uncertainty.position_covariance)."""
     H = torch.as_tensor(datamodule.H)
     gts = {i: traj.gt for i, traj in datamodule.trajectories.items()}
+    rho = float(estimator.error_correlation) if estimator.calibrated else 0.0
     frames = []
     for subset in subsets:
         for draw in range(datamodule.drift_draws):
             samples = datamodule.draw_samples(subset, draw)
             batches = TensorBatches(lambda _, samples=samples: samples, datamodule.eval_batch_size, shuffle=False)
             with torch.no_grad():
-                v_hat = torch.cat([predict(batch) for batch in batches])
+                estimates = [estimator.estimate(batch) for batch in batches]
+            v_hat = torch.cat([e[0] for e in estimates])
             # t: float64 s since each trajectory's first DVL epoch (make_samples), whose differences are the drift's
             # intervals: never a float32 copy
             frame = pd.DataFrame({"subset": subset, "draw": draw, "trajectory": samples["traj"].numpy(),
@@ -52,12 +58,16 @@ def draw_predictions(predict: Callable[[dict], torch.Tensor], datamodule, subset
             for columns, values in ((TRUE, samples["v"]), (PRED, v_hat), (LS, least_squares(samples["y_full"].double(),
                                                                                           H))):
                 frame[columns] = values.double().numpy()
-            frames.append(with_drift(frame, gts))
-    return pd.concat(frames, ignore_index=True)[DRAW_COLUMNS]
+            if estimates[0][1] is not None:
+                frame = frame.assign(**covariance_columns(torch.cat([e[1] for e in estimates]).double().numpy()))
+            frames.append(with_drift(frame, gts, rho))
+    draws = pd.concat(frames, ignore_index=True)
+    return draws[[*DRAW_COLUMNS, *(c for c in (*COV, *POSITION_COV) if c in draws)]]
 
 
-def with_drift(frame: pd.DataFrame, gts: Mapping[int, np.ndarray]) -> pd.DataFrame:
-    """The frame (one subset and draw) with d_k of v̂ and of LS and the distance s_k per trajectory (drift.py)."""
+def with_drift(frame: pd.DataFrame, gts: Mapping[int, np.ndarray], rho: float = 0.0) -> pd.DataFrame:
+    """The frame (one subset and draw) with d_k of v̂ and of LS and the distance s_k per trajectory (drift.py); with
+    COV columns also Cov(d_k), the covariance integrated with error correlation rho (POSITION_COV)."""
     parts = []
     for traj, rows in frame.groupby("trajectory", sort=False):
         rows = rows.sort_values("t").copy()
@@ -66,6 +76,9 @@ def with_drift(frame: pd.DataFrame, gts: Mapping[int, np.ndarray]) -> pd.DataFra
         for columns, estimate in ((DRIFT_NE, PRED), (LS_DRIFT_NE, LS)):
             rows[columns] = drift_vectors(t, rotation, v, rows[estimate].to_numpy())
         rows["distance_m"] = integrate(t, np.linalg.norm(gt_velocity[:, :2], axis=1))
+        if COV[0] in rows:
+            D = position_covariance(t, rotation, covariance_matrices(rows), rho)
+            rows[POSITION_COV] = np.stack([D[:, 0, 0], D[:, 0, 1], D[:, 1, 1]], axis=1)
         parts.append(rows)
     return pd.concat(parts)
 
@@ -82,8 +95,13 @@ def navigation_table(draws: pd.DataFrame) -> pd.DataFrame:
         VRMSE of v̂ and of LS over all draws (metrics.vrmse)."""
     def one_draw(rows: pd.DataFrame) -> pd.Series:
         d, ls = np.hypot(*rows[DRIFT_NE].to_numpy().T), np.hypot(*rows[LS_DRIFT_NE].to_numpy().T)
-        return pd.Series({"drift_final_m": d[-1], "drift_max_m": d.max(), "distance_m": rows["distance_m"].iloc[-1],
-                          "ls_drift_final_m": ls[-1], "ls_drift_max_m": ls.max()})
+        summary = {"drift_final_m": d[-1], "drift_max_m": d.max(), "distance_m": rows["distance_m"].iloc[-1],
+                   "ls_drift_final_m": ls[-1], "ls_drift_max_m": ls.max()}
+        if POSITION_COV[0] in rows:  # the final drift inside the predicted 95 % ellipse: 100 or 0 (%)
+            nn, ne, ee = rows[POSITION_COV].to_numpy()[-1]
+            final = rows[DRIFT_NE].to_numpy()[-1]
+            summary["consistency"] = 100.0 * float(inside_ellipse(final, np.array([[nn, ne], [ne, ee]])))
+        return pd.Series(summary)
 
     ordered = draws.sort_values(KEYS)
     per_draw = ordered.groupby(["subset", "trajectory", "draw"]).apply(one_draw, include_groups=False)
@@ -93,7 +111,7 @@ def navigation_table(draws: pd.DataFrame) -> pd.DataFrame:
     pooled = ordered.groupby(["subset", "trajectory"])
     table["vrmse"] = pooled.apply(lambda rows: frame_vrmse(rows, PRED), include_groups=False)
     table["ls_vrmse"] = pooled.apply(lambda rows: frame_vrmse(rows, LS), include_groups=False)
-    return table[TABLE_COLUMNS]
+    return table[[*TABLE_COLUMNS, *(["consistency"] if "consistency" in table else [])]]
 
 
 def frame_vrmse(frame: pd.DataFrame, estimate: list[str]) -> float:
@@ -109,7 +127,8 @@ def frame_vrmse(frame: pd.DataFrame, estimate: list[str]) -> float:
 
 
 def navigation_metrics(table: pd.DataFrame, draws: pd.DataFrame) -> dict[str, float]:
-    """A run's drift-score metrics.
+    """A run's drift-score metrics (with a covariance, also <subset>/nav/consistency: the % of (trajectory, draw)
+    pairs whose final horizontal drift lies inside the predicted 95 % ellipse).
 
     Args:
         table: `navigation_table` of `draws`.
@@ -125,7 +144,9 @@ def navigation_metrics(table: pd.DataFrame, draws: pd.DataFrame) -> dict[str, fl
                                                        "ls_drift_final_m", "drift_ratio")}
         values |= {"drift_ratio_worst": rows["drift_ratio"].max(), "vrmse": frame_vrmse(scope, PRED),
                    "ls_vrmse": frame_vrmse(scope, LS)}
-        metrics |= {f"{subset}/nav/{name}": float(values[name]) for name in METRICS}
+        if "consistency" in rows:  # over the (trajectory, draw) pairs: each trajectory has the same K draws
+            values["consistency"] = rows["consistency"].mean()
+        metrics |= {f"{subset}/nav/{name}": float(values[name]) for name in [*METRICS, "consistency"] if name in values}
     return metrics
 
 

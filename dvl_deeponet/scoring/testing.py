@@ -12,8 +12,10 @@ import pandas as pd
 import torch
 from torch import nn
 
+from ..models.covariance import check_covariance
 from .batched import VRMSE, velocity_metrics
 from .predictions import prediction_table
+from .uncertainty import uncertainty_scores
 
 Batch = dict[str, torch.Tensor]
 IDENTITY = ("traj", "t", "v", "mask")  # what identifies each predicted epoch, beside v_hat
@@ -32,23 +34,50 @@ def evaluating(model: nn.Module) -> Iterator[Callable[[Batch], torch.Tensor]]:
 
 
 def predict(model: nn.Module, batches: Iterable[Batch]) -> list[Batch]:
-    """v_hat of every batch, with what identifies each epoch (trajectory, t, v and the beam mask).
+    """v_hat of every batch and, where the estimator reports one, its covariance (checked: finite and positive
+    definite wherever v_hat is defined), with what identifies each epoch (trajectory, t, v and the beam mask).
 
     Args:
-        model: the estimator (batch -> v_hat, (N, 3) m/s).
+        model: the estimator (Estimator.estimate: batch -> v_hat (N, 3) m/s, covariance (N, 3, 3) or None).
         batches: the batches of one subset, in order.
 
     Returns:
-        One record a batch: {"v_hat", "traj", "t", "v", "mask"}.
+        One record a batch: {"v_hat", "traj", "t", "v", "mask"}, and "cov" with a covariance.
+
+    Raises:
+        InputError: a covariance that is not one (models.covariance.check_covariance).
     """
-    with evaluating(model) as estimate:
-        return [{"v_hat": estimate(batch)} | {k: batch[k] for k in IDENTITY} for batch in batches]
+    records = []
+    with evaluating(model) as estimator:
+        for batch in batches:
+            v_hat, P = estimator.estimate(batch)
+            record = {"v_hat": v_hat} | {k: batch[k] for k in IDENTITY}
+            if P is not None:
+                check_covariance(P, v_hat, estimator.name)
+                record["cov"] = P
+            records.append(record)
+    return records
 
 
 def predictions_table(records: Sequence[Batch]) -> pd.DataFrame:
     """Records of `predict` as the predictions table (scoring.predictions), with each epoch's current beam mask."""
     p = {k: torch.cat([b[k] for b in records]).numpy() for k in records[0]}
-    return prediction_table(p["traj"], p["t"], p["v"], p["v_hat"], p["mask"][:, -1])
+    return prediction_table(p["traj"], p["t"], p["v"], p["v_hat"], p["mask"][:, -1], p.get("cov"))
+
+
+def covariance_scores(records: Sequence[Batch], prefix: str, trajectories: Sequence[int] = ()) -> dict[str, float]:
+    """The uncertainty scores (scoring.uncertainty) of records with a covariance, over their epochs with a defined
+    estimate and per trajectory of `trajectories`: {prefix<name>, prefix T<i>/<name>}; {} without one."""
+    if not records or "cov" not in records[0]:
+        return {}
+    v_hat, P, v, traj = (torch.cat([r[k] for r in records]) for k in ("v_hat", "cov", "v", "traj"))
+    defined = torch.isfinite(v_hat).all(-1)
+    scores = {f"{prefix}{k}": x for k, x in uncertainty_scores(v_hat[defined], P[defined], v[defined]).items()}
+    for i in trajectories:
+        rows = defined & (traj == i)
+        if rows.any():
+            scores |= {f"{prefix}T{i}/{k}": x for k, x in uncertainty_scores(v_hat[rows], P[rows], v[rows]).items()}
+    return scores
 
 
 def validation_vrmse(records: Sequence[Batch]) -> float:
@@ -98,4 +127,7 @@ def test_pass(model: nn.Module, batches: Iterable[Batch], trajectories: Sequence
                 seen.add(i)
     scores = {key: float(value) for key, value in overall.compute().items()}
     by_trajectory = {key: float(value) for i in sorted(seen) for key, value in per[i].compute().items()}
+    uncertainty = covariance_scores(records, "test/", sorted(seen))
+    by_trajectory |= {k: x for k, x in uncertainty.items() if k.startswith("test/T")}
+    scores |= {k: x for k, x in uncertainty.items() if not k.startswith("test/T")}
     return Tested(scores, by_trajectory, records)

@@ -8,12 +8,15 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import torch
 from omegaconf import DictConfig
 
 from ..config.files import load_checkpoint, save_checkpoint
 from ..data.datamodule import AkitDataModule
 from ..models.base import Estimator, Tuned
 from ..models.build import build_estimator, instantiate_checked
+from ..scoring.testing import predict
+from ..scoring.uncertainty import fit_calibration
 
 if TYPE_CHECKING:  # Lightning takes a second to import: a run that fits nothing needs none of it
     from lightning.pytorch.callbacks import Callback
@@ -50,6 +53,27 @@ def tune_trained(estimator: Estimator, datamodule, checkpoint: str | None) -> Tu
         weights = state["state_dict"] | {f"{ESTIMATOR}{k}": v for k, v in estimator.state_dict().items()}
         save_checkpoint(state | {"state_dict": weights}, checkpoint)
     return tuned
+
+
+def recalibrate(estimator: Estimator, datamodule, checkpoint: str | None) -> tuple[float, float] | None:
+    """Fit the covariance's recalibration (scoring.uncertainty.fit_calibration: scale c and Gauss-Markov rho) on the
+    validation trajectories with the kept estimator, into its fitted state; the checkpoint is rewritten with it, so
+    testing and loading it use it. None when the estimator has no covariance to recalibrate."""
+    if not estimator.calibrated:
+        return None
+    estimator.covariance_scale.fill_(1.0)
+    records = predict(estimator, datamodule.val_dataloader())
+    v_hat, P, v, traj, t = (torch.cat([r[k] for r in records]) for k in ("v_hat", "cov", "v", "traj", "t"))
+    defined = torch.isfinite(v_hat).all(-1)
+    c, rho = fit_calibration(*(x[defined] for x in (v_hat, P, v, traj, t)))
+    estimator.covariance_scale.fill_(c)
+    estimator.error_correlation.fill_(rho)
+    log.info("recalibrated on validation: covariance x %.3g, error correlation %.4g per epoch", c, rho)
+    if checkpoint:
+        state = load_checkpoint(Path(checkpoint), "callbacks.best")
+        weights = state["state_dict"] | {f"{ESTIMATOR}{k}": v for k, v in estimator.state_dict().items()}
+        save_checkpoint(state | {"state_dict": weights}, checkpoint)
+    return c, rho
 
 
 ESTIMATOR = "estimator."  # the prefix of the estimator's weights in a checkpoint (VelocityModule.estimator)

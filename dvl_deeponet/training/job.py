@@ -22,10 +22,10 @@ from ..models.base import Estimator, Tuned
 from ..physics import seed_everything
 from ..scoring.drift import drift_metrics, drift_table
 from ..scoring.navigation import draw_predictions, navigation_metrics, navigation_table
-from ..scoring.testing import evaluating, predict, predictions_table, test_pass, validation_vrmse
+from ..scoring.testing import covariance_scores, evaluating, predict, predictions_table, test_pass, validation_vrmse
 from ..tracking.runs import RunRecord, RunResult, open_run
 from ..tracking.store import check_tracking_server, configure_mlflow, tracking_uri, warm_store
-from .build import build_module, build_parts, checkpoint_dir, tune_trained
+from .build import build_module, build_parts, checkpoint_dir, recalibrate, tune_trained
 from .epochs import BestScore, EpochSums
 
 log = logging.getLogger(__name__)
@@ -165,17 +165,19 @@ def evaluate(estimator: Estimator, datamodule: AkitDataModule, checkpoint: str |
     """
     tuned = tune_trained(estimator, datamodule, checkpoint)  # with safeguard=gate, else None
     estimator.eval()  # from here on it only predicts, and its model is logged as it predicts
+    recalibrate(estimator, datamodule, checkpoint)  # a covariance's scale and correlation, on validation
     tested = test_pass(estimator, datamodule.test_dataloader(), datamodule.split["test"])
     predictions = predictions_table(tested.records)
     # The kept estimator's validation predictions: what a seed ensemble is selected on (report).
-    validation = predictions_table(predict(estimator, datamodule.val_dataloader()))
+    validation_records = predict(estimator, datamodule.val_dataloader())
+    validation = predictions_table(validation_records)
     # The dead-reckoning drift of the test velocity errors, in metres (drift.py; checked like every metric).
     drift = drift_metrics(drift_table(predictions, {i: t.gt for i, t in datamodule.trajectories.items()}))
     # The drift score over K redraws of the validation and test noise, beside LS on the same draws (navigation.py).
     draws, navigation = navigation_score(estimator, datamodule)
     if draws is not None:
         drift |= navigation_metrics(navigation, draws)
-    scores = (tested.scores | tested.trajectories | drift
+    scores = (tested.scores | tested.trajectories | drift | covariance_scores(validation_records, "val/")
               | {"val/vrmse_best": validation_best, "best_epoch": kept_epoch})
     if tuned is not None:  # the run's estimator is the tuned (gated) one: so is its validation score
         scores |= tuned_scores(tuned, scores["val/vrmse_best"])

@@ -46,6 +46,8 @@ def not_vectorizable(estimator: Estimator, module=None) -> str | None:
         return "module.gradient_clip_norm and module.lr_scheduler act on one model's gradients and loss"
     if estimator.own_loss:
         return f"{estimator.name} has its own training loss"
+    if estimator.trains_covariance:
+        return f"{estimator.name} trains a covariance by the Gaussian NLL beside eq. 34"
     for name, part in estimator.named_modules():
         if isinstance(part, UNSTACKABLE):
             return f"{estimator.name} has a {type(part).__name__} ({name})"

@@ -10,6 +10,7 @@ import torch
 
 from ..data.inputs import checkpoint_inputs
 from ..models.base import Estimator
+from ..models.variance import gaussian_nll
 from ..physics import beam_matrix
 from ..scoring.batched import VRMSE
 from .epochs import BestScore, EpochSums
@@ -74,7 +75,8 @@ class VelocityModule(EpochSteps):
     on, for any estimator.
 
     An estimator's own `Estimator.loss(batch) -> dict` (terms and a "loss" key), e.g. one that is trained on
-    beams rather than velocities, replaces eq. 34; the base estimator's (None) keeps it.
+    beams rather than velocities, replaces eq. 34; the base estimator's (None) keeps it. One that trains a
+    covariance (models.variance) adds the Gaussian NLL of its detached estimate, L_nll, which moves the head alone.
     """
 
     def __init__(
@@ -116,6 +118,9 @@ class VelocityModule(EpochSteps):
         own = self.estimator.loss(batch)
         if own is not None:
             return own
+        P = None
+        if self.estimator.trains_covariance:
+            v_hat, P = self.estimator.velocity_covariance(batch)
         v_hat = self(batch) if v_hat is None else v_hat
         terms = {
             "loss_vel": velocity_loss(v_hat, batch["v"]),
@@ -125,6 +130,9 @@ class VelocityModule(EpochSteps):
         if self.lambda_drift and "rotation" in batch:  # training batches only: runs of data.chunk epochs with R_k, dt_k
             terms["loss_drift"] = displacement_loss(v_hat, batch["v"], batch["rotation"], batch["dt"], self.drift_chunk)
             terms["loss"] = terms["loss"] + self.lambda_drift * terms["loss_drift"]
+        if P is not None:  # the variance head's NLL of the detached estimate: the mean's gradient stays eq. 34's
+            terms["loss_nll"] = gaussian_nll(v_hat.detach(), P, batch["v"]).mean()
+            terms["loss"] = terms["loss"] + terms["loss_nll"]
         return terms
 
     def step_loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
