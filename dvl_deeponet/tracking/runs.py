@@ -276,20 +276,30 @@ LEGEND = {
     "rows": "T<i>: a test trajectory; all: every test epoch (drift: the mean final, the largest max); all, K draws: "
             "means over the data.drift_draws redraws of the test noise",
 }
+# The third table's, where the estimator reports a covariance (scoring.uncertainty)
+UNCERTAINTY_LEGEND = {
+    "nll": "Gaussian negative log-likelihood of the true velocity under the estimate and its covariance, nats",
+    "coverage_68": "% of epochs inside the 68.3 % ellipsoid (95: the 95.4 % one); calibrated: 68.3 and 95.4",
+    "sharpness": "mean predicted standard deviation, sqrt(trace P / 3), m/s",
+    "consistency": "% of (trajectory, draw) pairs whose final drift lies inside the predicted 95 % position ellipse",
+}
+UNCERTAINTY_COLUMNS = ["nll", "coverage_68", "coverage_95", "sharpness", "consistency"]
 WIDTH = 120  # the longest line of the summary's tables and legend
 
 
-def summary_tables(scores: dict[str, float]) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """The test scores overall and per trajectory (RunResult.scores) as two tables: velocity error, drift.
-    Overall there is no one distance (drift_pct is sum of finals / sum of distances): NaN, shown '-'."""
+def summary_tables(scores: dict[str, float]) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
+    """The test scores overall and per trajectory (RunResult.scores) as three tables: velocity error, drift, and
+    uncertainty (empty without a covariance). Overall there is no one distance (drift_pct is sum of finals / sum of
+    distances): NaN, shown '-'."""
     rows = {}
     for key, value in scores.items():
         if key.startswith("test/"):
             scope, _, name = key.removeprefix("test/").rpartition("/")
             rows.setdefault({"": "all", "nav": "all, K draws"}.get(scope, scope), {})[name] = value
     table = pd.DataFrame(rows).T.rename(columns={"drift_ratio": "×LS"})
+    uncertainty = table.reindex(columns=UNCERTAINTY_COLUMNS).dropna(how="all")
     return (table.reindex(columns=list(METRIC_NAMES)).dropna(how="all"),
-            table.reindex(columns=[*DRIFT_COLUMNS, "×LS"]).dropna(how="all"))
+            table.reindex(columns=[*DRIFT_COLUMNS, "×LS"]).dropna(how="all"), uncertainty)
 
 
 def log_summary(scores: dict[str, float], uri: str, run: Run, trained: bool, model_id: str | None = None) -> None:
@@ -303,17 +313,20 @@ def log_summary(scores: dict[str, float], uri: str, run: Run, trained: bool, mod
         trained: whether the run trained its estimator (else it has no kept epoch).
         model_id: its logged model (None: none).
     """
-    velocity, drift = summary_tables(scores)
+    velocity, drift, uncertainty = summary_tables(scores)
     # every column is in the tables (reindexed), '-' where a score is missing: each gets its line
+    words = LEGEND | (UNCERTAINTY_LEGEND if not uncertainty.empty else {})
     legend = "\n".join(textwrap.fill(text, WIDTH, initial_indent=f"  {name:<14}", subsequent_indent=" " * 16)
-                       for name, text in LEGEND.items())
+                       for name, text in words.items())
     tables = "\n\n".join(frame.to_string(float_format=lambda x: f"{x:.4f}", na_rep="-")
-                         for frame in (velocity, drift) if not frame.empty)
+                         for frame in (velocity, drift, uncertainty) if not frame.empty)
     # An estimator scored as built (model-based, or trainer.max_epochs=0) has no kept epoch.
     kept = f"of the kept epoch {scores['best_epoch']}" if trained else "(nothing trained: the estimator as built)"
-    log.info("\nTest scores %s: velocity error, then position drift\n%s\n%s\n\n"
+    what = "velocity error, position drift, then uncertainty" if not uncertainty.empty else \
+        "velocity error, then position drift"
+    log.info("\nTest scores %s: %s\n%s\n%s\n\n"
              "Validation VRMSE %s: %.4f m/s\nMLflow run %s (%s) in %s\n  its page: %s%s",
-             kept, tables, legend, kept, scores["val/vrmse_best"], run.info.run_id, run.info.run_name, uri,
+             kept, what, tables, legend, kept, scores["val/vrmse_best"], run.info.run_id, run.info.run_name, uri,
              ui.run_url(uri, run.info.experiment_id, run.info.run_id),
              f"\n  its model: models:/{model_id}" if model_id else "")
 
