@@ -202,7 +202,8 @@ def run_model(cfg: DictConfig, estimator: Estimator, datamodule, checkpoint: str
         the RunModel, its input example the first test trajectory's first epochs.
     """
     if checkpoint:
-        normalizer, alignment, envelope = datamodule.normalizer, datamodule.attitude.alignment, datamodule.envelope
+        normalizer, alignment = datamodule.normalizer, datamodule.attitude.alignment
+        envelope = datamodule.envelope if estimator.learnable else None  # as inference.loading loads it
     else:  # as inference.loading.load_estimator builds a model-based estimator without a checkpoint
         normalizer, alignment, envelope = identity_normalizer(branch_dim(cfg.variant.use_imu)), None, None
     trained = TrainedEstimator(estimator, normalizer, resolved(cfg), alignment=alignment, envelope=envelope)
