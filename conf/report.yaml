@@ -15,7 +15,8 @@ out_dir: reports  # tables and figures go to OUT_DIR/<study>/ and OUT_DIR/figure
 sweep: latest     # latest: per study the runs of its newest sweep_id; all: every FINISHED run; or one sweep_id
 select: vrmse     # the validation pick (loto, beyond): vrmse: lowest mean validation VRMSE; drift: lowest mean
                   # validation drift ÷ LS; both: lowest validation VRMSE among those drifting at most as far as
-                  # full-beam LS on the same validation draws (dvl_deeponet/report/nav.py)
+                  # full-beam LS on the same validation draws; calibrated: as both, among the estimators with a
+                  # covariance whose validation 95.4 % coverage is within 5 points of it (dvl_deeponet/report/nav.py)
 data_root: ${oc.env:DVL_DEEPONET_DATA,null}        # for the trajectory maps; null: the data module's default
 cache_dir: null   # parse cache of the maps' trajectories (null: the default, as data.cache_dir)
 

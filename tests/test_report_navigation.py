@@ -219,8 +219,20 @@ def test_each_select_rule_on_hand_made_scores():
         assert chosen is None and "no estimator has a validation drift score" in why
 
 
+def test_select_calibrated_refuses_a_covariance_off_on_validation_then_picks_as_both():
+    frame = scores(vrmse=[0.17, 0.06, 0.09, 0.08], drift_ratio=[1.0, 0.8, 0.5, 0.9],
+                   drift_final_m=[1.0, 0.8, 0.5, 0.9], ls_drift_final_m=[1.0, 1.0, 1.0, 1.0])
+    assert nav.pick(frame, "both") == ("a", "")
+    # a covers 85 % of validation epochs by its 95.4 % ellipsoid: refused; c (91 %) is within 5 points
+    covered = frame.assign(val_coverage_95_mean=[95.0, 85.0, 99.0, 91.0])
+    assert nav.pick(covered, "calibrated") == ("c", "")
+    assert nav.pick(covered.assign(val_coverage_95_mean=[95.0, 85.0, 99.0, 90.0]), "calibrated") == ("b", "")
+    chosen, why = nav.pick(frame.assign(val_coverage_95_mean=np.nan), "calibrated")
+    assert chosen is None and "no estimator has a covariance scored on validation" in why
+
+
 def test_a_bad_select_is_one_error_naming_the_option(tmp_path):
-    with pytest.raises(ConfigError, match=r"^select=best: expected one of vrmse, drift, both$"):
+    with pytest.raises(ConfigError, match=r"^select=best: expected one of vrmse, drift, both, calibrated$"):
         nav.select_rule(OmegaConf.create({"select": "best"}))
     assert nav.select_rule(OmegaConf.create({})) == "vrmse"  # a config without the key: today's rule
     from dvl_deeponet.report import main
@@ -230,7 +242,7 @@ def test_a_bad_select_is_one_error_naming_the_option(tmp_path):
         code = call_main(["dvl_deeponet.report", "select=best", f"tracking_uri=sqlite:///{tmp_path}/none.db",
                           f"out_dir={tmp_path}/out"], main)
     errors = [line for line in err.getvalue().splitlines() if line.startswith("error:")]
-    assert code == 2 and errors == ["error: select=best: expected one of vrmse, drift, both"]
+    assert code == 2 and errors == ["error: select=best: expected one of vrmse, drift, both, calibrated"]
     assert not (tmp_path / "out").exists() and not (tmp_path / "none.db").exists()  # checked before anything
 
 

@@ -1,6 +1,6 @@
 """The drift score in the report (dvl_deeponet/navigation.py): the runs' nav metrics as table columns, a seed
 ensemble's from its members' drift draws, the Pareto front of VRMSE and drift against LS, and the validation pick
-(select=vrmse|drift|both)."""
+(select=vrmse|drift|both|calibrated), and the covariance's scores (NLL, coverage, position consistency)."""
 
 from __future__ import annotations
 
@@ -23,6 +23,15 @@ SUBSETS = {"test": "", "val": "val_"}  # a subset's prefix of the report's colum
 # Report column -> the run metric: nav_drift_ratio <- test/nav/drift_ratio, val_nav_drift_ratio <- val/nav/...
 COLUMNS = {f"{prefix}nav_{name}": f"metrics.{subset}/nav/{name}" for subset, prefix in SUBSETS.items()
            for name in METRICS}
+# An estimator's covariance (scoring.uncertainty): nll <- test/nll, val_coverage_95 <- val/coverage_95, consistency <-
+# test/nav/consistency; NaN for an estimator without one.
+UNCERTAINTY = {"nll": "nll", "coverage_68": "coverage_68", "coverage_95": "coverage_95",
+               "consistency": "nav/consistency"}
+COLUMNS |= {f"{prefix}{name}": f"metrics.{subset}/{metric}" for subset, prefix in SUBSETS.items()
+            for name, metric in UNCERTAINTY.items()}
+UNCERTAINTY_CELLS = ["NLL", "Coverage 68 / 95 %", "Consistency %"]
+NOMINAL_95 = 95.45  # % inside the chi^2_3 95.4 % ellipsoid of a calibrated covariance
+CALIBRATION_TOLERANCE = 5.0  # select=calibrated: validation 95 % coverage within this many points of NOMINAL_95
 SELECT = sentences()["nav"]["select"]  # select=<rule> -> how it picks, in the notes
 # An LS run's own drift is the reference's up to float32 rounding (~1e-6 relative): it must count as "at most LS".
 ROUNDING = 1e-4
@@ -42,6 +51,15 @@ def validation_cells(means) -> dict[str, str]:
     return dict(zip(VALIDATION_CELLS, [number(means.get("val_nav_drift_ratio_mean"), 2), metres], strict=True))
 
 
+def uncertainty_cells(means) -> dict[str, str]:
+    """The test cells of an estimator's covariance (means over folds or splits): NLL, the 68.3 % and 95.4 % coverage,
+    the position consistency; '--' for an estimator without one."""
+    coverage = ("--" if pd.isna(means.get("coverage_95_mean")) else
+                f"{means['coverage_68_mean']:.1f} / {means['coverage_95_mean']:.1f}")
+    return dict(zip(UNCERTAINTY_CELLS, [number(means.get("nll_mean"), 2), coverage,
+                                        number(means.get("consistency_mean"), 0)], strict=True))
+
+
 def select_rule(cfg: DictConfig) -> str:
     """cfg.select (vrmse when unset); a ConfigError naming the option and its values unless it is one of SELECT."""
     rule = cfg.get("select") or "vrmse"
@@ -51,8 +69,10 @@ def select_rule(cfg: DictConfig) -> str:
 
 
 def with_nav(runs: pd.DataFrame) -> pd.DataFrame:
-    """The runs with a column per nav metric (COLUMNS); NaN for runs logged before the drift score."""
-    return runs.assign(**{column: runs[metric].astype(float) for column, metric in COLUMNS.items()})
+    """The runs with a column per nav and uncertainty metric (COLUMNS); NaN for runs logged before the drift score and
+    for estimators without a covariance."""
+    missing = pd.Series(np.nan, index=runs.index)
+    return runs.assign(**{column: runs.get(metric, missing).astype(float) for column, metric in COLUMNS.items()})
 
 
 def ensemble_nav(run_ids: list[str], tmp: str, cfg: DictConfig) -> tuple[dict[str, float], str]:
@@ -95,10 +115,14 @@ def pareto_front(x, y) -> np.ndarray:
 
 def pick(scores: pd.DataFrame, rule: str) -> tuple[object, str]:
     """The validation pick under `rule` (SELECT) from one row of validation means per estimator (val_vrmse_mean,
-    val_nav_drift_ratio_mean, val_nav_drift_final_m_mean, val_nav_ls_drift_final_m_mean): (its index label, '');
+    val_nav_drift_ratio_mean, val_nav_drift_final_m_mean, val_nav_ls_drift_final_m_mean; val_coverage_95_mean for
+    select=calibrated, which refuses a coverage more than 5 points off 95.4 % before choosing as both): (its label, '');
     (None, why) when no estimator qualifies. No test score is read."""
     score = scores["val_nav_drift_ratio_mean" if rule == "drift" else "val_vrmse_mean"].astype(float)
-    if rule == "both":
+    if rule == "calibrated":  # a covariance whose validation 95 % coverage is off by more than 5 points: refused
+        coverage = scores.get("val_coverage_95_mean", pd.Series(np.nan, scores.index)).astype(float)
+        score = score.where((coverage - NOMINAL_95).abs() <= CALIBRATION_TOLERANCE)
+    if rule in ("both", "calibrated"):
         drift, ls = scores["val_nav_drift_final_m_mean"], scores["val_nav_ls_drift_final_m_mean"]
         score = score.where(drift <= ls * (1 + ROUNDING))  # no drift score (NaN): does not qualify
     score = score.dropna()
@@ -106,6 +130,8 @@ def pick(scores: pd.DataFrame, rule: str) -> tuple[object, str]:
         return score.idxmin(), ""
     if rule == "vrmse":
         return None, sentence("nav.no_pick.vrmse")
+    if rule == "calibrated" and scores.get("val_coverage_95_mean", pd.Series(dtype=float)).isna().all():
+        return None, sentence("nav.no_pick.uncalibrated")
     if scores["val_nav_drift_ratio_mean"].isna().all():
         return None, sentence("nav.no_pick.unscored")
     return None, sentence("nav.no_pick.drifts")

@@ -31,13 +31,17 @@ nav:
     both: >-
       the lowest mean validation VRMSE among the estimators whose mean validation drift (m) is at most that of
       full-beam LS on the same validation draws (val/nav/ls_drift_final_m of the same runs)
+    calibrated: >-
+      as both, among the estimators with a covariance whose mean validation 95.4 % coverage lies within 5 points
+      of 95.4 % (val/coverage_95)
   rule: >-
     The pick (select={rule}): {how}, means over the {over}; validation trajectories only, no test score enters it
-    (select=vrmse|drift|both in the report's config).
+    (select=vrmse|drift|both|calibrated in the report's config).
   no_pick:
     vrmse: no estimator has a validation VRMSE on every fold or split
     unscored: no estimator has a validation drift score on every fold or split (runs logged before it)
     drifts: no estimator drifts at most as far as full-beam LS on validation
+    uncalibrated: no estimator has a covariance scored on validation on every fold or split
   chosen_drift: >-
     ; its mean validation drift {ratio:.2f} × LS ({metres:.1f} m, LS {ls_metres:.1f} m)
   drift_score: >-

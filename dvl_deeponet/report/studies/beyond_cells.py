@@ -42,6 +42,8 @@ def _test_cells(variant: str, rows: pd.DataFrame, splits: list[str], undefined: 
     for split in splits:
         cells |= _split_cells(variant, split, rows.loc[split] if split in rows.index else None, undefined)
     cells |= _nav_cells(rows, splits, undefined)
+    cells |= (dict.fromkeys(nav.UNCERTAINTY_CELLS, "undefined") if undefined
+              else nav.uncertainty_cells(split_means(rows, splits)))
     cells["Worse than KF"] = "undefined" if undefined else worse_cell(rows, splits)
     cells[f"{TARGET}{target_text(variant) or '--'}"] = verdict(rows, splits, undefined)
     cells["Setup"] = setup_over_splits(rows)

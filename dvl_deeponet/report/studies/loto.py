@@ -173,7 +173,7 @@ def _undefined_cells() -> dict[str, str]:
     """The test row of an estimator that cannot run in its scenario (LS under III)."""
     return (dict.fromkeys([f"T{i}" for i in TRAJECTORIES], "undefined")
             | dict.fromkeys(["LOTO mean", "÷ LS", "Worst", "Worse than KF", "Worse than LS", DRIFT_COLUMN,
-                             DRIFT_HALF, *NAV_CELLS], "undefined")
+                             DRIFT_HALF, *NAV_CELLS, *nav.UNCERTAINTY_CELLS], "undefined")
             | {"Setup": "--"})
 
 
@@ -188,6 +188,7 @@ def _test_cells(variant: str, rows: pd.DataFrame, mean: pd.Series) -> dict[str, 
     cells[DRIFT_COLUMN] = number(mean[f"{DRIFT}_mean"], 2)
     cells[DRIFT_HALF] = _count(mean, "drift_half_ls", variant, "ls")
     cells |= _nav_cells(mean)
+    cells |= nav.uncertainty_cells(mean)
     cells["Setup"] = mean["setup"]
     return cells
 
