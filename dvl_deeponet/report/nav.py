@@ -23,12 +23,15 @@ SUBSETS = {"test": "", "val": "val_"}  # a subset's prefix of the report's colum
 # Report column -> the run metric: nav_drift_ratio <- test/nav/drift_ratio, val_nav_drift_ratio <- val/nav/...
 COLUMNS = {f"{prefix}nav_{name}": f"metrics.{subset}/nav/{name}" for subset, prefix in SUBSETS.items()
            for name in METRICS}
-# An estimator's covariance (scoring.uncertainty): nll <- test/nll, val_coverage_95 <- val/coverage_95, consistency <-
-# test/nav/consistency; NaN for an estimator without one.
-UNCERTAINTY = {"nll": "nll", "coverage_68": "coverage_68", "coverage_95": "coverage_95",
-               "consistency": "nav/consistency"}
-COLUMNS |= {f"{prefix}{name}": f"metrics.{subset}/{metric}" for subset, prefix in SUBSETS.items()
-            for name, metric in UNCERTAINTY.items()}
+# An estimator's covariance (scoring.uncertainty), NaN for one without: test/nll and the coverages reach the tables
+# under their own names (aggregate strips metrics.test/); these get columns here.
+UNCERTAINTY = {"consistency": "metrics.test/nav/consistency"} | {
+    f"val_{name}": f"metrics.val/{metric}" for name, metric in (("nll", "nll"), ("coverage_68", "coverage_68"),
+                                                                 ("coverage_95", "coverage_95"),
+                                                                 ("consistency", "nav/consistency"))}
+ADDED = COLUMNS | UNCERTAINTY  # what with_nav adds to the runs
+# the tables' columns: the nav ones, then the covariance's
+COLUMNS = {**COLUMNS, "nll": None, "coverage_68": None, "coverage_95": None, **UNCERTAINTY}
 UNCERTAINTY_CELLS = ["NLL", "Coverage 68 / 95 %", "Consistency %"]
 NOMINAL_95 = 95.45  # % inside the chi^2_3 95.4 % ellipsoid of a calibrated covariance
 CALIBRATION_TOLERANCE = 5.0  # select=calibrated: validation 95 % coverage within this many points of NOMINAL_95
@@ -72,7 +75,7 @@ def with_nav(runs: pd.DataFrame) -> pd.DataFrame:
     """The runs with a column per nav and uncertainty metric (COLUMNS); NaN for runs logged before the drift score and
     for estimators without a covariance."""
     missing = pd.Series(np.nan, index=runs.index)
-    return runs.assign(**{column: runs.get(metric, missing).astype(float) for column, metric in COLUMNS.items()})
+    return runs.assign(**{column: runs.get(metric, missing).astype(float) for column, metric in ADDED.items()})
 
 
 def ensemble_nav(run_ids: list[str], tmp: str, cfg: DictConfig) -> tuple[dict[str, float], str]:

@@ -10,6 +10,7 @@ from omegaconf import DictConfig
 from ...scoring.plots import plt
 from .. import nav
 from ..escape import figure
+from ..reliability import reliability_figures
 from ..scenarios import scenarios_in
 from ..specs import UNRANKED, display, ranks
 from ..tracks import tracks_figure
@@ -29,8 +30,9 @@ def beyond_figures(table: pd.DataFrame, points: pd.DataFrame, runs: pd.DataFrame
         cfg: the report's config (the data for the tracks, the store).
 
     Returns:
-        File name -> figure: fig_beyond.png, fig_beyond_pareto.png (None without a drift score) and
-        fig_tracks_<scenario>.png per scenario with runs.
+        File name -> figure: fig_beyond.png, fig_beyond_pareto.png (None without a drift score),
+        fig_tracks_<scenario>.png per scenario with runs and fig_beyond_reliability_<scenario>.png (None where no
+        estimator of the scenario has a covariance).
     """
     figures = {"fig_beyond.png": beyond_figure(table, ranks(runs, "beyond")),
                "fig_beyond_pareto.png": nav.pareto_figure(points, "Beyond the paper: test VRMSE against drift, both ÷ "
@@ -38,7 +40,7 @@ def beyond_figures(table: pd.DataFrame, points: pd.DataFrame, runs: pd.DataFrame
     for variant in scenarios_in(runs["tags.variant"]):
         figures[f"fig_tracks_{variant}.png"] = tracks_figure(runs[runs["tags.variant"] == variant], cfg,
                                                              f"Scenario {variant}: dead-reckoned test tracks")
-    return figures
+    return figures | reliability_figures(runs, cfg, "beyond")
 
 
 def beyond_points(table: pd.DataFrame) -> pd.DataFrame:

@@ -16,6 +16,7 @@ from .. import nav
 from ..aggregate import DRIFT, DRIFT_COLUMN, LS_UNDEFINED, aggregate, mean_std, number, seeds_text
 from ..ensemble import ensemble_rows
 from ..escape import figure
+from ..reliability import reliability_figures
 from ..runs import VAL_BEST, trajectory_ids
 from ..scenarios import in_scenario_order, looked_up, ratio_cell, scenario_label, scenarios_in, setup_over_splits
 from ..sentences import sentence
@@ -330,6 +331,7 @@ def build(runs: pd.DataFrame, cfg: DictConfig) -> Tables:
     figures = {"fig_loto.png": loto_figure(numbers),
                PARETO: nav.pareto_figure(points, "Leave-one-trajectory-out: test VRMSE against drift, both ÷ LS "
                                                  "(LOTO means; lower left is better)")}
+    figures |= reliability_figures(runs, cfg, "loto")
     notes = [*loto_notes(numbers, rule), *nav.front_notes(points)]
     if figures[PARETO] is not None:
         notes.append(nav.figure_note(PARETO, "LOTO mean", "folds"))
