@@ -3,9 +3,9 @@
     python -m dvl_deeponet.export run_id=<id> [out=exported/<id>] [tracking_uri=...] [formats=torchscript,onnx]
 
 writes `model.pt` (torch.jit.trace), `model.onnx` (torch.onnx.export) and `signature.json` (inputs,
-shapes, dtypes, units, run) into `out`, checks that all three agree with the in-framework estimator,
-and logs the folder as the run's MLflow artifacts `exported/`. The exported model takes one epoch's raw
-window (the `StreamingEstimator.push` output), batch size 1:
+shapes, dtypes, units, run) into `out`, checks that the model files agree with the in-framework estimator
+(velocity and covariance), and logs the folder as the run's MLflow artifacts `exported/`. The exported model
+takes one epoch's raw window (the `StreamingEstimator.push` output), batch size 1:
 
     beams   (1, W, 4)   float32  measured beams, m/s (any value where mask = 0)
     mask    (1, W, 4)   float32  beam availability, 1 = measured
@@ -13,6 +13,7 @@ window (the `StreamingEstimator.push` output), batch size 1:
     t       (1, 1)      float64  time since the trajectory's first epoch, s (as in training; push subtracts it)
     imu_raw (1, 100, 6) float32  the last 100 raw IMU samples (read by BeamsNetV1 only)
     -> v    (1, 3)      float32  body-frame velocity, m/s
+    -> covariance (1, 3, 3) float32  its covariance, (m/s)^2: a second output where the estimator reports one
 """
 
 from __future__ import annotations

@@ -20,9 +20,10 @@ give the same velocities. The input has one row per DVL epoch (`TrainedEstimator
                               raw IMU samples, 100 x 6 (acc xyz, gyro xyz); JSON input only, and
                               MLflow's check of the nested arrays costs about 1 s per 400 epochs
 
-and the output one row per input row, in its order: trajectory, t, v_pred_x, v_pred_y, v_pred_z (m/s).
-The first W-1 epochs of a trajectory get windows padded with its first epoch, as in predict, so only a
-table holding whole trajectories (from their first epoch) reproduces predict row for row.
+and the output one row per input row, in its order: trajectory, t, v_pred_x, v_pred_y, v_pred_z (m/s), and
+where the estimator reports a covariance its six entries cov_xx, cov_xy, cov_xz, cov_yy, cov_yz, cov_zz ((m/s)^2).
+The first W-1 epochs of a trajectory get windows padded with its first epoch, as in predict, so only a table
+holding whole trajectories (from their first epoch) reproduces predict row for row.
 
 The model's code is three lines naming `dvl_deeponet.mlflow_model.VelocityModel` (MLflow's "models from
 code", no pickle): it is served by an environment with this package installed (`--env-manager local`
@@ -58,7 +59,7 @@ from .data.batch import branch_dim
 from .errors import ConfigError
 from .inference.loading import IMU_COLUMNS, RAW_IMU_COLUMN, TrainedEstimator, identity_normalizer, resolved
 from .models.base import Estimator
-from .scoring.predictions import BEAMS, PRED
+from .scoring.predictions import BEAMS, COV, PRED
 from .tracking.store import configure_mlflow
 from .tracking.ui import NOTE_TAG
 from .tracking.versions import EARLIER_MODEL_FILES, EARLIER_MODEL_HINT
@@ -86,19 +87,19 @@ class VelocityModel(mlflow.pyfunc.PythonModel):
                                                     stored=True)
 
     def predict(self, context, model_input: pd.DataFrame, params=None) -> pd.DataFrame:
-        """Velocities (trajectory, t, v_pred xyz) for the DVL epochs of `model_input`, in its row order."""
+        """Velocities (and covariances: ModelInputTable.predict_table) of the DVL epochs of `model_input`, in order."""
         return self.trained.predict_table(pd.DataFrame(model_input))
 
 
 def signature(trained: TrainedEstimator, raw_imu: bool) -> ModelSignature:
-    """The input and output schema of `trained`'s model (IMU means optional when the variant has no IMU)."""
+    """The input and output schema of `trained`'s model (IMU means optional without the IMU; COV with a covariance)."""
     inputs = [ColSpec(DataType.long, "trajectory"), ColSpec(DataType.double, "t"),
               *(ColSpec(DataType.double, b) for b in BEAMS),
               *(ColSpec(DataType.double, c, required=trained.use_imu) for c in IMU_COLUMNS)]
     if raw_imu:
         inputs.append(ColSpec(Array(Array(DataType.double)), RAW_IMU_COLUMN))
     outputs = [ColSpec(DataType.long, "trajectory"), ColSpec(DataType.double, "t"),
-               *(ColSpec(DataType.double, c) for c in PRED)]
+               *(ColSpec(DataType.double, c) for c in (*PRED, *(COV if trained.reports_covariance else ())))]
     return ModelSignature(inputs=Schema(inputs), outputs=Schema(outputs))
 
 
@@ -157,8 +158,7 @@ def log_estimator_model(cfg: DictConfig, trained: TrainedEstimator, checkpoint: 
 
 @contextmanager
 def no_bytecode() -> Iterator[None]:
-    """Write no .pyc while inside: a logged model holds exactly its files (check_model_files), and a __pycache__
-    in it would be code that loading does not check."""
+    """Write no .pyc inside: a logged model holds exactly its files (check_model_files), no unchecked __pycache__."""
     before, sys.dont_write_bytecode = sys.dont_write_bytecode, True
     try:
         yield

@@ -6,17 +6,18 @@
     python -m dvl_deeponet.predict run_id=<id> input=<folder> output=<csv> cache_dir=<dir>
     python -m dvl_deeponet.predict run_id=<id> input=<folder> output=<csv> inputs=<json|csv>
 
-`input` holds TrajectoryN folders in the A-KIT layout (DVL, IMU and GT files each). Beams are synthesised
-from the recorded DVL velocity exactly as in the run (noise seeded by (data.noise.seed, N), the run's
-outages), so the CSV for epochs k >= data.eval_from equals the run's test predictions on the same
-trajectory. The CSV has the columns of test_predictions.csv (trajectory, t, v_true_x..z, v_pred_x..z in m/s,
-mask_beam1..4: 1 where the beam was measured, 0 missing) and a row for every DVL epoch (the first W-1 use a window
-padded with epoch 0). VRMSE and VMAE are printed per trajectory and overall, scored like the run on epochs
-k >= data.eval_from, beside each trajectory's role in the run (train, val, test of its split; other: in none):
-only a test trajectory's score is a test score. An error prints one line `error: ...` and exits with status 2.
+`input` holds TrajectoryN folders in the A-KIT layout (DVL, IMU and GT files each). Beams are synthesised from the
+recorded DVL velocity exactly as in the run (noise seeded by (data.noise.seed, N), the run's outages), so the CSV
+for epochs k >= data.eval_from equals the run's test predictions on the same trajectory. The CSV has the columns of
+test_predictions.csv (trajectory, t, v_true_x..z, v_pred_x..z in m/s, mask_beam1..4: 1 where the beam was measured,
+0 missing; where the estimator reports a covariance, its six entries cov_xx, cov_xy, cov_xz, cov_yy, cov_yz, cov_zz
+in (m/s)^2, recalibrated on validation as in the run) and a row for every DVL epoch (the first W-1 use a window
+padded with epoch 0). VRMSE and VMAE are printed per trajectory and overall, scored like the run on epochs k >=
+data.eval_from, beside each trajectory's role in the run (train, val, test of its split; other: in none): only a
+test trajectory's score is a test score. An error prints one line `error: ...` and exits with status 2.
 `inputs` also writes the epochs as the input of the run's MLflow model (dvl_deeponet/mlflow_model.py):
 `mlflow models predict -m models:/<model id> -i <inputs> -t json` (or csv; the run prints its model id) gives the
-CSV's velocities.
+CSV's velocities and covariances.
 """
 
 from __future__ import annotations
@@ -100,7 +101,7 @@ def scores(frame: pd.DataFrame, eval_from: int, role: dict[int, str]) -> pd.Data
 
 
 def predict(trained: TrainedEstimator, trajectories: list[Trajectory]) -> pd.DataFrame:
-    """One frame for all trajectories: trained.predict_trajectory of each, concatenated."""
+    """One frame for all trajectories: trained.predict_trajectory of each (covariances checked), concatenated."""
     import pandas as pd
 
     return pd.concat([trained.predict_trajectory(traj) for traj in trajectories], ignore_index=True)

@@ -11,6 +11,8 @@
     t       (1, 1)      float64  time since the trajectory's first epoch, s (as in training; push subtracts it)
     imu_raw (1, 100, 6) float32  the last 100 raw IMU samples (read by BeamsNetV1 only)
     -> v    (1, 3)      float32  body-frame velocity, m/s
+    -> covariance (1, 3, 3) float32  its covariance, (m/s)^2, recalibrated on validation (Estimator.estimate); a
+                                     second output only where the estimator reports one (reports_covariance)
 
 The command `python -m dvl_deeponet.export` (dvl_deeponet/export.py) exports a run and logs the files to it.
 """
@@ -38,6 +40,7 @@ from .loading import TrainedEstimator
 from .trajectories import reads_time
 
 INPUTS = ("beams", "mask", "imu", "t", "imu_raw")
+OUTPUTS = ("v", "covariance")  # the second only where the estimator reports a covariance
 FORMATS = ("torchscript", "onnx")
 CHECK_TOLERANCE = 1e-4  # a traced graph that drifts further from eager mode is a broken export, not rounding
 ONNX_OPSET = 18
@@ -48,7 +51,8 @@ class ExportError(ConfigError):
 
 
 class ExportedEstimator(nn.Module):
-    """Raw sensor window -> v_hat (1, 3): masking y^p = M y (eq. 7), the run's normalization, the estimator."""
+    """Raw sensor window -> v_hat (1, 3) and, where the estimator reports one, its covariance (1, 3, 3): masking
+    y^p = M y (eq. 7), the run's normalization, the estimator (Estimator.estimate)."""
 
     def __init__(self, trained: TrainedEstimator):
         """Wrap trained.estimator with the run's batch builder (its normalizer as buffers, saved in the file).
@@ -58,6 +62,12 @@ class ExportedEstimator(nn.Module):
         super().__init__()
         self.estimator = trained.estimator
         self.builder = trained.builder  # the run's batch builder (data.batch), the data module's
+        self.reports_covariance = trained.estimator.reports_covariance  # fixed when traced: one graph, one outputs
+
+    @property
+    def outputs(self) -> tuple[str, ...]:
+        """The names of the exported model's outputs: v, and covariance where the estimator reports one."""
+        return OUTPUTS if self.reports_covariance else OUTPUTS[:1]
 
     def forward(self, beams, mask, imu, t, imu_raw):
         """The estimator on the batch contract built from one raw window.
@@ -66,8 +76,12 @@ class ExportedEstimator(nn.Module):
             beams, mask, imu, t, imu_raw: the window, as INPUTS (the module docstring) lays them out.
 
         Returns:
-            v_hat (1, 3), m/s."""
-        return self.estimator(self.builder(measured(beams, mask), mask, imu, t, imu_raw))
+            v_hat (1, 3), m/s; with a covariance the pair (v_hat, P (1, 3, 3) (m/s)^2)."""
+        batch = self.builder(measured(beams, mask), mask, imu, t, imu_raw)
+        if not self.reports_covariance:
+            return self.estimator(batch)
+        v, P = self.estimator.estimate(batch)
+        return v, P.to(v.dtype)  # float32 as v: what the signature declares
 
 
 def example_inputs(trained: TrainedEstimator) -> dict[str, np.ndarray]:
@@ -155,7 +169,7 @@ def export_onnx(wrapper: ExportedEstimator, example: tuple[torch.Tensor, ...], p
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            torch.onnx.export(wrapper, example, str(path), input_names=list(INPUTS), output_names=["v"],
+            torch.onnx.export(wrapper, example, str(path), input_names=list(INPUTS), output_names=list(wrapper.outputs),
                               opset_version=ONNX_OPSET, dynamo=True, external_data=False, verbose=False)
     except ImportError as err:
         raise ExportError(f"the onnx export needs the packages onnx and onnxscript ({err})") from err
@@ -183,7 +197,7 @@ def onnx_session(path: str | Path):
 
 
 def run_onnx(session, inputs: dict[str, np.ndarray]) -> np.ndarray:
-    """The exported model's velocity; only the inputs the graph kept are fed (unused ones may be pruned).
+    """The exported model's velocity (`onnx_outputs`' v).
 
     Args:
         session: an `onnx_session`.
@@ -191,8 +205,21 @@ def run_onnx(session, inputs: dict[str, np.ndarray]) -> np.ndarray:
 
     Returns:
         v (1, 3), float32."""
+    return onnx_outputs(session, inputs)["v"]
+
+
+def onnx_outputs(session, inputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Every output of the exported model; only the inputs the graph kept are fed (unused ones may be pruned).
+
+    Args:
+        session: an `onnx_session`.
+        inputs: the raw window by name (`StreamingEstimator.push`).
+
+    Returns:
+        {"v": (1, 3)} and, where the estimator reports one, {"covariance": (1, 3, 3)}, float32."""
     names = {i.name for i in session.get_inputs()}
-    return session.run(["v"], {k: v for k, v in inputs.items() if k in names})[0]
+    outputs = [o.name for o in session.get_outputs()]
+    return dict(zip(outputs, session.run(outputs, {k: v for k, v in inputs.items() if k in names}), strict=True))
 
 
 def export(trained: TrainedEstimator, folder: str | Path, formats=FORMATS) -> dict[str, Path]:
@@ -214,7 +241,7 @@ def export(trained: TrainedEstimator, folder: str | Path, formats=FORMATS) -> di
     inputs = example_inputs(trained)
     example = as_tensors(inputs)
     with torch.inference_mode():
-        expected = wrapper(*example).numpy()
+        expected = named_outputs(wrapper, wrapper(*example))
     paths: dict[str, Path] = {}
     for fmt in FORMATS:
         if fmt not in formats:
@@ -266,29 +293,35 @@ def check_own_folder(folder: Path) -> None:
                           "export does not write (expected a new or empty folder, or an earlier export's)")
 
 
-def torchscript_roundtrip(wrapper, example, inputs, path: Path) -> np.ndarray:
+def named_outputs(wrapper: ExportedEstimator, outputs) -> dict[str, np.ndarray]:
+    """A model's outputs (v, or the pair v and covariance) by name (`ExportedEstimator.outputs`)."""
+    outputs = outputs if isinstance(outputs, tuple | list) else (outputs,)
+    return {name: out.numpy() for name, out in zip(wrapper.outputs, outputs, strict=True)}
+
+
+def torchscript_roundtrip(wrapper, example, inputs, path: Path) -> dict[str, np.ndarray]:
     """Export to TorchScript, reload the file and run it on the example.
 
     Args:
         wrapper, example, inputs, path: the model, its positional and named inputs, the file to write.
 
     Returns:
-        The reloaded model's v (1, 3)."""
+        The reloaded model's outputs by name: v (1, 3) and, with a covariance, covariance (1, 3, 3)."""
     export_torchscript(wrapper, example, path)
     with torch.inference_mode():
-        return torch.jit.load(str(path))(*example).numpy()
+        return named_outputs(wrapper, torch.jit.load(str(path))(*example))
 
 
-def onnx_roundtrip(wrapper, example, inputs, path: Path) -> np.ndarray:
+def onnx_roundtrip(wrapper, example, inputs, path: Path) -> dict[str, np.ndarray]:
     """Export to ONNX, open the file in ONNX Runtime and run it on the example.
 
     Args:
         wrapper, example, inputs, path: the model, its positional and named inputs, the file to write.
 
     Returns:
-        ONNX Runtime's v (1, 3)."""
+        ONNX Runtime's outputs by name: v (1, 3) and, with a covariance, covariance (1, 3, 3)."""
     export_onnx(wrapper, example, path)
-    return run_onnx(onnx_session(path), inputs)
+    return onnx_outputs(onnx_session(path), inputs)
 
 
 FILES = {"torchscript": "model.pt", "onnx": "model.onnx"}
@@ -296,19 +329,24 @@ SIGNATURE = "signature.json"
 EXPORTERS = {"torchscript": torchscript_roundtrip, "onnx": onnx_roundtrip}
 
 
-def check(fmt: str, got: np.ndarray, expected: np.ndarray) -> None:
-    """Stop when an exported graph does not compute what eager mode computes (e.g. traced-away control flow).
+def check(fmt: str, got: dict[str, np.ndarray], expected: dict[str, np.ndarray]) -> None:
+    """Stop when an exported graph does not compute what eager mode computes (e.g. traced-away control flow), for
+    the velocity and, where there is one, the covariance.
 
     Args:
         fmt: the format, for the message.
-        got: the exported model's v on the example.
+        got: the exported model's outputs on the example, by name.
         expected: eager mode's.
 
     Returns:
-        None; an ExportError beyond CHECK_TOLERANCE."""
-    if got.shape != expected.shape or not np.allclose(got, expected, rtol=0, atol=CHECK_TOLERANCE):
-        raise ExportError(f"the {fmt} export gives {got.ravel().tolist()}, eager mode {expected.ravel().tolist()}: "
-                          "the model does not trace faithfully")
+        None; an ExportError naming the output beyond CHECK_TOLERANCE (or one missing)."""
+    if set(got) != set(expected):
+        raise ExportError(f"the {fmt} export has the outputs {', '.join(got)}, eager mode {', '.join(expected)}")
+    for name, want in expected.items():
+        have = got[name]
+        if have.shape != want.shape or not np.allclose(have, want, rtol=0, atol=CHECK_TOLERANCE):
+            raise ExportError(f"the {fmt} export gives {name} = {have.ravel().tolist()}, eager mode "
+                              f"{want.ravel().tolist()}: the model does not trace faithfully")
 
 
 def signature(trained: TrainedEstimator) -> dict:
@@ -337,7 +375,10 @@ def signature(trained: TrainedEstimator) -> dict:
             "imu_raw": {"shape": [1, IMU_RAW_SAMPLES, 6], "dtype": "float32",
                         "note": "last 100 raw IMU samples (read by BeamsNetV1 only)"},
         },
-        "output": {"v": {"shape": [1, 3], "dtype": "float32", "unit": "m/s", "frame": "body"}},
+        "output": {"v": {"shape": [1, 3], "dtype": "float32", "unit": "m/s", "frame": "body"}} | ({
+            "covariance": {"shape": [1, 3, 3], "dtype": "float32", "unit": "(m/s)^2", "frame": "body",
+                           "note": "the velocity's covariance, recalibrated on validation (the second output)"}}
+            if trained.estimator.reports_covariance else {}),
         "beam_angle_deg": settings.beam_angle_deg,
         "azimuths_deg": list(settings.azimuths_deg),
         # the model does not check its inputs: the vehicle refuses values beyond these, as StreamingEstimator does

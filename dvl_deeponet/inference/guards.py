@@ -1,6 +1,7 @@
 """What an inference input and output may be: numbers of exact shapes within the ranges of the run's data.checks
 (data.inputs.plausible_ranges), which every training file passed, and epochs like those training saw (its
-envelope); refused with one InputError naming the field, never clipped or reshaped."""
+envelope); velocities within those ranges and covariances that are covariances (finite, symmetric, positive
+definite); refused with one InputError naming the field, never clipped or reshaped."""
 
 from __future__ import annotations
 
@@ -8,10 +9,12 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 import pandas as pd
+import torch
 
 from ..data.attitude import Attitude
 from ..data.envelope import Envelope
 from ..errors import ConfigError, InputError
+from ..models.covariance import check_covariance as covariance_defect
 
 IMU_GROUPS = ["acc"] * 3 + ["gyro"] * 3  # the data.checks.ranges group of each IMU column (acc xyz, gyro xyz)
 
@@ -62,6 +65,42 @@ def check_velocity(v_hat: np.ndarray, ranges: dict[str, tuple[float, str]], wher
         limit, unit = ranges["velocity"]
         raise InputError(f"{where((row,))}v_hat_{'xyz'[axis]}: the estimator gives {v_hat[row, axis]:.6g}, not a "
                          f"velocity within ±{limit:g} {unit} (inputs unlike its training data, or a diverged run)")
+
+
+def check_covariance(P: np.ndarray | None, v_hat: np.ndarray, model: str, where=lambda index: "") -> None:
+    """Stop on a covariance that is not finite, symmetric and positive definite (models.covariance.check_covariance):
+    like a non-finite v_hat, no velocity leaves with a covariance that is not one, since a vehicle's filter would
+    weigh it by the inverse of that matrix.
+
+    Args:
+        P: the covariances (N, 3, 3), (m/s)^2; None: the estimator reports none, nothing to check.
+        v_hat: their velocities (N, 3), already held by check_velocity.
+        model: the model's name, for the message.
+        where: names row `index` (a 1-tuple) in the message, as check_velocity's.
+
+    Returns:
+        None; an InputError naming the first row whose covariance is not one."""
+    if P is None:
+        return
+    P_t, v_t = torch.as_tensor(np.asarray(P, dtype=np.float64)), torch.as_tensor(np.asarray(v_hat, np.float64))
+    try:
+        covariance_defect(P_t, v_t, model)
+    except InputError:
+        # the first row refused: its own check alone (only on this path, so a served batch pays one check)
+        row = next(i for i in range(len(P_t)) if refused(P_t[i:i + 1], v_t[i:i + 1], model))
+        diagonal = ", ".join(f"{x:.6g}" for x in np.diagonal(P[row]))
+        raise InputError(f"{where((row,))}covariance: the estimator gives diagonal ({diagonal}) (m/s)^2, not a "
+                         f"finite, symmetric positive-definite matrix; model={model}'s velocity is refused with "
+                         "it") from None
+
+
+def refused(P: torch.Tensor, v_hat: torch.Tensor, model: str) -> bool:
+    """Whether models.covariance.check_covariance refuses these covariances."""
+    try:
+        covariance_defect(P, v_hat, model)
+    except InputError:
+        return True
+    return False
 
 
 def table_numbers(frame: pd.DataFrame, column: str) -> np.ndarray:

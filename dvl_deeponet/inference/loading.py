@@ -5,6 +5,7 @@
     frame = trained.predict_trajectory(load_trajectory(root, 4))      # every epoch of a recorded trajectory
     stream = trained.stream()                                         # on the vehicle, one epoch at a time
     v_hat = stream.step(t, beams, imu)                                # beams (4,) m/s, NaN = missing beam
+    v_hat, P, fallback = stream.estimate(t, beams, imu)               # instead: with its covariance (3, 3) or None
 
 Loading is here: `TrainedEstimator` is the loaded estimator (its estimator, normalizer, config, the input settings
 of data.* read once by data.inputs.read_input_settings, its envelope). The parts beside receive it through
@@ -48,6 +49,7 @@ from .table import IMU_COLUMNS, ModelInputTable
 from .trajectories import (
     RAW_IMU_COLUMN,
     TrajectoryPredictor,
+    estimate,
     forward,
     padded_window_indices,
     reads_imu,
@@ -175,6 +177,15 @@ class TrainedEstimator:
     def forward(self, batch: Batch) -> torch.Tensor:
         """v_hat (B, 3) of an inference batch (trajectories.forward)."""
         return forward(self, batch)
+
+    @property
+    def reports_covariance(self) -> bool:
+        """Whether its estimator reports a covariance (Estimator.reports_covariance): then every path gives it."""
+        return self.estimator.reports_covariance
+
+    def estimate(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """v_hat (B, 3) and its covariance (B, 3, 3) or None of an inference batch (trajectories.estimate)."""
+        return estimate(self, batch)
 
     def check_recorded_imu(self, what: str) -> None:
         """Stop where `what` takes the IMU as recorded but the run compensated it (guards.check_recorded_imu)."""

@@ -1,7 +1,8 @@
 """On the vehicle: one DVL epoch at a time (`StreamingEstimator`), and the epochs a recorded trajectory would feed it.
 
 The stream receives a loaded run (trajectories.LoadedEstimator), keeps the last W epochs and builds the batch with
-the run's builder (data.batch), so a stream fed a trajectory epoch by epoch returns the batch predictions; `push`
+the run's builder (data.batch), so a stream fed a trajectory epoch by epoch returns the batch predictions; `step`
+answers v_hat, `estimate` v_hat with its covariance (what a vehicle's filter weighs the measurement by); `push`
 gives the raw window the exported model reads.
 """
 
@@ -9,6 +10,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Iterator
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -20,9 +22,26 @@ from ..data.layout import IMU_RAW_SAMPLES
 from ..data.plausibility import check_gravity_norms
 from ..errors import InputError
 from ..physics import reduced_least_squares
-from .guards import IMU_GROUPS, check_recorded_imu, check_values, check_velocity, numbers
+from .guards import IMU_GROUPS, check_covariance, check_recorded_imu, check_values, check_velocity, numbers
 from .table import IMU_COLUMNS, beam_values
-from .trajectories import LoadedEstimator, TrajectoryPredictor, forward, reads_imu, reads_time
+from .trajectories import LoadedEstimator, TrajectoryPredictor, estimate, reads_imu, reads_time
+
+
+class StreamEstimate(NamedTuple):
+    """One epoch's answer of the stream (`StreamingEstimator.estimate`): what a vehicle's navigation filter takes as
+    a velocity measurement and its noise covariance R.
+
+    Attributes:
+        velocity: v_hat (3,), m/s, body frame.
+        covariance: P (3, 3), (m/s)^2, the estimator's covariance recalibrated on validation (Estimator.estimate);
+            None where the estimator reports none, or where a declared fallback answered the epoch (`fallback`
+            names it): the estimator's covariance does not describe the fallback's velocity.
+        fallback: what answered instead of the estimator ('' : the estimator).
+    """
+
+    velocity: np.ndarray
+    covariance: np.ndarray | None
+    fallback: str
 
 
 def replay(predictor: TrajectoryPredictor, traj: Trajectory) -> Iterator[tuple[float, np.ndarray, np.ndarray]]:
@@ -58,15 +77,15 @@ def open_stream(loaded: LoadedEstimator) -> StreamingEstimator:
 class StreamingEstimator:
     """One DVL epoch at a time, as on the vehicle: keeps the last W epochs and the last 100 raw IMU samples.
 
-    `step(t, beams, imu)` takes the epoch's time (s, any clock: the estimator sees the time since the stream's
-    first epoch, as training sees the time since a trajectory's first epoch), its four beams (m/s, NaN =
-    missing: mask 0 and value 0, the y^p = M y of eq. 7) and the raw IMU samples (n, 6) since the previous
-    epoch (acc xyz m/s^2, gyro xyz rad/s), whose mean is u_k. Until W epochs have been seen the window is padded by
-    repeating the first epoch, and until 100 IMU samples have been seen the raw IMU window by repeating
-    the first sample, as `predict_trajectory` (and the data module's imu_raw) do. An epoch whose inputs are not
-    finite, not of these shapes or beyond the run's data.checks.ranges is refused with an InputError. An epoch
-    further from the previous one than any two training epochs (envelope.Envelope.gap) starts the window again,
-    as at a trajectory's first epoch: nothing is carried across a gap.
+    `step(t, beams, imu)` (v_hat) and `estimate(t, beams, imu)` (v_hat, its covariance) take the epoch's time (s,
+    any clock: the estimator sees the time since the stream's first epoch, as training sees the time since a
+    trajectory's first epoch), its four beams (m/s, NaN = missing: mask 0 and value 0, the y^p = M y of eq. 7) and
+    the raw IMU samples (n, 6) since the previous epoch (acc xyz m/s^2, gyro xyz rad/s), whose mean is u_k. Until W
+    epochs have been seen the window is padded by repeating the first epoch, and until 100 IMU samples have been
+    seen the raw IMU window by repeating the first sample, as `predict_trajectory` (and the data module's imu_raw)
+    do. An epoch whose inputs are not finite, not of these shapes or beyond the run's data.checks.ranges is refused
+    with an InputError. An epoch further from the previous one than any two training epochs (envelope.Envelope.gap)
+    starts the window again, as at a trajectory's first epoch: nothing is carried across a gap.
     """
 
     def __init__(self, loaded: LoadedEstimator):
@@ -189,32 +208,48 @@ class StreamingEstimator:
         return self.loaded.builder(window["beams"], window["mask"], window["imu"], t,
                                     torch.from_numpy(self.imu_raw)[None])
 
-    @torch.inference_mode()
     def step(self, t: float, beams, imu=None, mask=None) -> np.ndarray:
-        """v_hat at this epoch.
-
-        An epoch unlike the estimator's training inputs (envelope.Envelope: its spacing, the time since the
-        stream's first epoch where the estimator reads it, its beam pattern or run of epochs with a beam missing,
-        the IMU rate) is answered by the declared fallback instead, and `fallback` says which ('' : the estimator):
-        least squares on the beams present (eq. 4 on y^p = M y, three beams or more), else the last velocity held;
-        with neither, an InputError. `fallback_reason` says how the epoch left training's inputs. A v_hat that is
-        not finite or beyond data.checks.ranges.dvl_velocity is refused (InputError); the epoch stays in the
-        history, as it was measured.
+        """v_hat at this epoch: `estimate(...)`'s velocity.
 
         Args:
             t, beams, imu, mask: as `push` takes them (`mask` marks the available beams explicitly).
 
         Returns:
             v_hat (3,), m/s, body frame."""
+        return self.estimate(t, beams, imu, mask).velocity
+
+    @torch.inference_mode()
+    def estimate(self, t: float, beams, imu=None, mask=None) -> StreamEstimate:
+        """v_hat at this epoch and its covariance, where the estimator reports one.
+
+        An epoch unlike the estimator's training inputs (envelope.Envelope: its spacing, the time since the
+        stream's first epoch where the estimator reads it, its beam pattern or run of epochs with a beam missing,
+        the IMU rate) is answered by the declared fallback instead, and `fallback` says which ('' : the estimator):
+        least squares on the beams present (eq. 4 on y^p = M y, three beams or more), else the last velocity held;
+        with neither, an InputError. `fallback_reason` says how the epoch left training's inputs. A v_hat that is
+        not finite or beyond data.checks.ranges.dvl_velocity, or a covariance that is not finite, symmetric and
+        positive definite, is refused (InputError); the epoch stays in the history, as it was measured.
+
+        Args:
+            t, beams, imu, mask: as `push` takes them (`mask` marks the available beams explicitly).
+
+        Returns:
+            The StreamEstimate: v_hat (3,) m/s, P (3, 3) (m/s)^2 or None, and the fallback's name."""
         self.push(t, beams, imu, mask)
         reason = self.outside()
-        v_hat = self.fallback_velocity(reason) if reason else forward(self.loaded, self.batch()).numpy()
+        P = None
+        if reason:
+            v_hat = self.fallback_velocity(reason)
+        else:
+            v, P = estimate(self.loaded, self.batch())
+            v_hat, P = v.numpy(), None if P is None else P.double().numpy()
         v_hat = v_hat.astype(np.float64)
         check_velocity(v_hat, self.settings.ranges, where=lambda i: f"t={self.t}: ")
+        check_covariance(P, v_hat, self.loaded.model, where=lambda i: f"t={self.t}: ")
         self.fallback_reason, self.last = reason, v_hat
         if not reason:
             self.fallback = ""
-        return v_hat[0]
+        return StreamEstimate(v_hat[0], None if P is None else P[0], self.fallback)
 
     def outside(self) -> str:
         """How the current epoch leaves what the estimator's training saw, '' if it does not (or nothing trained):

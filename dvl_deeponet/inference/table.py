@@ -4,7 +4,7 @@ One row per DVL epoch: trajectory, t, the beams measured (m/s, NaN = missing; be
 predictions.py, whose table calls their availability mask_beam1..4), the epoch's IMU mean u_k and, for estimators
 that read it, the raw IMU window. `ModelInputTable` receives a loaded run (trajectories.LoadedEstimator) and its
 trajectory predictor; the rows become epoch inputs and then the batch of data.batch, so
-`predict_table(model_input(traj))` is `predict_trajectory(traj)` bit for bit.
+`predict_table(model_input(traj))` is `predict_trajectory(traj)` bit for bit, covariances included.
 """
 
 from __future__ import annotations
@@ -17,9 +17,10 @@ from ..data.batch import measured, tensor
 from ..data.layout import IMU_RAW_SAMPLES
 from ..data.plausibility import check_gravity
 from ..errors import ConfigError, InputError
-from ..scoring.predictions import BEAMS, PRED
+from ..scoring.predictions import BEAMS, PRED, covariance_columns
 from .guards import (
     IMU_GROUPS,
+    check_covariance,
     check_envelope,
     check_recorded_imu,
     check_values,
@@ -28,7 +29,7 @@ from .guards import (
     shown,
     table_numbers,
 )
-from .trajectories import RAW_IMU_COLUMN, LoadedEstimator, TrajectoryPredictor, reads_raw_imu, reads_time
+from .trajectories import RAW_IMU_COLUMN, Estimates, LoadedEstimator, TrajectoryPredictor, reads_raw_imu, reads_time
 
 IMU_COLUMNS = ["acc_x", "acc_y", "acc_z", "gyro_x", "gyro_y", "gyro_z"]
 
@@ -91,10 +92,13 @@ class ModelInputTable:
             batch_size: epochs per forward pass.
 
         Returns:
-            trajectory, t, v_pred xyz (m/s) per row; an InputError naming the row of an input it cannot serve."""
+            trajectory, t, v_pred xyz (m/s) per row and, where the estimator reports a covariance, its six entries
+            cov_xx .. cov_zz ((m/s)^2, scoring.predictions.COV); an InputError naming the row of an input it cannot
+            serve or of a covariance that is not one."""
         settings = self.loaded.settings
         numeric = self.check_table(frame)  # positions 0..n-1 and float64 values, whatever the caller's table holds
         v_hat = np.full((len(numeric), 3), np.nan)
+        P = np.full((len(numeric), 3, 3), np.nan) if self.loaded.estimator.reports_covariance else None
         for traj, rows in numeric.groupby("trajectory", sort=False):
             rows = rows.sort_values("t", kind="stable")  # the first row is the trajectory's first epoch (elapsed)
             inputs = self.table_inputs(rows)
@@ -104,10 +108,17 @@ class ModelInputTable:
             check_envelope(self.loaded.envelope, inputs["t"], inputs["mask"],
                            lambda k, r=rows, i=traj: f"model input: row {r.index[k]} (trajectory {int(i)})",
                            reads_time(self.loaded), self.loaded.model)
-            v_hat[rows.index] = self.predict_rows(inputs, batch_size)
+            rows_v, rows_P = self.predict_rows(inputs, batch_size)
+            v_hat[rows.index] = rows_v
+            if P is not None:
+                P[rows.index] = rows_P
         check_velocity(v_hat, settings.ranges, where=lambda i: f"model input: row {i[0]}: ")
+        check_covariance(P, v_hat, self.loaded.model, where=lambda i: f"model input: row {i[0]}: ")
         out = pd.DataFrame({"trajectory": frame["trajectory"].to_numpy(), "t": numeric["t"].to_numpy()})
         out[PRED] = v_hat
+        if P is not None:
+            for column, values in covariance_columns(P).items():
+                out[column] = values
         return out
 
     def check_table(self, frame: pd.DataFrame) -> pd.DataFrame:
@@ -178,15 +189,16 @@ class ModelInputTable:
             inputs["imu_raw"] = np.array([np.asarray(w, dtype=np.float64) for w in rows[RAW_IMU_COLUMN]])
         return inputs
 
-    def predict_rows(self, inputs: dict[str, np.ndarray], batch_size: int) -> np.ndarray:
-        """v_hat of one trajectory's table rows.
+    def predict_rows(self, inputs: dict[str, np.ndarray], batch_size: int) -> Estimates:
+        """v_hat and covariance of one trajectory's table rows (TrajectoryPredictor.predict_inputs).
 
         Args:
             inputs: their epoch inputs (`table_inputs`).
             batch_size: epochs per forward pass.
 
         Returns:
-            v_hat (N, 3); a ConfigError where the estimator reads the raw IMU and the table has no imu_raw."""
+            v_hat (N, 3) and P (N, 3, 3) or None; a ConfigError where the estimator reads the raw IMU and the table
+            has no imu_raw."""
         if RAW_IMU_COLUMN not in inputs and reads_raw_imu(self.loaded):
             raise ConfigError(f"model input: model={self.loaded.model} reads the raw IMU window of every epoch: "
                               f"give the column {RAW_IMU_COLUMN} (per epoch the last 100 IMU samples, "

@@ -3,12 +3,14 @@
 `LoadedEstimator` is what every inference path reads of a loaded run (inference.TrainedEstimator is one): the
 estimator, its batch builder, the input settings of data.*, its envelope. `TrajectoryPredictor` receives one and
 builds the batch with data.batch, as the data module does, so for epochs k >= data.eval_from a trajectory's v_hat
-is the run's test predictions; the model-input table and the stream receive the same loaded estimator.
+and covariance are the run's test predictions; the model-input table and the stream receive the same loaded estimator.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Protocol
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import TYPE_CHECKING, NamedTuple, Protocol
 
 import numpy as np
 import pandas as pd
@@ -20,7 +22,7 @@ from ..data.inputs import InputSettings, epoch_inputs
 from ..errors import ConfigError
 from ..physics import trajectory_rng
 from ..scoring.predictions import prediction_table
-from .guards import check_envelope, check_velocity
+from .guards import check_covariance, check_envelope, check_velocity
 
 if TYPE_CHECKING:
     from ..data.envelope import Envelope
@@ -100,6 +102,16 @@ def reads_raw_imu(loaded: LoadedEstimator) -> bool:
     return RAW_IMU_COLUMN in loaded.estimator.inputs
 
 
+@contextmanager
+def served_keys(loaded: LoadedEstimator, batch: Batch) -> Iterator[None]:
+    """Turn the KeyError of an estimator that reads a key inference does not provide into one ConfigError line."""
+    try:
+        yield
+    except KeyError as err:  # e.g. an estimator that reads the target v, which a vehicle never has
+        raise ConfigError(f"model={loaded.model} reads batch[{err.args[0]!r}], which inference does not provide "
+                          f"(it provides {', '.join(batch)})") from None
+
+
 def forward(loaded: LoadedEstimator, batch: Batch) -> torch.Tensor:
     """The estimator on an inference batch, which holds the inputs of the batch contract but no target.
 
@@ -109,11 +121,30 @@ def forward(loaded: LoadedEstimator, batch: Batch) -> torch.Tensor:
 
     Returns:
         v_hat (B, 3); a ConfigError where the estimator reads a key inference does not provide."""
-    try:
+    with served_keys(loaded, batch):
         return loaded.estimator(batch)
-    except KeyError as err:  # e.g. an estimator that reads the target v, which a vehicle never has
-        raise ConfigError(f"model={loaded.model} reads batch[{err.args[0]!r}], which inference does not provide "
-                          f"(it provides {', '.join(batch)})") from None
+
+
+def estimate(loaded: LoadedEstimator, batch: Batch) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """v_hat and its covariance on an inference batch (Estimator.estimate: the estimator's own covariance times
+    the scale recalibrated on validation), as the run's test computes them.
+
+    Args:
+        loaded: the loaded run.
+        batch: the batch contract of B windows (data.batch.BatchBuilder).
+
+    Returns:
+        v_hat (B, 3), m/s, and P (B, 3, 3), (m/s)^2, or None where the estimator reports none
+        (`reports_covariance`); a ConfigError where it reads a key inference does not provide."""
+    with served_keys(loaded, batch):
+        return loaded.estimator.estimate(batch)
+
+
+class Estimates(NamedTuple):
+    """The velocities of N epochs and, where the estimator reports one, their covariances."""
+
+    velocity: np.ndarray  # v_hat (N, 3), m/s
+    covariance: np.ndarray | None  # P (N, 3, 3), (m/s)^2, float64; None: the estimator reports none
 
 
 class TrajectoryPredictor:
@@ -154,18 +185,21 @@ class TrajectoryPredictor:
         return self.loaded.builder.windows(inputs, idx)
 
     @torch.inference_mode()
-    def predict_inputs(self, inputs: dict[str, np.ndarray], batch_size: int = 4096) -> np.ndarray:
-        """v_hat of one trajectory's epoch inputs, `batch_size` epochs at a time.
+    def predict_inputs(self, inputs: dict[str, np.ndarray], batch_size: int = 4096) -> Estimates:
+        """v_hat and covariance of one trajectory's epoch inputs, `batch_size` epochs at a time.
 
         Args:
             inputs: one trajectory's epoch inputs; imu_raw optional.
             batch_size: epochs per forward pass.
 
         Returns:
-            v_hat (N, 3), float32."""
+            v_hat (N, 3), float32, and P (N, 3, 3) float64 where the estimator reports one (else None)."""
         n = len(inputs["t"])
-        return torch.cat([forward(self.loaded, self.batch(inputs, slice(i, i + batch_size)))
-                          for i in range(0, n, batch_size)]).numpy()
+        parts = [estimate(self.loaded, self.batch(inputs, slice(i, i + batch_size))) for i in range(0, n, batch_size)]
+        v_hat = torch.cat([v for v, _ in parts]).numpy()
+        if any(P is None for _, P in parts):
+            return Estimates(v_hat, None)
+        return Estimates(v_hat, torch.cat([P for _, P in parts]).double().numpy())
 
     @torch.inference_mode()
     def predict_trajectory(self, traj: Trajectory, batch_size: int = 4096) -> pd.DataFrame:
@@ -176,15 +210,20 @@ class TrajectoryPredictor:
             batch_size: epochs per forward pass.
 
         Returns:
-            The columns of the run's test_predictions.csv; an InputError where an epoch leaves the envelope or a
-            v_hat is implausible."""
+            The columns of the run's test_predictions.csv, with the six covariance columns (scoring.predictions.COV)
+            where the estimator reports a covariance; an InputError where an epoch leaves the envelope, a v_hat is
+            implausible or its covariance is not one."""
         inputs = self.epoch_inputs(traj)
         start, end = traj.intervals()
         check_envelope(self.loaded.envelope, inputs["t"], inputs["mask"],
                        lambda k: f"trajectory {traj.id}, DVL epoch {k}", reads_time(self.loaded), self.loaded.model,
                        end - start)
-        v_hat = self.predict_inputs(inputs, batch_size)
-        check_velocity(v_hat, self.loaded.settings.ranges,
-                       where=lambda i: f"trajectory {traj.id}, DVL epoch {i[0]}: ")
-        return prediction_table(np.full(len(v_hat), traj.id), inputs["t"], inputs["v"], v_hat, inputs["mask"])
+        v_hat, P = self.predict_inputs(inputs, batch_size)
+
+        def where(index: tuple[int, ...]) -> str:
+            return f"trajectory {traj.id}, DVL epoch {index[0]}: "
+
+        check_velocity(v_hat, self.loaded.settings.ranges, where=where)
+        check_covariance(P, v_hat, self.loaded.model, where=where)
+        return prediction_table(np.full(len(v_hat), traj.id), inputs["t"], inputs["v"], v_hat, inputs["mask"], P)
 
