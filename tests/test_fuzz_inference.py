@@ -341,7 +341,8 @@ def test_fuzz_export_wrapper(trained, traj, name):
                 stepped.step(t, beams, imu, mask)
             continue
         with torch.inference_mode():
-            v = wrapper(*as_tensors(inputs)).numpy()[0]
+            out = wrapper(*as_tensors(inputs))
+            v = (out[0] if wrapper.reports_covariance else out).numpy()[0]  # LS: (v, covariance)
         try:
             expected = stepped.step(t, beams, imu, mask)
         except UserError as err:  # the stream refuses the velocity: the exported model's is as implausible

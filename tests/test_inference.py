@@ -21,6 +21,7 @@ from dvl_deeponet.errors import ConfigError
 from dvl_deeponet.export import main as export_main
 from dvl_deeponet.inference.export import ExportError, export, onnx_session, run_onnx
 from dvl_deeponet.inference.loading import TrainedEstimator
+from dvl_deeponet.scoring.predictions import COV
 
 TEST_TRAJECTORIES = (4, 5)  # split S1
 MASKS = ["mask_beam1", "mask_beam2", "mask_beam3", "mask_beam4"]  # 1/0, not the model input's beam1..4 (m/s)
@@ -63,7 +64,7 @@ def test_predict_trajectory_reproduces_the_runs_test_predictions(store, trained,
     reference = run_test_predictions(store, name)
     for i, traj in trajectories.items():
         frame = model.predict_trajectory(traj)
-        assert list(frame.columns) == COLUMNS
+        assert list(frame.columns) == COLUMNS + (COV if model.reports_covariance else [])  # LS: its covariance
         assert len(frame) == len(traj.t) == 400  # every DVL epoch, the padded first W-1 ones too
         assert np.isfinite(frame[V_PRED].to_numpy()).all()
         scored = frame.iloc[model.eval_from:].reset_index(drop=True)
@@ -75,6 +76,8 @@ def test_predict_trajectory_reproduces_the_runs_test_predictions(store, trained,
         np.testing.assert_allclose(scored[["v_true_x", "v_true_y", "v_true_z"]],
                                    ref[["v_true_x", "v_true_y", "v_true_z"]], rtol=0, atol=1e-6)
         assert (scored[MASKS].to_numpy() == ref[MASKS].to_numpy()).all()
+        if model.reports_covariance:  # float32 covariances of ~1e-3 (m/s)^2, printed to their shortest repr
+            np.testing.assert_allclose(scored[COV], ref[COV], rtol=1e-6, atol=1e-9)
     if name == "III":
         assert (frame[MASKS].sum(axis=1) < 4).any()  # outages as in the run
 
@@ -245,7 +248,8 @@ def test_least_squares_has_no_onnx_export_but_a_torchscript_one(trained, traject
     stream, out = model.stream(), []
     for epoch in model.replay(trajectories[4]):
         x = stream.push(*epoch)
-        out.append(scripted(*(torch.from_numpy(x[k]) for k in ("beams", "mask", "imu", "t", "imu_raw")))[0].numpy())
+        v, _ = scripted(*(torch.from_numpy(x[k]) for k in ("beams", "mask", "imu", "t", "imu_raw")))  # v, covariance
+        out.append(v[0].numpy())
     np.testing.assert_allclose(np.array(out), model.predict_trajectory(trajectories[4])[V_PRED], rtol=0, atol=1e-5)
 
 

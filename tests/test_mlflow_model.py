@@ -26,6 +26,7 @@ from dvl_deeponet.errors import ConfigError
 from dvl_deeponet.inference.loading import IMU_COLUMNS, TrainedEstimator, identity_normalizer
 from dvl_deeponet.mlflow_model import load_model, log_estimator_model, write_model_input
 from dvl_deeponet.models.build import build_estimator
+from dvl_deeponet.scoring.predictions import COV
 
 V_PRED = ["v_pred_x", "v_pred_y", "v_pred_z"]
 TRAJECTORY = 2  # a test trajectory of split S2
@@ -85,7 +86,8 @@ def test_every_run_logs_its_model(store, name, tmp_path):
     assert "imu_raw" not in inputs.input_names()  # neither estimator reads the raw IMU window
     imu_required = {spec.name: spec.required for spec in inputs.inputs if spec.name in IMU_COLUMNS}
     assert imu_required == dict.fromkeys(IMU_COLUMNS, name == "deeponet")  # variant II: no IMU
-    assert info.signature.outputs.input_names() == ["trajectory", "t", *V_PRED]
+    # the Kalman filter's posterior covariance (six entries); DeepONet reports none
+    assert info.signature.outputs.input_names() == ["trajectory", "t", *V_PRED, *(COV if name == "kf" else [])]
     folder = Path(mlflow.artifacts.download_artifacts(f"models:/{logged.model_id}", dst_path=str(tmp_path)))
     files = {p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file()}
     assert {"MLmodel", "requirements.txt", "input_example.json", "serving_input_example.json",
@@ -106,9 +108,12 @@ def test_pyfunc_predicts_what_predict_writes(store, predicted, akit_root, parse_
     if name == "deeponet":
         assert table[["beam1", "beam2", "beam3", "beam4"]].isna().any(axis=None)  # variant III: outages as NaN
     out = model.predict(table)
-    assert list(out.columns) == ["trajectory", "t", *V_PRED] and (out.trajectory == TRAJECTORY).all()
+    assert list(out.columns) == ["trajectory", "t", *V_PRED, *(COV if name == "kf" else [])]
+    assert (out.trajectory == TRAJECTORY).all()
     np.testing.assert_allclose(out.t, reference.t, rtol=0, atol=1e-9)
     np.testing.assert_allclose(out[V_PRED], reference[V_PRED], **TOL)
+    if name == "kf":  # the filter's covariance, ~1e-3 (m/s)^2: what predict's CSV holds
+        np.testing.assert_allclose(out[COV], reference[COV], rtol=1e-6, atol=1e-9)
     shuffled = table.sample(frac=1.0, random_state=0)  # rows in any order: grouped and ordered by t inside
     again = model.predict(shuffled)
     np.testing.assert_array_equal(again[V_PRED].to_numpy(), out[V_PRED].to_numpy()[shuffled.index])
