@@ -1,10 +1,9 @@
 """A run's estimator as an MLflow model (pyfunc): a table of DVL epochs in, body-frame velocities out.
 
 Every run logs it (`log_estimator_model` of the objects the run built, `run_model`, at the run's end by its
-record; an MLflow 3 LoggedModel of the run, named after the run, at its kept epoch), with the run's resolved
-config.yaml and its kept checkpoint (weights and normalization statistics; none for model-based estimators) as
-artifacts. It is `models:/<model id>` (the run's summary prints it) or `runs:/<id>/<its name>`; this package's
-loaders also take `runs:/<id>/model`. So
+record; an MLflow 3 LoggedModel of the run, named after the run, at its kept epoch), with its resolved config.yaml
+and kept checkpoint (weights, fitted state, normalization; none where it has neither) as artifacts. It is
+`models:/<model id>` (the run's summary prints it) or `runs:/<id>/<its name>`; our loaders take `runs:/<id>/model`. So
 
     python -m dvl_deeponet.predict run_id=<id> input=<folder> output=pred.csv inputs=input.json
     mlflow models predict -m models:/<model id> -i input.json -t json -o out.json --env-manager local
@@ -201,9 +200,9 @@ def run_model(cfg: DictConfig, estimator: Estimator, datamodule, checkpoint: str
     Returns:
         the RunModel, its input example the first test trajectory's first epochs.
     """
-    if checkpoint:
-        normalizer, alignment = datamodule.normalizer, datamodule.attitude.alignment
-        envelope = datamodule.envelope if estimator.learnable else None  # as inference.loading loads it
+    if checkpoint:  # the envelope of what training saw, as inference.loading loads it
+        normalizer, alignment, envelope = (datamodule.normalizer, datamodule.attitude.alignment,
+                                           datamodule.envelope if estimator.learnable else None)
     else:  # as inference.loading.load_estimator builds a model-based estimator without a checkpoint
         normalizer, alignment, envelope = identity_normalizer(branch_dim(cfg.variant.use_imu)), None, None
     trained = TrainedEstimator(estimator, normalizer, resolved(cfg), alignment=alignment, envelope=envelope)

@@ -315,7 +315,7 @@ def test_the_reports_ensemble_rows_carry_that_drift(stores):
         row = table.loc[(f"{name} ensemble (2)", "S1")]
         draws = ensemble_draws([run_draws(SPLITS["beyond"]["S1"], model, seed) for seed in (0, 1)])
         direct = navigation_metrics(navigation_table(draws), draws)
-        for column, metric in nav.COLUMNS.items():  # every nav column, test and validation
+        for column, metric in nav.NAV_COLUMNS.items():  # every nav column, test and validation
             assert row[f"{column}_mean"] == pytest.approx(direct[metric.removeprefix("metrics.")], rel=1e-5), column
     # Net B's seeds' biases partly cancel: its mean prediction drifts less than its seeds do on average.
     assert table.loc[("Net B ensemble (2)", "S1"), "nav_drift_final_m_mean"] < 0.7 * table.loc[

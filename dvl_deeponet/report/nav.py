@@ -21,17 +21,17 @@ from .sentences import sentence, sentences
 
 SUBSETS = {"test": "", "val": "val_"}  # a subset's prefix of the report's column names
 # Report column -> the run metric: nav_drift_ratio <- test/nav/drift_ratio, val_nav_drift_ratio <- val/nav/...
-COLUMNS = {f"{prefix}nav_{name}": f"metrics.{subset}/nav/{name}" for subset, prefix in SUBSETS.items()
-           for name in METRICS}
+NAV_COLUMNS = {f"{prefix}nav_{name}": f"metrics.{subset}/nav/{name}" for subset, prefix in SUBSETS.items()
+               for name in METRICS}
 # An estimator's covariance (scoring.uncertainty), NaN for one without: test/nll and the coverages reach the tables
 # under their own names (aggregate strips metrics.test/); these get columns here.
 UNCERTAINTY = {"consistency": "metrics.test/nav/consistency"} | {
     f"val_{name}": f"metrics.val/{metric}" for name, metric in (("nll", "nll"), ("coverage_68", "coverage_68"),
                                                                  ("coverage_95", "coverage_95"),
                                                                  ("consistency", "nav/consistency"))}
-ADDED = COLUMNS | UNCERTAINTY  # what with_nav adds to the runs
+ADDED = NAV_COLUMNS | UNCERTAINTY  # what with_nav adds to the runs
 # the tables' columns: the nav ones, then the covariance's
-COLUMNS = {**COLUMNS, "nll": None, "coverage_68": None, "coverage_95": None, **UNCERTAINTY}
+COLUMNS = {**NAV_COLUMNS, "nll": None, "coverage_68": None, "coverage_95": None, **UNCERTAINTY}
 UNCERTAINTY_CELLS = ["NLL", "Coverage 68 / 95 %", "Consistency %"]
 NOMINAL_95 = 95.45  # % inside the chi^2_3 95.4 % ellipsoid of a calibrated covariance
 CALIBRATION_TOLERANCE = 5.0  # select=calibrated: validation 95 % coverage within this many points of NOMINAL_95

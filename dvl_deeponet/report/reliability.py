@@ -24,13 +24,14 @@ COVERED = "metrics.test/coverage_95"  # a run that scored a covariance
 
 def reliability_curves(runs: pd.DataFrame, cfg: DictConfig) -> dict[str, np.ndarray]:
     """Per estimator (its table label) of the runs with a covariance: the observed coverage at each of LEVELS over
-    every test epoch of its runs (their test_predictions.csv)."""
+    every test epoch of its runs (their test_predictions.csv), every split or fold pooled."""
     if COVERED not in runs:
         return {}
     runs = runs[runs[COVERED].notna()]
     if runs.empty:
         return {}
     frame, keys = estimators(runs)
+    keys = [k for k in keys if k != "split"]  # pooled over the splits or folds
     curves = {}
     with tempfile.TemporaryDirectory() as tmp:
         for _, group in frame.groupby(keys, dropna=False, sort=False):
@@ -55,7 +56,7 @@ def reliability_figure(runs: pd.DataFrame, cfg: DictConfig, title: str) -> plt.F
     fig, ax = plt.subplots(figsize=(6.4, 6.4), layout="constrained")
     ax.plot([0, 1], [0, 1], "k--", lw=1, label="calibrated")
     for i, (name, observed) in enumerate(curves.items()):
-        ax.plot(LEVELS, observed, "o-", ms=3, color=f"C{i}", label=name)
+        ax.plot(LEVELS, observed, "o-", ms=3, color=plt.get_cmap("tab20")(i % 20), label=name)
     ax.set(xlim=(0, 1), ylim=(0, 1), xlabel="nominal coverage of the χ²₃ ellipsoid",
            ylabel="observed fraction of test epochs inside", title=figure(title))
     ax.legend(fontsize=8, loc="upper left")
@@ -65,6 +66,5 @@ def reliability_figure(runs: pd.DataFrame, cfg: DictConfig, title: str) -> plt.F
 def reliability_figures(runs: pd.DataFrame, cfg: DictConfig, study: str) -> dict[str, plt.Figure | None]:
     """fig_<study>_reliability_<scenario>.png per scenario with runs (None where none has a covariance)."""
     return {f"fig_{study}_reliability_{variant}.png": reliability_figure(
-        runs[runs["tags.variant"] == variant], cfg, f"Scenario {variant}: reliability of the velocity covariance "
-                                                    "(test epochs; on the diagonal: calibrated)")
+        runs[runs["tags.variant"] == variant], cfg, f"Scenario {variant}: reliability of the velocity covariance")
             for variant in scenarios_in(runs["tags.variant"])}
