@@ -17,7 +17,8 @@ MODELS = sorted(p.stem for p in (Path(__file__).resolve().parents[1] / "conf" / 
 # The batch contract's tensors (docs/design.md), model inputs and training targets alike
 TRAINING_ONLY = {"v", "y_full", "t", "traj", "rotation", "dt"}
 # What tune() chooses before training, by the model-based part that chooses it; the parts that hold fitted state.
-CHOOSES = {"KalmanFilter": {"process_noise"}, "InertialFilter": {"process_noise", "bias_noise"}}
+CHOOSES = {"KalmanFilter": {"process_noise"}, "InertialFilter": {"process_noise", "bias_noise"},
+           "FusedFilter": {"process_noise", "bias_noise"}}
 FITTED = {"KalmanFilter", "InertialFilter", "CalibratedLeastSquares", "Anchored"}
 
 

@@ -31,6 +31,27 @@ def yaw(angle: torch.Tensor) -> torch.Tensor:
                         torch.stack([zero, zero, one], -1)], -2)
 
 
+def sub_windows(batch: dict[str, torch.Tensor], length: int, span: int) -> dict[str, torch.Tensor]:
+    """The batch of the sub-windows of `length` epochs ending at each of the last `span` epochs.
+
+    Args:
+        batch: the batch of full windows (B, W, .), W >= length + span - 1.
+        length: the epochs of a sub-window.
+        span: how many of the last epochs get a sub-window.
+
+    Returns:
+        The batch keys with a time axis as (B * span, length, .), each window's sub-windows oldest first, and
+        y, each sub-window's last epoch's beams.
+    """
+    out = {}
+    for key in SUB_WINDOWED:
+        if key in batch:  # unfold: (B, span, ., length) -> (B * span, length, .)
+            x = batch[key][:, -(length + span - 1):].unfold(1, length, 1).transpose(2, 3)
+            out[key] = x.reshape(-1, length, x.shape[-1])
+    out["y"] = out["beams"][:, -1]
+    return out
+
+
 class Anchored(Estimator):
     """v_hat_k = n_k + R_k^T mean_{j=k-A+1..k} R_j (c_j - n_j): network n, the low frequencies of calibrated LS c.
 
@@ -98,23 +119,9 @@ class Anchored(Estimator):
         return self.network.tune(validation, training)
 
     def sub_windows(self, batch: dict[str, torch.Tensor], span: int) -> dict[str, torch.Tensor]:
-        """The batch of the sub-windows of `length` epochs ending at each of the last `span` epochs.
-
-        Args:
-            batch: the batch of full windows (B, W, .).
-            span: how many of the last epochs get a sub-window.
-
-        Returns:
-            The batch keys with a time axis as (B * span, length, .), each window's sub-windows oldest first, and
-            y, each sub-window's last epoch's beams.
-        """
-        out = {}
-        for key in SUB_WINDOWED:
-            if key in batch:  # unfold: (B, span, ., length) -> (B * span, length, .)
-                x = batch[key][:, -(self.length + span - 1):].unfold(1, self.length, 1).transpose(2, 3)
-                out[key] = x.reshape(-1, self.length, x.shape[-1])
-        out["y"] = out["beams"][:, -1]
-        return out
+        """The batch of the sub-windows of the network's own `length` epochs ending at each of the last `span` epochs
+        (`sub_windows`)."""
+        return sub_windows(batch, self.length, span)
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """v_hat (B, 3), m/s, with the span chosen (0, the network alone, while training)."""

@@ -47,7 +47,8 @@ def build_estimator(cfg: DictConfig, where: str = "config", **overrides) -> Esti
 
     With `model.physics`, in residual form around that physics estimate; with `model.anchor`, on calibrated LS's low
     frequencies (models/anchor.py); with `model.safeguard` (safeguard=gate), behind the filter gate; with
-    `model.variance` (uncertainty=head), beside a variance head (models/variance.py). The one place
+    `model.variance` (uncertainty=head), beside a variance head (models/variance.py); with `model.measurement`
+    (model=ins_fused), that estimator built alike is the fused filter's measurement (`build_node`). The one place
     an estimator is made from a config, so the allow-list of what `model.*` may instantiate
     (config.targets.check_targets) is checked here, for every caller.
 
@@ -63,15 +64,34 @@ def build_estimator(cfg: DictConfig, where: str = "config", **overrides) -> Esti
         ConfigError: a target or Hydra key model.* may not instantiate, or a constructor's refusal of its values.
     """
     check_targets(cfg, where)
-    estimator = instantiate_checked(cfg.model.estimator, "model.estimator", **overrides, _convert_="all")
-    if "physics" in cfg.model:
-        estimator = Residual(estimator, instantiate_checked(cfg.model.physics, "model.physics", _convert_="all"))
-    if cfg.model.get("anchor"):
-        estimator = instantiate_checked(cfg.model.anchor, "model.anchor", network=estimator, _convert_="all")
-    if cfg.model.get("safeguard"):
-        estimator = instantiate_checked(cfg.model.safeguard, "model.safeguard", network=estimator, _convert_="all")
-    if cfg.model.get("variance"):
-        estimator = instantiate_checked(cfg.model.variance, "model.variance", network=estimator, _convert_="all")
+    return build_node(cfg.model, "model", **overrides)
+
+
+def build_node(node: DictConfig, key: str, **overrides) -> Estimator:
+    """The estimator of one model node (`cfg.model`, or a part of it built the same way), wrapped as it says.
+
+    With `<key>.measurement` (model=ins_fused), that node is built first, as an estimator of its own, and passed to
+    `<key>.estimator` as its `measurement`.
+
+    Args:
+        node: the model node (its targets checked by check_targets).
+        key: its dotted key, for the messages (e.g. model).
+        **overrides: arguments of the node's estimator beyond its config (instantiate's keywords).
+
+    Returns:
+        The estimator, wrapped as the node says.
+    """
+    if node.get("measurement"):
+        overrides["measurement"] = build_node(node.measurement, f"{key}.measurement")
+    estimator = instantiate_checked(node.estimator, f"{key}.estimator", **overrides, _convert_="all")
+    if "physics" in node:
+        estimator = Residual(estimator, instantiate_checked(node.physics, f"{key}.physics", _convert_="all"))
+    if node.get("anchor"):
+        estimator = instantiate_checked(node.anchor, f"{key}.anchor", network=estimator, _convert_="all")
+    if node.get("safeguard"):
+        estimator = instantiate_checked(node.safeguard, f"{key}.safeguard", network=estimator, _convert_="all")
+    if node.get("variance"):
+        estimator = instantiate_checked(node.variance, f"{key}.variance", network=estimator, _convert_="all")
     if estimator.reports_covariance:
         estimator.add_calibration()  # fitted on validation once the estimator is kept (scoring.uncertainty)
     return estimator
