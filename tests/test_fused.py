@@ -14,6 +14,7 @@ from dvl_deeponet.models.fused import FusedFilter
 from dvl_deeponet.models.inertial import skew
 from dvl_deeponet.models.kalman import KalmanFilter
 from dvl_deeponet.models.least_squares import LeastSquares
+from dvl_deeponet.training.build import build_module
 
 W = 20
 
@@ -128,6 +129,8 @@ def test_a_learned_measurement_trains_alone_then_is_fused(compose_cfg):
     batch = contract_batch(cfg, b=6)
     fused.tune([batch], [batch])
     assert not fused.fusing
+    no_runs = {k: v for k, v in batch.items() if k not in ("rotation", "dt")}  # no drift loss: no runs of epochs
+    assert "loss_nll" in build_module(cfg, fused).losses(no_runs)
     network = fused.measurement
     with torch.no_grad():
         alone = fused(batch)
@@ -135,6 +138,7 @@ def test_a_learned_measurement_trains_alone_then_is_fused(compose_cfg):
         tuned = fused.tune_trained([batch], [batch])
         assert fused.fusing and tuned.choice == {"process_noise": fused.process_noise, "bias_noise": fused.bias_noise}
         assert not torch.allclose(fused(batch), alone)
+        torch.testing.assert_close(fused({k: batch[k] for k in fused.inputs}), fused(batch), rtol=0, atol=0)
     fresh = build_estimator(cfg)
     fresh.load_weights(fused.state_dict())  # the choice travels in the fitted state
     with torch.no_grad():
