@@ -8,7 +8,8 @@ from omegaconf import DictConfig, OmegaConf
 # Overrides that do not change what a run computes, or that its name already says: left out of the name.
 UNNAMED = ("variant", "split", "model", "seed", "members", "data.window", "experiment", "hparams_search", "seeds",
            "study", "search", "data.root", "data.cache_dir", "data.download", "ckpt_path", "threads", "logger",
-           "logger.", "hydra.", "trainer.enable_progress_bar", "split.fold")  # split.fold: the split name says it
+           "logger.", "hydra.", "trainer.enable_progress_bar", "split.fold",  # split.fold: the split name says it
+           "measurement")  # the fused filter's: its model name says it
 SHOWN = {"data.attitude.source": "attitude"}  # a name shows an override by its last key, or by this
 # The tags that tell two estimators apart: these four, then the model config's own `model.tags`, then those other
 # groups set: the data's attitude (gravity-compensated IMU), the safeguard group's `model.tags.safeguard` and the

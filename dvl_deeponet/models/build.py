@@ -67,7 +67,7 @@ def build_estimator(cfg: DictConfig, where: str = "config", **overrides) -> Esti
     return build_node(cfg.model, "model", **overrides)
 
 
-def build_node(node: DictConfig, key: str, **overrides) -> Estimator:
+def build_node(node: DictConfig, key: str, recalibrated: bool = True, **overrides) -> Estimator:
     """The estimator of one model node (`cfg.model`, or a part of it built the same way), wrapped as it says.
 
     With `<key>.measurement` (model=ins_fused), that node is built first, as an estimator of its own, and passed to
@@ -76,13 +76,15 @@ def build_node(node: DictConfig, key: str, **overrides) -> Estimator:
     Args:
         node: the model node (its targets checked by check_targets).
         key: its dotted key, for the messages (e.g. model).
+        recalibrated: whether its covariance gets the recalibration fitted on validation (the run's estimator; the
+            fused filter's measurement is weighed by its (q_v, q_b) chosen on validation instead).
         **overrides: arguments of the node's estimator beyond its config (instantiate's keywords).
 
     Returns:
         The estimator, wrapped as the node says.
     """
     if node.get("measurement"):
-        overrides["measurement"] = build_node(node.measurement, f"{key}.measurement")
+        overrides["measurement"] = build_node(node.measurement, f"{key}.measurement", recalibrated=False)
     estimator = instantiate_checked(node.estimator, f"{key}.estimator", **overrides, _convert_="all")
     if "physics" in node:
         estimator = Residual(estimator, instantiate_checked(node.physics, f"{key}.physics", _convert_="all"))
@@ -92,6 +94,6 @@ def build_node(node: DictConfig, key: str, **overrides) -> Estimator:
         estimator = instantiate_checked(node.safeguard, f"{key}.safeguard", network=estimator, _convert_="all")
     if node.get("variance"):
         estimator = instantiate_checked(node.variance, f"{key}.variance", network=estimator, _convert_="all")
-    if estimator.reports_covariance:
+    if estimator.reports_covariance and recalibrated:
         estimator.add_calibration()  # fitted on validation once the estimator is kept (scoring.uncertainty)
     return estimator
