@@ -224,10 +224,10 @@ def test_select_calibrated_refuses_a_covariance_off_on_validation_then_picks_as_
                    drift_final_m=[1.0, 0.8, 0.5, 0.9], ls_drift_final_m=[1.0, 1.0, 1.0, 1.0])
     assert nav.pick(frame, "both") == ("a", "")
     # a covers 85 % of validation epochs by its 95.4 % ellipsoid: refused; c (91 %) is within 5 points
-    covered = frame.assign(val_coverage_95_mean=[95.0, 85.0, 99.0, 91.0])
+    covered = frame.assign(val_coverage_95_held_out_mean=[95.0, 85.0, 99.0, 91.0])
     assert nav.pick(covered, "calibrated") == ("c", "")
-    assert nav.pick(covered.assign(val_coverage_95_mean=[95.0, 85.0, 99.0, 90.0]), "calibrated") == ("b", "")
-    chosen, why = nav.pick(frame.assign(val_coverage_95_mean=np.nan), "calibrated")
+    assert nav.pick(covered.assign(val_coverage_95_held_out_mean=[95.0, 85.0, 99.0, 90.0]), "calibrated") == ("b", "")
+    chosen, why = nav.pick(frame.assign(val_coverage_95_held_out_mean=np.nan), "calibrated")
     assert chosen is None and "no estimator has a covariance scored on validation" in why
 
 

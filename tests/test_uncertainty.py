@@ -142,13 +142,14 @@ def test_the_recalibration_reads_validation_only(compose_cfg):
     datamodule.setup()
     estimator = build_estimator(cfg)
     fitted = recalibrate(estimator, datamodule, None)
-    assert 0.8 < fitted[0] < 1.25  # the analytic covariance at the noise model's sigma is about right
+    assert 0.8 < fitted["covariance_scale"] < 1.25  # the analytic covariance at the noise model's sigma is about right
+    assert 90 < fitted["coverage_95_held_out"] < 99  # a scale fitted on one validation trajectory, on the other
     test = datamodule.samples["test"]
     test["y"] = test["y"] * 3.0  # a test noise three times the validation one
     assert recalibrate(estimator, datamodule, None) == fitted
     val = datamodule.samples["val"]
     val["y"] = val["y"] + 0.05 * torch.randn(val["y"].shape, generator=torch.Generator().manual_seed(0))
-    assert recalibrate(estimator, datamodule, None)[0] > 1.3 * fitted[0]
+    assert recalibrate(estimator, datamodule, None)["covariance_scale"] > 1.3 * fitted["covariance_scale"]
 
 
 def test_the_variance_head_leaves_the_point_estimate_s_gradient_alone(compose_cfg):

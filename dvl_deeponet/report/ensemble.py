@@ -11,7 +11,8 @@ import torch
 from omegaconf import DictConfig
 
 from ..scoring.batched import VRMSE
-from ..scoring.predictions import PRED, TRUE
+from ..scoring.predictions import COV, PRED, TRUE, covariance_columns, covariance_matrices
+from ..scoring.uncertainty import uncertainty_scores
 from .aggregate import estimators, seeds_text
 from .departures import describe
 from .nav import ensemble_nav
@@ -30,8 +31,29 @@ def ensemble_mean(members: dict[str, pd.DataFrame], subset: str = "test") -> tup
             return None, (f"seed {seed} has other {subset} rows (trajectory, t, v_true) than seed "
                           f"{list(members)[0]}: not the same {subset} epochs")
     mean = first[keys].copy()
-    mean[PRED] = np.mean([f[PRED].to_numpy(dtype=np.float64) for f in frames], axis=0)
+    members_v = np.stack([f[PRED].to_numpy(dtype=np.float64) for f in frames])
+    mean[PRED] = members_v.mean(axis=0)
+    if all(set(COV) <= set(f) for f in frames):  # the members' equal mixture (models.ensemble.SeedEnsemble)
+        spread = members_v - members_v.mean(axis=0)
+        P = np.mean([covariance_matrices(f) for f in frames], axis=0) + np.einsum("nki,nkj->kij", spread,
+                                                                                   spread) / len(frames)
+        mean = mean.assign(**covariance_columns(P))
     return mean, ""
+
+
+def covariance_scores(frame: pd.DataFrame, prefix: str) -> dict[str, float]:
+    """The uncertainty scores (scoring.uncertainty) of a predictions table with a covariance, as <prefix><name>_mean
+    (the report's columns); {} without one."""
+    if not set(COV) <= set(frame):
+        return {}
+    rows = frame[np.isfinite(frame[PRED].to_numpy(dtype=np.float64)).all(axis=1)]
+    scores = uncertainty_scores(torch.from_numpy(rows[PRED].to_numpy(np.float64)),
+                                torch.from_numpy(covariance_matrices(rows)),
+                                torch.from_numpy(rows[TRUE].to_numpy(np.float64)))
+    named = {f"{prefix}{name}_mean": value for name, value in scores.items() if name != "sharpness"}
+    if prefix == "val_":  # the mixture is fitted on no validation epoch: its coverage there is a held-out one
+        named["val_coverage_95_held_out_mean"] = scores["coverage_95"]
+    return named
 
 
 def vrmse(frame: pd.DataFrame) -> float:
@@ -112,7 +134,8 @@ def _ensemble_row(keys: pd.Series, members: pd.DataFrame, name_of: Callable[[pd.
 def _ensemble_scores(members: pd.DataFrame, name: str, tmp: str,
                     cfg: DictConfig) -> tuple[dict[str, float], dict[str, float], list[int], list[str]]:
     """The VRMSE of the members' mean prediction on test and on validation (where the same members logged theirs),
-    per test trajectory too, as a run has them; the seeds with test predictions; the notes on what was left out."""
+    per test trajectory too, as a run has them, and with covariances their mixture's NLL and coverage; the seeds
+    with test predictions; the notes on what was left out."""
     scores, per_trajectory, notes = {}, {}, []
     seeds: list[int] = []
     for subset, logged in (("test", "vrmse"), ("val", "val_vrmse")):
@@ -126,8 +149,10 @@ def _ensemble_scores(members: pd.DataFrame, name: str, tmp: str,
         if why:
             notes.append(f"{name}: no {subset} ensemble, {why}.")
         scores[subset] = np.nan if mean is None else vrmse(mean)
+        if mean is not None:  # the mixture's NLL and coverage, not recalibrated beyond its members'
+            per_trajectory |= covariance_scores(mean, "" if subset == "test" else "val_")
         if subset == "test" and mean is not None:
-            per_trajectory = {f"T{i}/vrmse_mean": vrmse(part) for i, part in mean.groupby("trajectory")}
+            per_trajectory |= {f"T{i}/vrmse_mean": vrmse(part) for i, part in mean.groupby("trajectory")}
     return scores, per_trajectory, seeds, notes
 
 

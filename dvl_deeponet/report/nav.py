@@ -28,13 +28,17 @@ NAV_COLUMNS = {f"{prefix}nav_{name}": f"metrics.{subset}/nav/{name}" for subset,
 UNCERTAINTY = {"consistency": "metrics.test/nav/consistency"} | {
     f"val_{name}": f"metrics.val/{metric}" for name, metric in (("nll", "nll"), ("coverage_68", "coverage_68"),
                                                                  ("coverage_95", "coverage_95"),
-                                                                 ("consistency", "nav/consistency"))}
+                                                                 ("consistency", "nav/consistency"),
+                                                                 ("coverage_95_held_out", "coverage_95_held_out"))}
 ADDED = NAV_COLUMNS | UNCERTAINTY  # what with_nav adds to the runs
 # the tables' columns: the nav ones, then the covariance's
 COLUMNS = {**NAV_COLUMNS, "nll": None, "coverage_68": None, "coverage_95": None, **UNCERTAINTY}
 UNCERTAINTY_CELLS = ["NLL", "Coverage 68 / 95 %", "Consistency %"]
 NOMINAL_95 = 95.45  # % inside the chi^2_3 95.4 % ellipsoid of a calibrated covariance
 CALIBRATION_TOLERANCE = 5.0  # select=calibrated: validation 95 % coverage within this many points of NOMINAL_95
+# What select=calibrated reads: the validation coverage of a scale not fitted on the epochs it covers (a run's
+# recalibration makes its own validation coverage 95.4 % by construction; an ensemble's mixture is not refitted).
+HELD_OUT = "val_coverage_95_held_out_mean"
 SELECT = sentences()["nav"]["select"]  # select=<rule> -> how it picks, in the notes
 # An LS run's own drift is the reference's up to float32 rounding (~1e-6 relative): it must count as "at most LS".
 ROUNDING = 1e-4
@@ -118,12 +122,12 @@ def pareto_front(x, y) -> np.ndarray:
 
 def pick(scores: pd.DataFrame, rule: str) -> tuple[object, str]:
     """The validation pick under `rule` (SELECT) from one row of validation means per estimator (val_vrmse_mean,
-    val_nav_drift_ratio_mean, val_nav_drift_final_m_mean, val_nav_ls_drift_final_m_mean; val_coverage_95_mean for
+    val_nav_drift_ratio_mean, val_nav_drift_final_m_mean, val_nav_ls_drift_final_m_mean; HELD_OUT for
     select=calibrated, which refuses a coverage more than 5 points off 95.4 % before choosing as both): (its label, '');
     (None, why) when no estimator qualifies. No test score is read."""
     score = scores["val_nav_drift_ratio_mean" if rule == "drift" else "val_vrmse_mean"].astype(float)
     if rule == "calibrated":  # a covariance whose validation 95 % coverage is off by more than 5 points: refused
-        coverage = scores.get("val_coverage_95_mean", pd.Series(np.nan, scores.index)).astype(float)
+        coverage = scores.get(HELD_OUT, pd.Series(np.nan, scores.index)).astype(float)
         score = score.where((coverage - NOMINAL_95).abs() <= CALIBRATION_TOLERANCE)
     if rule in ("both", "calibrated"):
         drift, ls = scores["val_nav_drift_final_m_mean"], scores["val_nav_ls_drift_final_m_mean"]
@@ -133,7 +137,7 @@ def pick(scores: pd.DataFrame, rule: str) -> tuple[object, str]:
         return score.idxmin(), ""
     if rule == "vrmse":
         return None, sentence("nav.no_pick.vrmse")
-    if rule == "calibrated" and scores.get("val_coverage_95_mean", pd.Series(dtype=float)).isna().all():
+    if rule == "calibrated" and scores.get(HELD_OUT, pd.Series(dtype=float)).isna().all():
         return None, sentence("nav.no_pick.uncalibrated")
     if scores["val_nav_drift_ratio_mean"].isna().all():
         return None, sentence("nav.no_pick.unscored")

@@ -33,7 +33,8 @@ nav:
       full-beam LS on the same validation draws (val/nav/ls_drift_final_m of the same runs)
     calibrated: >-
       as both, among the estimators with a covariance whose mean validation 95.4 % coverage lies within 5 points
-      of 95.4 % (val/coverage_95)
+      of 95.4 %, each validation trajectory under the scale recalibrated on the others (val/coverage_95_held_out;
+      a seed ensemble's mixture, fitted on none, its plain validation coverage)
   rule: >-
     The pick (select={rule}): {how}, means over the {over}; validation trajectories only, no test score enters it
     (select=vrmse|drift|both|calibrated in the report's config).

@@ -171,3 +171,31 @@ def fit_calibration(v_hat: torch.Tensor, P: torch.Tensor, v: torch.Tensor, traj:
         rows = torch.nonzero(traj == i).squeeze(1)
         runs.append(z[rows[torch.argsort(t[rows])]].numpy())
     return c, fit_correlation(runs)
+
+
+def held_out_coverage(v_hat: torch.Tensor, P: torch.Tensor, v: torch.Tensor, traj: torch.Tensor) -> dict[str, float]:
+    """The validation coverage of a recalibration not fitted on the epochs it covers: each validation trajectory's
+    epochs under the scale c fitted on the others (`fit_scale`), pooled. The recalibration makes the validation
+    coverage 95.4 % by construction; this says how well a scale fitted on some trajectories carries to another.
+
+    Args:
+        v_hat: the validation estimates (N, 3), their epochs with a defined estimate.
+        P: their covariances (N, 3, 3), before recalibration.
+        v: the true velocities (N, 3).
+        traj: each epoch's trajectory (N,).
+
+    Returns:
+        {coverage_68_held_out, coverage_95_held_out} in %; {} with fewer than two validation trajectories.
+    """
+    ids = torch.unique(traj)
+    if len(ids) < 2:
+        return {}
+    inside = {name: 0 for name in COVERAGE}
+    for i in ids:
+        fit, held = traj != i, traj == i
+        c = fit_scale(v_hat[fit], P[fit], v[fit])
+        z, _ = whitened(v_hat[held], c * P[held].double(), v[held])
+        m2 = (z**2).sum(-1)
+        for name, (_, q) in COVERAGE.items():
+            inside[name] += int((m2 <= q).sum())
+    return {f"{name}_held_out": 100.0 * count / len(traj) for name, count in inside.items()}

@@ -16,7 +16,7 @@ from ..data.datamodule import AkitDataModule
 from ..models.base import Estimator, Tuned
 from ..models.build import build_estimator, instantiate_checked
 from ..scoring.testing import predict
-from ..scoring.uncertainty import fit_calibration
+from ..scoring.uncertainty import fit_calibration, held_out_coverage
 
 if TYPE_CHECKING:  # Lightning takes a second to import: a run that fits nothing needs none of it
     from lightning.pytorch.callbacks import Callback
@@ -55,10 +55,11 @@ def tune_trained(estimator: Estimator, datamodule, checkpoint: str | None) -> Tu
     return tuned
 
 
-def recalibrate(estimator: Estimator, datamodule, checkpoint: str | None) -> tuple[float, float] | None:
+def recalibrate(estimator: Estimator, datamodule, checkpoint: str | None) -> dict[str, float] | None:
     """Fit the covariance's recalibration (scoring.uncertainty.fit_calibration: scale c and Gauss-Markov rho) on the
     validation trajectories with the kept estimator, into its fitted state; the checkpoint is rewritten with it, so
-    testing and loading it use it. None when the estimator has no covariance to recalibrate."""
+    testing and loading it use it. Returns c, rho and the held-out validation coverage (uncertainty.held_out_coverage,
+    which select=calibrated reads); None when the estimator has no covariance to recalibrate."""
     if not estimator.calibrated:
         return None
     estimator.covariance_scale.fill_(1.0)
@@ -66,6 +67,7 @@ def recalibrate(estimator: Estimator, datamodule, checkpoint: str | None) -> tup
     v_hat, P, v, traj, t = (torch.cat([r[k] for r in records]) for k in ("v_hat", "cov", "v", "traj", "t"))
     defined = torch.isfinite(v_hat).all(-1)
     c, rho = fit_calibration(*(x[defined] for x in (v_hat, P, v, traj, t)))
+    held_out = held_out_coverage(*(x[defined] for x in (v_hat, P, v, traj)))
     estimator.covariance_scale.fill_(c)
     estimator.error_correlation.fill_(rho)
     log.info("recalibrated on validation: covariance x %.3g, error correlation %.4g per epoch", c, rho)
@@ -73,7 +75,7 @@ def recalibrate(estimator: Estimator, datamodule, checkpoint: str | None) -> tup
         state = load_checkpoint(Path(checkpoint), "callbacks.best")
         weights = state["state_dict"] | {f"{ESTIMATOR}{k}": v for k, v in estimator.state_dict().items()}
         save_checkpoint(state | {"state_dict": weights}, checkpoint)
-    return c, rho
+    return {"covariance_scale": c, "error_correlation": rho} | held_out
 
 
 ESTIMATOR = "estimator."  # the prefix of the estimator's weights in a checkpoint (VelocityModule.estimator)

@@ -165,7 +165,7 @@ def evaluate(estimator: Estimator, datamodule: AkitDataModule, checkpoint: str |
     """
     tuned = tune_trained(estimator, datamodule, checkpoint)  # with safeguard=gate, else None
     estimator.eval()  # from here on it only predicts, and its model is logged as it predicts
-    recalibrate(estimator, datamodule, checkpoint)  # a covariance's scale and correlation, on validation
+    recalibrated = recalibrate(estimator, datamodule, checkpoint) or {}  # a covariance's scale and correlation
     tested = test_pass(estimator, datamodule.test_dataloader(), datamodule.split["test"])
     predictions = predictions_table(tested.records)
     # The kept estimator's validation predictions: what a seed ensemble is selected on (report).
@@ -177,7 +177,8 @@ def evaluate(estimator: Estimator, datamodule: AkitDataModule, checkpoint: str |
     draws, navigation = navigation_score(estimator, datamodule)
     if draws is not None:
         drift |= navigation_metrics(navigation, draws)
-    scores = (tested.scores | tested.trajectories | drift | covariance_scores(validation_records, "val/")
+    held_out = {f"val/{k}": x for k, x in recalibrated.items() if k.endswith("_held_out")}
+    scores = (tested.scores | tested.trajectories | drift | covariance_scores(validation_records, "val/") | held_out
               | {"val/vrmse_best": validation_best, "best_epoch": kept_epoch})
     if tuned is not None:  # the run's estimator is the tuned (gated) one: so is its validation score
         scores |= tuned_scores(tuned, scores["val/vrmse_best"])
