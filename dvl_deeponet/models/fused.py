@@ -11,7 +11,7 @@ from ..errors import ConfigError
 from .anchor import UNSHIFTABLE, sub_windows, validation_vrmse
 from .base import Estimator, Tuned
 from .covariance import symmetric
-from .inertial import skew
+from .inertial import velocity_filter
 
 
 class FusedFilter(Estimator):
@@ -172,33 +172,13 @@ class FusedFilter(Estimator):
         Returns:
             (x = [v (m/s), b (m/s^2)] (B, 6), P (B, 6, 6)).
         """
-        b, dtype, dt = v_m.shape[0], v_m.dtype, self.dt
-        eye3 = torch.eye(3, dtype=dtype)
-        Q = torch.block_diag(q_v**2 * eye3, q_b**2 * eye3)
-        x = torch.zeros(b, 6, dtype=dtype)
-        P = torch.block_diag(self.prior_std**2 * eye3, self.bias_std**2 * eye3).expand(b, 6, 6)
-        F = torch.eye(6, dtype=dtype).repeat(b, 1, 1)
-        F[:, :3, 3:] = -dt * eye3
+        eye3 = torch.eye(3, dtype=v_m.dtype)
         defined = torch.isfinite(v_m).all(-1) & torch.isfinite(R_m).flatten(-2).all(-1)  # (B, S)
         # R^-1 and R^-1 v_m, zero where the measurement is undefined: that epoch only propagates.
         R_safe = torch.where(defined[..., None, None], R_m, eye3)
         R_info = torch.where(defined[..., None, None], torch.linalg.inv(R_safe), torch.zeros_like(R_m))
         R_rhs = (R_info @ torch.nan_to_num(v_m)[..., None]).squeeze(-1)
-        info = torch.zeros(b, 6, 6, dtype=dtype)
-        rhs = torch.zeros(b, 6, dtype=dtype)
-        for k in range(v_m.shape[1]):
-            if k:  # the first epoch updates the prior; every later one is reached over an interval (t_{k-1}, t_k]
-                acc, omega = imu[:, k, :3], imu[:, k, 3:]
-                F[:, :3, :3] = eye3 - dt * skew(omega)
-                x = (F @ x[..., None]).squeeze(-1)
-                x[:, :3] += acc * dt
-                P = F @ P @ F.transpose(1, 2) + Q
-            prior_info = torch.linalg.inv(P)
-            info[:, :3, :3], rhs[:, :3] = R_info[:, k], R_rhs[:, k]
-            P = torch.linalg.inv(prior_info + info)
-            P = 0.5 * (P + P.transpose(1, 2))  # keep it symmetric over the window's products
-            x = (P @ ((prior_info @ x[..., None]).squeeze(-1) + rhs)[..., None]).squeeze(-1)
-        return x, P
+        return velocity_filter(R_info, R_rhs, imu, q_v, q_b, self.dt, self.prior_std, self.bias_std)
 
     def tune(self, validation: list[dict[str, torch.Tensor]], training: Iterable = ()) -> dict[str, float]:
         """The measurement's own tuning on the last sub-windows; with a model-based one, (q_v, q_b) as well.

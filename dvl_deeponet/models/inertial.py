@@ -169,29 +169,10 @@ class InertialFilter(Estimator):
         """
         H = self.beam_matrix.to(beams.dtype)
         beams = self.calibrated_beams(beams, mask)
-        b, dt = beams.shape[0], self.dt
-        eye3 = torch.eye(3, dtype=beams.dtype)
-        Q = torch.block_diag(q_v**2 * eye3, q_b**2 * eye3)
-        x = torch.zeros(b, 6, dtype=beams.dtype)
-        P = torch.block_diag(self.prior_std**2 * eye3, self.bias_std**2 * eye3).expand(b, 6, 6)
-        F = torch.eye(6, dtype=beams.dtype).repeat(b, 1, 1)
-        F[:, :3, 3:] = -dt * eye3
-        info_v = torch.zeros(b, 6, 6, dtype=beams.dtype)
-        rhs_v = torch.zeros(b, 6, dtype=beams.dtype)
-        for k in range(beams.shape[1]):
-            if k:  # the first epoch updates the prior; every later one is reached over an interval (t_{k-1}, t_k]
-                acc, omega = imu[:, k, :3], imu[:, k, 3:]
-                F[:, :3, :3] = eye3 - dt * skew(omega)
-                x = (F @ x[..., None]).squeeze(-1)
-                x[:, :3] += acc * dt
-                P = F @ P @ F.transpose(1, 2) + Q
-            prior_info = torch.linalg.inv(P)
-            normal, observed = normal_equations(beams[:, k], mask[:, k], H)
-            info_v[:, :3, :3], rhs_v[:, :3] = normal / self.sigma**2, observed / self.sigma**2
-            P = torch.linalg.inv(prior_info + info_v)
-            P = 0.5 * (P + P.transpose(1, 2))  # keep it symmetric over the window's products
-            x = (P @ ((prior_info @ x[..., None]).squeeze(-1) + rhs_v)[..., None]).squeeze(-1)
-        return x, P
+        b, w = beams.shape[:2]
+        normal, observed = normal_equations(beams.reshape(b * w, 4), mask.reshape(b * w, 4), H)
+        return velocity_filter(normal.reshape(b, w, 3, 3) / self.sigma**2, observed.reshape(b, w, 3) / self.sigma**2,
+                               imu, q_v, q_b, self.dt, self.prior_std, self.bias_std)
 
     def tune(self, validation: list[dict[str, torch.Tensor]], training: Iterable = ()) -> dict[str, float]:
         """Fit the beam calibration, then pick (q_v, q_b) from the grids by VRMSE (before training).
@@ -226,6 +207,49 @@ class InertialFilter(Estimator):
             self.process_noise, self.bias_noise = min(scores, key=scores.get)
         self.tuning_scores = scores
         return {"process_noise": self.process_noise, "bias_noise": self.bias_noise}
+
+
+def velocity_filter(info: torch.Tensor, rhs: torch.Tensor, imu: torch.Tensor, q_v: float, q_b: float, dt: float,
+                    prior_std: float, bias_std: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """The information-form filter of InertialFilter over S epochs, given each epoch's velocity information: the
+    state [v, b] propagated by the IMU (F_k, Q), then updated by P_k^-1 += [info_k, 0; 0, 0], rhs += [rhs_k, 0]
+    (the beams' H^T M_k H / sigma^2 and H^T M_k y_k / sigma^2, or a velocity measurement's R^-1 and R^-1 v_m).
+
+    Args:
+        info: the velocity information of each epoch (B, S, 3, 3); zero where an epoch measures nothing.
+        rhs: its right-hand side (B, S, 3).
+        imu: the IMU means u_k (B, S, 6): acceleration (m/s^2), aligned gyro (rad/s).
+        q_v: the velocity's random walk (m/s per epoch).
+        q_b: the accelerometer bias's random walk (m/s^2 per epoch).
+        dt: the DVL interval (s).
+        prior_std: the velocity prior's std (m/s) at the first epoch.
+        bias_std: the bias prior's std (m/s^2).
+
+    Returns:
+        (x = [v (m/s), b (m/s^2)] (B, 6), P (B, 6, 6)) at the last epoch.
+    """
+    b, dtype = info.shape[0], info.dtype
+    eye3 = torch.eye(3, dtype=dtype)
+    Q = torch.block_diag(q_v**2 * eye3, q_b**2 * eye3)
+    x = torch.zeros(b, 6, dtype=dtype)
+    P = torch.block_diag(prior_std**2 * eye3, bias_std**2 * eye3).expand(b, 6, 6)
+    F = torch.eye(6, dtype=dtype).repeat(b, 1, 1)
+    F[:, :3, 3:] = -dt * eye3
+    info_v = torch.zeros(b, 6, 6, dtype=dtype)
+    rhs_v = torch.zeros(b, 6, dtype=dtype)
+    for k in range(info.shape[1]):
+        if k:  # the first epoch updates the prior; every later one is reached over an interval (t_{k-1}, t_k]
+            acc, omega = imu[:, k, :3], imu[:, k, 3:]
+            F[:, :3, :3] = eye3 - dt * skew(omega)
+            x = (F @ x[..., None]).squeeze(-1)
+            x[:, :3] += acc * dt
+            P = F @ P @ F.transpose(1, 2) + Q
+        prior_info = torch.linalg.inv(P)
+        info_v[:, :3, :3], rhs_v[:, :3] = info[:, k], rhs[:, k]
+        P = torch.linalg.inv(prior_info + info_v)
+        P = 0.5 * (P + P.transpose(1, 2))  # keep it symmetric over the window's products
+        x = (P @ ((prior_info @ x[..., None]).squeeze(-1) + rhs_v)[..., None]).squeeze(-1)
+    return x, P
 
 
 def skew(w: torch.Tensor) -> torch.Tensor:
