@@ -182,3 +182,36 @@ def test_ls_reports_its_covariance_through_estimate():
     v, P = ls.estimate(batch)
     assert torch.equal(v, ls(batch))
     assert torch.allclose(P, 2.0 * ls_covariance(mask[:, -1], beam_matrix().double(), SIGMA))
+
+
+def test_a_seed_ensemble_s_covariance_is_its_members_mixture():
+    """The report's ensemble of logged predictions: the mean of the members' covariances plus their spread, as
+    models.ensemble.SeedEnsemble gives it."""
+    import pandas as pd
+
+    from dvl_deeponet.models.ensemble import SeedEnsemble
+    from dvl_deeponet.report.ensemble import covariance_scores, ensemble_mean
+    from dvl_deeponet.scoring.predictions import covariance_columns, covariance_matrices
+
+    g = torch.Generator().manual_seed(6)
+    members = [LeastSquares(sigma=s) for s in (0.03, 0.06)]
+    batch = {"y": 0.5 + 0.1 * torch.randn(50, 4, generator=g, dtype=torch.float64), "mask": torch.ones(50, 1, 4)}
+    estimates = [m.estimate(batch) for m in members]
+    shifted = [(v + 0.01 * k, P) for k, (v, P) in enumerate(estimates)]  # members that disagree
+    frames = {k: pd.DataFrame({"trajectory": 4, "t": np.arange(50.0), "v_true_x": 0.0, "v_true_y": 0.0,
+                               "v_true_z": 0.0, "v_pred_x": v[:, 0], "v_pred_y": v[:, 1], "v_pred_z": v[:, 2]}
+                              | covariance_columns(P.numpy())) for k, (v, P) in enumerate(shifted)}
+    mean, why = ensemble_mean(frames)
+    assert why == ""
+    v = torch.stack([s[0] for s in shifted])
+    spread = v - v.mean(0)
+    expected = torch.stack([s[1] for s in shifted]).mean(0) + torch.einsum("nbi,nbj->bij", spread, spread) / 2
+    assert np.allclose(covariance_matrices(mean), expected.numpy())
+    ensemble = SeedEnsemble(members)
+    assert ensemble.reports_covariance
+    _, P = ensemble.estimate(batch)  # the members agree on v (the same LS): their mixture is their mean P
+    assert torch.allclose(P, torch.stack([e[1] for e in estimates]).mean(0))
+    scores = covariance_scores(mean, "val_")
+    assert set(scores) == {"val_nll_mean", "val_coverage_68_mean", "val_coverage_95_mean",
+                           "val_coverage_95_held_out_mean"}
+    assert scores["val_coverage_95_held_out_mean"] == scores["val_coverage_95_mean"]

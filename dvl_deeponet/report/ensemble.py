@@ -47,9 +47,9 @@ def covariance_scores(frame: pd.DataFrame, prefix: str) -> dict[str, float]:
     if not set(COV) <= set(frame):
         return {}
     rows = frame[np.isfinite(frame[PRED].to_numpy(dtype=np.float64)).all(axis=1)]
-    scores = uncertainty_scores(torch.from_numpy(rows[PRED].to_numpy(np.float64)),
-                                torch.from_numpy(covariance_matrices(rows)),
-                                torch.from_numpy(rows[TRUE].to_numpy(np.float64)))
+    scores = uncertainty_scores(torch.tensor(rows[PRED].to_numpy(np.float64)),
+                                torch.tensor(covariance_matrices(rows)),
+                                torch.tensor(rows[TRUE].to_numpy(np.float64)))
     named = {f"{prefix}{name}_mean": value for name, value in scores.items() if name != "sharpness"}
     if prefix == "val_":  # the mixture is fitted on no validation epoch: its coverage there is a held-out one
         named["val_coverage_95_held_out_mean"] = scores["coverage_95"]

@@ -42,8 +42,8 @@ def reliability_curves(runs: pd.DataFrame, cfg: DictConfig) -> dict[str, np.ndar
             pooled = pd.concat(tables, ignore_index=True)
             pooled = pooled[np.isfinite(pooled[PRED].to_numpy()).all(axis=1)]
             curves[label(group.iloc[0], frame, keys)] = reliability(
-                torch.from_numpy(pooled[PRED].to_numpy(np.float64)),
-                torch.from_numpy(covariance_matrices(pooled)), torch.from_numpy(pooled[TRUE].to_numpy(np.float64)))
+                torch.tensor(pooled[PRED].to_numpy(np.float64)),
+                torch.tensor(covariance_matrices(pooled)), torch.tensor(pooled[TRUE].to_numpy(np.float64)))
     return curves
 
 
