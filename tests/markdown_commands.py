@@ -259,7 +259,8 @@ def check_study(command: str, compose_cfg, checked: set | None = None) -> int:
     if checked is not None:
         checked.add(study)
     axes = {str(k): str(v) for k, v in cfg.hydra.sweeper.params.items()}
-    axes |= dict(o.split("=", 1) for o in overrides if "," in o)  # a sweep on the command line replaces an axis
+    # a value on the command line replaces its key's axis, as Hydra's sweeper takes it (a sweep or one value)
+    axes |= {k: v for k, v in (o.split("=", 1) for o in overrides if "=" in o) if "," in v or k in axes}
     [jobs] = BasicSweeper.split_arguments(
         OverridesParser.create().parse_overrides([f"{k}={v}" for k, v in axes.items()]), None)
     chosen = {tuple(jobs[0]), tuple(jobs[-1])}
