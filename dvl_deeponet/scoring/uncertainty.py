@@ -14,7 +14,6 @@ import torch
 # e^T P^-1 e <= q with these probabilities
 COVERAGE = {"coverage_68": (0.6827, 3.53), "coverage_95": (0.9545, 8.02)}
 ELLIPSE_95 = -2 * math.log(1 - 0.95)  # chi^2_2 quantile of 95 %: the horizontal position ellipse
-NAMES = ("nll", *COVERAGE, "sharpness")  # a run's <subset>/<name> metrics, in the order tables show them
 LEVELS = np.linspace(0.05, 0.95, 19)  # the reliability curve's nominal coverages
 RHO_GRID = np.concatenate([np.linspace(0.0, 0.9, 10), 1 - np.geomspace(0.09, 1e-4, 30)])
 
