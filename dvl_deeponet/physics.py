@@ -29,9 +29,22 @@ def least_squares(y: torch.Tensor, H: torch.Tensor) -> torch.Tensor:
     return y @ torch.linalg.pinv(H).to(y.dtype).T
 
 
+def normal_matrix(mask: torch.Tensor, H: torch.Tensor) -> torch.Tensor:
+    """H^T M H per sample of mask (B, 4): the available beams' information (eq. 4 on y^p = M y, eq. 7)."""
+    return torch.einsum("bi,ij,ik->bjk", mask, H, H)
+
+
 def normal_equations(y: torch.Tensor, mask: torch.Tensor, H: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """(H^T M H, H^T M y) per sample of y, mask (B, 4): the available beams' information (eq. 4 on y^p = M y, eq. 7)."""
-    return torch.einsum("bi,ij,ik->bjk", mask, H, H), torch.einsum("bi,ij,bi->bj", mask, H, y)
+    return normal_matrix(mask, H), torch.einsum("bi,ij,bi->bj", mask, H, y)
+
+
+def well_posed(normal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(H^T M H where rank(M H) = 3, else I; defined): the normal matrices made safe to solve or invert, and which
+    epochs have a unique LS solution (fewer than three beams: underdetermined, eq. 10)."""
+    defined = torch.linalg.matrix_rank(normal) == 3
+    eye = torch.eye(3, dtype=normal.dtype).expand_as(normal)
+    return torch.where(defined[:, None, None], normal, eye), defined
 
 
 def reduced_least_squares(y: torch.Tensor, mask: torch.Tensor, H: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -41,9 +54,7 @@ def reduced_least_squares(y: torch.Tensor, mask: torch.Tensor, H: torch.Tensor) 
     underdetermined, rank(H_p) < 3), and `defined` marks the epochs with a unique solution.
     """
     normal, rhs = normal_equations(y, mask.to(y.dtype), H.to(y.dtype))
-    defined = torch.linalg.matrix_rank(normal) == 3
-    eye = torch.eye(3, dtype=y.dtype).expand_as(normal)
-    safe = torch.where(defined[:, None, None], normal, eye)  # keep the solve finite where undefined
+    safe, defined = well_posed(normal)  # the solve stays finite where undefined
     v = torch.linalg.solve(safe, rhs.unsqueeze(-1)).squeeze(-1)
     return torch.where(defined[:, None], v, torch.full_like(v, float("nan"))), defined
 

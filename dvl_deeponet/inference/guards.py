@@ -14,7 +14,7 @@ import torch
 from ..data.attitude import Attitude
 from ..data.envelope import Envelope
 from ..errors import ConfigError, InputError
-from ..models.covariance import check_covariance as covariance_defect
+from ..models.covariance import not_covariances
 
 IMU_GROUPS = ["acc"] * 3 + ["gyro"] * 3  # the data.checks.ranges group of each IMU column (acc xyz, gyro xyz)
 
@@ -68,7 +68,7 @@ def check_velocity(v_hat: np.ndarray, ranges: dict[str, tuple[float, str]], wher
 
 
 def check_covariance(P: np.ndarray | None, v_hat: np.ndarray, model: str, where=lambda index: "") -> None:
-    """Stop on a covariance that is not finite, symmetric and positive definite (models.covariance.check_covariance):
+    """Stop on a covariance that is not finite, symmetric and positive definite (models.covariance.not_covariances):
     like a non-finite v_hat, no velocity leaves with a covariance that is not one, since a vehicle's filter would
     weigh it by the inverse of that matrix.
 
@@ -82,25 +82,14 @@ def check_covariance(P: np.ndarray | None, v_hat: np.ndarray, model: str, where=
         None; an InputError naming the first row whose covariance is not one."""
     if P is None:
         return
-    P_t, v_t = torch.as_tensor(np.asarray(P, dtype=np.float64)), torch.as_tensor(np.asarray(v_hat, np.float64))
-    try:
-        covariance_defect(P_t, v_t, model)
-    except InputError:
-        # the first row refused: its own check alone (only on this path, so a served batch pays one check)
-        row = next(i for i in range(len(P_t)) if refused(P_t[i:i + 1], v_t[i:i + 1], model))
+    refused = not_covariances(torch.as_tensor(np.asarray(P, dtype=np.float64)),
+                              torch.as_tensor(np.asarray(v_hat, dtype=np.float64)))
+    if bool(refused.any()):
+        row = int(torch.nonzero(refused)[0])
         diagonal = ", ".join(f"{x:.6g}" for x in np.diagonal(P[row]))
         raise InputError(f"{where((row,))}covariance: the estimator gives diagonal ({diagonal}) (m/s)^2, not a "
                          f"finite, symmetric positive-definite matrix; model={model}'s velocity is refused with "
-                         "it") from None
-
-
-def refused(P: torch.Tensor, v_hat: torch.Tensor, model: str) -> bool:
-    """Whether models.covariance.check_covariance refuses these covariances."""
-    try:
-        covariance_defect(P, v_hat, model)
-    except InputError:
-        return True
-    return False
+                         "it")
 
 
 def table_numbers(frame: pd.DataFrame, column: str) -> np.ndarray:

@@ -8,6 +8,7 @@ import torch
 from torch import nn
 
 from .base import Estimator
+from .covariance import mixture
 
 
 class SeedEnsemble(Estimator):
@@ -38,9 +39,6 @@ class SeedEnsemble(Estimator):
         every member reports one."""
         estimates = [member.estimate(batch) for member in self.members]
         v = torch.stack([e[0] for e in estimates])
-        v_hat = v.mean(dim=0)
         if not self.reports_covariance:
-            return v_hat, None
-        spread = v - v_hat
-        P = torch.stack([e[1] for e in estimates]).mean(dim=0) + torch.einsum("nbi,nbj->bij", spread, spread) / len(v)
-        return v_hat, P
+            return v.mean(dim=0), None
+        return mixture(v, torch.stack([e[1] for e in estimates]))

@@ -9,6 +9,7 @@ import torch
 from torch import nn
 
 from .base import Estimator
+from .covariance import whitened
 from .deeponet import mlp
 
 
@@ -23,9 +24,7 @@ def gaussian_nll(v_hat: torch.Tensor, P: torch.Tensor, v: torch.Tensor) -> torch
     Returns:
         (B,), nats.
     """
-    L = torch.linalg.cholesky(P)
-    z = torch.linalg.solve_triangular(L, (v - v_hat)[..., None], upper=False).squeeze(-1)
-    log_det = 2 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
+    z, log_det = whitened(v - v_hat, P)
     return 0.5 * (3 * math.log(2 * math.pi) + log_det + (z**2).sum(-1))
 
 

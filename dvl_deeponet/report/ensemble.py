@@ -10,6 +10,7 @@ import pandas as pd
 import torch
 from omegaconf import DictConfig
 
+from ..models.covariance import mixture
 from ..scoring.batched import VRMSE
 from ..scoring.predictions import COV, PRED, TRUE, covariance_columns, covariance_matrices
 from ..scoring.uncertainty import uncertainty_scores
@@ -31,13 +32,11 @@ def ensemble_mean(members: dict[str, pd.DataFrame], subset: str = "test") -> tup
             return None, (f"seed {seed} has other {subset} rows (trajectory, t, v_true) than seed "
                           f"{list(members)[0]}: not the same {subset} epochs")
     mean = first[keys].copy()
-    members_v = np.stack([f[PRED].to_numpy(dtype=np.float64) for f in frames])
-    mean[PRED] = members_v.mean(axis=0)
-    if all(set(COV) <= set(f) for f in frames):  # the members' equal mixture (models.ensemble.SeedEnsemble)
-        spread = members_v - members_v.mean(axis=0)
-        P = np.mean([covariance_matrices(f) for f in frames], axis=0) + np.einsum("nki,nkj->kij", spread,
-                                                                                   spread) / len(frames)
-        mean = mean.assign(**covariance_columns(P))
+    mean[PRED] = np.mean([f[PRED].to_numpy(dtype=np.float64) for f in frames], axis=0)
+    if all(set(COV) <= set(f) for f in frames):  # the members' equal mixture, as models.ensemble.SeedEnsemble's
+        _, P = mixture(torch.tensor(np.stack([f[PRED].to_numpy(dtype=np.float64) for f in frames])),
+                       torch.tensor(np.stack([covariance_matrices(f) for f in frames])))
+        mean = mean.assign(**covariance_columns(P.numpy()))
     return mean, ""
 
 

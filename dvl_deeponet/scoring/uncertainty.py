@@ -10,6 +10,8 @@ import math
 import numpy as np
 import torch
 
+from ..models.covariance import whitened as whitened_error
+
 # chi^2_3 quantiles of the 1-, 2-sigma probabilities 68.3 % and 95.4 %: a 3-D Gaussian error lies inside
 # e^T P^-1 e <= q with these probabilities
 COVERAGE = {"coverage_68": (0.6827, 3.53), "coverage_95": (0.9545, 8.02)}
@@ -25,7 +27,7 @@ def chi2_3_cdf(x: np.ndarray) -> np.ndarray:
 
 
 def whitened(v_hat: torch.Tensor, P: torch.Tensor, v: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """z = L^-1 (v_hat - v), P = L L^T, and log det P, in float64, per epoch.
+    """z = L^-1 (v_hat - v), P = L L^T, and log det P, in float64, per epoch (models.covariance.whitened).
 
     Args:
         v_hat: the estimates (N, 3).
@@ -35,9 +37,7 @@ def whitened(v_hat: torch.Tensor, P: torch.Tensor, v: torch.Tensor) -> tuple[tor
     Returns:
         (z (N, 3), log det P (N,)).
     """
-    L = torch.linalg.cholesky(P.double())
-    z = torch.linalg.solve_triangular(L, (v_hat.double() - v.double())[..., None], upper=False).squeeze(-1)
-    return z, 2 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
+    return whitened_error(v_hat.double() - v.double(), P.double())
 
 
 def uncertainty_scores(v_hat: torch.Tensor, P: torch.Tensor, v: torch.Tensor) -> dict[str, float]:

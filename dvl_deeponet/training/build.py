@@ -50,8 +50,7 @@ def tune_trained(estimator: Estimator, datamodule, checkpoint: str | None) -> Tu
                   if estimator.tunes_on_draws else list(datamodule.val_dataloader()))
     tuned = estimator.tune_trained(validation, datamodule.train_dataloader())
     if state is not None:
-        weights = state["state_dict"] | {f"{ESTIMATOR}{k}": v for k, v in estimator.state_dict().items()}
-        save_checkpoint(state | {"state_dict": weights}, checkpoint)
+        save_estimator_state(estimator, state, checkpoint)
     return tuned
 
 
@@ -72,10 +71,15 @@ def recalibrate(estimator: Estimator, datamodule, checkpoint: str | None) -> dic
     estimator.error_correlation.fill_(rho)
     log.info("recalibrated on validation: covariance x %.3g, error correlation %.4g per epoch", c, rho)
     if checkpoint:
-        state = load_checkpoint(Path(checkpoint), "callbacks.best")
-        weights = state["state_dict"] | {f"{ESTIMATOR}{k}": v for k, v in estimator.state_dict().items()}
-        save_checkpoint(state | {"state_dict": weights}, checkpoint)
+        save_estimator_state(estimator, load_checkpoint(Path(checkpoint), "callbacks.best"), checkpoint)
     return {"covariance_scale": c, "error_correlation": rho} | held_out
+
+
+def save_estimator_state(estimator: Estimator, state: dict, checkpoint: str) -> None:
+    """Rewrite the kept checkpoint (`state`, as loaded) with the estimator's weights and fitted state as they are now:
+    what was chosen on validation after training is what testing and loading it use."""
+    weights = state["state_dict"] | {f"{ESTIMATOR}{k}": v for k, v in estimator.state_dict().items()}
+    save_checkpoint(state | {"state_dict": weights}, checkpoint)
 
 
 ESTIMATOR = "estimator."  # the prefix of the estimator's weights in a checkpoint (VelocityModule.estimator)
