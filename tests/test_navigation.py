@@ -22,9 +22,10 @@ from dvl_deeponet.scoring.navigation import (
     ensemble_draws,
     navigation_metrics,
     navigation_table,
+    position_matrices,
     with_drift,
 )
-from dvl_deeponet.scoring.predictions import COV, PRED, TRUE
+from dvl_deeponet.scoring.predictions import COV, PRED, TRUE, covariance_columns
 from dvl_deeponet.training.module import displacement_loss, velocity_loss
 
 
@@ -79,6 +80,29 @@ def test_an_ensembles_drift_is_the_drift_of_its_mean_prediction():
     other = members[1].assign(v_ls_x=members[1]["v_ls_x"] + 0.1)  # another noise draw: not the same LS
     with pytest.raises(ValueError, match="differ"):
         ensemble_draws([members[0], other])
+
+
+def test_an_ensembles_position_covariance_is_its_members_mixture():
+    """Members with covariances: the ensemble's Cov(d_k) is their mean Cov(d_k) plus the spread of their d_k about
+    the mean, so its ellipse holds what they disagree on, and its consistency is scored."""
+    rng = np.random.default_rng(1)
+    t = np.arange(80) * 1.0
+    v = np.tile([1.0, 0.2, 0.0], (len(t), 1))
+    gt = still_gt(t, yaw=0.3)
+    members = []
+    for sigma, bias in ((0.02, 0.03), (0.04, -0.02), (0.03, 0.0)):
+        frame = frame_of(t, v, v + bias + rng.normal(0, sigma, v.shape), v + 0.01)
+        P = np.tile(np.diag([sigma**2, sigma**2, (sigma / 4) ** 2]), (len(t), 1, 1))
+        members.append(with_drift(frame.assign(**covariance_columns(P)), {1: gt}, rho=0.5))
+    ensemble = ensemble_draws(members)
+    d = np.stack([m[["drift_n", "drift_e"]].to_numpy() for m in members])
+    spread = d - d.mean(0)
+    expected = np.mean([position_matrices(m) for m in members], 0) + np.einsum("nki,nkj->kij", spread, spread) / 3
+    np.testing.assert_allclose(position_matrices(ensemble), expected, rtol=1e-12)
+    assert np.all(np.linalg.eigvalsh(position_matrices(ensemble)[1:]) > np.linalg.eigvalsh(
+        np.mean([position_matrices(m) for m in members], 0)[1:]) - 1e-15)  # never tighter than the members' mean
+    assert "consistency" in navigation_table(ensemble)
+    assert "test/nav/consistency" in navigation_metrics(navigation_table(ensemble), ensemble)
 
 
 def test_every_estimator_scores_the_same_draws(akit_root, parse_cache):

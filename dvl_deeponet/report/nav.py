@@ -31,6 +31,7 @@ UNCERTAINTY = {"consistency": "metrics.test/nav/consistency"} | {
                                                                  ("consistency", "nav/consistency"),
                                                                  ("coverage_95_held_out", "coverage_95_held_out"))}
 ADDED = NAV_COLUMNS | UNCERTAINTY  # what with_nav adds to the runs
+COLUMN_OF = {metric.removeprefix("metrics."): column for column, metric in ADDED.items()}  # a run metric's column
 # the tables' columns: the nav ones, then the covariance's
 COLUMNS = {**NAV_COLUMNS, "nll": None, "coverage_68": None, "coverage_95": None, **UNCERTAINTY}
 UNCERTAINTY_CELLS = ["NLL", "Coverage 68 / 95 %", "Consistency %"]
@@ -95,7 +96,7 @@ def ensemble_nav(run_ids: list[str], tmp: str, cfg: DictConfig) -> tuple[dict[st
     except ValueError as err:
         return {}, str(err)
     metrics = navigation_metrics(navigation_table(draws), draws)
-    return {f"{SUBSETS[key.split('/')[0]]}nav_{key.split('/')[-1]}_mean": value for key, value in metrics.items()}, ""
+    return {f"{COLUMN_OF[key]}_mean": value for key, value in metrics.items() if key in COLUMN_OF}, ""
 
 
 def over_rows(rows: pd.DataFrame, every: bool) -> dict[str, float]:

@@ -16,6 +16,7 @@ import torch
 
 from ..data.ground_truth import gt_at
 from ..data.inputs import TensorBatches
+from ..models.covariance import mixture
 from ..physics import least_squares
 from .drift import drift_vectors, integrate
 from .metrics import vrmse
@@ -78,7 +79,7 @@ def with_drift(frame: pd.DataFrame, gts: Mapping[int, np.ndarray], rho: float = 
         rows["distance_m"] = integrate(t, np.linalg.norm(gt_velocity[:, :2], axis=1))
         if COV[0] in rows:
             D = position_covariance(t, rotation, covariance_matrices(rows), rho)
-            rows[POSITION_COV] = np.stack([D[:, 0, 0], D[:, 0, 1], D[:, 1, 1]], axis=1)
+            rows = rows.assign(**position_columns(D))
         parts.append(rows)
     return pd.concat(parts)
 
@@ -98,9 +99,8 @@ def navigation_table(draws: pd.DataFrame) -> pd.DataFrame:
         summary = {"drift_final_m": d[-1], "drift_max_m": d.max(), "distance_m": rows["distance_m"].iloc[-1],
                    "ls_drift_final_m": ls[-1], "ls_drift_max_m": ls.max()}
         if POSITION_COV[0] in rows:  # the final drift inside the predicted 95 % ellipse: 100 or 0 (%)
-            nn, ne, ee = rows[POSITION_COV].to_numpy()[-1]
             final = rows[DRIFT_NE].to_numpy()[-1]
-            summary["consistency"] = 100.0 * float(inside_ellipse(final, np.array([[nn, ne], [ne, ee]])))
+            summary["consistency"] = 100.0 * float(inside_ellipse(final, position_matrices(rows.tail(1))[0]))
         return pd.Series(summary)
 
     ordered = draws.sort_values(KEYS)
@@ -150,9 +150,24 @@ def navigation_metrics(table: pd.DataFrame, draws: pd.DataFrame) -> dict[str, fl
     return metrics
 
 
+def position_columns(D: np.ndarray) -> dict[str, np.ndarray]:
+    """The POSITION_COV columns of drift covariances (N, 2, 2)."""
+    return dict(zip(POSITION_COV, (D[:, 0, 0], D[:, 0, 1], D[:, 1, 1]), strict=True))
+
+
+def position_matrices(frame: pd.DataFrame) -> np.ndarray:
+    """The drift covariances Cov(d_k) (N, 2, 2) of a table's POSITION_COV columns."""
+    nn, ne, ee = frame[POSITION_COV].to_numpy(np.float64).T
+    return np.stack([np.stack([nn, ne], -1), np.stack([ne, ee], -1)], -2)
+
+
 def ensemble_draws(members: list[pd.DataFrame]) -> pd.DataFrame:
     """A seed ensemble's draws: its members' mean v̂ and mean d_k per (subset, draw, trajectory, t) (d is linear in v̂);
-    a ValueError unless every member scored the same epochs and draws."""
+    a ValueError unless every member scored the same epochs and draws.
+
+    With the members' covariances, the ensemble's are those of their equal mixture (models.covariance.mixture), of
+    v_k and of d_k alike: the members' mean covariance plus their spread around the mean, so the ensemble's position
+    ellipse holds each member's own integrated uncertainty and their disagreement."""
     frames = [m.sort_values(KEYS).reset_index(drop=True) for m in members]
     shared = [*KEYS, *TRUE, *LS, *LS_DRIFT_NE, "distance_m"]
     for frame in frames[1:]:
@@ -161,4 +176,14 @@ def ensemble_draws(members: list[pd.DataFrame]) -> pd.DataFrame:
     mean = frames[0].copy()
     for columns in (PRED, DRIFT_NE):
         mean[columns] = np.mean([f[columns].to_numpy() for f in frames], axis=0)
+    if all(set(POSITION_COV) <= set(f) for f in frames):
+        mean = mean.assign(**covariance_columns(_mixed(frames, PRED, covariance_matrices)),
+                           **position_columns(_mixed(frames, DRIFT_NE, position_matrices)))
     return mean
+
+
+def _mixed(frames: list[pd.DataFrame], columns: list[str], matrices) -> np.ndarray:
+    """The covariance of the members' equal mixture (models.covariance.mixture) of the estimate in `columns`, each
+    member's covariance read by `matrices`."""
+    means = torch.tensor(np.stack([f[columns].to_numpy(np.float64) for f in frames]))
+    return mixture(means, torch.tensor(np.stack([matrices(f) for f in frames])))[1].numpy()
