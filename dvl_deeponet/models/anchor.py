@@ -8,7 +8,7 @@ import torch
 
 from ..errors import ConfigError
 from ..physics import least_squares
-from .base import Estimator, Tuned
+from .base import Estimator, Tuned, vrmse_of
 from .least_squares import CalibratedLeastSquares
 
 SUB_WINDOWED = ("branch", "beams", "mask", "imu")  # the batch keys with a time axis (B, W, .)
@@ -184,7 +184,7 @@ class Anchored(Estimator):
             ls_drift = horizontal_drift(validation, [least_squares(batch["y_full"].double(), self.anchor.beam_matrix
                                                                    .double()) - batch["v"].double()
                                                      for batch in validation])
-        scores = {span: (validation_vrmse(e), horizontal_drift(validation, e)) for span, e in errors.items()}
+        scores = {span: (vrmse_of(e), horizontal_drift(validation, e)) for span, e in errors.items()}
         within = [span for span in scores if scores[span][1] <= ls_drift]
         span = min(within, key=lambda a: scores[a][0]) if within else min(scores, key=lambda a: scores[a][1])
         self.fitted_span.fill_(span)
@@ -193,19 +193,6 @@ class Anchored(Estimator):
         return Tuned({"span": span}, scores[span][0],
                      {"anchor_span": str(span), "anchor_val_drift_m": f"{scores[span][1]:.3f}",
                       "anchor_val_ls_drift_m": f"{ls_drift:.3f}"})
-
-
-def validation_vrmse(errors: list[torch.Tensor]) -> float:
-    """VRMSE (eq. 47) over the batches' errors.
-
-    Args:
-        errors: each batch's v_hat - v (n, 3), m/s.
-
-    Returns:
-        The VRMSE, m/s.
-    """
-    squared = torch.cat(errors).pow(2).sum(1)
-    return float(squared.mean().sqrt())
 
 
 def horizontal_drift(batches, errors: list[torch.Tensor]) -> float:

@@ -6,8 +6,9 @@ none of them probes an estimator (`hasattr`) or names a concrete class (`isinsta
 
 from __future__ import annotations
 
-from collections.abc import Iterable
-from typing import Any, NamedTuple
+import math
+from collections.abc import Callable, Hashable, Iterable
+from typing import Any, NamedTuple, TypeVar
 
 import torch
 from torch import nn
@@ -17,6 +18,25 @@ from ..errors import ConfigError, VariantError
 VARIANTS = ("I", "II", "III")
 # The batch contract's model inputs (docs/design.md) a vehicle provides; "imu_raw" is read by BeamsNetV1 alone.
 COMMON_INPUTS = frozenset({"branch", "tau", "beams", "mask", "y"})
+
+
+Candidate = TypeVar("Candidate", bound=Hashable)
+
+
+def vrmse_of(errors: list[torch.Tensor]) -> float:
+    """VRMSE (eq. 47) over the batches' errors v_hat - v (n, 3), m/s; NaN without any."""
+    return float(torch.cat(errors).pow(2).sum(1).mean().sqrt()) if errors else math.nan
+
+
+def grid_vrmse(candidates: Iterable[Candidate],
+               errors_of: Callable[[Candidate], Iterable[torch.Tensor]]) -> dict[Candidate, float]:
+    """Each candidate setting's VRMSE (`vrmse_of`) of its errors on the validation batches, inf where it is not
+    finite, so that a setting that diverges is never the choice, `min(scores, key=scores.get)`."""
+    scores = {}
+    for candidate in candidates:
+        score = vrmse_of(list(errors_of(candidate)))
+        scores[candidate] = score if math.isfinite(score) else math.inf
+    return scores
 
 
 class Tuned(NamedTuple):

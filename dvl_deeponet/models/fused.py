@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable, Sequence
+from itertools import product
 
 import torch
 
 from ..errors import ConfigError
-from .anchor import UNSHIFTABLE, sub_windows, validation_vrmse
-from .base import Estimator, Tuned
+from .anchor import UNSHIFTABLE, sub_windows
+from .base import Estimator, Tuned, grid_vrmse
 from .covariance import symmetric
 from .inertial import velocity_filter
 
@@ -223,12 +223,8 @@ class FusedFilter(Estimator):
         with torch.no_grad():  # the measurement once per batch, then every candidate's filter on it
             parts = [(*self.measurements(b), b["imu"][:, -self.span:].double(), b["v"].double()) for b in validation]
         self.train(training)
-        scores = {}
-        for q_v in self.grid_q_v or [self.process_noise]:
-            for q_b in self.grid_q_b or [self.bias_noise]:
-                errors = [self.posterior(v_m, R_m, imu, q_v, q_b)[0][:, :3] - v for v_m, R_m, imu, v in parts]
-                vrmse = validation_vrmse(errors) if errors else math.nan
-                scores[(q_v, q_b)] = vrmse if math.isfinite(vrmse) else math.inf
+        scores = grid_vrmse(product(self.grid_q_v or [self.process_noise], self.grid_q_b or [self.bias_noise]),
+                            lambda q: (self.posterior(v_m, R_m, imu, *q)[0][:, :3] - v for v_m, R_m, imu, v in parts))
         q_v, q_b = min(scores, key=scores.get)
         self.fitted_q_v.fill_(q_v)
         self.fitted_q_b.fill_(q_b)

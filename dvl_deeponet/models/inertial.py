@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
+from itertools import product
 
 import torch
 
 from ..errors import ConfigError
 from ..physics import beam_matrix, normal_equations
-from .base import Estimator
+from .base import Estimator, grid_vrmse
 from .covariance import symmetric
 from .least_squares import fit_beam_errors
 
@@ -191,18 +192,10 @@ class InertialFilter(Estimator):
             if fitted is not None:
                 self.fitted_beam_scale.fill_(fitted[0])
                 self.fitted_beam_bias.fill_(fitted[1])
-        grid_v = self.grid_q_v or [self.process_noise]
-        grid_b = self.grid_q_b or [self.bias_noise]
-        scores = {}
-        if self.grid_q_v or self.grid_q_b:
-            for q_v in grid_v:
-                for q_b in grid_b:
-                    sq, n = 0.0, 0
-                    for batch in validation:
-                        v = self.filter(batch["beams"].double(), batch["mask"].double(), batch["imu"].double(), q_v,
-                                        q_b)
-                        sq, n = sq + ((v - batch["v"].double()) ** 2).sum().item(), n + len(v)
-                    scores[(q_v, q_b)] = (sq / n) ** 0.5
+        grid = (product(self.grid_q_v or [self.process_noise], self.grid_q_b or [self.bias_noise])
+                if self.grid_q_v or self.grid_q_b else ())
+        scores = grid_vrmse(grid, lambda q: (self.filter(b["beams"].double(), b["mask"].double(), b["imu"].double(), *q)
+                                             - b["v"].double() for b in validation))
         if scores:
             self.process_noise, self.bias_noise = min(scores, key=scores.get)
         self.tuning_scores = scores

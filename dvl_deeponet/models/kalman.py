@@ -8,7 +8,7 @@ import torch
 
 from ..errors import ConfigError
 from ..physics import beam_matrix, normal_equations
-from .base import Estimator
+from .base import Estimator, grid_vrmse
 from .covariance import symmetric
 
 
@@ -130,13 +130,8 @@ class KalmanFilter(Estimator):
         Returns:
             The choice {"process_noise": q}.
         """
-        scores = {}
-        for q in self.grid:
-            sq, n = 0.0, 0
-            for batch in validation:
-                err = self.filter(batch["beams"].double(), batch["mask"].double(), q) - batch["v"].double()
-                sq, n = sq + (err**2).sum().item(), n + len(err)
-            scores[q] = (sq / n) ** 0.5
+        scores = grid_vrmse(self.grid, lambda q: (self.filter(b["beams"].double(), b["mask"].double(), q)
+                                                  - b["v"].double() for b in validation))
         if scores:
             self.process_noise = min(scores, key=scores.get)
         self.tuning_scores = scores

@@ -5,10 +5,11 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Sequence
+from itertools import product
 
 import torch
 
-from .base import Estimator, Tuned
+from .base import Estimator, Tuned, grid_vrmse
 from .kalman import KalmanFilter
 
 INF = math.inf
@@ -191,16 +192,12 @@ class FilterGate(Estimator):
         fitted = self.training_distances(train_batches) if any(q is not None for q in self.guard_grid) else None
         guards = {None: None} | ({q: (*fitted[:2], float(torch.quantile(fitted[2], q)))
                                   for q in self.guard_grid if q is not None} if fitted is not None else {})
-        n = sum(len(v) for *_, v in parts)
-        self.tuning_scores = {}
         filtered = [self.fallback(b, v_ref) if len(guards) > 1 else None  # only a guard hands epochs to it
                     for b, (_, v_ref, _, _) in zip(batches, parts, strict=True)]
-        for q in [q for q in self.guard_grid if q in guards]:
-            outside = [self.outside(b, guards[q]) for b in batches]
-            for k in self.grid:
-                sq = sum((self.combine(v_net, v_ref, P, k, out, None if out is None else v_f) - v).pow(2).sum().item()
-                         for (v_net, v_ref, P, v), out, v_f in zip(parts, outside, filtered, strict=True))
-                self.tuning_scores[(q, k)] = math.sqrt(sq / n)
+        outside = {q: [self.outside(b, guards[q]) for b in batches] for q in self.guard_grid if q in guards}
+        self.tuning_scores = grid_vrmse(product(outside, self.grid), lambda qk: (
+            self.combine(v_net, v_ref, P, qk[1], out, None if out is None else v_f) - v
+            for (v_net, v_ref, P, v), out, v_f in zip(parts, outside[qk[0]], filtered, strict=True)))
         self.guard_quantile, self.k = min(self.tuning_scores, key=self.tuning_scores.get)
         self.guard = guards[self.guard_quantile]
         self.validation_vrmse = self.tuning_scores[(self.guard_quantile, self.k)]
