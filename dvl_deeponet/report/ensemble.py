@@ -10,8 +10,8 @@ import pandas as pd
 import torch
 from omegaconf import DictConfig
 
-from ..models.covariance import mixture
 from ..scoring.batched import VRMSE
+from ..scoring.navigation import mixed_covariance
 from ..scoring.predictions import COV, PRED, TRUE, covariance_columns, covariance_matrices
 from ..scoring.uncertainty import uncertainty_scores
 from .aggregate import estimators, seeds_text
@@ -34,9 +34,7 @@ def ensemble_mean(members: dict[str, pd.DataFrame], subset: str = "test") -> tup
     mean = first[keys].copy()
     mean[PRED] = np.mean([f[PRED].to_numpy(dtype=np.float64) for f in frames], axis=0)
     if all(set(COV) <= set(f) for f in frames):  # the members' equal mixture, as models.ensemble.SeedEnsemble's
-        _, P = mixture(torch.tensor(np.stack([f[PRED].to_numpy(dtype=np.float64) for f in frames])),
-                       torch.tensor(np.stack([covariance_matrices(f) for f in frames])))
-        mean = mean.assign(**covariance_columns(P.numpy()))
+        mean = mean.assign(**covariance_columns(mixed_covariance(frames, PRED, covariance_matrices)))
     return mean, ""
 
 

@@ -177,13 +177,13 @@ def ensemble_draws(members: list[pd.DataFrame]) -> pd.DataFrame:
     for columns in (PRED, DRIFT_NE):
         mean[columns] = np.mean([f[columns].to_numpy() for f in frames], axis=0)
     if all(set(POSITION_COV) <= set(f) for f in frames):
-        mean = mean.assign(**covariance_columns(_mixed(frames, PRED, covariance_matrices)),
-                           **position_columns(_mixed(frames, DRIFT_NE, position_matrices)))
+        mean = mean.assign(**covariance_columns(mixed_covariance(frames, PRED, covariance_matrices)),
+                           **position_columns(mixed_covariance(frames, DRIFT_NE, position_matrices)))
     return mean
 
 
-def _mixed(frames: list[pd.DataFrame], columns: list[str], matrices) -> np.ndarray:
-    """The covariance of the members' equal mixture (models.covariance.mixture) of the estimate in `columns`, each
-    member's covariance read by `matrices`."""
+def mixed_covariance(frames: list[pd.DataFrame], columns: list[str], matrices) -> np.ndarray:
+    """The covariance of the members' equal mixture (models.covariance.mixture) of the estimate in `columns` (rows in
+    the same order in every member's table), each member's covariance read from its table by `matrices`."""
     means = torch.tensor(np.stack([f[columns].to_numpy(np.float64) for f in frames]))
     return mixture(means, torch.tensor(np.stack([matrices(f) for f in frames])))[1].numpy()
